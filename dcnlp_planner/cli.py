@@ -1,0 +1,202 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Offline command line: ``python -m dcnlp_planner {solve,sweep,...}`` (no ROS needed).
+
+Exit codes: 0 success, 1 the solver did not produce a usable plan, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from typing import Sequence
+
+import numpy as np
+
+from dcnlp_planner.errors import DcnlpError
+from dcnlp_planner.paper import (OBSTACLE_CENTER_M, PAPER_FORMULATION, PAPER_RELEASE_M,
+                                 SWEEP_RADII_M, run_sweep)
+from dcnlp_planner.problem import (COLLISION_MODELS, SCHEMES, InterceptRequest, PlannerConfig,
+                                   Sphere, TargetRelease)
+
+LOG = logging.getLogger("dcnlp_planner")
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite float (NaN and infinities are refused)."""
+    try:
+        value = float(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from err
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 2."""
+    try:
+        value = int(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from err
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"{value} segments is too few (need >= 2)")
+    return value
+
+
+def _add_formulation_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scheme", choices=SCHEMES, default=None,
+                   help="transcription (default hermite-simpson)")
+    p.add_argument("--collision", choices=COLLISION_MODELS, default=None,
+                   help="obstacle model: links (default) or points (the paper's eq. 8)")
+    p.add_argument("--segments", type=positive_int, default=100, help="n (default 100)")
+    p.add_argument("--clearance", type=finite_float, default=0.0,
+                   help="extra margin kept from every sphere, m (default 0)")
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's own formulation: --scheme euler --collision points")
+    p.add_argument("--tol", type=finite_float, default=1e-8, help="IPOPT tolerance")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def _config_from(args: argparse.Namespace, max_obstacles: int) -> PlannerConfig:
+    scheme = args.scheme or (PAPER_FORMULATION["scheme"] if args.paper else "hermite-simpson")
+    collision = args.collision or (PAPER_FORMULATION["collision"] if args.paper else "links")
+    return PlannerConfig(segments=args.segments, scheme=scheme, collision=collision,
+                         max_obstacles=max_obstacles, clearance_m=args.clearance, tol=args.tol)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dcnlp", description="Plan least-energy catches of a falling ball (DCNLP).")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    solve = sub.add_parser("solve", help="plan one interception")
+    solve.add_argument("--release", nargs=3, type=finite_float, metavar=("X", "Y", "Z"),
+                       default=list(PAPER_RELEASE_M), help="release point, m (base frame)")
+    solve.add_argument("--velocity", nargs=3, type=finite_float, metavar=("VX", "VY", "VZ"),
+                       default=[0.0, 0.0, 0.0], help="release velocity, m/s")
+    solve.add_argument("--obstacle", nargs=4, type=finite_float, action="append", default=[],
+                       metavar=("X", "Y", "Z", "R"), help="sphere obstacle, m (repeatable)")
+    solve.add_argument("--start", nargs=6, type=finite_float, default=[0.0] * 6,
+                       metavar="S", help="start state th1 w1 th2 w2 th3 w3 (rad, rad/s)")
+    _add_formulation_options(solve)
+    solve.add_argument("--plot", metavar="DIR", help="write figures of the plan into DIR")
+
+    sweep = sub.add_parser("sweep", help="reproduce Table 2 (Rs = 0 to 1.0 m)")
+    sweep.add_argument("--center", nargs=3, type=finite_float, metavar=("X", "Y", "Z"),
+                       default=list(OBSTACLE_CENTER_M), help="obstacle centre, m")
+    _add_formulation_options(sweep)
+    sweep.add_argument("--out", metavar="DIR", help="also write sweep.json into DIR")
+    sweep.add_argument("--plot", metavar="DIR", help="write figures of the sweep into DIR")
+    return parser
+
+
+def _summary(sol) -> str:
+    lines = [f"status: {sol.status} ({sol.message})",
+             f"scheme: {sol.scheme}, n = {sol.segments}, collision: {sol.collision}"]
+    if sol.succeeded:
+        qf = np.degrees(sol.q[-1])
+        lines += [
+            f"t_f = {sol.tf_s:.4f} s, J = {sol.cost:.4f}",
+            f"final angles: ({qf[0]:.2f}, {qf[1]:.2f}, {qf[2]:.2f}) deg",
+            f"intercept point: {np.round(sol.intercept_point_m, 4).tolist()} m",
+            f"open-loop intercept error: {sol.intercept_error_m * 1e3:.4f} mm",
+            f"solve time: {sol.solve_time_s * 1e3:.1f} ms, {sol.iterations} iterations",
+        ]
+        if sol.clearances_m:
+            lines.append(f"min clearance: {sol.min_clearance_m:.4f} m")
+    return "\n".join(lines)
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    from dcnlp_planner.solver import InterceptPlanner
+
+    obstacles = tuple(Sphere(tuple(o[:3]), o[3]) for o in args.obstacle)
+    request = InterceptRequest(TargetRelease(tuple(args.release), tuple(args.velocity)),
+                               obstacles, tuple(args.start))
+    config = _config_from(args, max_obstacles=max(1, len(obstacles)))
+    planner = InterceptPlanner(config)
+    sol = planner.solve(request)
+    if args.json:
+        print(json.dumps(sol.to_dict()))
+    else:
+        print(_summary(sol))
+    if args.plot and sol.succeeded:
+        from dcnlp_planner import plots
+        for path in plots.plot_solution(sol, planner.model, args.plot):
+            LOG.info("wrote %s", path)
+    return 0 if sol.succeeded else 1
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    config = _config_from(args, max_obstacles=1)
+    started = time.perf_counter()
+
+    def progress(done: int, total: int, case) -> None:
+        s = case.solution
+        print(f"[{done}/{total}] Rs = {case.radius_m:.1f} m: {s.status}, J = {s.cost:.4f}, "
+              f"t_f = {s.tf_s:.4f} s ({s.solve_time_s * 1e3:.0f} ms)", file=sys.stderr)
+    cases = run_sweep(config, SWEEP_RADII_M, tuple(args.center), progress=progress)
+    elapsed = time.perf_counter() - started
+    doc = {"obstacle_center": list(args.center), "scheme": config.scheme,
+           "collision": config.collision, "segments": config.segments,
+           "elapsed_s": elapsed, "cases": [c.to_dict() for c in cases]}
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(f"Table 2 ({config.scheme}, {config.collision}, n = {config.segments}); "
+              f"obstacle centre {list(args.center)} m")
+        print(f"{'case':>4} {'Rs (m)':>7} {'J':>10} {'t_f (s)':>8} {'paper J':>10} "
+              f"{'paper t_f':>9}  status")
+        for c in cases:
+            s = c.solution
+            print(f"{c.case:>4} {c.radius_m:>7.1f} {s.cost:>10.4f} {s.tf_s:>8.4f} "
+                  f"{c.paper_cost:>10.4f} {c.paper_tf_s:>9.4f}  {s.status}")
+    if args.out:
+        from pathlib import Path
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "sweep.json").write_text(json.dumps(doc, indent=1))
+    if args.plot:
+        from dcnlp_planner import plots
+        for path in plots.plot_sweep(cases, args.plot, config):
+            LOG.info("wrote %s", path)
+    return 0 if all(c.solution.succeeded for c in cases) else 1
+
+
+COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(name)s: %(message)s", stream=sys.stderr)
+    try:
+        return COMMANDS[args.command](args)
+    except DcnlpError as err:
+        print(f"dcnlp {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dcnlp {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The paper's scenario (section III) and its Table 2, and the obstacle sweep that reproduces it.
+
+The paper does not give the obstacle centre ("right in the pathway of the arm"). We place it
+on the ray from joint 2 through the end effector of the nominal (obstacle-free) Hermite-
+Simpson plan at node 75, where the folded arm unfolds toward the ball, at the distance that
+leaves the nominal path 0.35 m clear: so, as in the paper, Rs <= 0.3 m leaves the nominal
+path untouched and Rs = 0.4 m is the first active case (the paper-formulation path clears it
+by 0.361 m). The same numbers are in ``config/paper_scenario.yaml``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+import logging
+from typing import Callable, Sequence
+
+import numpy as np
+
+from dcnlp_planner.problem import InterceptRequest, PlannerConfig, Sphere, TargetRelease
+from dcnlp_planner.solver import InterceptPlanner, Solution
+
+LOG = logging.getLogger(__name__)
+
+PAPER_RELEASE_M = (1.0, 0.5, 0.0)
+PAPER_VELOCITY_M_S = (0.0, 0.0, 0.0)
+OBSTACLE_CENTER_M = (0.761, -1.058, -1.486)
+SWEEP_RADII_M = tuple(round(0.1 * i, 1) for i in range(11))
+
+#: Table 2 of the paper: (case, Rs m, cost J, t_f s).
+PAPER_TABLE2 = (
+    (0, 0.0, 191.6247, 0.6142), (1, 0.1, 191.6247, 0.6142), (2, 0.2, 191.6247, 0.6142),
+    (3, 0.3, 191.6247, 0.6142), (4, 0.4, 203.4836, 0.6201), (5, 0.5, 283.8874, 0.6281),
+    (6, 0.6, 398.5822, 0.6252), (7, 0.7, 540.0401, 0.6111), (8, 0.8, 765.6784, 0.6250),
+    (9, 0.9, 916.0312, 0.6271), (10, 1.0, 1068.7668, 0.6283),
+)
+
+#: The paper's own formulation: explicit Euler (eq. 7) and point obstacles (eq. 8).
+PAPER_FORMULATION = {"scheme": "euler", "collision": "points"}
+
+
+def paper_request(radius_m: float = 0.0,
+                  center_m: Sequence[float] = OBSTACLE_CENTER_M) -> InterceptRequest:
+    """The paper's Case for obstacle radius ``radius_m`` (no obstacle when 0)."""
+    obstacles = (Sphere(tuple(center_m), radius_m),) if radius_m > 0 else ()
+    return InterceptRequest(TargetRelease(PAPER_RELEASE_M, PAPER_VELOCITY_M_S), obstacles)
+
+
+@dataclass(frozen=True)
+class SweepCase:
+    """One row of our Table 2 beside the paper's."""
+
+    case: int
+    radius_m: float
+    solution: Solution
+    paper_cost: float
+    paper_tf_s: float
+
+    def to_dict(self) -> dict:
+        s = self.solution
+        return {
+            "case": self.case, "radius": self.radius_m, "status": s.status, "cost": s.cost,
+            "tf": s.tf_s, "iterations": s.iterations, "solve_time_s": s.solve_time_s,
+            "intercept_error_m": s.intercept_error_m,
+            "min_clearance_m": s.min_clearance_m if np.isfinite(s.min_clearance_m) else None,
+            "final_q_deg": np.degrees(s.q[-1]).tolist(),
+            "paper_cost": self.paper_cost, "paper_tf": self.paper_tf_s,
+        }
+
+
+def run_sweep(config: PlannerConfig, radii: Sequence[float] = SWEEP_RADII_M,
+              center_m: Sequence[float] = OBSTACLE_CENTER_M,
+              planner: InterceptPlanner | None = None,
+              progress: Callable[[int, int, SweepCase], None] | None = None) -> list[SweepCase]:
+    """Solve the paper's cases for each radius, each warm-started from the previous one.
+
+    A case whose warm start fails is retried cold, so one bad continuation step does not
+    end the sweep.
+    """
+    config = replace(config, max_obstacles=max(1, config.max_obstacles))
+    if planner is None:
+        planner = InterceptPlanner(config)
+    paper = {round(r, 3): (j, tf) for _, r, j, tf in PAPER_TABLE2}
+    out: list[SweepCase] = []
+    for i, radius in enumerate(radii):
+        request = paper_request(radius, center_m)
+        sol = planner.solve(request, warm=i > 0)
+        if not sol.succeeded and sol.warm_started:
+            LOG.warning("Rs = %.2f m: warm start gave %s, retrying cold", radius, sol.status)
+            sol = planner.solve(request, warm=False)
+        j, tf = paper.get(round(radius, 3), (float("nan"), float("nan")))
+        case = SweepCase(i, float(radius), sol, j, tf)
+        out.append(case)
+        if progress is not None:
+            progress(i + 1, len(radii), case)
+    return out

@@ -1,0 +1,262 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Typed data of one interception request and the planner's configuration.
+
+All positions are metres in the arm's base frame (z up), velocities m/s, times s, angles rad.
+Validation happens here, at the boundary: a request that passes :func:`validate_request` is
+well-formed and geometrically possible, so the solver only reports numerical outcomes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from typing import Sequence
+
+import numpy as np
+
+from dcnlp_planner.errors import (ConfigurationError, InvalidInputError, ObstacleConflictError,
+                                  UnreachableTargetError)
+from dcnlp_planner.model import STANDARD_GRAVITY_M_S2, ArmModel
+
+SCHEMES = ("hermite-simpson", "trapezoidal", "euler")
+DYNAMICS_FORMS = ("implicit", "explicit")
+COLLISION_MODELS = ("links", "points")
+# Time step (s) used to find when the ball is inside the workspace.
+_REACH_SCAN_STEP_S = 5e-4
+
+
+def _finite_tuple(values, size: int, what: str) -> tuple[float, ...]:
+    try:
+        out = tuple(float(v) for v in values)
+    except (TypeError, ValueError) as err:
+        raise InvalidInputError(f"{what} must be {size} numbers, got {values!r}") from err
+    if len(out) != size:
+        raise InvalidInputError(f"{what} must have {size} components, got {len(out)}")
+    if not all(math.isfinite(v) for v in out):
+        raise InvalidInputError(f"{what} must be finite, got {out}")
+    return out
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A spherical obstacle: centre (m, base frame) and radius (m, >= 0)."""
+
+    center_m: tuple[float, float, float]
+    radius_m: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center_m", _finite_tuple(self.center_m, 3, "obstacle centre"))
+        radius = float(self.radius_m)
+        if not math.isfinite(radius) or radius < 0:
+            raise InvalidInputError(
+                f"obstacle radius must be a finite number >= 0 m, got {self.radius_m!r}")
+        object.__setattr__(self, "radius_m", radius)
+
+
+@dataclass(frozen=True)
+class TargetRelease:
+    """The falling ball: position (m) and velocity (m/s) at its release, base frame."""
+
+    position_m: tuple[float, float, float]
+    velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position_m",
+                           _finite_tuple(self.position_m, 3, "release position"))
+        object.__setattr__(self, "velocity_m_s",
+                           _finite_tuple(self.velocity_m_s, 3, "release velocity"))
+
+    def position_at(self, t_s, gravity_m_s2: float = STANDARD_GRAVITY_M_S2) -> np.ndarray:
+        """Ball position (m) ``t_s`` after release (eqs. 10-12, falling toward -z)."""
+        t = np.asarray(t_s, dtype=float)[..., None]
+        accel = np.array([0.0, 0.0, -gravity_m_s2])
+        return np.asarray(self.position_m) + np.asarray(self.velocity_m_s) * t + 0.5 * accel * t * t
+
+    def advanced(self, dt_s: float, gravity_m_s2: float = STANDARD_GRAVITY_M_S2) -> TargetRelease:
+        """The same ball seen ``dt_s`` later: used to plan from a delayed start."""
+        vel = np.asarray(self.velocity_m_s) + np.array([0.0, 0.0, -gravity_m_s2]) * dt_s
+        return TargetRelease(tuple(self.position_at(dt_s, gravity_m_s2)), tuple(vel))
+
+
+@dataclass(frozen=True)
+class InterceptRequest:
+    """One planning request: the ball, the obstacles and the arm's start state.
+
+    ``start_state`` is in the paper's order ``[th1, w1, th2, w2, th3, w3]`` (rad, rad/s).
+    """
+
+    release: TargetRelease
+    obstacles: tuple[Sphere, ...] = ()
+    start_state: tuple[float, ...] = (0.0,) * 6
+    gravity_m_s2: float = STANDARD_GRAVITY_M_S2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
+        if not all(isinstance(o, Sphere) for o in self.obstacles):
+            raise InvalidInputError("obstacles must be Sphere instances")
+        object.__setattr__(self, "start_state", _finite_tuple(self.start_state, 6, "start state"))
+        g = float(self.gravity_m_s2)
+        if not math.isfinite(g) or g <= 0 or g > 100:
+            raise InvalidInputError(f"gravity must be in (0, 100] m/s^2, got {g!r}")
+        object.__setattr__(self, "gravity_m_s2", g)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Structure of the NLP (fixed at build time) and solver settings.
+
+    ``segments``, ``scheme``, ``collision`` and ``max_obstacles`` fix the NLP's structure;
+    everything in an :class:`InterceptRequest` is a parameter of the built NLP.
+    """
+
+    segments: int = 100
+    scheme: str = "hermite-simpson"
+    collision: str = "links"
+    max_obstacles: int = 4
+    dynamics: str = "implicit"
+    clearance_m: float = 0.0
+    tf_min_s: float = 0.05
+    tf_max_s: float = 2.0
+    torque_limit_nm: float | None = None
+    tol: float = 1e-8
+    max_iter: int = 500
+    max_cpu_time_s: float = 10.0
+    ipopt_options: tuple[tuple[str, object], ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.segments, int) or not 2 <= self.segments <= 2000:
+            raise ConfigurationError(f"segments must be an integer in [2, 2000], got "
+                                     f"{self.segments!r}")
+        if self.scheme not in SCHEMES:
+            raise ConfigurationError(f"scheme must be one of {SCHEMES}, got {self.scheme!r}")
+        if self.collision not in COLLISION_MODELS:
+            raise ConfigurationError(
+                f"collision must be one of {COLLISION_MODELS}, got {self.collision!r}")
+        if self.dynamics not in DYNAMICS_FORMS:
+            raise ConfigurationError(
+                f"dynamics must be one of {DYNAMICS_FORMS}, got {self.dynamics!r}")
+        if not isinstance(self.max_obstacles, int) or not 0 <= self.max_obstacles <= 64:
+            raise ConfigurationError(
+                f"max_obstacles must be an integer in [0, 64], got {self.max_obstacles!r}")
+        if not math.isfinite(self.clearance_m) or not 0 <= self.clearance_m <= 1:
+            raise ConfigurationError(f"clearance_m must be in [0, 1] m, got {self.clearance_m!r}")
+        if not (math.isfinite(self.tf_min_s) and math.isfinite(self.tf_max_s)
+                and 0 < self.tf_min_s < self.tf_max_s <= 60):
+            raise ConfigurationError(
+                f"t_f bounds must satisfy 0 < tf_min_s < tf_max_s <= 60 s, got "
+                f"({self.tf_min_s!r}, {self.tf_max_s!r})")
+        if self.torque_limit_nm is not None and not (
+                math.isfinite(self.torque_limit_nm) and self.torque_limit_nm > 0):
+            raise ConfigurationError(
+                f"torque_limit_nm must be positive or None, got {self.torque_limit_nm!r}")
+        if not (math.isfinite(self.tol) and 0 < self.tol < 1):
+            raise ConfigurationError(f"tol must be in (0, 1), got {self.tol!r}")
+        if not isinstance(self.max_iter, int) or self.max_iter < 1:
+            raise ConfigurationError(f"max_iter must be a positive integer, got {self.max_iter!r}")
+        if not (math.isfinite(self.max_cpu_time_s) and self.max_cpu_time_s > 0):
+            raise ConfigurationError(
+                f"max_cpu_time_s must be positive, got {self.max_cpu_time_s!r}")
+
+    @property
+    def structure_key(self) -> tuple:
+        """What fixes the NLP's sparsity: requests differing elsewhere share one build."""
+        return (self.segments, self.scheme, self.collision, self.max_obstacles, self.dynamics)
+
+
+def reach_window(model: ArmModel, release: TargetRelease, gravity_m_s2: float,
+                 tf_min_s: float, tf_max_s: float) -> tuple[float, float]:
+    """First time interval within ``[tf_min_s, tf_max_s]`` (s) in which the ball is reachable.
+
+    Raises :class:`UnreachableTargetError` when the ball never enters the workspace then.
+    """
+    times = np.arange(0.0, tf_max_s + _REACH_SCAN_STEP_S, _REACH_SCAN_STEP_S)
+    pts = release.position_at(times, gravity_m_s2)
+    inside = np.array([model.reach_margin(p) >= 0.0 for p in pts])
+    inside &= times >= tf_min_s - 1e-12
+    idx = np.flatnonzero(inside)
+    if idx.size == 0:
+        p0 = tuple(round(v, 3) for v in release.position_m)
+        raise UnreachableTargetError(
+            f"the ball released at {p0} m never enters the arm's reach between "
+            f"{tf_min_s:g} s and {tf_max_s:g} s: release it closer to the arm")
+    first = idx[0]
+    gaps = np.flatnonzero(np.diff(idx) > 1)
+    last = idx[gaps[0]] if gaps.size else idx[-1]
+    return float(times[first]), float(min(times[last], tf_max_s))
+
+
+def distance_point_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Euclidean distance (m) from point ``p`` to the segment ``a``-``b``."""
+    d = b - a
+    s = float(np.clip(np.dot(p - a, d) / max(np.dot(d, d), 1e-300), 0.0, 1.0))
+    return float(np.linalg.norm(a + s * d - p))
+
+
+def arm_clearances(model: ArmModel, q: Sequence[float], spheres: Sequence[Sphere],
+                   collision: str) -> np.ndarray:
+    """Clearance (m) of the arm at angles ``q`` from each sphere's surface (negative inside).
+
+    ``points`` measures joint 2, joint 3 and the end effector (eq. 8); ``links`` the three
+    link segments, base to joint 2 included.
+    """
+    pts = model.points(q)
+    base = np.zeros(3)
+    out = []
+    for s in spheres:
+        c = np.asarray(s.center_m)
+        if collision == "points":
+            d = min(float(np.linalg.norm(p - c)) for p in pts)
+        else:
+            chain = [base, pts[0], pts[1], pts[2]]
+            d = min(distance_point_to_segment(c, chain[i], chain[i + 1]) for i in range(3))
+        out.append(d - s.radius_m)
+    return np.array(out)
+
+
+def validate_request(model: ArmModel, config: PlannerConfig,
+                     request: InterceptRequest) -> tuple[float, float]:
+    """Check that ``request`` can be planned; return the t_f bounds (s) to use.
+
+    Raises the package's errors for too many obstacles, an unreachable ball, or an obstacle
+    that contains the start configuration or every reachable intercept point.
+    """
+    if len(request.obstacles) > config.max_obstacles:
+        raise InvalidInputError(
+            f"{len(request.obstacles)} obstacles given but the planner was built for at most "
+            f"{config.max_obstacles}: raise max_obstacles")
+    lo, hi = reach_window(model, request.release, request.gravity_m_s2,
+                          config.tf_min_s, config.tf_max_s)
+    q0 = np.asarray(request.start_state)[0::2]
+    if request.obstacles:
+        start = arm_clearances(model, q0, request.obstacles, config.collision)
+        bad = np.flatnonzero(start < config.clearance_m)
+        if bad.size:
+            s = request.obstacles[bad[0]]
+            raise ObstacleConflictError(
+                f"obstacle {bad[0]} (centre {s.center_m} m, radius {s.radius_m:g} m) contains "
+                f"the arm's start configuration ({start[bad[0]]:+.3f} m clearance, "
+                f"{config.clearance_m:g} m required): move or shrink it")
+        times = np.linspace(lo, hi, 50)
+        ball = request.release.position_at(times, request.gravity_m_s2)
+        free = np.ones(times.size, dtype=bool)
+        for i, s in enumerate(request.obstacles):
+            dist = np.linalg.norm(ball - np.asarray(s.center_m), axis=1)
+            free &= dist > s.radius_m + config.clearance_m
+        if not free.any():
+            raise ObstacleConflictError(
+                "every reachable intercept point lies inside an obstacle: the ball falls "
+                "through an obstacle while in reach; move or shrink the obstacles")
+    return lo, hi

@@ -1,0 +1,484 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The interception NLP, built once per structure and solved many times, warm-started.
+
+Decision variables are ordered stage-wise, ``w = [x_0, u_0, x_1, u_1, ..., x_n, t_f]``, and
+constraints follow the same stages, so the constraint Jacobian is block-banded as the paper's
+Table 1 shows (plus the dense ``t_f`` column). Every per-request value is an NLP parameter:
+
+``p = [x_start (6), p0 (3, m), v0 (3, m/s), g (m/s^2), obstacles (4 x max_obstacles)]``
+
+where each obstacle slot is ``[cx, cy, cz, r]`` with ``r`` the radius plus clearance (m); an
+unused slot has ``r = 0`` and a far-away centre, which makes its constraints inactive.
+Bounds on ``t_f`` and on torques are passed at call time, so they are per-request too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import logging
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from dcnlp_planner.errors import ConfigurationError
+from dcnlp_planner.model import ArmModel
+from dcnlp_planner.problem import InterceptRequest, PlannerConfig, validate_request
+from dcnlp_planner.transcription import make_transcription
+from dcnlp_planner.verification import OpenLoopSimulator, min_clearance_along
+
+LOG = logging.getLogger(__name__)
+
+# Where unused obstacle slots sit (m): far from anything the arm can reach.
+_PARKED_CENTER = (0.0, 0.0, 1.0e3)
+_STATUS_WORDS = {
+    "Solve_Succeeded": "solved",
+    "Solved_To_Acceptable_Level": "solved",
+    "Infeasible_Problem_Detected": "infeasible",
+    "Maximum_Iterations_Exceeded": "max_iterations",
+    "Maximum_CpuTime_Exceeded": "time_limit",
+    "Maximum_WallTime_Exceeded": "time_limit",
+}
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """A primal-dual point of the NLP: decision vector and its multipliers."""
+
+    w: np.ndarray
+    lam_w: np.ndarray
+    lam_g: np.ndarray
+
+
+@dataclass(frozen=True)
+class Solution:
+    """A plan and how good it is. Arrays: ``t_s`` (n+1), ``q``/``qd`` (n+1 x 3, rad, rad/s),
+    ``tau`` (n x 3, N m, one held torque per segment). Distances in m, times in s."""
+
+    status: str
+    message: str
+    scheme: str
+    collision: str
+    segments: int
+    tf_s: float
+    cost: float
+    t_s: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+    intercept_point_m: np.ndarray
+    intercept_error_m: float
+    planned_miss_m: float
+    min_clearance_m: float
+    clearances_m: tuple[float, ...]
+    max_constraint_violation: float
+    solve_time_s: float
+    iterations: int
+    warm_started: bool
+    request: InterceptRequest
+    warm_start: WarmStart
+    costates: np.ndarray
+    obstacle_multipliers: np.ndarray
+
+    @property
+    def succeeded(self) -> bool:
+        return self.status == "solved"
+
+    def to_dict(self) -> dict:
+        """The public JSON contract of ``solve --json`` (names are kept stable)."""
+        def finite_or_none(v: float):
+            return float(v) if math.isfinite(v) else None
+        return {
+            "status": self.status,
+            "message": self.message,
+            "scheme": self.scheme,
+            "collision": self.collision,
+            "segments": self.segments,
+            "tf": self.tf_s,
+            "cost": self.cost,
+            "t": self.t_s.tolist(),
+            "q": self.q.tolist(),
+            "qd": self.qd.tolist(),
+            "tau": self.tau.tolist(),
+            "intercept_point": self.intercept_point_m.tolist(),
+            "intercept_error_m": self.intercept_error_m,
+            "planned_miss_m": self.planned_miss_m,
+            "min_clearance_m": finite_or_none(self.min_clearance_m),
+            "clearances_m": [float(c) for c in self.clearances_m],
+            "max_constraint_violation": self.max_constraint_violation,
+            "solve_time_s": self.solve_time_s,
+            "iterations": self.iterations,
+            "warm_started": self.warm_started,
+            "costates_layout": "segments x 6: multiplier of segment k's defect, paper state order",
+            "costates": self.costates.tolist(),
+            "obstacle_multipliers": self.obstacle_multipliers.tolist(),
+        }
+
+
+def _ipopt_options(config: PlannerConfig, warm: bool) -> dict:
+    opts = {
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "print_time": False,
+        "ipopt.tol": config.tol,
+        "ipopt.max_iter": config.max_iter,
+        "ipopt.max_cpu_time": config.max_cpu_time_s,
+        "ipopt.linear_solver": "mumps",
+    }
+    if warm:
+        # Start close to the previous optimum: keep its multipliers and a small barrier.
+        opts.update({
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.mu_init": 1e-5,
+            "ipopt.warm_start_bound_push": 1e-9,
+            "ipopt.warm_start_bound_frac": 1e-9,
+            "ipopt.warm_start_slack_bound_push": 1e-9,
+            "ipopt.warm_start_slack_bound_frac": 1e-9,
+            "ipopt.warm_start_mult_bound_push": 1e-9,
+        })
+    for key, value in config.ipopt_options:
+        opts[key if key.startswith("ipopt.") else "ipopt." + key] = value
+    return opts
+
+
+class InterceptPlanner:
+    """Builds the NLP for one :class:`PlannerConfig` and solves requests against it.
+
+    >>> planner = InterceptPlanner(PlannerConfig())
+    >>> sol = planner.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))))
+    """
+
+    def __init__(self, config: PlannerConfig | None = None, model: ArmModel | None = None,
+                 *, verify: bool = True) -> None:
+        self.config = config if config is not None else PlannerConfig()
+        self.model = model if model is not None else ArmModel()
+        self.scheme = make_transcription(self.config.scheme)
+        self.verify = verify
+        self._last: WarmStart | None = None
+        started = time.perf_counter()
+        self._build()
+        self.simulator = OpenLoopSimulator(self.model, self.config.segments) if verify else None
+        self.build_time_s = time.perf_counter() - started
+        LOG.info("built %s/%s NLP with n=%d in %.2f s", self.config.scheme,
+                 self.config.collision, self.config.segments, self.build_time_s)
+
+    # -- construction ----------------------------------------------------------------------
+
+    def _obstacle_terms(self, x, obs) -> list:
+        """Squared distance minus squared radius (m^2) for each obstacle slot and body part."""
+        cfg, model = self.config, self.model
+        lengths = model.params.link_lengths_m
+        j2, j3, ee = model.fk(x[0::2])
+        terms = []
+        for j in range(cfg.max_obstacles):
+            c = obs[4 * j:4 * j + 3]
+            r2 = obs[4 * j + 3] ** 2
+            if cfg.collision == "points":
+                for pt in (j2, j3, ee):
+                    e = pt - c
+                    terms.append(ca.dot(e, e) - r2)
+            else:
+                chain = [ca.SX.zeros(3), j2, j3, ee]
+                for i in range(3):
+                    # Closest point of the link to the centre; the link length is fixed,
+                    # so no division by a decision variable.
+                    a, d = chain[i], chain[i + 1] - chain[i]
+                    s = ca.fmin(ca.fmax(ca.dot(c - a, d) / lengths[i] ** 2, 0.0), 1.0)
+                    e = a + s * d - c
+                    terms.append(ca.dot(e, e) - r2)
+        return terms
+
+    def _stage_function(self) -> ca.Function:
+        """One segment's residuals: ``(x_k, u_k, z_k, x_next, h, g, obs) -> (eq, ineq)``.
+
+        ``z_k`` holds the scheme's interior states and, with implicit dynamics, one
+        acceleration (3) per dynamics evaluation. The last 6 rows of ``eq`` are the defect.
+        """
+        cfg, model, scheme = self.config, self.model, self.scheme
+        n_int = len(scheme.interior_fractions)
+        calls: list[float] = []
+
+        def probe(x, fraction):
+            calls.append(fraction)
+            return ca.SX.zeros(6)
+        scheme.segment(probe, ca.SX.sym("a", 6), [ca.SX.sym("b", 6)] * n_int,
+                       ca.SX.sym("c", 6), ca.SX.sym("h"))
+        n_acc = len(calls) if cfg.dynamics == "implicit" else 0
+        self._interior_fractions = scheme.interior_fractions
+        self._acceleration_fractions = tuple(calls) if n_acc else ()
+
+        x_k, x_next, u = ca.SX.sym("x_k", 6), ca.SX.sym("x_next", 6), ca.SX.sym("u", 3)
+        h, g = ca.SX.sym("h"), ca.SX.sym("g")
+        obs = ca.SX.sym("obstacles", 4 * cfg.max_obstacles)
+        z = ca.SX.sym("z", 6 * n_int + 3 * n_acc)
+        interior = [z[6 * i:6 * i + 6] for i in range(n_int)]
+        accels = [z[6 * n_int + 3 * j:6 * n_int + 3 * j + 3] for j in range(n_acc)]
+        id_residuals: list = []
+
+        def f(x, fraction):
+            if cfg.dynamics == "explicit":
+                return model.forward_dynamics(x, u, g)
+            a = accels[len(id_residuals)]
+            id_residuals.append(model.inverse_dynamics(x[0::2], x[1::2], a, g) - u)
+            out = ca.SX.zeros(6)
+            out[0::2], out[1::2] = x[1::2], a
+            return out
+
+        residuals = scheme.segment(f, x_k, interior, x_next, h)
+        path_states = (interior if cfg.collision == "links" else []) + [x_next]
+        ineq = [t for xp in path_states for t in self._obstacle_terms(xp, obs)]
+        eq = ca.vertcat(*id_residuals, *residuals)
+        return ca.Function("stage", [x_k, u, z, x_next, h, g, obs],
+                           [eq, ca.vertcat(*ineq) if ineq else ca.SX(0, 1)],
+                           ["x_k", "u_k", "z_k", "x_next", "h", "g", "obstacles"], ["eq", "ineq"])
+
+    def _build(self) -> None:
+        cfg, model = self.config, self.model
+        n, n_obs = cfg.segments, cfg.max_obstacles
+        stage = self._stage_function()
+        n_z = stage.size1_in(2)
+        self._n_z = n_z
+        self._stage_size = 9 + n_z
+
+        x_start = ca.SX.sym("x_start", 6)
+        p0, v0, g = ca.SX.sym("p0", 3), ca.SX.sym("v0", 3), ca.SX.sym("g")
+        obs = ca.SX.sym("obstacles", 4 * n_obs)
+        params = ca.vertcat(x_start, p0, v0, g, obs)
+        xs = [ca.SX.sym(f"x{k}", 6) for k in range(n + 1)]
+        us = [ca.SX.sym(f"u{k}", 3) for k in range(n)]
+        zs = [ca.SX.sym(f"z{k}", n_z) for k in range(n)]
+        tf = ca.SX.sym("tf")
+        h = tf / n
+
+        w: list = []
+        cons: list = [xs[0] - x_start]
+        kinds: list = [("start", 6)]
+        cost = 0
+        n_eq = stage.size1_out(0)
+        n_ineq = stage.size1_out(1)
+        for k in range(n):
+            w += [xs[k], us[k], zs[k]]
+            eq, ineq = stage(xs[k], us[k], zs[k], xs[k + 1], h, g, obs)
+            cons += [eq, ineq]
+            kinds += [("collocation", n_eq - 6), ("defect", 6), ("obstacle", n_ineq)]
+            cost += 0.5 * h * ca.dot(us[k], us[k])
+        w += [xs[n], tf]
+        ball = p0 + v0 * tf + 0.5 * ca.vertcat(0, 0, -g) * tf ** 2
+        cons.append(model.fk(xs[n][0::2])[2] - ball)
+        kinds.append(("intercept", 3))
+
+        w_vec = ca.vertcat(*w)
+        g_vec = ca.vertcat(*cons)
+        self._n_w = w_vec.shape[0]
+        self._n_g = g_vec.shape[0]
+        lbg, ubg, self._defect_rows, self._obstacle_rows = [], [], [], []
+        row = 0
+        for kind, size in kinds:
+            lo, hi = (0.0, math.inf) if kind == "obstacle" else (0.0, 0.0)
+            lbg += [lo] * size
+            ubg += [hi] * size
+            if kind == "defect":
+                self._defect_rows.append(np.arange(row, row + size))
+            elif kind == "obstacle" and size:
+                self._obstacle_rows.append(np.arange(row, row + size))
+            row += size
+        self._lbg = np.array(lbg)
+        self._ubg = np.array(ubg)
+        nlp = {"x": w_vec, "p": params, "f": cost, "g": g_vec}
+        self._solver_cold = ca.nlpsol("dcnlp_cold", "ipopt", nlp, _ipopt_options(cfg, False))
+        self._solver_warm = ca.nlpsol("dcnlp_warm", "ipopt", nlp, _ipopt_options(cfg, True))
+        self._constraints = ca.Function("constraints", [w_vec, params], [g_vec])
+
+    # -- packing ---------------------------------------------------------------------------
+
+    def _unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        n, size = self.config.segments, self._stage_size
+        body = w[:n * size].reshape(n, size)
+        states = np.vstack([body[:, :6], w[n * size:n * size + 6][None, :]])
+        return states, body[:, 6:9].copy(), float(w[-1])
+
+    def _pack(self, states: np.ndarray, torques: np.ndarray, extras: np.ndarray,
+              tf: float) -> np.ndarray:
+        body = np.hstack([states[:-1], torques, extras])
+        return np.concatenate([body.ravel(), states[-1], [tf]])
+
+    def parameter_vector(self, request: InterceptRequest) -> np.ndarray:
+        """The NLP parameter vector for ``request`` (layout in the module docstring)."""
+        slots = []
+        for j in range(self.config.max_obstacles):
+            if j < len(request.obstacles):
+                s = request.obstacles[j]
+                slots += [*s.center_m, s.radius_m + self.config.clearance_m]
+            else:
+                slots += [*_PARKED_CENTER, 0.0]
+        return np.array([*request.start_state, *request.release.position_m,
+                         *request.release.velocity_m_s, request.gravity_m_s2, *slots])
+
+    # -- initial guesses ---------------------------------------------------------------------
+
+    def cold_guess(self, request: InterceptRequest, tf_bounds: tuple[float, float],
+                   tf_fraction: float = 0.95, elbow: int | None = None) -> WarmStart:
+        """A smooth guess: cubic joint motion from the start to an IK solution at the ball.
+
+        ``tf_fraction`` places the guessed t_f inside the reach window; ``elbow`` chooses the
+        IK branch (None: the one nearer the start configuration).
+        """
+        n = self.config.segments
+        lo, hi = tf_bounds
+        tf = lo + tf_fraction * (hi - lo)
+        x0 = np.asarray(request.start_state)
+        q0, qd0 = x0[0::2], x0[1::2]
+        ball = request.release.position_at(tf, request.gravity_m_s2)
+        options = []
+        for e in ((1, -1) if elbow is None else (elbow,)):
+            qf = self.model.inverse_kinematics(ball, theta1_hint=float(q0[0]), elbow=e)
+            options.append(q0 + (qf - q0 + math.pi) % (2 * math.pi) - math.pi)
+        qf = min(options, key=lambda v: float(np.linalg.norm(v - q0)))
+
+        def cubic(s):
+            """Cubic Hermite from (q0, qd0) to (qf, 0): angle, rate and acceleration."""
+            s = np.atleast_1d(s)[:, None]
+            q = ((2 * s ** 3 - 3 * s ** 2 + 1) * q0 + (s ** 3 - 2 * s ** 2 + s) * tf * qd0
+                 + (-2 * s ** 3 + 3 * s ** 2) * qf)
+            qd = ((6 * s ** 2 - 6 * s) * q0 + (3 * s ** 2 - 4 * s + 1) * tf * qd0
+                  + (-6 * s ** 2 + 6 * s) * qf) / tf
+            qdd = ((12 * s - 6) * q0 + (6 * s - 4) * tf * qd0 + (-12 * s + 6) * qf) / tf ** 2
+            return q, qd, qdd
+
+        def state(s):
+            q, qd, _ = cubic(s)
+            out = np.empty((q.shape[0], 6))
+            out[:, 0::2], out[:, 1::2] = q, qd
+            return out
+
+        nodes = np.arange(n + 1) / n
+        states = state(nodes)
+        mid = (np.arange(n) + 0.5) / n
+        qm, qdm, qddm = cubic(mid)
+        g = request.gravity_m_s2
+        torques = np.array([np.asarray(self.model.inverse_dynamics(
+            qm[k], qdm[k], qddm[k], g)).ravel() for k in range(n)])
+        extras = [state((np.arange(n) + f) / n) for f in self._interior_fractions]
+        extras += [cubic((np.arange(n) + f) / n)[2] for f in self._acceleration_fractions]
+        extra = np.hstack(extras) if extras else np.zeros((n, 0))
+        w = self._pack(states, torques, extra, tf)
+        return WarmStart(w, np.zeros(self._n_w), np.zeros(self._n_g))
+
+    # -- solving ---------------------------------------------------------------------------
+
+    @property
+    def last_warm_start(self) -> WarmStart | None:
+        """Primal-dual point of the last successful solve (None before the first)."""
+        return self._last
+
+    def reset(self) -> None:
+        """Forget the warm start, so the next solve starts cold."""
+        self._last = None
+
+    def solve(self, request: InterceptRequest, *, warm: bool = True,
+              initial: WarmStart | None = None) -> Solution:
+        """Plan an interception for ``request``.
+
+        Starts from ``initial`` if given, else from the last successful solution when
+        ``warm`` (and one exists), else from :meth:`cold_guess`. Invalid requests raise the
+        package's errors; numerical failures come back as a Solution whose ``status`` says so.
+        """
+        tf_bounds = validate_request(self.model, self.config, request)
+        warm_started = initial is not None or (warm and self._last is not None)
+        start = initial if initial is not None else (
+            self._last if warm_started else self.cold_guess(request, tf_bounds))
+        solver = self._solver_warm if warm_started else self._solver_cold
+        p = self.parameter_vector(request)
+        lbw = np.full(self._n_w, -np.inf)
+        ubw = np.full(self._n_w, np.inf)
+        lbw[-1], ubw[-1] = tf_bounds
+        if self.config.torque_limit_nm is not None:
+            size = self._stage_size
+            for k in range(self.config.segments):
+                lbw[size * k + 6:size * k + 9] = -self.config.torque_limit_nm
+                ubw[size * k + 6:size * k + 9] = self.config.torque_limit_nm
+        w0 = np.clip(start.w, lbw, ubw)
+        began = time.perf_counter()
+        result = solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg,
+                        lam_x0=start.lam_w, lam_g0=start.lam_g)
+        elapsed = time.perf_counter() - began
+        stats = solver.stats()
+        return self._finish(request, result, stats, elapsed, warm_started, p, lbw, ubw)
+
+    def _finish(self, request, result, stats, elapsed, warm_started, p, lbw, ubw) -> Solution:
+        cfg = self.config
+        w = np.asarray(result["x"]).ravel()
+        lam_w = np.asarray(result["lam_x"]).ravel()
+        lam_g = np.asarray(result["lam_g"]).ravel()
+        states, torques, tf = self._unpack(w)
+        g_val = np.asarray(self._constraints(w, p)).ravel()
+        violation = float(max(0.0, np.max(self._lbg - g_val), np.max(g_val - self._ubg),
+                              np.max(lbw - w), np.max(w - ubw)))
+        return_status = stats.get("return_status", "unknown")
+        status = _STATUS_WORDS.get(return_status, "failed")
+        if status == "solved" and violation > 1e-6:
+            status = "failed"
+        t = np.linspace(0.0, tf, cfg.segments + 1)
+        ball = request.release.position_at(tf, request.gravity_m_s2)
+        ee = self.model.end_effector(states[-1, 0::2])
+        planned_miss = float(np.linalg.norm(ee - ball))
+        error, clearances = math.nan, tuple(math.inf for _ in request.obstacles)
+        if self.simulator is not None and np.all(np.isfinite(w)):
+            sim = self.simulator.simulate(request.start_state, torques, tf, request.gravity_m_s2)
+            error = float(np.linalg.norm(self.model.end_effector(sim.final_state[0::2]) - ball))
+            clearances = tuple(float(c) for c in min_clearance_along(
+                self.model, sim.states, request.obstacles, cfg.collision))
+        costates = np.array([lam_g[rows] for rows in self._defect_rows])
+        obstacle_mult = self._obstacle_multipliers(lam_g, len(request.obstacles))
+        iterations = int(stats.get("iter_count", 0))
+        if status == "solved":
+            self._last = WarmStart(w, lam_w, lam_g)
+            message = (f"intercept at t_f = {tf:.4f} s with J = {float(result['f']):.4f} "
+                       f"after {iterations} iterations")
+        else:
+            message = f"IPOPT returned {return_status}; the plan is not usable"
+        return Solution(
+            status=status, message=message, scheme=cfg.scheme, collision=cfg.collision,
+            segments=cfg.segments, tf_s=tf, cost=float(result["f"]), t_s=t,
+            q=states[:, 0::2].copy(), qd=states[:, 1::2].copy(), tau=torques,
+            intercept_point_m=ball, intercept_error_m=error, planned_miss_m=planned_miss,
+            min_clearance_m=min(clearances, default=math.inf), clearances_m=clearances,
+            max_constraint_violation=violation, solve_time_s=elapsed,
+            iterations=iterations, warm_started=warm_started,
+            request=request, warm_start=WarmStart(w, lam_w, lam_g), costates=costates,
+            obstacle_multipliers=obstacle_mult)
+
+    def _obstacle_multipliers(self, lam_g: np.ndarray, count: int) -> np.ndarray:
+        """Multipliers (>= 0) of the obstacle constraints: rows path points, cols obstacles."""
+        if not self._obstacle_rows or count == 0:
+            return np.zeros((0, count))
+        n_obs = self.config.max_obstacles
+        # Each stage's block is ordered (path state, obstacle slot, body part); the three
+        # body parts are joint 2, joint 3, end effector (points) or links 1-3 (links).
+        blocks = [np.asarray(lam_g[rows]).reshape(-1, n_obs, 3)[:, :count].sum(axis=2)
+                  for rows in self._obstacle_rows]
+        blocks = np.vstack(blocks)
+        # IPOPT's sign: lam_g <= 0 at an active lower bound; report the magnitude.
+        return -blocks
+
+
+def ensure_same_structure(a: PlannerConfig, b: PlannerConfig) -> None:
+    """Raise if two configurations would need different NLP builds."""
+    if a.structure_key != b.structure_key:
+        raise ConfigurationError(
+            f"configuration structure {b.structure_key} differs from the built "
+            f"{a.structure_key}: build a new planner")
