@@ -1,0 +1,22 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""dcnlp_planner: least-energy interception of a falling ball by a three-link arm.
+
+The numerical core (``model``, ``problem``, ``transcription``, ``solver``, ``verification``)
+imports numpy and CasADi only; the ROS node, the message adapters and the recorder live
+beside it and are imported only where they are used.
+"""
+
+__version__ = "0.1.0"

@@ -39,7 +39,7 @@ LOG = logging.getLogger("dcnlp_planner")
 
 
 def finite_float(text: str) -> float:
-    """argparse type: a finite float (NaN and infinities are refused)."""
+    """Parse a finite float for argparse (NaN and infinities are refused)."""
     try:
         value = float(text)
     except ValueError as err:
@@ -50,7 +50,7 @@ def finite_float(text: str) -> float:
 
 
 def positive_int(text: str) -> int:
-    """argparse type: an integer >= 2."""
+    """Parse a segment count for argparse: an integer >= 2."""
     try:
         value = int(text)
     except ValueError as err:

@@ -174,7 +174,7 @@ def _lagrange_euler(q, qd, g, lengths, masses, sign):
 
 
 def _in_plane(q, qd, g, lengths, masses):
-    """The same Lagrangian written in the arm's own coordinates, ~10x fewer operations.
+    """Write the same Lagrangian in the arm's own coordinates, with ~10x fewer operations.
 
     Links 2 and 3 move in the plane normal to link 1 through joint 2, with in-plane
     coordinates (rho along u = (S1, -C1, 0), zeta along -z). A point there moves with
@@ -192,8 +192,8 @@ def _in_plane(q, qd, g, lengths, masses):
     psi_d = qd[0]
     kinetic = 0.5 * m1 * l1 ** 2 / 3.0 * psi_d ** 2
     potential = 0
-    for mass, (rp, zp), (rq, zq) in ((m2, rod_ends[0], rod_ends[1]),
-                                       (m3, rod_ends[1], rod_ends[2])):
+    rods = ((m2, rod_ends[0], rod_ends[1]), (m3, rod_ends[1], rod_ends[2]))
+    for mass, (rp, zp), (rq, zq) in rods:
         rpd, zpd, rqd, zqd = rate(rp), rate(zp), rate(rq), rate(zq)
         kinetic += mass / 6.0 * (
             psi_d ** 2 * (rp * rp + rp * rq + rq * rq + 3 * l1 ** 2)

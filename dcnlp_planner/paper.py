@@ -54,7 +54,7 @@ PAPER_FORMULATION = {"scheme": "euler", "collision": "points"}
 
 def paper_request(radius_m: float = 0.0,
                   center_m: Sequence[float] = OBSTACLE_CENTER_M) -> InterceptRequest:
-    """The paper's Case for obstacle radius ``radius_m`` (no obstacle when 0)."""
+    """Return the paper's case for obstacle radius ``radius_m`` (no obstacle when 0)."""
     obstacles = (Sphere(tuple(center_m), radius_m),) if radius_m > 0 else ()
     return InterceptRequest(TargetRelease(PAPER_RELEASE_M, PAPER_VELOCITY_M_S), obstacles)
 

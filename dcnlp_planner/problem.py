@@ -83,10 +83,11 @@ class TargetRelease:
         """Ball position (m) ``t_s`` after release (eqs. 10-12, falling toward -z)."""
         t = np.asarray(t_s, dtype=float)[..., None]
         accel = np.array([0.0, 0.0, -gravity_m_s2])
-        return np.asarray(self.position_m) + np.asarray(self.velocity_m_s) * t + 0.5 * accel * t * t
+        p0, v0 = np.asarray(self.position_m), np.asarray(self.velocity_m_s)
+        return p0 + v0 * t + 0.5 * accel * t * t
 
     def advanced(self, dt_s: float, gravity_m_s2: float = STANDARD_GRAVITY_M_S2) -> TargetRelease:
-        """The same ball seen ``dt_s`` later: used to plan from a delayed start."""
+        """Return the same ball seen ``dt_s`` later, to plan from a delayed start."""
         vel = np.asarray(self.velocity_m_s) + np.array([0.0, 0.0, -gravity_m_s2]) * dt_s
         return TargetRelease(tuple(self.position_at(dt_s, gravity_m_s2)), tuple(vel))
 

@@ -27,7 +27,7 @@ Bounds on ``t_f`` and on torques are passed at call time, so they are per-reques
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import logging
 import math
 import time
@@ -66,8 +66,11 @@ class WarmStart:
 
 @dataclass(frozen=True)
 class Solution:
-    """A plan and how good it is. Arrays: ``t_s`` (n+1), ``q``/``qd`` (n+1 x 3, rad, rad/s),
-    ``tau`` (n x 3, N m, one held torque per segment). Distances in m, times in s."""
+    """A plan and how good it is.
+
+    Arrays: ``t_s`` (n+1), ``q``/``qd`` (n+1 x 3, rad, rad/s), ``tau`` (n x 3, N m, one held
+    torque per segment). Distances in m, times in s.
+    """
 
     status: str
     message: str
@@ -93,13 +96,14 @@ class Solution:
     warm_start: WarmStart
     costates: np.ndarray
     obstacle_multipliers: np.ndarray
+    fallback_used: bool = False
 
     @property
     def succeeded(self) -> bool:
         return self.status == "solved"
 
     def to_dict(self) -> dict:
-        """The public JSON contract of ``solve --json`` (names are kept stable)."""
+        """Return the public JSON contract of ``solve --json`` (names are kept stable)."""
         def finite_or_none(v: float):
             return float(v) if math.isfinite(v) else None
         return {
@@ -123,6 +127,7 @@ class Solution:
             "solve_time_s": self.solve_time_s,
             "iterations": self.iterations,
             "warm_started": self.warm_started,
+            "fallback_used": self.fallback_used,
             "costates_layout": "segments x 6: multiplier of segment k's defect, paper state order",
             "costates": self.costates.tolist(),
             "obstacle_multipliers": self.obstacle_multipliers.tolist(),
@@ -317,7 +322,7 @@ class InterceptPlanner:
         return np.concatenate([body.ravel(), states[-1], [tf]])
 
     def parameter_vector(self, request: InterceptRequest) -> np.ndarray:
-        """The NLP parameter vector for ``request`` (layout in the module docstring)."""
+        """Return the NLP parameter vector for ``request`` (layout: module docstring)."""
         slots = []
         for j in range(self.config.max_obstacles):
             if j < len(request.obstacles):
@@ -332,7 +337,7 @@ class InterceptPlanner:
 
     def cold_guess(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                    tf_fraction: float = 0.95, elbow: int | None = None) -> WarmStart:
-        """A smooth guess: cubic joint motion from the start to an IK solution at the ball.
+        """Guess smoothly: cubic joint motion from the start to an IK solution at the ball.
 
         ``tf_fraction`` places the guessed t_f inside the reach window; ``elbow`` chooses the
         IK branch (None: the one nearer the start configuration).
@@ -390,17 +395,31 @@ class InterceptPlanner:
         self._last = None
 
     def solve(self, request: InterceptRequest, *, warm: bool = True,
-              initial: WarmStart | None = None) -> Solution:
+              initial: WarmStart | None = None, fallback: bool = True) -> Solution:
         """Plan an interception for ``request``.
 
         Starts from ``initial`` if given, else from the last successful solution when
-        ``warm`` (and one exists), else from :meth:`cold_guess`. Invalid requests raise the
-        package's errors; numerical failures come back as a Solution whose ``status`` says so.
+        ``warm`` (and one exists), else from :meth:`cold_guess`. A warm start far from the
+        new optimum can stall IPOPT's small initial barrier; with ``fallback`` such a failure
+        is retried once from the cold guess (``Solution.fallback_used`` says so). Invalid
+        requests raise the package's errors; numerical failures come back as a Solution whose
+        ``status`` says so.
         """
         tf_bounds = validate_request(self.model, self.config, request)
         warm_started = initial is not None or (warm and self._last is not None)
         start = initial if initial is not None else (
             self._last if warm_started else self.cold_guess(request, tf_bounds))
+        sol = self._solve_from(request, tf_bounds, start, warm_started)
+        if fallback and warm_started and not sol.succeeded:
+            LOG.info("warm start ended %s; retrying cold", sol.status)
+            cold = self._solve_from(request, tf_bounds, self.cold_guess(request, tf_bounds),
+                                    False)
+            sol = replace(cold, solve_time_s=cold.solve_time_s + sol.solve_time_s,
+                          fallback_used=True)
+        return sol
+
+    def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
+                    start: WarmStart, warm_started: bool) -> Solution:
         solver = self._solver_warm if warm_started else self._solver_cold
         p = self.parameter_vector(request)
         lbw = np.full(self._n_w, -np.inf)

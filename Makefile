@@ -1,0 +1,46 @@
+# Quick start (fresh machine, Python 3.11): `make demo` runs the paper's scenario end to end,
+# `make test` runs the whole suite. Both create .venv and install the package into it first.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+OUT ?= results
+SOURCES := $(shell find dcnlp_planner msg_adapters -name '*.py' 2>/dev/null) \
+	setup.py setup.cfg package.xml $(wildcard config/*.yaml) $(wildcard launch/*.py) \
+	$(wildcard urdf/*.urdf)
+export AMENT_PREFIX_PATH := $(abspath $(VENV))
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: demo test bench venv clean
+
+venv: $(VENV)/.stamp-package
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+
+# Dependencies change only with setup.py; reinstalling them is what takes minutes.
+$(VENV)/.stamp-deps: setup.py | $(BIN)/python
+	$(BIN)/pip install --quiet --disable-pip-version-check '.[ros,test]'
+	touch $@
+
+# The package itself is reinstalled whenever a source file changes, so the console
+# scripts in .venv/bin always run the code in this tree.
+$(VENV)/.stamp-package: $(VENV)/.stamp-deps $(SOURCES)
+	$(BIN)/pip install --quiet --disable-pip-version-check --no-deps --force-reinstall .
+	touch $@
+
+demo: venv
+	$(BIN)/dcnlp solve --plot $(OUT) --json > $(OUT).case0.json || true
+	mkdir -p $(OUT) && mv -f $(OUT).case0.json $(OUT)/case0.json
+	$(BIN)/dcnlp -v solve --plot $(OUT)
+	$(BIN)/dcnlp sweep --out $(OUT) --plot $(OUT)
+	$(BIN)/dcnlp sweep --paper --out $(OUT)/paper_formulation --plot $(OUT)/paper_formulation
+	@echo "results and figures in $(OUT)/"
+
+test: venv
+	$(BIN)/python -m pytest -q
+
+bench: venv
+	$(BIN)/dcnlp bench
+
+clean:
+	rm -rf $(VENV) build *.egg-info $(OUT)

@@ -1,0 +1,179 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Figures of plans and sweeps (matplotlib, written as PNG; no display needed).
+
+Each figure's title names the scheme, n and model, so a picture is never separated from
+what made it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+import numpy as np  # noqa: E402
+
+from dcnlp_planner.model import ArmModel  # noqa: E402
+
+JOINTS = ("theta1", "theta2", "theta3")
+
+
+def _tag(sol) -> str:
+    return f"{sol.scheme}, n = {sol.segments}, {sol.collision} collision model"
+
+
+def _sphere(ax, center, radius, color="tab:red", alpha=0.18) -> None:
+    u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
+    ax.plot_surface(center[0] + radius * np.cos(u) * np.sin(v),
+                    center[1] + radius * np.sin(u) * np.sin(v),
+                    center[2] + radius * np.cos(v), color=color, alpha=alpha, linewidth=0)
+
+
+def _arm_polyline(model: ArmModel, q) -> np.ndarray:
+    return np.vstack([np.zeros(3), model.points(q)])
+
+
+def _set_equal_3d(ax) -> None:
+    ax.set_box_aspect((1, 1, 1))
+    lims = np.array([ax.get_xlim3d(), ax.get_ylim3d(), ax.get_zlim3d()])
+    mid, half = lims.mean(axis=1), (lims[:, 1] - lims[:, 0]).max() / 2
+    ax.set_xlim3d(mid[0] - half, mid[0] + half)
+    ax.set_ylim3d(mid[1] - half, mid[1] + half)
+    ax.set_zlim3d(mid[2] - half, mid[2] + half)
+
+
+def plot_solution(sol, model: ArmModel, out_dir, name: str = "plan") -> list[Path]:
+    """Freeze-frames (as the paper's Fig. 2) and joint angles/torques against time."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    fig = plt.figure(figsize=(7, 7))
+    ax = fig.add_subplot(projection="3d")
+    frames = np.linspace(0, sol.segments, 11).round().astype(int)
+    for i, k in enumerate(frames):
+        arm = _arm_polyline(model, sol.q[k])
+        ax.plot(*arm.T, "-o", color=plt.cm.viridis(i / 10), ms=3, lw=2,
+                label="arm (t = 0 ... t_f)" if i == 0 else None)
+    trace = np.array([model.end_effector(q) for q in sol.q])
+    ax.plot(*trace.T, "k--", lw=1, label="end-effector trace")
+    ball = sol.request.release.position_at(sol.t_s, sol.request.gravity_m_s2)
+    ax.plot(*ball.T, ":", color="tab:orange", lw=2, label="ball")
+    ax.scatter(*sol.intercept_point_m, color="tab:orange", s=40, label="intercept")
+    for s in sol.request.obstacles:
+        _sphere(ax, s.center_m, s.radius_m)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    _set_equal_3d(ax)
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title(f"Freeze-frames, t_f = {sol.tf_s:.4f} s, J = {sol.cost:.2f}\n({_tag(sol)})",
+                 fontsize=10)
+    paths.append(out / f"{name}_frames.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for j in range(3):
+        axes[0].plot(sol.t_s, np.degrees(sol.q[:, j]), label=JOINTS[j])
+        axes[1].step(sol.t_s[:-1], sol.tau[:, j], where="post", label=f"tau{j + 1}")
+    axes[0].set_ylabel("joint angle (deg)")
+    axes[1].set_ylabel("torque (N m)")
+    axes[1].set_xlabel("time (s)")
+    for a in axes:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    axes[0].set_title(f"Joint angles and held torques ({_tag(sol)})", fontsize=10)
+    paths.append(out / f"{name}_joints.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def plot_sweep(cases: Sequence, out_dir, config) -> list[Path]:
+    """Figs. 3-4 (J and t_f against Rs, with the paper's), 5-10 and 11 of the paper."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = f"{config.scheme}, n = {config.segments}, {config.collision} collision model"
+    radii = np.array([c.radius_m for c in cases])
+    ok = [c for c in cases if c.solution.succeeded]
+    paths = []
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    axes[0].plot(radii, [c.solution.cost for c in cases], "o-", label="ours")
+    axes[0].plot(radii, [c.paper_cost for c in cases], "s--", label="paper (Table 2)")
+    axes[0].set_ylabel("cost J (N^2 m^2 s)")
+    axes[0].set_yscale("log")
+    axes[1].plot(radii, [c.solution.tf_s for c in cases], "o-", label="ours")
+    axes[1].plot(radii, [c.paper_tf_s for c in cases], "s--", label="paper (Table 2)")
+    axes[1].set_ylabel("final time t_f (s)")
+    for a, title in zip(axes, ("Fig. 3: cost against Rs", "Fig. 4: t_f against Rs")):
+        a.set_xlabel("obstacle radius Rs (m)")
+        a.set_title(f"{title}\n({tag})", fontsize=9)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(out / "sweep_cost_tf.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
+    for c in ok:
+        s = c.solution
+        color = plt.cm.plasma(c.radius_m / max(1.0, radii.max()))
+        for j in range(3):
+            axes[0, j].plot(s.t_s, np.degrees(s.q[:, j]), color=color,
+                            label=f"Rs={c.radius_m:.1f}")
+            axes[1, j].step(s.t_s[:-1], s.tau[:, j], where="post", color=color)
+    for j in range(3):
+        axes[0, j].set_title(f"Fig. {5 + j}: {JOINTS[j]} (deg)", fontsize=9)
+        axes[1, j].set_title(f"Fig. {8 + j}: tau{j + 1} (N m)", fontsize=9)
+        axes[1, j].set_xlabel("time (s)")
+        for a in axes[:, j]:
+            a.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("joint angle (deg)")
+    axes[1, 0].set_ylabel("torque (N m)")
+    axes[0, 2].legend(fontsize=7, ncol=2)
+    fig.suptitle(f"Joint angles and torques for each Rs ({tag})", fontsize=10)
+    fig.tight_layout()
+    paths.append(out / "sweep_joints_torques.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    model = ArmModel()
+    fig = plt.figure(figsize=(7, 7))
+    ax = fig.add_subplot(projection="3d")
+    for c in ok:
+        if c.radius_m not in (0.0, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0):
+            continue
+        s = c.solution
+        color = plt.cm.plasma(c.radius_m / max(1.0, radii.max()))
+        trace = np.array([model.end_effector(q) for q in s.q])
+        ax.plot(*trace.T, color=color, label=f"Rs = {c.radius_m:.1f} m")
+        ax.plot(*_arm_polyline(model, s.q[-1]).T, "-o", color=color, ms=2, lw=1)
+        for o in s.request.obstacles:
+            _sphere(ax, o.center_m, o.radius_m, color=color, alpha=0.05)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    _set_equal_3d(ax)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_title(f"Fig. 11: end-effector paths and final arms\n({tag})", fontsize=10)
+    paths.append(out / "sweep_paths.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths

@@ -1,0 +1,84 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The offline command line, run as a user runs it: a subprocess."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+CONTRACT = {"status", "message", "scheme", "segments", "tf", "cost", "t", "q", "qd", "tau",
+            "intercept_point", "intercept_error_m", "min_clearance_m", "solve_time_s",
+            "iterations"}
+
+
+def run(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "dcnlp_planner", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_solve_json_contract():
+    proc = run("solve", "--json", "--segments", "40", "--obstacle", "0.761", "-1.058",
+               "-1.486", "0.5")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert CONTRACT <= doc.keys()
+    assert doc["status"] == "solved" and doc["segments"] == 40
+    assert len(doc["t"]) == 41 and len(doc["q"]) == 41 and len(doc["tau"]) == 40
+    assert all(len(row) == 3 for row in doc["q"] + doc["qd"] + doc["tau"])
+    assert doc["intercept_error_m"] < 1e-3 and doc["min_clearance_m"] > -1e-3
+
+
+def test_solve_human_summary():
+    proc = run("solve", "--segments", "30", "--paper")
+    assert proc.returncode == 0, proc.stderr
+    assert "status: solved" in proc.stdout and "euler" in proc.stdout
+    assert "open-loop intercept error" in proc.stdout
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--release", "nan", "0", "0"], "not finite"),
+    (["--release", "1", "inf", "0"], "not finite"),
+    (["--velocity", "0", "x", "0"], "not a number"),
+    (["--obstacle", "1", "0", "0", "-0.2"], "radius"),
+    (["--release", "6", "6", "0"], "never enters the arm's reach"),
+    (["--release", "1", "0.5", "-4"], "never enters the arm's reach"),
+    (["--obstacle", "1", "-1.5", "0", "0.3"], "start configuration"),
+    (["--obstacle", "1", "0.5", "-0.98", "1.0"], "intercept point"),
+    (["--segments", "1"], "too few"),
+    (["--scheme", "rk9"], "invalid choice"),
+])
+def test_bad_input_gets_one_line_and_exit_2(args, words):
+    proc = run("solve", "--segments", "20", *args)
+    assert proc.returncode == 2
+    assert words in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert proc.stdout == ""
+
+
+def test_sweep_json_reproduces_table2_structure():
+    proc = run("sweep", "--json", "--segments", "40")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["obstacle_center"] == [0.761, -1.058, -1.486]
+    cases = doc["cases"]
+    assert [c["radius"] for c in cases] == pytest.approx([0.1 * i for i in range(11)])
+    assert all(c["status"] == "solved" for c in cases)
+    costs = [c["cost"] for c in cases]
+    assert max(costs[:4]) - min(costs[:4]) < 1e-6 * costs[0]
+    assert costs[4] > costs[3] and costs[10] > 5 * costs[0]
+    assert {"radius", "cost", "tf", "status", "paper_cost", "paper_tf"} <= cases[0].keys()
+    assert "[11/11]" in proc.stderr  # progress on stderr

@@ -1,0 +1,102 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Request validation: every bad input gets the package's own error with a clear message."""
+
+import math
+
+import numpy as np
+import pytest
+
+from dcnlp_planner.errors import (ConfigurationError, InvalidInputError, ObstacleConflictError,
+                                  UnreachableTargetError)
+from dcnlp_planner.model import ArmModel
+from dcnlp_planner.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
+                                   reach_window, validate_request)
+
+MODEL = ArmModel()
+PAPER = TargetRelease((1.0, 0.5, 0.0))
+
+
+def test_ball_falls_toward_minus_z():
+    p = PAPER.position_at(0.6142)
+    assert p[2] == pytest.approx(-0.5 * 9.81 * 0.6142 ** 2)
+    assert p[2] == pytest.approx(-1.8504, abs=1e-4)
+    moved = PAPER.advanced(0.1)
+    assert np.allclose(moved.position_at(0.2), PAPER.position_at(0.3))
+
+
+def test_reach_window_of_paper_case():
+    lo, hi = reach_window(MODEL, PAPER, 9.81, 0.05, 2.0)
+    assert lo == pytest.approx(0.05)
+    # NOTES.md: the ball leaves the arm's reach at t = 0.6283 s.
+    assert hi == pytest.approx(0.6283, abs=1e-3)
+
+
+@pytest.mark.parametrize("values", [(math.nan, 0, 0), (0, math.inf, 0), (1, 2), ("a", 0, 0)])
+def test_release_rejects_bad_numbers(values):
+    with pytest.raises(InvalidInputError):
+        TargetRelease(values)
+
+
+@pytest.mark.parametrize("radius", [-0.1, math.nan, math.inf])
+def test_sphere_rejects_bad_radius(radius):
+    with pytest.raises(InvalidInputError, match="radius"):
+        Sphere((0, 0, 0), radius)
+
+
+def test_request_rejects_bad_gravity_and_state():
+    with pytest.raises(InvalidInputError, match="gravity"):
+        InterceptRequest(PAPER, gravity_m_s2=-9.81)
+    with pytest.raises(InvalidInputError, match="start state"):
+        InterceptRequest(PAPER, start_state=(0.0,) * 5)
+
+
+def test_unreachable_target():
+    req = InterceptRequest(TargetRelease((5.0, 5.0, 0.0)))
+    with pytest.raises(UnreachableTargetError, match="never enters the arm's reach"):
+        validate_request(MODEL, PlannerConfig(), req)
+    fallen = InterceptRequest(TargetRelease((1.0, 0.5, -3.0)))
+    with pytest.raises(UnreachableTargetError):
+        validate_request(MODEL, PlannerConfig(), fallen)
+
+
+def test_obstacle_containing_start_configuration():
+    req = InterceptRequest(PAPER, (Sphere((1.0, -1.5, 0.0), 0.2),))
+    with pytest.raises(ObstacleConflictError, match="start configuration"):
+        validate_request(MODEL, PlannerConfig(max_obstacles=1), req)
+    # The points model (eq. 8) only sees joints and the end effector: a sphere on the
+    # middle of link 3 is no conflict there.
+    validate_request(MODEL, PlannerConfig(max_obstacles=1, collision="points"), req)
+
+
+def test_obstacle_swallowing_the_ball_path():
+    req = InterceptRequest(PAPER, (Sphere((1.0, 0.5, -0.98), 1.0),))
+    with pytest.raises(ObstacleConflictError, match="intercept point"):
+        validate_request(MODEL, PlannerConfig(max_obstacles=1), req)
+
+
+def test_too_many_obstacles():
+    req = InterceptRequest(PAPER, tuple(Sphere((5.0, 5.0, float(i)), 0.1) for i in range(3)))
+    with pytest.raises(InvalidInputError, match="at most 2"):
+        validate_request(MODEL, PlannerConfig(max_obstacles=2), req)
+
+
+@pytest.mark.parametrize("bad", [
+    {"segments": 1}, {"scheme": "rk7"}, {"collision": "mesh"}, {"clearance_m": -1.0},
+    {"tf_min_s": 1.0, "tf_max_s": 0.5}, {"torque_limit_nm": 0.0}, {"dynamics": "magic"},
+    {"max_iter": 0}])
+def test_config_rejects_bad_values(bad):
+    with pytest.raises(ConfigurationError):
+        PlannerConfig(**bad)

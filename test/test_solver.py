@@ -1,0 +1,200 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The interception NLP: accuracy of each transcription, obstacles, warm start, Table 2."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dcnlp_planner.paper import paper_request, run_sweep
+from dcnlp_planner.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
+                                   arm_clearances)
+from dcnlp_planner.solver import InterceptPlanner
+from dcnlp_planner.verification import min_clearance_along
+
+
+@pytest.fixture(scope="module")
+def hs():
+    return InterceptPlanner(PlannerConfig(max_obstacles=1))
+
+
+@pytest.fixture(scope="module")
+def paper_planner():
+    return InterceptPlanner(PlannerConfig(scheme="euler", collision="points", max_obstacles=1))
+
+
+@pytest.fixture(scope="module")
+def case0(hs):
+    return hs.solve(paper_request(0.0), warm=False)
+
+
+def _dense_link_clearance(planner, sol):
+    sim = planner.simulator.simulate(sol.request.start_state, sol.tau, sol.tf_s, 9.81)
+    return min_clearance_along(planner.model, sim.states, sol.request.obstacles, "links")
+
+
+def test_case0_hermite_simpson_catches_the_ball(hs, case0):
+    sol = case0
+    assert sol.status == "solved"
+    assert sol.max_constraint_violation < 1e-8
+    assert 0.05 <= sol.tf_s <= 0.6285
+    # The plan's torques, held per segment on the continuous dynamics, reach the ball.
+    assert sol.intercept_error_m < 1e-4
+    assert sol.planned_miss_m < 1e-8
+    assert np.allclose(hs.model.end_effector(sol.q[-1]),
+                       TargetRelease((1.0, 0.5, 0.0)).position_at(sol.tf_s), atol=1e-8)
+    assert sol.tau.shape == (100, 3) and sol.q.shape == (101, 3) and sol.t_s.shape == (101,)
+    assert np.allclose(sol.q[0], 0.0) and np.allclose(sol.qd[0], 0.0)
+    # The cost is eq. (16) evaluated on the returned torques.
+    assert sol.cost == pytest.approx(0.5 * np.sum(sol.tau ** 2) * sol.tf_s / 100, rel=1e-12)
+    # The best local minimum we know for this model (NOTES.md: 29.54 for Euler).
+    assert sol.cost == pytest.approx(31.0651, abs=1e-3)
+
+
+def test_case0_paper_formulation_reproduces_notes_and_misses_by_centimetres(paper_planner):
+    sol = paper_planner.solve(paper_request(0.0), warm=False)
+    assert sol.status == "solved"
+    assert sol.cost == pytest.approx(29.54, abs=0.01)
+    assert sol.tf_s == pytest.approx(0.6099, abs=1e-3)
+    assert np.allclose(np.degrees(sol.q[-1]), [0.0, 86.4, 37.9], atol=0.1)
+    # Euler's plan meets the ball only in its own discrete model.
+    assert sol.planned_miss_m < 1e-8
+    assert 0.02 < sol.intercept_error_m < 0.2
+
+
+def test_transcriptions_converge_to_one_answer():
+    costs = {}
+    for scheme, n in [("euler", 50), ("euler", 200), ("trapezoidal", 50), ("hermite-simpson", 50),
+                      ("hermite-simpson", 100)]:
+        planner = InterceptPlanner(PlannerConfig(scheme=scheme, segments=n, max_obstacles=0))
+        sol = planner.solve(paper_request(0.0))
+        assert sol.succeeded, (scheme, n, sol.status)
+        costs[scheme, n] = sol
+    ref = costs["hermite-simpson", 100]
+    # Held torques are a coarser control at n = 50, so J differs slightly even though the
+    # state integration is fourth order; Euler's error is two orders larger.
+    assert abs(costs["hermite-simpson", 50].cost - ref.cost) < 2e-4 * ref.cost
+    assert abs(costs["trapezoidal", 50].cost - ref.cost) < 0.5
+    e50 = abs(costs["euler", 50].cost - ref.cost)
+    e200 = abs(costs["euler", 200].cost - ref.cost)
+    assert e200 < e50 / 2.5, (e50, e200)  # first order: four times the segments, ~1/4 error
+    assert costs["euler", 200].intercept_error_m < costs["euler", 50].intercept_error_m / 2
+    assert costs["hermite-simpson", 50].intercept_error_m < 1e-4
+
+
+def test_explicit_and_implicit_dynamics_agree():
+    req = paper_request(0.0)
+    a = InterceptPlanner(PlannerConfig(segments=20, max_obstacles=0)).solve(req)
+    explicit = PlannerConfig(segments=20, max_obstacles=0, dynamics="explicit")
+    b = InterceptPlanner(explicit).solve(req)
+    assert a.succeeded and b.succeeded
+    assert a.cost == pytest.approx(b.cost, rel=1e-6)
+    assert np.allclose(a.tau, b.tau, atol=1e-4)
+
+
+def test_warm_start_after_small_change_matches_cold(hs, case0):
+    moved = InterceptRequest(TargetRelease((1.0, 0.53, 0.0)))
+    warm = hs.solve(moved, initial=case0.warm_start)
+    cold = InterceptPlanner(hs.config).solve(moved, warm=False)
+    assert warm.succeeded and cold.succeeded and warm.warm_started and not cold.warm_started
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-6)
+    assert warm.iterations < cold.iterations
+
+
+def test_links_model_keeps_every_link_outside_between_nodes(hs, case0):
+    sol = hs.solve(paper_request(0.6), warm=False)
+    assert sol.succeeded
+    assert sol.cost > case0.cost + 1.0
+    dense = _dense_link_clearance(hs, sol)
+    assert dense.min() > -1e-3
+    assert sol.min_clearance_m == pytest.approx(dense.min())
+    assert sol.obstacle_multipliers.shape[1] == 1 and sol.obstacle_multipliers.max() > 0
+
+
+def test_points_model_lets_a_link_cut_through(paper_planner, hs):
+    """Eq. (8) guards three points only; between them a link can pass through the sphere."""
+    nominal = paper_planner.solve(paper_request(0.0), warm=False)
+    j2, j3, _ = paper_planner.model.points(nominal.q[50])
+    # On the middle of link 2: 0.5 m from joints 2 and 3, which keep that distance (joint 3
+    # circles joint 2), and the end effector never folds that close.
+    sphere = Sphere(tuple((j2 + j3) / 2), 0.15)
+    request = InterceptRequest(TargetRelease((1.0, 0.5, 0.0)), (sphere,))
+    sol = paper_planner.solve(request)
+    assert sol.succeeded
+    assert sol.cost == pytest.approx(nominal.cost, rel=1e-6)  # the points never get close
+    links = [arm_clearances(paper_planner.model, q, (sphere,), "links")[0] for q in sol.q]
+    assert min(links) < -0.1
+    safe = hs.solve(request)
+    assert safe.succeeded and safe.cost > nominal.cost
+    assert _dense_link_clearance(hs, safe).min() > -1e-3
+
+
+def test_clearance_margin_is_kept():
+    planner = InterceptPlanner(PlannerConfig(max_obstacles=1, clearance_m=0.05))
+    sol = planner.solve(paper_request(0.5))
+    assert sol.succeeded
+    assert sol.min_clearance_m > 0.05 - 1e-3
+
+
+def test_several_obstacles_and_unused_slots():
+    planner = InterceptPlanner(PlannerConfig(max_obstacles=3))
+    spheres = (Sphere((0.761, -1.058, -1.486), 0.5), Sphere((-1.0, -1.0, -1.0), 0.3))
+    sol = planner.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0)), spheres))
+    assert sol.succeeded
+    assert len(sol.clearances_m) == 2 and min(sol.clearances_m) > -1e-3
+
+
+def test_torque_limit_is_enforced(hs):
+    planner = InterceptPlanner(replace(hs.config, torque_limit_nm=20.0, max_obstacles=0))
+    sol = planner.solve(paper_request(0.0))
+    assert sol.succeeded
+    assert np.abs(sol.tau).max() <= 20.0 + 1e-7
+
+
+def test_moving_start_state_and_thrown_ball():
+    planner = InterceptPlanner(PlannerConfig(max_obstacles=0))
+    req = InterceptRequest(TargetRelease((1.2, 0.2, 0.3), (0.0, -0.3, 1.0)),
+                           start_state=(0.1, 0.5, 0.2, 0.0, 0.3, -0.5))
+    sol = planner.solve(req)
+    assert sol.succeeded
+    assert np.allclose(sol.q[0], [0.1, 0.2, 0.3]) and np.allclose(sol.qd[0], [0.5, 0.0, -0.5])
+    assert sol.intercept_error_m < 1e-4
+
+
+def test_failed_warm_start_falls_back_to_cold(hs, case0):
+    sol = hs.solve(paper_request(0.6), initial=case0.warm_start)
+    assert sol.succeeded
+    direct = InterceptPlanner(hs.config).solve(paper_request(0.6), warm=False)
+    assert sol.cost == pytest.approx(direct.cost, rel=1e-5)
+
+
+def test_solver_failure_is_reported_not_returned_as_plan(hs):
+    planner = InterceptPlanner(replace(hs.config, max_iter=2))
+    sol = planner.solve(paper_request(0.0), warm=False)
+    assert sol.status == "max_iterations"
+    assert not sol.succeeded
+    assert "not usable" in sol.message
+    assert planner.last_warm_start is None
+
+
+def test_table2_structure(hs):
+    cases = run_sweep(hs.config, radii=(0.0, 0.3, 0.4, 0.5, 0.8), planner=hs)
+    costs = [c.solution.cost for c in cases]
+    assert all(c.solution.succeeded for c in cases)
+    assert costs[1] == pytest.approx(costs[0], rel=1e-7)  # Rs <= 0.3: obstacle inactive
+    assert costs[2] > costs[1] + 0.1                      # Rs = 0.4: first active case
+    assert costs[2] < costs[3] < costs[4]                 # J rises with Rs
+    assert all(0.55 < c.solution.tf_s < 0.6285 for c in cases)
