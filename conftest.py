@@ -22,3 +22,6 @@ import sys
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 os.environ.setdefault("MPLBACKEND", "Agg")
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "test"))
+# ROS tests talk over real DDS: keep discovery on this machine. Each test module picks its
+# own ROS_DOMAIN_ID (test/ros_harness.py) so parallel runs do not hear each other.
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

@@ -50,6 +50,7 @@ setup(
     entry_points={
         "console_scripts": [
             "dcnlp = dcnlp_planner.cli:main",
+            "planner_node = dcnlp_planner.node:main",
         ],
     },
 )

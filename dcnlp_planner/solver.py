@@ -45,6 +45,7 @@ LOG = logging.getLogger(__name__)
 
 # Where unused obstacle slots sit (m): far from anything the arm can reach.
 _PARKED_CENTER = (0.0, 0.0, 1.0e3)
+WARM_MAX_ITER = 40
 _STATUS_WORDS = {
     "Solve_Succeeded": "solved",
     "Solved_To_Acceptable_Level": "solved",
@@ -57,11 +58,24 @@ _STATUS_WORDS = {
 
 @dataclass(frozen=True)
 class WarmStart:
-    """A primal-dual point of the NLP: decision vector and its multipliers."""
+    """A primal-dual point of the NLP: decision vector and its multipliers.
+
+    ``parameters`` and ``tf_bounds`` (s) record the request it solved, so the planner can
+    tell whether a new request is close enough for a full primal-dual warm start.
+    """
 
     w: np.ndarray
     lam_w: np.ndarray
     lam_g: np.ndarray
+    parameters: np.ndarray | None = None
+    tf_bounds: tuple[float, float] | None = None
+
+#: A request whose NLP parameters (m, m/s, rad) all moved less than this, and whose t_f
+#: window moved less than _CLOSE_TF_S, gets the full primal-dual warm start; any other starts
+#: from the cold guess. Measured: a 3 cm move re-solves in 4 iterations primal-dual; the ball
+#: seen 0.15 s later takes 235 iterations primal-dual, 18 primal-only and 21 cold.
+_CLOSE_PARAMETERS = 0.05
+_CLOSE_TF_S = 0.02
 
 
 @dataclass(frozen=True)
@@ -154,6 +168,9 @@ def _ipopt_options(config: PlannerConfig, warm: bool) -> dict:
             "ipopt.warm_start_slack_bound_push": 1e-9,
             "ipopt.warm_start_slack_bound_frac": 1e-9,
             "ipopt.warm_start_mult_bound_push": 1e-9,
+            # A warm start that has not converged by then is not going to be quick: fall
+            # back to the cold guess instead (InterceptPlanner.solve does).
+            "ipopt.max_iter": min(config.max_iter, WARM_MAX_ITER),
         })
     for key, value in config.ipopt_options:
         opts[key if key.startswith("ipopt.") else "ipopt." + key] = value
@@ -409,6 +426,11 @@ class InterceptPlanner:
         warm_started = initial is not None or (warm and self._last is not None)
         start = initial if initial is not None else (
             self._last if warm_started else self.cold_guess(request, tf_bounds))
+        if initial is None and warm_started and not self._is_close(start, request, tf_bounds):
+            # Measured: from another ball's optimum IPOPT needs 17-93 iterations, from the
+            # cold guess built for this ball 20-34. Predictable latency wins.
+            warm_started = False
+            start = self.cold_guess(request, tf_bounds)
         sol = self._solve_from(request, tf_bounds, start, warm_started)
         if fallback and warm_started and not sol.succeeded:
             LOG.info("warm start ended %s; retrying cold", sol.status)
@@ -418,9 +440,19 @@ class InterceptPlanner:
                           fallback_used=True)
         return sol
 
+    def _is_close(self, start: WarmStart, request: InterceptRequest,
+                  tf_bounds: tuple[float, float]) -> bool:
+        if start.parameters is None or start.tf_bounds is None:
+            return False
+        moved = np.max(np.abs(self.parameter_vector(request) - start.parameters))
+        shifted = max(abs(a - b) for a, b in zip(tf_bounds, start.tf_bounds))
+        return bool(moved < _CLOSE_PARAMETERS and shifted < _CLOSE_TF_S)
+
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool) -> Solution:
-        solver = self._solver_warm if warm_started else self._solver_cold
+        # Without multipliers a warm start is primal only: IPOPT's default barrier start.
+        dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
+        solver = self._solver_warm if dual else self._solver_cold
         p = self.parameter_vector(request)
         lbw = np.full(self._n_w, -np.inf)
         ubw = np.full(self._n_w, np.inf)
@@ -436,9 +468,11 @@ class InterceptPlanner:
                         lam_x0=start.lam_w, lam_g0=start.lam_g)
         elapsed = time.perf_counter() - began
         stats = solver.stats()
-        return self._finish(request, result, stats, elapsed, warm_started, p, lbw, ubw)
+        return self._finish(request, result, stats, elapsed, warm_started, p, lbw, ubw,
+                            tf_bounds)
 
-    def _finish(self, request, result, stats, elapsed, warm_started, p, lbw, ubw) -> Solution:
+    def _finish(self, request, result, stats, elapsed, warm_started, p, lbw, ubw,
+                tf_bounds) -> Solution:
         cfg = self.config
         w = np.asarray(result["x"]).ravel()
         lam_w = np.asarray(result["lam_x"]).ravel()
@@ -464,8 +498,9 @@ class InterceptPlanner:
         costates = np.array([lam_g[rows] for rows in self._defect_rows])
         obstacle_mult = self._obstacle_multipliers(lam_g, len(request.obstacles))
         iterations = int(stats.get("iter_count", 0))
+        point = WarmStart(w, lam_w, lam_g, p, tuple(tf_bounds))
         if status == "solved":
-            self._last = WarmStart(w, lam_w, lam_g)
+            self._last = point
             message = (f"intercept at t_f = {tf:.4f} s with J = {float(result['f']):.4f} "
                        f"after {iterations} iterations")
         else:
@@ -478,7 +513,7 @@ class InterceptPlanner:
             min_clearance_m=min(clearances, default=math.inf), clearances_m=clearances,
             max_constraint_violation=violation, solve_time_s=elapsed,
             iterations=iterations, warm_started=warm_started,
-            request=request, warm_start=WarmStart(w, lam_w, lam_g), costates=costates,
+            request=request, warm_start=point, costates=costates,
             obstacle_multipliers=obstacle_mult)
 
     def _obstacle_multipliers(self, lam_g: np.ndarray, count: int) -> np.ndarray:

@@ -1,0 +1,139 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""What a plan becomes on the robot: a torque schedule, an optional braking phase, a hold.
+
+Pure numpy/CasADi, no ROS: the node streams what :class:`CommandSchedule` says.
+
+An intercept ends moving. A stock ``joint_trajectory_controller`` refuses a trajectory that
+ends with non-zero velocity, and ``JointGroupEffortController`` keeps applying its last
+command forever. So after the intercept the schedule can append a *braking phase*: a cubic
+joint-space motion from the intercept state to rest over ``duration_s``, with computed
+torques (inverse dynamics, held per segment), and it always ends with a *hold* command:
+gravity compensation at the final configuration, or zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from dcnlp_planner.errors import ConfigurationError
+from dcnlp_planner.model import ArmModel
+
+HOLD_MODES = ("gravity", "zero")
+
+
+@dataclass(frozen=True)
+class BrakingPhase:
+    """Joint-space stop after the intercept: nodes at ``t_s`` (s, from the intercept)."""
+
+    t_s: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+
+
+def braking_phase(model: ArmModel, q_f, qd_f, duration_s: float, segments: int,
+                  gravity_m_s2: float) -> BrakingPhase:
+    """Cubic from ``(q_f, qd_f)`` to rest at ``q_f + qd_f T / 2`` over ``T = duration_s``."""
+    if not (math.isfinite(duration_s) and duration_s > 0) or segments < 1:
+        raise ConfigurationError(
+            f"braking needs a positive duration and segments, got {duration_s!r}, {segments!r}")
+    q_f, qd_f = np.asarray(q_f, float), np.asarray(qd_f, float)
+    t = np.linspace(0.0, duration_s, segments + 1)
+    s = (t / duration_s)[:, None]
+    q_end = q_f + qd_f * duration_s / 2.0
+    # Hermite cubic with end slope zero: q(s) = q_f + T qd_f (s - 2 s^2 + s^3) + dq (3 s^2 - 2 s^3).
+    dq = q_end - q_f
+    tt = duration_s
+    q = q_f + tt * qd_f * (s - 2 * s ** 2 + s ** 3) + dq * (3 * s ** 2 - 2 * s ** 3)
+    qd = qd_f * (1 - 4 * s + 3 * s ** 2) + dq * (6 * s - 6 * s ** 2) / tt
+    qdd = (qd_f * (-4 + 6 * s) + dq * (6 - 12 * s) / tt) / tt
+    mid = 0.5 * (t[:-1] + t[1:])
+    sm = (mid / duration_s)[:, None]
+    qm = q_f + tt * qd_f * (sm - 2 * sm ** 2 + sm ** 3) + dq * (3 * sm ** 2 - 2 * sm ** 3)
+    qdm = qd_f * (1 - 4 * sm + 3 * sm ** 2) + dq * (6 * sm - 6 * sm ** 2) / tt
+    qddm = (qd_f * (-4 + 6 * sm) + dq * (6 - 12 * sm) / tt) / tt
+    tau = np.array([np.asarray(model.inverse_dynamics(qm[k], qdm[k], qddm[k], gravity_m_s2))
+                    .ravel() for k in range(segments)])
+    return BrakingPhase(t, q, qd, qdd, tau)
+
+
+@dataclass(frozen=True)
+class CommandSchedule:
+    """Effort commands: ``torques[k]`` from ``start_times_s[k]`` (s after the planned start).
+
+    ``hold`` is sent at ``hold_time_s`` and stays in force; ``end_q`` is where the arm is then.
+    """
+
+    start_times_s: np.ndarray
+    torques: np.ndarray
+    hold_time_s: float
+    hold: np.ndarray
+    end_q: np.ndarray
+    end_qd: np.ndarray
+
+
+def command_schedule(model: ArmModel, sol, hold_mode: str = "gravity",
+                     braking: BrakingPhase | None = None) -> CommandSchedule:
+    """Turn a solved plan (and optional braking phase) into a timed torque schedule."""
+    if hold_mode not in HOLD_MODES:
+        raise ConfigurationError(f"hold mode must be one of {HOLD_MODES}, got {hold_mode!r}")
+    times = [sol.t_s[:-1]]
+    torques = [sol.tau]
+    end_q, end_qd, end_t = sol.q[-1], sol.qd[-1], sol.tf_s
+    if braking is not None:
+        times.append(sol.tf_s + braking.t_s[:-1])
+        torques.append(braking.tau)
+        end_q, end_qd, end_t = braking.q[-1], braking.qd[-1], sol.tf_s + braking.t_s[-1]
+    if hold_mode == "gravity":
+        hold = np.asarray(model.gravity(end_q, sol.request.gravity_m_s2)).ravel()
+    else:
+        hold = np.zeros(3)
+    return CommandSchedule(np.concatenate(times), np.vstack(torques), float(end_t), hold,
+                           np.asarray(end_q), np.asarray(end_qd))
+
+
+def state_at(sol, t_s: float, braking: BrakingPhase | None = None) -> np.ndarray:
+    """Paper-ordered state ``t_s`` after the plan's start, by cubic Hermite between nodes.
+
+    Past the end of the plan (and its braking phase) the arm is taken to stay where it ended,
+    at rest if it braked.
+    """
+    segments = [(sol.t_s, sol.q, sol.qd)]
+    if braking is not None:
+        segments.append((sol.tf_s + braking.t_s, braking.q, braking.qd))
+    t_end, q_end, qd_end = segments[-1][0][-1], segments[-1][1][-1], segments[-1][2][-1]
+    out = np.empty(6)
+    if t_s >= t_end:
+        out[0::2], out[1::2] = q_end, (0.0 * qd_end if braking is not None else qd_end)
+        return out
+    t_s = max(0.0, t_s)
+    for times, q, qd in segments:
+        if t_s <= times[-1]:
+            k = int(min(np.searchsorted(times, t_s, side="right") - 1, len(times) - 2))
+            h = times[k + 1] - times[k]
+            s = (t_s - times[k]) / h
+            h00, h10 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s
+            h01, h11 = -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
+            out[0::2] = h00 * q[k] + h10 * h * qd[k] + h01 * q[k + 1] + h11 * h * qd[k + 1]
+            d00, d10 = (6 * s ** 2 - 6 * s) / h, 3 * s ** 2 - 4 * s + 1
+            d01, d11 = (-6 * s ** 2 + 6 * s) / h, 3 * s ** 2 - 2 * s
+            out[1::2] = d00 * q[k] + d10 * qd[k] + d01 * q[k + 1] + d11 * qd[k + 1]
+            return out
+    raise AssertionError("unreachable: t_s lies before t_end")

@@ -1,0 +1,532 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The ROS 2 planner node: ``ros2 run dcnlp_planner planner_node``.
+
+Thin by design: messages become typed data in :mod:`msg_adapters`, plans come from
+:class:`~dcnlp_planner.solver.InterceptPlanner`, the torque schedule from
+:mod:`dcnlp_planner.execution`. What lives here is threading and timing:
+
+* Solving runs in a worker thread, never in the executor. Requests are latest-wins: a
+  request still waiting when a newer one arrives is *superseded* (WARN diagnostic), and so is
+  a plan that finishes after a newer release came in. Every request gets one diagnostic.
+* Latency compensation: a plan starts at ``now + expected solve time + latency_margin_s``,
+  from the ball state predicted for that instant and the arm state the running plan (if any)
+  predicts for it. A plan that is ready after its own start time is refused (deadline).
+* Torques stream from a separate thread, one command per segment at its start time, then a
+  hold command. A new plan replaces the stream from its own start time on.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import replace
+import math
+import threading
+import time
+from typing import Callable
+
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+import numpy as np
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from dcnlp_planner.errors import DcnlpError, InvalidInputError, UnreachableTargetError
+from dcnlp_planner.execution import HOLD_MODES, braking_phase, command_schedule, state_at
+from dcnlp_planner.problem import COLLISION_MODELS, SCHEMES, InterceptRequest, PlannerConfig
+from dcnlp_planner.solver import InterceptPlanner
+from msg_adapters import conversions as conv
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
+MAX_PLAN_ATTEMPTS = 3
+STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
+              "solver.max_iter", "solver.max_cpu_time_s")
+
+
+def _float_range(lo: float, hi: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+
+
+class PlannerNode(Node):
+    """Plans an interception for every ``target_release`` and streams its torques."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("dcnlp_planner", **kwargs)
+        self._lock = threading.Lock()
+        self._declare_parameters()
+        self._recorder = None
+        cfg = self._planner_config()
+        started = time.perf_counter()
+        self.planner = InterceptPlanner(cfg)
+        self.get_logger().info(
+            f"built the {cfg.scheme}/{cfg.collision} NLP (n = {cfg.segments}, up to "
+            f"{cfg.max_obstacles} obstacles) in {time.perf_counter() - started:.2f} s")
+        self._solve_times: deque[float] = deque(maxlen=20)
+        self._warm_up()
+
+        self._obstacles: dict = {}
+        self._pending = None
+        self._next_id = 0
+        self._active = None  # (start_ns, solution, braking) of the plan being executed
+        self._stop = threading.Event()
+        self._wake = threading.Condition(self._lock)
+        self.stats = {"received": 0, "planned": 0, "superseded": 0, "rejected": 0, "failed": 0}
+
+        self.pub_traj = self.create_publisher(JointTrajectory, "joint_trajectory", RELIABLE)
+        self.pub_effort = self.create_publisher(Float64MultiArray, "effort_commands", RELIABLE)
+        self.pub_markers = self.create_publisher(MarkerArray, "~/markers", LATCHED)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE)
+        self.create_subscription(Odometry, "target_release", self._on_release, RELIABLE)
+        self.create_subscription(MarkerArray, "obstacles", self._on_obstacles, LATCHED)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._streamer = TorqueStreamer(self._publish_effort, self._now_ns)
+        self._worker = threading.Thread(target=self._work, name="dcnlp-solver", daemon=True)
+        self._worker.start()
+        self.get_logger().info("ready: waiting for target_release")
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _declare_parameters(self) -> None:
+        def desc(text: str, read_only: bool = False, **ranges) -> ParameterDescriptor:
+            return ParameterDescriptor(description=text, read_only=read_only, **ranges)
+        self.declare_parameter("base_frame", "base_link",
+                               desc("frame of releases, obstacles and outputs"))
+        self.declare_parameter("joint_names", ["joint1", "joint2", "joint3"],
+                               desc("names in JointTrajectory, joint 1 to 3"))
+        self.declare_parameter("segments", 100, desc(
+            "collocation segments n", True, integer_range=[IntegerRange(
+                from_value=4, to_value=400, step=1)]))
+        self.declare_parameter("scheme", "hermite-simpson",
+                               desc(f"transcription: {', '.join(SCHEMES)}", True))
+        self.declare_parameter("collision", "links",
+                               desc(f"obstacle model: {', '.join(COLLISION_MODELS)}", True))
+        self.declare_parameter("max_obstacles", 4, desc(
+            "obstacle slots in the NLP", True, integer_range=[IntegerRange(
+                from_value=0, to_value=32, step=1)]))
+        self.declare_parameter("clearance_m", 0.02, desc(
+            "margin kept from every sphere (m)", floating_point_range=_float_range(0.0, 1.0)))
+        self.declare_parameter("tf_min_s", 0.05, desc(
+            "shortest allowed intercept time (s)", floating_point_range=_float_range(0.01, 10.0)))
+        self.declare_parameter("tf_max_s", 2.0, desc(
+            "longest allowed intercept time (s)", floating_point_range=_float_range(0.02, 60.0)))
+        self.declare_parameter("torque_limit_nm", 0.0, desc(
+            "symmetric torque bound, 0 = none (N m)",
+            floating_point_range=_float_range(0.0, 1e4)))
+        self.declare_parameter("solver.tol", 1e-8, desc(
+            "IPOPT tolerance", True, floating_point_range=_float_range(1e-12, 1e-2)))
+        self.declare_parameter("solver.max_iter", 200, desc(
+            "IPOPT iteration limit", True,
+            integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)]))
+        self.declare_parameter("solver.max_cpu_time_s", 2.0, desc(
+            "IPOPT CPU time limit (s)", True, floating_point_range=_float_range(0.001, 600.0)))
+        self.declare_parameter("latency_margin_s", 0.05, desc(
+            "added to the expected solve time before a plan starts (s)",
+            floating_point_range=_float_range(0.0, 5.0)))
+        self.declare_parameter("hold_mode", "gravity", desc(
+            "last effort command: gravity (compensation at the final state) or zero"))
+        self.declare_parameter("braking.enabled", True, desc(
+            "append a stop after the intercept so the trajectory ends at rest"))
+        self.declare_parameter("braking.duration_s", 0.4, desc(
+            "length of the braking phase (s)", floating_point_range=_float_range(0.01, 10.0)))
+        self.declare_parameter("braking.segments", 20, desc(
+            "segments of the braking phase", integer_range=[IntegerRange(
+                from_value=1, to_value=400, step=1)]))
+        self.declare_parameter("static_obstacles", [0.0] * 0, ParameterDescriptor(
+            description="spheres always present: flat [x, y, z, r, ...] (m)",
+            type=rclpy.Parameter.Type.DOUBLE_ARRAY.value))
+        self.declare_parameter("gravity_m_s2", 9.81, desc(
+            "gravity along -z of base_frame (m/s^2)", floating_point_range=_float_range(0.1, 100.0)))
+        self.declare_parameter("record", False, desc("record every run to an MCAP bag"))
+        self.declare_parameter("bag_dir", "bags/recordings", desc("where recordings go"))
+        # Values declared above are checked once here; later changes go through the callback.
+        result = self._check(self._parameters_as_dict())
+        if not result.successful:
+            raise InvalidInputError(f"bad parameter at start-up: {result.reason}")
+
+    def _parameters_as_dict(self) -> dict:
+        return {name: p.value for name, p in self._parameters.items()}
+
+    def _check(self, values: dict) -> SetParametersResult:
+        """Cross-field and enum checks that descriptors cannot express."""
+        def refuse(reason: str) -> SetParametersResult:
+            return SetParametersResult(successful=False, reason=reason)
+        if values.get("scheme") not in SCHEMES:
+            return refuse(f"scheme must be one of {SCHEMES}")
+        if values.get("collision") not in COLLISION_MODELS:
+            return refuse(f"collision must be one of {COLLISION_MODELS}")
+        if values.get("hold_mode") not in HOLD_MODES:
+            return refuse(f"hold_mode must be one of {HOLD_MODES}")
+        names = list(values.get("joint_names") or [])
+        if len(names) != 3 or len(set(names)) != 3 or not all(names):
+            return refuse("joint_names must be three distinct non-empty names")
+        if not values.get("base_frame"):
+            return refuse("base_frame must not be empty")
+        if not values["tf_min_s"] < values["tf_max_s"]:
+            return refuse("tf_min_s must be smaller than tf_max_s")
+        try:
+            statics = conv.spheres_from_parameter(list(values.get("static_obstacles") or []))
+        except DcnlpError as err:
+            return refuse(str(err))
+        if len(statics) > values["max_obstacles"]:
+            return refuse(f"{len(statics)} static obstacles exceed max_obstacles")
+        return SetParametersResult(successful=True)
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        values = self._parameters_as_dict()
+        for p in params:
+            if p.name in STRUCTURAL and p.value != values.get(p.name):
+                return SetParametersResult(
+                    successful=False, reason=f"{p.name} shapes the compiled NLP: set it at "
+                                             f"start-up (launch file or --ros-args -p)")
+            values[p.name] = p.value
+        result = self._check(values)
+        if result.successful:
+            self.get_logger().info("parameters changed: " + ", ".join(p.name for p in params))
+        else:
+            self.get_logger().error(f"parameter change refused: {result.reason}")
+        return result
+
+    def _param(self, name: str):
+        return self.get_parameter(name).value
+
+    def _planner_config(self) -> PlannerConfig:
+        limit = self._param("torque_limit_nm")
+        return PlannerConfig(
+            segments=self._param("segments"), scheme=self._param("scheme"),
+            collision=self._param("collision"), max_obstacles=self._param("max_obstacles"),
+            clearance_m=self._param("clearance_m"), tf_min_s=self._param("tf_min_s"),
+            tf_max_s=self._param("tf_max_s"), torque_limit_nm=limit if limit > 0 else None,
+            tol=self._param("solver.tol"), max_iter=self._param("solver.max_iter"),
+            max_cpu_time_s=self._param("solver.max_cpu_time_s"))
+
+    def _warm_up(self) -> None:
+        """Solve the paper's case cold, then a ball seen 0.1 s later (a typical new request).
+
+        This primes the warm start and the latency estimate with representative times.
+        """
+        from dcnlp_planner.paper import paper_request
+        cold = self.planner.solve(paper_request(0.0), warm=False)
+        later = paper_request(0.0)
+        later = replace(later, release=later.release.advanced(0.1))
+        again = self.planner.solve(later)
+        self._solve_times.extend([cold.solve_time_s, again.solve_time_s])
+        self.get_logger().info(
+            f"warm-up: cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
+            f"{again.status} in {again.solve_time_s * 1e3:.0f} ms")
+
+    # -- time and helpers --------------------------------------------------------------------
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def expected_solve_time_s(self) -> float:
+        """What the next solve is expected to take (s).
+
+        1.5 x the 75th percentile of the last 20 solves: one slow outlier does not push
+        every later plan's start out of the ball's reach (a miss is re-planned anyway).
+        """
+        if not self._solve_times:
+            return 0.5
+        return 1.5 * float(np.percentile(np.asarray(self._solve_times), 75))
+
+    def attach_recorder(self, recorder) -> None:
+        """Record every input and output through ``recorder.write(topic, msg, t_ns)``."""
+        self._recorder = recorder
+
+    def _record(self, topic: str, msg) -> None:
+        rec = self._recorder
+        if rec is not None:
+            try:
+                rec.write(topic, msg, self._now_ns())
+            except DcnlpError as err:
+                self._recorder = None
+                self.get_logger().error(f"recording stopped: {err}")
+                self._diag("ERROR", f"recording stopped: {err}", {})
+
+    def _diag(self, level: str, message: str, values: dict) -> None:
+        msg = conv.diagnostic(level, message, values, self._now_ns(), self.get_name())
+        self.pub_diag.publish(msg)
+        self._record("/diagnostics", msg)
+        # One call site per severity: rclpy refuses a call site whose severity changes.
+        if level == "ERROR":
+            self.get_logger().error(message)
+        elif level == "WARN":
+            self.get_logger().warning(message)
+        else:
+            self.get_logger().info(message)
+
+    def _publish_effort(self, torques) -> None:
+        msg = conv.effort_command(torques)
+        self.pub_effort.publish(msg)
+        self._record("effort_commands", msg)
+
+    # -- inputs ------------------------------------------------------------------------------
+
+    def _on_obstacles(self, msg: MarkerArray) -> None:
+        self._record("obstacles", msg)
+        try:
+            with self._lock:
+                statics = len(self._param("static_obstacles")) // 4
+                self._obstacles = conv.apply_marker_array(
+                    self._obstacles, msg, self._param("base_frame"),
+                    self._param("max_obstacles") - statics)
+                count = len(self._obstacles)
+        except DcnlpError as err:
+            self._diag("ERROR", f"obstacles refused, previous set kept: {err}", {})
+            return
+        self.get_logger().info(f"{count} obstacle(s) from markers")
+
+    def _on_release(self, msg: Odometry) -> None:
+        self._record("target_release", msg)
+        with self._lock:
+            request_id = self._next_id
+            self._next_id += 1
+            self.stats["received"] += 1
+        now = self._now_ns()
+        try:
+            release, stamp = conv.release_from_odometry(msg, self._param("base_frame"))
+        except DcnlpError as err:
+            self._count("rejected")
+            self._diag("ERROR", f"release {request_id} rejected: {err}",
+                       {"request_id": request_id, "status": "rejected"})
+            return
+        with self._wake:
+            old = self._pending
+            self._pending = (request_id, release, stamp or now, now)
+            self._wake.notify()
+        if old is not None:
+            self._count("superseded")
+            self._diag("WARN", f"release {old[0]} superseded by release {request_id} before "
+                               "its solve started", {"request_id": old[0], "status": "superseded"})
+
+    def _count(self, key: str) -> None:
+        with self._lock:
+            self.stats[key] += 1
+
+    # -- planning ----------------------------------------------------------------------------
+
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            with self._wake:
+                while self._pending is None and not self._stop.is_set():
+                    self._wake.wait(0.2)
+                if self._stop.is_set():
+                    return
+                job, self._pending = self._pending, None
+            try:
+                self._plan(*job)
+            except Exception as err:  # noqa: BLE001  (the worker must survive anything)
+                self._count("failed")
+                self.get_logger().error(f"planning {job[0]} crashed: {err!r}")
+                self._diag("ERROR", f"release {job[0]} failed: internal error {err!r}",
+                           {"request_id": job[0], "status": "failed"})
+
+    def _plan(self, request_id: int, release, release_ns: int, received_ns: int) -> None:
+        values = {"request_id": request_id}
+        with self._lock:
+            params = self._parameters_as_dict()
+            obstacles = conv.spheres_from_parameter(list(params["static_obstacles"] or []))
+            obstacles += tuple(self._obstacles.values())
+            active = self._active
+        limit = params["torque_limit_nm"]
+        self.planner.config = replace(
+            self.planner.config, clearance_m=params["clearance_m"], tf_min_s=params["tf_min_s"],
+            tf_max_s=params["tf_max_s"], torque_limit_nm=limit if limit > 0 else None)
+        g = params["gravity_m_s2"]
+        # A plan that is ready after its own start time is re-planned from a later start;
+        # the late plan is then a close warm start, so the retry is quick.
+        for attempt in range(MAX_PLAN_ATTEMPTS):
+            now = self._now_ns()
+            expected = self.expected_solve_time_s()
+            start_ns = now + int((expected + params["latency_margin_s"]) * 1e9)
+            delay_s = (start_ns - release_ns) * 1e-9
+            values["start_delay_s"] = delay_s
+            if active is not None:
+                a_start, a_sol, a_brake = active
+                start_state = state_at(a_sol, (start_ns - a_start) * 1e-9, a_brake)
+            else:
+                start_state = np.zeros(6)
+            try:
+                request = InterceptRequest(release.advanced(max(0.0, delay_s), g), obstacles,
+                                           tuple(start_state), g)
+                began = time.perf_counter()
+                sol = self.planner.solve(request)
+                # The estimate covers everything before publishing, verification included.
+                self._solve_times.append(time.perf_counter() - began)
+            except UnreachableTargetError:
+                self._count("rejected")
+                values["status"] = "rejected"
+                self._diag("ERROR", f"release {request_id} rejected: the ball is out of the "
+                                    f"arm's reach by the time a plan can start ({delay_s:.3f} s "
+                                    "after its release), or never within it", values)
+                return
+            except DcnlpError as err:
+                self._count("rejected")
+                values["status"] = "rejected"
+                self._diag("ERROR", f"release {request_id} rejected: {err}", values)
+                return
+            values.update({"status": sol.status, "solve_time_s": sol.solve_time_s,
+                           "iterations": sol.iterations, "cost": sol.cost, "tf_s": sol.tf_s,
+                           "intercept_error_m": sol.intercept_error_m,
+                           "min_clearance_m": sol.min_clearance_m,
+                           "warm_started": sol.warm_started, "attempts": attempt + 1})
+            if not sol.succeeded:
+                self._count("failed")
+                self._diag("ERROR", f"release {request_id} failed: {sol.message}", values)
+                return
+            with self._lock:
+                newer = self._pending is not None
+            if newer:
+                self._count("superseded")
+                values["status"] = "superseded"
+                self._diag("WARN", f"release {request_id} planned but superseded by a newer "
+                                   "release; not executed", values)
+                return
+            late_ms = (self._now_ns() - start_ns) * 1e-6
+            if late_ms <= 0:
+                break
+            self.get_logger().warning(
+                f"release {request_id}: plan ready {late_ms:.1f} ms after its start time; "
+                "re-planning from a later start")
+        else:
+            self._count("failed")
+            values["status"] = "deadline_missed"
+            self._diag("ERROR", f"release {request_id}: no plan was ready before its start time "
+                                f"in {MAX_PLAN_ATTEMPTS} attempts; nothing sent (raise "
+                                "latency_margin_s)", values)
+            return
+        brake = None
+        if params["braking.enabled"]:
+            brake = braking_phase(self.planner.model, sol.q[-1], sol.qd[-1],
+                                  params["braking.duration_s"], params["braking.segments"], g)
+        schedule = command_schedule(self.planner.model, sol, params["hold_mode"], brake)
+        if not (np.all(np.isfinite(schedule.torques)) and np.all(np.isfinite(schedule.hold))):
+            self._count("failed")
+            self._diag("ERROR", f"release {request_id}: non-finite torques, nothing sent", values)
+            return
+        traj = conv.joint_trajectory(sol, params["joint_names"], start_ns, params["base_frame"],
+                                     brake)
+        markers = conv.plan_markers(sol, self.planner.model, params["base_frame"], start_ns,
+                                    obstacles)
+        with self._lock:
+            self._active = (start_ns, sol, brake)
+        self.pub_traj.publish(traj)
+        self._record("joint_trajectory", traj)
+        self._streamer.start(schedule, start_ns)
+        self.pub_markers.publish(markers)
+        self._record("/dcnlp_planner/markers", markers)
+        self._count("planned")
+        degraded = sol.fallback_used or values["attempts"] > 1
+        level = "WARN" if degraded else "OK"
+        note = " (degraded: re-planned after a missed start time)" if values["attempts"] > 1 else ""
+        if sol.fallback_used:
+            note += " (warm start failed; solved cold)"
+        self._diag(level, f"release {request_id} planned{note}: catch at t_f = {sol.tf_s:.3f} s,"
+                          f" J = {sol.cost:.2f}, solved in {sol.solve_time_s * 1e3:.0f} ms, "
+                          f"open-loop miss {sol.intercept_error_m * 1e3:.3f} mm", values)
+
+    def shutdown(self) -> None:
+        """Stop the worker, finish the torque stream with its hold command, close recording."""
+        self._stop.set()
+        with self._wake:
+            self._wake.notify_all()
+        self._worker.join(timeout=5.0)
+        self._streamer.stop(send_hold=True)
+        rec, self._recorder = self._recorder, None
+        if rec is not None:
+            rec.close()
+
+
+class TorqueStreamer:
+    """Sends timed effort commands from its own thread; a new schedule replaces the old one
+    from its start time on, and every stream ends with the schedule's hold command."""
+
+    def __init__(self, publish: Callable[[np.ndarray], None],
+                 now_ns: Callable[[], int]) -> None:
+        self._publish = publish
+        self._now_ns = now_ns
+        self._events: list[tuple[int, np.ndarray]] = []
+        self._hold: np.ndarray | None = None
+        self._cv = threading.Condition()
+        self._stopped = False
+        self._thread = threading.Thread(target=self._run, name="dcnlp-effort", daemon=True)
+        self._thread.start()
+
+    def start(self, schedule, start_ns: int) -> None:
+        events = [(start_ns + int(round(t * 1e9)), tau)
+                  for t, tau in zip(schedule.start_times_s, schedule.torques)]
+        events.append((start_ns + int(round(schedule.hold_time_s * 1e9)), schedule.hold))
+        with self._cv:
+            self._events = [e for e in self._events if e[0] < start_ns] + events
+            self._hold = schedule.hold
+            self._cv.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._stopped and not self._events:
+                    self._cv.wait()
+                if self._stopped:
+                    return
+                due, torques = self._events[0]
+                wait_s = (due - self._now_ns()) * 1e-9
+                if wait_s > 0:
+                    # Sleep at most 2 ms at a time: a new schedule may arrive meanwhile.
+                    self._cv.wait(min(wait_s, 0.002))
+                    continue
+                self._events.pop(0)
+            self._publish(torques)
+
+    def stop(self, send_hold: bool = False) -> None:
+        with self._cv:
+            pending_hold = self._hold if (send_hold and self._events) else None
+            self._events = []
+            self._stopped = True
+            self._cv.notify()
+        self._thread.join(timeout=2.0)
+        if pending_hold is not None:
+            self._publish(pending_hold)
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlannerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except DcnlpError as err:
+        print(f"planner_node: error: {err}")
+        raise SystemExit(2) from err
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,264 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""ROS 2 messages <-> dcnlp_planner's typed data. Pure functions: no node, no spinning.
+
+Inputs are validated here and refused with :class:`~dcnlp_planner.errors.InvalidInputError`
+and a message saying what was wrong, so the node only has to turn the error into an ERROR
+diagnostic.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+from builtin_interfaces.msg import Duration, Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point
+import numpy as np
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from visualization_msgs.msg import Marker, MarkerArray
+
+from dcnlp_planner.errors import InvalidInputError
+from dcnlp_planner.problem import Sphere, TargetRelease
+
+ObstacleKey = tuple[str, int]
+#: Largest sphere radius (m) accepted from a marker: anything larger is a unit mistake.
+MAX_MARKER_RADIUS_M = 100.0
+#: Scale components of a SPHERE marker must agree to this (m).
+SCALE_TOLERANCE_M = 1e-6
+DIAGNOSTIC_NAME = "dcnlp_planner: interception plan"
+
+
+def time_to_ns(stamp: Time) -> int:
+    """Nanoseconds since the epoch of a ``builtin_interfaces/Time``."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_time(ns: int) -> Time:
+    """``builtin_interfaces/Time`` of a nanosecond count (>= 0)."""
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def seconds_to_duration(seconds: float) -> Duration:
+    """``builtin_interfaces/Duration`` of a non-negative number of seconds."""
+    ns = int(round(seconds * 1e9))
+    return Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _finite(values: Sequence[float], what: str) -> tuple[float, ...]:
+    out = tuple(float(v) for v in values)
+    if not all(math.isfinite(v) for v in out):
+        raise InvalidInputError(f"{what} has a NaN or infinite component: {out}")
+    return out
+
+
+def release_from_odometry(msg, base_frame: str) -> tuple[TargetRelease, int]:
+    """A planning request from ``nav_msgs/Odometry``: (release, release stamp in ns).
+
+    ``header.frame_id`` must be ``base_frame`` (no tf2 here); a zero stamp means "now" and
+    comes back as 0. The pose's orientation and the twist's angular part are ignored.
+    """
+    frame = msg.header.frame_id
+    if frame != base_frame:
+        raise InvalidInputError(
+            f"target_release is in frame {frame!r} but the planner works in {base_frame!r}: "
+            f"express the release in {base_frame!r} (there is no tf2 lookup)")
+    p, v = msg.pose.pose.position, msg.twist.twist.linear
+    position = _finite((p.x, p.y, p.z), "target_release position")
+    velocity = _finite((v.x, v.y, v.z), "target_release velocity")
+    if max(abs(c) for c in velocity) > 100.0:
+        raise InvalidInputError(
+            f"target_release velocity {velocity} m/s is beyond 100 m/s: check the units")
+    if max(abs(c) for c in position) > 1000.0:
+        raise InvalidInputError(
+            f"target_release position {position} m is beyond 1 km: check the units")
+    return TargetRelease(position, velocity), time_to_ns(msg.header.stamp)
+
+
+def _sphere_from_marker(marker: Marker, base_frame: str) -> Sphere:
+    where = f"marker ({marker.ns!r}, {marker.id})"
+    if marker.type != Marker.SPHERE:
+        raise InvalidInputError(f"{where} has type {marker.type}; only SPHERE (2) is an obstacle")
+    if marker.header.frame_id not in ("", base_frame):
+        raise InvalidInputError(
+            f"{where} is in frame {marker.header.frame_id!r}, expected {base_frame!r}")
+    scale = _finite((marker.scale.x, marker.scale.y, marker.scale.z), f"{where} scale")
+    if max(scale) - min(scale) > SCALE_TOLERANCE_M:
+        raise InvalidInputError(
+            f"{where} has unequal scale {scale}: an obstacle must be a sphere (x = y = z)")
+    radius = scale[0] / 2.0
+    if not 0.0 < radius <= MAX_MARKER_RADIUS_M:
+        raise InvalidInputError(
+            f"{where} radius {radius} m (scale.x / 2) must be in (0, {MAX_MARKER_RADIUS_M}] m")
+    o = marker.pose.orientation
+    _finite((o.x, o.y, o.z, o.w), f"{where} orientation")
+    p = marker.pose.position
+    return Sphere(_finite((p.x, p.y, p.z), f"{where} position"), radius)
+
+
+def apply_marker_array(current: Mapping[ObstacleKey, Sphere], msg: MarkerArray,
+                       base_frame: str, max_obstacles: int) -> dict[ObstacleKey, Sphere]:
+    """Return the obstacle set after ``msg``; ``current`` is not modified.
+
+    ADD/MODIFY insert or replace by (ns, id), DELETE removes (an unknown id is ignored, as
+    RViz does), DELETEALL clears everything before the markers after it. The message is
+    applied whole or not at all: one bad marker refuses it and the previous set stays.
+    """
+    out = dict(current)
+    for marker in msg.markers:
+        key = (marker.ns, int(marker.id))
+        if marker.action == Marker.DELETEALL:
+            out.clear()
+        elif marker.action == Marker.DELETE:
+            out.pop(key, None)
+        elif marker.action == Marker.ADD:  # ADD and MODIFY share the value 0
+            out[key] = _sphere_from_marker(marker, base_frame)
+        else:
+            raise InvalidInputError(
+                f"marker ({marker.ns!r}, {marker.id}) has unknown action {marker.action}")
+    if len(out) > max_obstacles:
+        raise InvalidInputError(
+            f"{len(out)} obstacles after this MarkerArray, but the planner holds at most "
+            f"{max_obstacles}: delete some or raise max_obstacles")
+    return out
+
+
+def spheres_from_parameter(values: Sequence[float]) -> tuple[Sphere, ...]:
+    """Static obstacles from a flat ``[x, y, z, r, x, y, z, r, ...]`` parameter (m)."""
+    if len(values) % 4:
+        raise InvalidInputError(
+            f"static_obstacles needs groups of four numbers (x, y, z, r), got {len(values)}")
+    return tuple(Sphere(tuple(values[i:i + 3]), values[i + 3]) for i in range(0, len(values), 4))
+
+
+def joint_trajectory(sol, joint_names: Sequence[str], start_ns: int, frame_id: str = "",
+                     braking=None) -> JointTrajectory:
+    """One point per node, with positions, velocities, accelerations, effort and time.
+
+    The acceleration and effort at a node are those of the segment that starts there (the
+    last node repeats the last segment's torque, whose acceleration it reached). With a
+    braking phase its nodes follow the intercept.
+    """
+    msg = JointTrajectory()
+    msg.header.stamp = ns_to_time(start_ns)
+    msg.header.frame_id = frame_id
+    msg.joint_names = list(joint_names)
+    qdd = _node_accelerations(sol)
+    for k in range(sol.segments + 1):
+        pt = JointTrajectoryPoint()
+        pt.positions = [float(v) for v in sol.q[k]]
+        pt.velocities = [float(v) for v in sol.qd[k]]
+        pt.accelerations = [float(v) for v in qdd[k]]
+        pt.effort = [float(v) for v in sol.tau[min(k, sol.segments - 1)]]
+        pt.time_from_start = seconds_to_duration(float(sol.t_s[k]))
+        msg.points.append(pt)
+    if braking is not None:
+        for k in range(1, len(braking.t_s)):
+            pt = JointTrajectoryPoint()
+            pt.positions = [float(v) for v in braking.q[k]]
+            pt.velocities = [float(v) for v in braking.qd[k]]
+            pt.accelerations = [float(v) for v in braking.qdd[k]]
+            pt.effort = [float(v) for v in braking.tau[min(k, len(braking.tau) - 1)]]
+            pt.time_from_start = seconds_to_duration(float(sol.tf_s + braking.t_s[k]))
+            msg.points.append(pt)
+    return msg
+
+
+def _node_accelerations(sol) -> np.ndarray:
+    """Joint accelerations at the nodes, from the node velocities (central differences)."""
+    return np.gradient(sol.qd, sol.t_s, axis=0)
+
+
+def effort_command(torques: Sequence[float]) -> Float64MultiArray:
+    """A ``JointGroupEffortController`` command: one torque (N m) per joint."""
+    values = [float(v) for v in torques]
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise InvalidInputError(f"an effort command needs 3 finite torques, got {values}")
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label="joints", size=3, stride=3)]
+    msg.data = values
+    return msg
+
+
+def _marker(ns: str, mid: int, mtype: int, frame_id: str, stamp_ns: int) -> Marker:
+    m = Marker()
+    m.header.frame_id = frame_id
+    m.header.stamp = ns_to_time(stamp_ns)
+    m.ns, m.id, m.type, m.action = ns, mid, mtype, Marker.ADD
+    m.pose.orientation.w = 1.0
+    return m
+
+
+def plan_markers(sol, model, frame_id: str, stamp_ns: int,
+                 obstacles: Sequence[Sphere]) -> MarkerArray:
+    """Ball path, planned end-effector path, intercept point and obstacles, for RViz."""
+    clear = Marker()
+    clear.action = Marker.DELETEALL
+    out = MarkerArray(markers=[clear])
+    ball = _marker("ball_path", 0, Marker.LINE_STRIP, frame_id, stamp_ns)
+    ball.scale.x = 0.01
+    ball.color.r, ball.color.g, ball.color.a = 1.0, 0.6, 1.0
+    ball.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+                   for p in sol.request.release.position_at(sol.t_s, sol.request.gravity_m_s2)]
+    ee = _marker("end_effector_path", 0, Marker.LINE_STRIP, frame_id, stamp_ns)
+    ee.scale.x = 0.01
+    ee.color.b, ee.color.g, ee.color.a = 1.0, 0.4, 1.0
+    ee.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+                 for p in (model.end_effector(q) for q in sol.q)]
+    hit = _marker("intercept", 0, Marker.SPHERE, frame_id, stamp_ns)
+    hit.pose.position = Point(x=float(sol.intercept_point_m[0]), y=float(sol.intercept_point_m[1]),
+                              z=float(sol.intercept_point_m[2]))
+    hit.scale.x = hit.scale.y = hit.scale.z = 0.06
+    hit.color.r, hit.color.a = 1.0, 1.0
+    out.markers += [ball, ee, hit]
+    for i, s in enumerate(obstacles):
+        m = _marker("obstacles", i, Marker.SPHERE, frame_id, stamp_ns)
+        m.pose.position = Point(x=s.center_m[0], y=s.center_m[1], z=s.center_m[2])
+        m.scale.x = m.scale.y = m.scale.z = 2.0 * s.radius_m
+        m.color.r, m.color.a = 0.8, 0.35
+        out.markers.append(m)
+    return out
+
+
+LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
+          "ERROR": DiagnosticStatus.ERROR}
+
+
+def diagnostic(level: str, message: str, values: Mapping[str, object], stamp_ns: int,
+               hardware_id: str = "") -> DiagnosticArray:
+    """One status (OK, WARN or ERROR) for one request, with its figures as key/values."""
+    status = DiagnosticStatus()
+    status.level = LEVELS[level]
+    status.name = DIAGNOSTIC_NAME
+    status.message = message
+    status.hardware_id = hardware_id
+    status.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()]
+    out = DiagnosticArray()
+    out.header.stamp = ns_to_time(stamp_ns)
+    out.status = [status]
+    return out
+
+
+def _fmt(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def diagnostic_values(msg: DiagnosticArray) -> dict[str, str]:
+    """Key/values of the first status of a DiagnosticArray (for tests and replay)."""
+    return {kv.key: kv.value for kv in msg.status[0].values}

@@ -1,0 +1,109 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Helpers for tests with real rclpy nodes and real DDS traffic."""
+
+import itertools
+import os
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from dcnlp_planner.node import LATCHED, RELIABLE
+
+_DOMAINS = itertools.count((os.getpid() % 40) * 2 + 10)
+
+
+def fresh_domain_id() -> int:
+    """A ROS_DOMAIN_ID no other test of this run uses (10..101)."""
+    return 10 + (next(_DOMAINS) - 10) % 90
+
+
+class Listener:
+    """A test node: publishes releases and obstacles, records every planner output."""
+
+    def __init__(self, context, namespace: str = ""):
+        self.node = rclpy.create_node("test_listener", namespace=namespace, context=context)
+        self.lock = threading.Lock()
+        self.trajectories, self.efforts, self.diagnostics, self.markers = [], [], [], []
+        n = self.node
+        n.create_subscription(JointTrajectory, "joint_trajectory",
+                              lambda m: self._keep(self.trajectories, m), RELIABLE)
+        n.create_subscription(Float64MultiArray, "effort_commands",
+                              lambda m: self._keep(self.efforts, m), RELIABLE)
+        n.create_subscription(DiagnosticArray, "/diagnostics",
+                              lambda m: self._keep(self.diagnostics, m), RELIABLE)
+        n.create_subscription(MarkerArray, "dcnlp_planner/markers",
+                              lambda m: self._keep(self.markers, m), LATCHED)
+        self.release_pub = n.create_publisher(Odometry, "target_release", RELIABLE)
+        self.obstacle_pub = n.create_publisher(MarkerArray, "obstacles", LATCHED)
+
+    def _keep(self, where, msg):
+        with self.lock:
+            where.append((time.monotonic(), msg))
+
+    def clear(self):
+        with self.lock:
+            for lst in (self.trajectories, self.efforts, self.diagnostics, self.markers):
+                lst.clear()
+
+    def wait_for(self, predicate, timeout=20.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                if predicate(self):
+                    return True
+            time.sleep(0.02)
+        return False
+
+    def diag_by_request(self):
+        out = {}
+        for _, d in self.diagnostics:
+            values = {kv.key: kv.value for kv in d.status[0].values}
+            if "request_id" in values:
+                out.setdefault(int(values["request_id"]), []).append(
+                    (d.status[0].level, d.status[0].message, values))
+        return out
+
+
+def release_msg(stamp, position, velocity=(0.0, 0.0, 0.0), frame="base_link"):
+    msg = Odometry()
+    msg.header.frame_id = frame
+    msg.header.stamp = stamp
+    p, v = msg.pose.pose.position, msg.twist.twist.linear
+    p.x, p.y, p.z = position
+    v.x, v.y, v.z = velocity
+    return msg
+
+
+class Spinner:
+    """Spins nodes in a background thread of a multi-threaded executor."""
+
+    def __init__(self, context, *nodes):
+        self.executor = MultiThreadedExecutor(context=context)
+        for n in nodes:
+            self.executor.add_node(n)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def stop(self):
+        self.executor.shutdown(timeout_sec=2.0)
+        self.thread.join(timeout=5.0)

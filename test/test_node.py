@@ -1,0 +1,255 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The planner node in-process, with real rclpy nodes and real DDS traffic."""
+
+import math
+import time
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from ros_harness import fresh_domain_id, Listener, release_msg, Spinner
+from visualization_msgs.msg import Marker, MarkerArray
+
+from dcnlp_planner.model import ArmModel
+from dcnlp_planner.node import PlannerNode
+from dcnlp_planner.problem import TargetRelease
+from msg_adapters.conversions import time_to_ns
+
+# Released 6 m above the paper's point: in reach from 0.91 s to 1.27 s after release, so
+# a plan may start up to ~0.9 s late: room for the latency of a loaded test machine.
+HIGH = (1.0, 0.5, 6.0)
+MODEL = ArmModel()
+
+
+@pytest.fixture(scope="module")
+def ros():
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=fresh_domain_id())
+    node = PlannerNode(context=context, parameter_overrides=[
+        Parameter("segments", value=60), Parameter("braking.segments", value=10),
+        # A loaded test machine solves slower than the latency estimate expects; these tests
+        # check behaviour, the benchmark checks speed.
+        Parameter("latency_margin_s", value=0.3)])
+    listener = Listener(context)
+    spinner = Spinner(context, node, listener.node)
+    time.sleep(1.0)  # discovery
+    try:
+        yield node, listener
+    finally:
+        node.shutdown()
+        spinner.stop()
+        node.destroy_node()
+        listener.node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def _now(node):
+    return node.get_clock().now().to_msg()
+
+
+def _wait_idle(listener, quiet=0.5, timeout=10.0):
+    """Wait until the previous plan's torque stream has ended."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with listener.lock:
+            last = max([t for t, _ in listener.efforts], default=0.0)
+        if time.monotonic() - last > quiet:
+            return
+        time.sleep(0.05)
+    raise AssertionError("the torque stream did not end")
+
+
+def _send_and_wait(node, listener, msg, request_count=1, timeout=20.0):
+    before = set(listener.diag_by_request())
+    listener.release_pub.publish(msg)
+    ok = listener.wait_for(lambda lst: len(set(lst.diag_by_request()) - before) >= request_count,
+                           timeout)
+    assert ok, "no diagnostic for the request"
+    new = sorted(set(listener.diag_by_request()) - before)
+    return [listener.diag_by_request()[i] for i in new]
+
+
+def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
+    node, listener = ros
+    _wait_idle(listener)
+    listener.clear()
+    stamp = _now(node)
+    (diag,) = _send_and_wait(node, listener, release_msg(stamp, HIGH))
+    level, message, values = diag[-1]
+    assert level == DiagnosticStatus.OK, message
+    assert "planned" in message
+    for key in ("solve_time_s", "iterations", "cost", "tf_s", "intercept_error_m"):
+        assert key in values
+    assert listener.wait_for(lambda lst: lst.trajectories, 5)
+    _, traj = listener.trajectories[-1]
+    assert traj.joint_names == ["joint1", "joint2", "joint3"]
+    assert traj.header.frame_id == "base_link"
+    n = 60
+    assert len(traj.points) == n + 1 + 10
+    times = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in traj.points]
+    assert np.all(np.diff(times) > 0)
+    # The point at t_f puts the end effector on the ball, as predicted from the release.
+    tf = float(values["tf_s"])
+    k = int(np.argmin(np.abs(np.array(times) - tf)))
+    assert abs(times[k] - tf) < 1e-6
+    start_after_release = (time_to_ns(traj.header.stamp) - time_to_ns(stamp)) * 1e-9
+    assert 0.0 < start_after_release < 1.0
+    ball = TargetRelease(HIGH).position_at(start_after_release + tf)
+    ee = MODEL.end_effector(traj.points[k].positions)
+    assert np.linalg.norm(ee - ball) < 1e-3
+    # The stream ends at rest (braking) with the gravity-compensation hold.
+    assert np.allclose(traj.points[-1].velocities, 0.0, atol=1e-9)
+    count = n + 10 + 1
+    assert listener.wait_for(lambda lst: len(lst.efforts) >= count, times[-1] + 3.0)
+    arrivals = np.array([t for t, _ in listener.efforts[:count]])
+    span = arrivals[-1] - arrivals[0]
+    assert span == pytest.approx(times[-1], abs=0.15)
+    hold = listener.efforts[count - 1][1].data
+    expected = np.asarray(MODEL.gravity(traj.points[-1].positions, 9.81)).ravel()
+    assert np.allclose(hold, expected, atol=1e-9)
+    first = np.array(listener.efforts[0][1].data)
+    assert np.allclose(first, traj.points[0].effort)
+    time.sleep(0.3)
+    assert len(listener.efforts) == count  # nothing after the hold
+
+
+def _marker(mid, position, diameter, mtype=Marker.SPHERE, action=Marker.ADD, scale=None):
+    m = Marker()
+    m.header.frame_id = "base_link"
+    m.ns, m.id, m.type, m.action = "obstacles", mid, mtype, action
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = position
+    m.pose.orientation.w = 1.0
+    m.scale.x, m.scale.y, m.scale.z = scale or (diameter,) * 3
+    return m
+
+
+BAD_RELEASES = [
+    ("wrong frame", release_msg(Time(), HIGH, frame="world"), "frame"),
+    ("NaN position", release_msg(Time(), (math.nan, 0.5, 6.0)), "NaN"),
+    ("infinite velocity", release_msg(Time(), HIGH, (0.0, math.inf, 0.0)), "NaN or infinite"),
+    ("absurd velocity", release_msg(Time(), HIGH, (0.0, 500.0, 0.0)), "100 m/s"),
+    ("out of reach", release_msg(Time(), (6.0, 6.0, 0.0)), "reach"),
+    ("already fallen", release_msg(Time(), (1.0, 0.5, -5.0)), "reach"),
+    ("stamped long ago", release_msg(Time(sec=1), HIGH), "reach"),
+]
+
+
+@pytest.mark.parametrize("name, msg, words", BAD_RELEASES, ids=[b[0] for b in BAD_RELEASES])
+def test_bad_release_gets_error_and_publishes_nothing(ros, name, msg, words):
+    node, listener = ros
+    _wait_idle(listener)
+    listener.clear()
+    (diag,) = _send_and_wait(node, listener, msg)
+    level, message, _ = diag[-1]
+    assert level == DiagnosticStatus.ERROR
+    assert words in message
+    time.sleep(0.2)
+    assert not listener.trajectories and not listener.efforts
+
+
+BAD_MARKERS = [
+    ("cube", _marker(1, (0.0, 0.0, 3.0), 0.2, mtype=Marker.CUBE), "only SPHERE"),
+    ("unequal scale", _marker(1, (0.0, 0.0, 3.0), 0.2, scale=(0.2, 0.3, 0.2)), "unequal"),
+    ("zero scale", _marker(1, (0.0, 0.0, 3.0), 0.0), "radius"),
+    ("negative scale", _marker(1, (0.0, 0.0, 3.0), -0.4), "radius"),
+    ("huge scale", _marker(1, (0.0, 0.0, 3.0), 1e6), "radius"),
+    ("NaN pose", _marker(1, (math.nan, 0.0, 3.0), 0.2), "NaN"),
+    ("too many", None, "at most"),
+]
+
+
+@pytest.mark.parametrize("name, marker, words", BAD_MARKERS, ids=[b[0] for b in BAD_MARKERS])
+def test_bad_obstacles_are_refused_and_previous_set_kept(ros, name, marker, words):
+    node, listener = ros
+    listener.clear()
+    good = _marker(0, (0.0, 0.0, 4.0), 0.2)
+    listener.obstacle_pub.publish(MarkerArray(markers=[good]))
+    assert listener.wait_for(lambda lst: len(node._obstacles) == 1, 5)
+    markers = [marker] if marker else [_marker(i, (0.0, 0.0, 5.0 + i), 0.1) for i in range(9)]
+    listener.obstacle_pub.publish(MarkerArray(markers=markers))
+    assert listener.wait_for(lambda lst: any(
+        d.status[0].level == DiagnosticStatus.ERROR and words in d.status[0].message
+        for _, d in lst.diagnostics), 5)
+    assert list(node._obstacles) == [("obstacles", 0)]
+    clear = Marker()
+    clear.action = Marker.DELETEALL
+    listener.obstacle_pub.publish(MarkerArray(markers=[clear]))
+    assert listener.wait_for(lambda lst: not node._obstacles, 5)
+
+
+def test_obstacles_are_avoided_deleted_and_an_engulfing_one_rejected(ros):
+    node, listener = ros
+    listener.clear()
+    center = (0.761, -1.058, -1.486)
+    listener.obstacle_pub.publish(MarkerArray(markers=[_marker(7, center, 1.0)]))
+    assert listener.wait_for(lambda lst: ("obstacles", 7) in node._obstacles, 5)
+    (diag,) = _send_and_wait(node, listener, release_msg(_now(node), HIGH))
+    level, message, values = diag[-1]
+    assert level in (DiagnosticStatus.OK, DiagnosticStatus.WARN), message
+    assert values["status"] == "solved"
+    assert float(values["min_clearance_m"]) > 0.02 - 1e-3
+    # A sphere around the base contains link 1 whatever the arm's state: rejected.
+    listener.obstacle_pub.publish(MarkerArray(markers=[_marker(8, (0.0, 0.0, 0.0), 0.4)]))
+    assert listener.wait_for(lambda lst: ("obstacles", 8) in node._obstacles, 5)
+    _wait_idle(listener)
+    listener.clear()
+    (diag,) = _send_and_wait(node, listener, release_msg(_now(node), HIGH))
+    assert diag[-1][0] == DiagnosticStatus.ERROR and "start configuration" in diag[-1][1]
+    assert not listener.trajectories
+    delete = _marker(8, (0, 0, 0), 0.1, action=Marker.DELETE)
+    unknown = _marker(99, (0, 0, 0), 0.1, action=Marker.DELETE)
+    listener.obstacle_pub.publish(MarkerArray(markers=[delete, unknown]))
+    assert listener.wait_for(lambda lst: list(node._obstacles) == [("obstacles", 7)], 5)
+    clear = Marker()
+    clear.action = Marker.DELETEALL
+    listener.obstacle_pub.publish(MarkerArray(markers=[clear]))
+    assert listener.wait_for(lambda lst: not node._obstacles, 5)
+
+
+def test_burst_is_latest_wins_and_every_request_answered(ros):
+    node, listener = ros
+    _wait_idle(listener)
+    listener.clear()
+    before = set(listener.diag_by_request())
+    for i in range(6):
+        listener.release_pub.publish(release_msg(_now(node), (1.0, 0.5 + 0.01 * i, 6.0)))
+    assert listener.wait_for(
+        lambda lst: len(set(lst.diag_by_request()) - before) >= 6 and lst.trajectories, 30)
+    time.sleep(1.0)
+    answers = {k: v for k, v in listener.diag_by_request().items() if k not in before}
+    assert len(answers) == 6
+    finals = [v[-1][2]["status"] for v in answers.values()]
+    assert finals[-1] == "solved"
+    assert "superseded" in finals
+    assert all(s in ("solved", "superseded") for s in finals)
+
+
+def test_parameters_are_validated(ros):
+    node, _ = ros
+    bad = [Parameter("hold_mode", value="float"), Parameter("joint_names", value=["a", "b"]),
+           Parameter("segments", value=80), Parameter("clearance_m", value=-1.0),
+           Parameter("tf_min_s", value=5.0), Parameter("static_obstacles", value=[1.0, 2.0])]
+    for p in bad:
+        result = node.set_parameters([p])[0]
+        assert not result.successful, p.name
+        assert result.reason
+    assert node.get_parameter("hold_mode").value == "gravity"
+    ok = node.set_parameters([Parameter("clearance_m", value=0.03)])[0]
+    assert ok.successful
+    node.set_parameters([Parameter("clearance_m", value=0.02)])
