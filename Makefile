@@ -29,11 +29,9 @@ $(VENV)/.stamp-package: $(VENV)/.stamp-deps $(SOURCES)
 	touch $@
 
 demo: venv
-	$(BIN)/dcnlp solve --plot $(OUT) --json > $(OUT).case0.json || true
-	mkdir -p $(OUT) && mv -f $(OUT).case0.json $(OUT)/case0.json
-	$(BIN)/dcnlp -v solve --plot $(OUT)
-	$(BIN)/dcnlp sweep --out $(OUT) --plot $(OUT)
-	$(BIN)/dcnlp sweep --paper --out $(OUT)/paper_formulation --plot $(OUT)/paper_formulation
+	$(BIN)/dcnlp -v solve --out $(OUT)/case0 --plot $(OUT)/case0
+	$(BIN)/dcnlp sweep --out $(OUT)/sweep --plot $(OUT)/sweep
+	$(BIN)/dcnlp sweep --paper --out $(OUT)/sweep_paper --plot $(OUT)/sweep_paper
 	@echo "results and figures in $(OUT)/"
 
 test: venv

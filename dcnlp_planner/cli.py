@@ -97,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--start", nargs=6, type=finite_float, default=[0.0] * 6,
                        metavar="S", help="start state th1 w1 th2 w2 th3 w3 (rad, rad/s)")
     _add_formulation_options(solve)
+    solve.add_argument("--out", metavar="DIR", help="also write solution.json into DIR")
     solve.add_argument("--plot", metavar="DIR", help="write figures of the plan into DIR")
 
     sweep = sub.add_parser("sweep", help="reproduce Table 2 (Rs = 0 to 1.0 m)")
@@ -138,6 +139,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
         print(json.dumps(sol.to_dict()))
     else:
         print(_summary(sol))
+    if args.out:
+        from pathlib import Path
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "solution.json").write_text(json.dumps(sol.to_dict(), indent=1))
     if args.plot and sol.succeeded:
         from dcnlp_planner import plots
         for path in plots.plot_solution(sol, planner.model, args.plot):

@@ -58,7 +58,8 @@ def braking_phase(model: ArmModel, q_f, qd_f, duration_s: float, segments: int,
     t = np.linspace(0.0, duration_s, segments + 1)
     s = (t / duration_s)[:, None]
     q_end = q_f + qd_f * duration_s / 2.0
-    # Hermite cubic with end slope zero: q(s) = q_f + T qd_f (s - 2 s^2 + s^3) + dq (3 s^2 - 2 s^3).
+    # Hermite cubic, end slope zero:
+    # q(s) = q_f + T qd_f (s - 2 s^2 + s^3) + dq (3 s^2 - 2 s^3).
     dq = q_end - q_f
     tt = duration_s
     q = q_f + tt * qd_f * (s - 2 * s ** 2 + s ** 3) + dq * (3 * s ** 2 - 2 * s ** 3)

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import replace
-import math
 import threading
 import time
 from typing import Callable
@@ -157,7 +156,8 @@ class PlannerNode(Node):
             description="spheres always present: flat [x, y, z, r, ...] (m)",
             type=rclpy.Parameter.Type.DOUBLE_ARRAY.value))
         self.declare_parameter("gravity_m_s2", 9.81, desc(
-            "gravity along -z of base_frame (m/s^2)", floating_point_range=_float_range(0.1, 100.0)))
+            "gravity along -z of base_frame (m/s^2)",
+            floating_point_range=_float_range(0.1, 100.0)))
         self.declare_parameter("record", False, desc("record every run to an MCAP bag"))
         self.declare_parameter("bag_dir", "bags/recordings", desc("where recordings go"))
         # Values declared above are checked once here; later changes go through the callback.
@@ -242,7 +242,7 @@ class PlannerNode(Node):
         return self.get_clock().now().nanoseconds
 
     def expected_solve_time_s(self) -> float:
-        """What the next solve is expected to take (s).
+        """Return what the next plan is expected to take (s).
 
         1.5 x the 75th percentile of the last 20 solves: one slow outlier does not push
         every later plan's start out of the ball's reach (a miss is re-planned anyway).
@@ -440,7 +440,9 @@ class PlannerNode(Node):
         self._count("planned")
         degraded = sol.fallback_used or values["attempts"] > 1
         level = "WARN" if degraded else "OK"
-        note = " (degraded: re-planned after a missed start time)" if values["attempts"] > 1 else ""
+        note = ""
+        if values["attempts"] > 1:
+            note = " (degraded: re-planned after a missed start time)"
         if sol.fallback_used:
             note += " (warm start failed; solved cold)"
         self._diag(level, f"release {request_id} planned{note}: catch at t_f = {sol.tf_s:.3f} s,"
@@ -460,8 +462,11 @@ class PlannerNode(Node):
 
 
 class TorqueStreamer:
-    """Sends timed effort commands from its own thread; a new schedule replaces the old one
-    from its start time on, and every stream ends with the schedule's hold command."""
+    """Send timed effort commands from a thread of its own.
+
+    A new schedule replaces the old one from its start time on, and every stream ends with
+    the schedule's hold command.
+    """
 
     def __init__(self, publish: Callable[[np.ndarray], None],
                  now_ns: Callable[[], int]) -> None:

@@ -70,6 +70,7 @@ class WarmStart:
     parameters: np.ndarray | None = None
     tf_bounds: tuple[float, float] | None = None
 
+
 #: A request whose NLP parameters (m, m/s, rad) all moved less than this, and whose t_f
 #: window moved less than _CLOSE_TF_S, gets the full primal-dual warm start; any other starts
 #: from the cold guess. Measured: a 3 cm move re-solves in 4 iterations primal-dual; the ball

@@ -67,7 +67,7 @@ def _finite(values: Sequence[float], what: str) -> tuple[float, ...]:
 
 
 def release_from_odometry(msg, base_frame: str) -> tuple[TargetRelease, int]:
-    """A planning request from ``nav_msgs/Odometry``: (release, release stamp in ns).
+    """Read a planning request from ``nav_msgs/Odometry``: (release, stamp in ns).
 
     ``header.frame_id`` must be ``base_frame`` (no tf2 here); a zero stamp means "now" and
     comes back as 0. The pose's orientation and the twist's angular part are ignored.
@@ -138,7 +138,7 @@ def apply_marker_array(current: Mapping[ObstacleKey, Sphere], msg: MarkerArray,
 
 
 def spheres_from_parameter(values: Sequence[float]) -> tuple[Sphere, ...]:
-    """Static obstacles from a flat ``[x, y, z, r, x, y, z, r, ...]`` parameter (m)."""
+    """Read static obstacles from a flat ``[x, y, z, r, ...]`` parameter (m)."""
     if len(values) % 4:
         raise InvalidInputError(
             f"static_obstacles needs groups of four numbers (x, y, z, r), got {len(values)}")
@@ -184,7 +184,7 @@ def _node_accelerations(sol) -> np.ndarray:
 
 
 def effort_command(torques: Sequence[float]) -> Float64MultiArray:
-    """A ``JointGroupEffortController`` command: one torque (N m) per joint."""
+    """Build a ``JointGroupEffortController`` command: one torque (N m) per joint."""
     values = [float(v) for v in torques]
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise InvalidInputError(f"an effort command needs 3 finite torques, got {values}")

@@ -33,7 +33,7 @@ _DOMAINS = itertools.count((os.getpid() % 40) * 2 + 10)
 
 
 def fresh_domain_id() -> int:
-    """A ROS_DOMAIN_ID no other test of this run uses (10..101)."""
+    """Return a ROS_DOMAIN_ID no other test of this run uses (10..99)."""
     return 10 + (next(_DOMAINS) - 10) % 90
 
 

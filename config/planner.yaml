@@ -1,0 +1,27 @@
+# Default parameters of planner_node (ros2 launch dcnlp_planner planner.launch.py).
+# Units: m, s, N m. Parameters marked (start-up) shape the compiled NLP and cannot change at
+# run time; the others can be set with `ros2 param set` and are validated on set.
+dcnlp_planner:
+  ros__parameters:
+    base_frame: base_link            # frame of releases, obstacles and outputs (no tf2)
+    joint_names: [joint1, joint2, joint3]
+    segments: 100                    # (start-up) collocation segments n
+    scheme: hermite-simpson          # (start-up) hermite-simpson | trapezoidal | euler
+    collision: links                 # (start-up) links | points (the paper's eq. 8)
+    max_obstacles: 4                 # (start-up) sphere slots in the NLP
+    solver.tol: 1.0e-8               # (start-up) IPOPT tolerance
+    solver.max_iter: 200             # (start-up)
+    solver.max_cpu_time_s: 2.0       # (start-up)
+    clearance_m: 0.02                # margin kept from every sphere
+    tf_min_s: 0.05
+    tf_max_s: 2.0
+    torque_limit_nm: 0.0             # 0 = no limit (as in the paper)
+    gravity_m_s2: 9.81               # along -z of base_frame
+    latency_margin_s: 0.05           # added to the expected solve time before a plan starts
+    hold_mode: gravity               # last effort command: gravity compensation | zero
+    braking.enabled: true            # end the trajectory at rest (stock JTC accepts it)
+    braking.duration_s: 0.4
+    braking.segments: 20
+    # static_obstacles: [0.761, -1.058, -1.486, 0.4]   # flat [x, y, z, r, ...], none by default
+    record: false
+    bag_dir: bags/recordings

@@ -1,0 +1,52 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""An install tree as colcon's ament_python build makes it, where ros2cli looks."""
+
+import glob
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_setup_py_install_layout(tmp_path):
+    prefix = tmp_path / "install"
+    build = tmp_path / "build"
+    # What colcon-ros runs for an ament_python package (setup.cfg sends scripts to lib/).
+    proc = subprocess.run(
+        [sys.executable, "setup.py", "-q", "build", "--build-base", str(build), "install",
+         "--prefix", str(prefix), "--single-version-externally-managed", "--record",
+         str(tmp_path / "record.txt")], cwd=ROOT, capture_output=True, text=True)
+    for leftover in glob.glob(os.path.join(ROOT, "*.egg-info")):
+        subprocess.run(["rm", "-rf", leftover])
+    assert proc.returncode == 0, proc.stderr
+    for exe in ("planner_node", "dcnlp"):
+        path = prefix / "lib" / "dcnlp_planner" / exe
+        assert path.is_file() and os.access(path, os.X_OK), exe
+    assert (prefix / "share" / "ament_index" / "resource_index" / "packages"
+            / "dcnlp_planner").is_file()
+    assert (prefix / "share" / "dcnlp_planner" / "package.xml").is_file()
+    assert (prefix / "share" / "dcnlp_planner" / "config" / "planner.yaml").is_file()
+    assert (prefix / "share" / "dcnlp_planner" / "launch" / "planner.launch.py").is_file()
+    site = glob.glob(str(prefix / "lib" / "python3*" / "site-packages"))
+    assert site, "no site-packages in the install tree"
+    env = dict(os.environ, PYTHONPATH=site[0])
+    run = subprocess.run([str(prefix / "lib" / "dcnlp_planner" / "dcnlp"), "solve", "--json",
+                          "--segments", "20"], cwd=str(tmp_path), env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout)["status"] == "solved"

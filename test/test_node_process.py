@@ -1,0 +1,91 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The installed ``planner_node`` executable in its own process, over real DDS."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
+import pytest
+import rclpy
+from ros_harness import fresh_domain_id, Listener, release_msg, Spinner
+
+from dcnlp_planner.model import ArmModel
+from dcnlp_planner.problem import TargetRelease
+from msg_adapters.conversions import time_to_ns
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXECUTABLE = os.path.join(os.path.dirname(sys.executable), "planner_node")
+HIGH = (1.0, 0.5, 6.0)
+
+
+@pytest.fixture
+def planner_process():
+    assert os.access(EXECUTABLE, os.X_OK), (
+        f"{EXECUTABLE} is missing: install the package into this environment (make test)")
+    domain = fresh_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    proc = subprocess.Popen(
+        [EXECUTABLE, "--ros-args", "--params-file", os.path.join(ROOT, "config", "planner.yaml"),
+         "-r", "__ns:=/arm", "-p", "segments:=50", "-p", "latency_margin_s:=0.3",
+         "-p", "braking.segments:=5"], env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    listener = Listener(context, namespace="/arm")
+    spinner = Spinner(context, listener.node)
+    try:
+        yield proc, listener
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        spinner.stop()
+        listener.node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
+    proc, listener = planner_process
+    # The node subscribes once its NLP is built and warmed up.
+    assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60), (
+        proc.stdout.read() if proc.poll() is not None else "planner_node never subscribed")
+    time.sleep(0.5)
+    stamp = listener.node.get_clock().now().to_msg()
+    listener.release_pub.publish(release_msg(stamp, HIGH))
+    assert listener.wait_for(lambda lst: lst.trajectories and lst.diagnostics, 30)
+    _, diag = listener.diagnostics[-1]
+    status = diag.status[0]
+    assert status.level == DiagnosticStatus.OK, status.message
+    values = {kv.key: kv.value for kv in status.values}
+    _, traj = listener.trajectories[-1]
+    assert len(traj.points) == 50 + 1 + 5
+    times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                      for p in traj.points])
+    tf = float(values["tf_s"])
+    k = int(np.argmin(np.abs(times - tf)))
+    start = (time_to_ns(traj.header.stamp) - time_to_ns(stamp)) * 1e-9
+    ball = TargetRelease(HIGH).position_at(start + tf)
+    assert np.linalg.norm(ArmModel().end_effector(traj.points[k].positions) - ball) < 1e-3
+    count = 50 + 5 + 1
+    assert listener.wait_for(lambda lst: len(lst.efforts) >= count, times[-1] + 5)
+    arrivals = np.array([t for t, _ in listener.efforts])
+    gaps = np.diff(arrivals[:50])
+    assert np.median(gaps) == pytest.approx(tf / 50, rel=0.25)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=20) == 0
