@@ -106,6 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_formulation_options(sweep)
     sweep.add_argument("--out", metavar="DIR", help="also write sweep.json into DIR")
     sweep.add_argument("--plot", metavar="DIR", help="write figures of the sweep into DIR")
+    bench = sub.add_parser("bench", help="benchmark against a textbook baseline")
+    bench.add_argument("--quick", action="store_true", help="a reduced run (< 1 min)")
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    bench.add_argument("--out", metavar="DIR", help="also write bench.json into DIR")
     return parser
 
 
@@ -187,7 +191,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0 if all(c.solution.succeeded for c in cases) else 1
 
 
-COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep}
+def cmd_bench(args: argparse.Namespace) -> int:
+    from dcnlp_planner import bench
+    return bench.main(args)
+
+
+COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep, "bench": cmd_bench}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

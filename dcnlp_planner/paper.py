@@ -25,15 +25,12 @@ by 0.361 m). The same numbers are in ``config/paper_scenario.yaml``.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-import logging
 from typing import Callable, Sequence
 
 import numpy as np
 
 from dcnlp_planner.problem import InterceptRequest, PlannerConfig, Sphere, TargetRelease
 from dcnlp_planner.solver import InterceptPlanner, Solution
-
-LOG = logging.getLogger(__name__)
 
 PAPER_RELEASE_M = (1.0, 0.5, 0.0)
 PAPER_VELOCITY_M_S = (0.0, 0.0, 0.0)
@@ -85,25 +82,48 @@ def run_sweep(config: PlannerConfig, radii: Sequence[float] = SWEEP_RADII_M,
               center_m: Sequence[float] = OBSTACLE_CENTER_M,
               planner: InterceptPlanner | None = None,
               progress: Callable[[int, int, SweepCase], None] | None = None) -> list[SweepCase]:
-    """Solve the paper's cases for each radius, each warm-started from the previous one.
+    """Solve the paper's cases for each radius and keep the least-energy plan found.
 
-    A case whose warm start fails is retried cold, so one bad continuation step does not
-    end the sweep.
+    Each case is solved twice: as a continuation from the previous case's optimum (primal
+    and dual), and from the cold guess. The two often end in different local minima (at
+    Rs = 0.5 the continuation is better, at Rs = 1.0 the cold start is); the lower J wins.
+    A backward pass then re-solves a case from its larger neighbour's plan wherever that
+    plan is cheaper, since it is feasible for the smaller sphere too.
     """
-    config = replace(config, max_obstacles=max(1, config.max_obstacles))
-    if planner is None:
+    config = replace(config, max_obstacles=max(1, config.max_obstacles),
+                     warm_max_iter=config.max_iter)
+    if planner is None or planner.config.structure_key != config.structure_key:
         planner = InterceptPlanner(config)
+    else:
+        planner.config = replace(planner.config, warm_max_iter=planner.config.max_iter)
     paper = {round(r, 3): (j, tf) for _, r, j, tf in PAPER_TABLE2}
     out: list[SweepCase] = []
+    previous = None
     for i, radius in enumerate(radii):
         request = paper_request(radius, center_m)
-        sol = planner.solve(request, warm=i > 0)
-        if not sol.succeeded and sol.warm_started:
-            LOG.warning("Rs = %.2f m: warm start gave %s, retrying cold", radius, sol.status)
-            sol = planner.solve(request, warm=False)
+        candidates = [planner.solve(request, warm=False)]
+        if previous is not None:
+            candidates.append(planner.solve(request, warm=False, initial=previous.warm_start))
+        solved = [c for c in candidates if c.succeeded]
+        sol = min(solved, key=lambda c: c.cost) if solved else candidates[-1]
+        sol = replace(sol, solve_time_s=sum(c.solve_time_s for c in candidates))
         j, tf = paper.get(round(radius, 3), (float("nan"), float("nan")))
         case = SweepCase(i, float(radius), sol, j, tf)
         out.append(case)
+        if sol.succeeded:
+            previous = sol
         if progress is not None:
             progress(i + 1, len(radii), case)
+    # A smaller sphere only enlarges the feasible set, so J cannot rise as Rs falls: a case
+    # whose neighbour at the next larger radius found a cheaper plan is re-solved from there.
+    for i in range(len(out) - 2, -1, -1):
+        bigger, case = out[i + 1].solution, out[i]
+        if not (bigger.succeeded and (not case.solution.succeeded
+                                      or bigger.cost < case.solution.cost - 1e-9)):
+            continue
+        again = planner.solve(case.solution.request, warm=False, initial=bigger.warm_start)
+        if again.succeeded and (not case.solution.succeeded
+                                or again.cost < case.solution.cost):
+            total = case.solution.solve_time_s + again.solve_time_s
+            out[i] = replace(case, solution=replace(again, solve_time_s=total))
     return out

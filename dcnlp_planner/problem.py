@@ -134,6 +134,8 @@ class PlannerConfig:
     torque_limit_nm: float | None = None
     tol: float = 1e-8
     max_iter: int = 500
+    #: Iteration cap of a warm-started solve before it falls back to the cold guess.
+    warm_max_iter: int = 40
     max_cpu_time_s: float = 10.0
     ipopt_options: tuple[tuple[str, object], ...] = field(default_factory=tuple)
 
@@ -167,6 +169,9 @@ class PlannerConfig:
             raise ConfigurationError(f"tol must be in (0, 1), got {self.tol!r}")
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ConfigurationError(f"max_iter must be a positive integer, got {self.max_iter!r}")
+        if not isinstance(self.warm_max_iter, int) or self.warm_max_iter < 1:
+            raise ConfigurationError(
+                f"warm_max_iter must be a positive integer, got {self.warm_max_iter!r}")
         if not (math.isfinite(self.max_cpu_time_s) and self.max_cpu_time_s > 0):
             raise ConfigurationError(
                 f"max_cpu_time_s must be positive, got {self.max_cpu_time_s!r}")

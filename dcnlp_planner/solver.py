@@ -45,7 +45,6 @@ LOG = logging.getLogger(__name__)
 
 # Where unused obstacle slots sit (m): far from anything the arm can reach.
 _PARKED_CENTER = (0.0, 0.0, 1.0e3)
-WARM_MAX_ITER = 40
 _STATUS_WORDS = {
     "Solve_Succeeded": "solved",
     "Solved_To_Acceptable_Level": "solved",
@@ -171,7 +170,7 @@ def _ipopt_options(config: PlannerConfig, warm: bool) -> dict:
             "ipopt.warm_start_mult_bound_push": 1e-9,
             # A warm start that has not converged by then is not going to be quick: fall
             # back to the cold guess instead (InterceptPlanner.solve does).
-            "ipopt.max_iter": min(config.max_iter, WARM_MAX_ITER),
+            "ipopt.max_iter": min(config.max_iter, config.warm_max_iter),
         })
     for key, value in config.ipopt_options:
         opts[key if key.startswith("ipopt.") else "ipopt." + key] = value

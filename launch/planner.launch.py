@@ -12,7 +12,10 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Start the planner node with config/planner.yaml: ``ros2 launch dcnlp_planner planner.launch.py``."""
+"""Start the planner node with config/planner.yaml.
+
+Usage: ``ros2 launch dcnlp_planner planner.launch.py [params_file:=...] [namespace:=...]``.
+"""
 
 import os
 

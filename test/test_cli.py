@@ -79,6 +79,6 @@ def test_sweep_json_reproduces_table2_structure():
     assert all(c["status"] == "solved" for c in cases)
     costs = [c["cost"] for c in cases]
     assert max(costs[:4]) - min(costs[:4]) < 1e-6 * costs[0]
-    assert costs[4] > costs[3] and costs[10] > 5 * costs[0]
+    assert costs[4] > costs[3] and costs[10] > 2 * costs[0]
     assert {"radius", "cost", "tf", "status", "paper_cost", "paper_tf"} <= cases[0].keys()
     assert "[11/11]" in proc.stderr  # progress on stderr

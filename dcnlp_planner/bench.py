@@ -1,0 +1,322 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Benchmark: ``dcnlp bench [--quick] [--json]``. Figures, never pass/fail.
+
+Everything is measured in one run on this machine: a textbook baseline (CasADi Opti, IPOPT
+defaults, explicit forward dynamics of eq. 5 from the Lagrange-Euler route, compressed
+Hermite-Simpson, same n, cold) and our planner cold, warm, over the Table 2 sweep, inside the
+node (release in to JointTrajectory out, over DDS) and at start-up. Each solver figure comes
+with the cost and open-loop intercept error it reached, so speed is never bought with a worse
+answer.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+
+import casadi as ca
+import numpy as np
+
+from dcnlp_planner.model import ArmModel
+from dcnlp_planner.paper import paper_request, run_sweep
+from dcnlp_planner.problem import InterceptRequest, PlannerConfig, TargetRelease, validate_request
+from dcnlp_planner.solver import InterceptPlanner
+from dcnlp_planner.verification import OpenLoopSimulator
+
+LOG = logging.getLogger(__name__)
+
+
+def cpu_name() -> str:
+    """Return the CPU model as /proc/cpuinfo names it, and the core count."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
+    except OSError:
+        pass
+    return f"{platform.processor() or platform.machine()} ({os.cpu_count()} cores)"
+
+
+def _median_p99(values):
+    values = sorted(values)
+    return statistics.median(values), float(np.percentile(values, 99)), max(values)
+
+
+def baseline_solve(request: InterceptRequest, segments: int, model: ArmModel,
+                   guess) -> dict:
+    """Solve as a user would first write it: Opti, MX, explicit D^-1, IPOPT defaults."""
+    n = segments
+    opti = ca.Opti()
+    x = opti.variable(6, n + 1)
+    u = opti.variable(3, n)
+    tf = opti.variable()
+    g = request.gravity_m_s2
+    h = tf / n
+
+    def f(xx, uu):
+        return model.le_forward_dynamics(xx, uu, g)
+    for k in range(n):
+        fk, fn = f(x[:, k], u[:, k]), f(x[:, k + 1], u[:, k])
+        xm = 0.5 * (x[:, k] + x[:, k + 1]) + h / 8 * (fk - fn)
+        opti.subject_to(x[:, k + 1] == x[:, k] + h / 6 * (fk + 4 * f(xm, u[:, k]) + fn))
+    opti.subject_to(x[:, 0] == np.asarray(request.start_state))
+    p0, v0 = np.asarray(request.release.position_m), np.asarray(request.release.velocity_m_s)
+    ball = p0 + v0 * tf + 0.5 * ca.vertcat(0, 0, -g) * tf ** 2
+    opti.subject_to(model.fk(x[0::2, n])[2] == ball)
+    lo, hi = guess["tf_bounds"]
+    opti.subject_to(opti.bounded(lo, tf, hi))
+    opti.minimize(0.5 * h * ca.sumsqr(u))
+    opti.set_initial(x, guess["states"].T)
+    opti.set_initial(u, guess["torques"].T)
+    opti.set_initial(tf, guess["tf"])
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes"})
+    began = time.perf_counter()
+    try:
+        sol = opti.solve()
+        status = "solved"
+    except RuntimeError:
+        sol, status = opti.debug, "failed"
+    elapsed = time.perf_counter() - began
+    tau = np.asarray(sol.value(u)).T
+    tf_val = float(sol.value(tf))
+    sim = OpenLoopSimulator(model, n).simulate(request.start_state, tau, tf_val, g)
+    err = float(np.linalg.norm(model.end_effector(sim.final_state[0::2])
+                               - request.release.position_at(tf_val, g)))
+    return {"time_s": elapsed, "cost": float(sol.value(opti.f)), "intercept_error_m": err,
+            "status": status, "iterations": int(opti.stats()["iter_count"])}
+
+
+def _guess_for_baseline(planner: InterceptPlanner, request: InterceptRequest) -> dict:
+    bounds = validate_request(planner.model, planner.config, request)
+    w = planner.cold_guess(request, bounds).w
+    states, torques, tf = planner._unpack(w)
+    return {"states": states, "torques": torques, "tf": tf, "tf_bounds": bounds}
+
+
+def node_latency(requests: int, segments: int) -> dict:
+    """Release in to JointTrajectory out through a ``planner_node`` process, and its RSS.
+
+    Releases are sent one at a time (the next after the previous one's diagnostic), 6 m
+    above the paper's point with the y coordinate varied by up to 5 cm, stamped "now".
+    """
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from trajectory_msgs.msg import JointTrajectory
+
+    from dcnlp_planner.node import RELIABLE
+
+    exe = os.path.join(os.path.dirname(sys.executable), "planner_node")
+    domain = 90 + os.getpid() % 10
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = subprocess.Popen([exe, "--ros-args", "-p", f"segments:={segments}"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node("dcnlp_bench", context=context)
+    got = {"traj": 0, "diag": 0, "t_traj": 0.0}
+
+    def on_traj(_msg):
+        got["traj"] += 1
+        got["t_traj"] = time.perf_counter()
+
+    def on_diag(_msg):
+        got["diag"] += 1
+    node.create_subscription(JointTrajectory, "joint_trajectory", on_traj, RELIABLE)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, RELIABLE)
+    pub = node.create_publisher(Odometry, "target_release", RELIABLE)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+
+    def spin_until(cond, timeout):
+        end = time.perf_counter() + timeout
+        while time.perf_counter() < end and not cond():
+            executor.spin_once(timeout_sec=0.005)
+        return cond()
+    try:
+        if not spin_until(lambda: pub.get_subscription_count() > 0, 120):
+            raise RuntimeError("planner_node did not come up")
+        spin_until(lambda: False, 0.5)
+        rng = np.random.default_rng(3)
+        latencies, answered = [], 0
+        for _ in range(requests):
+            msg = Odometry()
+            msg.header.frame_id = "base_link"
+            msg.header.stamp = node.get_clock().now().to_msg()
+            msg.pose.pose.position.x = 1.0
+            msg.pose.pose.position.y = 0.5 + rng.uniform(-0.05, 0.05)
+            msg.pose.pose.position.z = 6.0
+            traj0, diag0 = got["traj"], got["diag"]
+            sent = time.perf_counter()
+            pub.publish(msg)
+            if spin_until(lambda: got["diag"] > diag0, 10.0):
+                answered += 1
+            if got["traj"] > traj0:
+                latencies.append(got["t_traj"] - sent)
+        with open(f"/proc/{proc.pid}/status") as f:
+            rss_kb = next(int(line.split()[1]) for line in f if line.startswith("VmRSS"))
+    finally:
+        proc.send_signal(2)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    if not latencies:
+        raise RuntimeError("no trajectory came back")
+    p50, p99, worst = _median_p99(latencies)
+    return {"node_p50_s": p50, "node_p99_s": p99, "node_max_s": worst,
+            "node_rss_mb": rss_kb / 1024.0, "node_requests": requests,
+            "node_planned": len(latencies), "node_answered": answered}
+
+
+def run(quick: bool = False, progress=print) -> dict:
+    out: dict = {"cpu": cpu_name(), "date": time.strftime("%Y-%m-%d"),
+                 "python": platform.python_version(), "casadi": ca.__version__,
+                 "quick": quick, "segments": 100, "scheme": "hermite-simpson"}
+    model = ArmModel()
+    case0 = paper_request(0.0)
+
+    progress("start-up: building the NLP ...")
+    t = time.perf_counter()
+    planner = InterceptPlanner(PlannerConfig(max_obstacles=1), model)
+    out["startup_s"] = time.perf_counter() - t
+    # No on-disk cache yet: a second build costs the same.
+    t = time.perf_counter()
+    InterceptPlanner(PlannerConfig(max_obstacles=1), model)
+    out["startup_cached_s"] = time.perf_counter() - t
+
+    progress("baseline: Opti + IPOPT defaults, explicit dynamics, cold ...")
+    base_runs = [baseline_solve(case0, 100, model, _guess_for_baseline(planner, case0))
+                 for _ in range(1 if quick else 3)]
+    out["baseline_cold_s"] = statistics.median(r["time_s"] for r in base_runs)
+    out["baseline_cost"] = base_runs[0]["cost"]
+    out["baseline_intercept_error_m"] = base_runs[0]["intercept_error_m"]
+    out["baseline_iterations"] = base_runs[0]["iterations"]
+
+    progress("ours, cold ...")
+    colds = []
+    for _ in range(3 if quick else 10):
+        planner.reset()
+        colds.append(planner.solve(case0, warm=False))
+    out["cold_s"], out["cold_s_p99"], out["cold_s_max"] = _median_p99(
+        [s.solve_time_s for s in colds])
+    out["cold_cost"] = colds[0].cost
+    out["cold_intercept_error_m"] = colds[0].intercept_error_m
+    out["cold_iterations"] = colds[0].iterations
+    active = planner.solve(paper_request(0.5), warm=False)
+    out["cold_active_obstacle_s"] = active.solve_time_s
+    out["cold_active_obstacle_cost"] = active.cost
+
+    progress("ours, warm re-plans (release moved 1-5 cm) ...")
+    warms = []
+    rng = np.random.default_rng(7)
+    for _ in range(5 if quick else 40):
+        planner.solve(case0, warm=False)
+        step = rng.uniform(0.01, 0.05) * rng.choice([-1, 1])
+        moved = InterceptRequest(TargetRelease((1.0, 0.5 + step, 0.0)))
+        warms.append(planner.solve(moved))
+    out["warm_s"], out["warm_s_p99"], out["warm_s_max"] = _median_p99(
+        [s.solve_time_s for s in warms])
+    out["warm_cost"] = warms[-1].cost
+    out["warm_intercept_error_m"] = warms[-1].intercept_error_m
+    out["warm_iterations_median"] = statistics.median(s.iterations for s in warms)
+
+    progress("ours, Table 2 sweep end to end ...")
+    t = time.perf_counter()
+    cases = run_sweep(planner.config, planner=planner)
+    out["sweep_s"] = time.perf_counter() - t
+    out["sweep_cost_case10"] = cases[-1].solution.cost
+    out["sweep_all_solved"] = all(c.solution.succeeded for c in cases)
+    steps = [c.solution.solve_time_s for c in cases[1:]]
+    out["warm_next_rs_s"] = statistics.median(steps)
+
+    progress("node: release -> JointTrajectory through planner_node ...")
+    try:
+        out.update(node_latency(20 if quick else 200, 100))
+    except Exception as err:  # noqa: BLE001  (report what failed, keep the other figures)
+        LOG.error("node benchmark failed: %s", err)
+        out.update({"node_p50_s": None, "node_p99_s": None, "node_rss_mb": None,
+                    "node_error": str(err)})
+    out["speedup_cold"] = out["baseline_cold_s"] / out["cold_s"]
+    out["speedup_warm"] = out["baseline_cold_s"] / out["warm_s"]
+    return out
+
+
+TARGETS = (("cold_s", 0.030), ("warm_s", 0.003), ("sweep_s", 0.3), ("node_p99_s", 0.020),
+           ("node_rss_mb", 300.0), ("startup_s", 10.0), ("startup_cached_s", 2.0))
+
+
+def table(res: dict) -> str:
+    """Format the README's benchmark table."""
+    def fmt(key, unit="ms"):
+        v = res.get(key)
+        if v is None:
+            return "n/a"
+        return f"{v * 1e3:.1f} ms" if unit == "ms" else f"{v:.1f} {unit}"
+    rows = [
+        ("baseline cold (Opti, defaults, explicit D^-1)", fmt("baseline_cold_s"),
+         f"J = {res['baseline_cost']:.4f}, miss {res['baseline_intercept_error_m'] * 1e3:.4f} mm",
+         "1.0x"),
+        ("ours cold, Case 0", fmt("cold_s"),
+         f"J = {res['cold_cost']:.4f}, miss {res['cold_intercept_error_m'] * 1e3:.4f} mm",
+         f"{res['speedup_cold']:.1f}x"),
+        ("ours cold, Rs = 0.5 (active obstacle)", fmt("cold_active_obstacle_s"),
+         f"J = {res['cold_active_obstacle_cost']:.4f}", ""),
+        ("ours warm, release moved 1-5 cm", fmt("warm_s"),
+         f"J = {res['warm_cost']:.4f}, miss {res['warm_intercept_error_m'] * 1e3:.4f} mm",
+         f"{res['speedup_warm']:.1f}x"),
+        ("ours warm, next Rs of the sweep (median)", fmt("warm_next_rs_s"), "", ""),
+        ("Table 2 sweep, 11 cases", fmt("sweep_s"), f"all solved: {res['sweep_all_solved']}",
+         ""),
+        ("node release -> trajectory p50 / p99",
+         f"{fmt('node_p50_s')} / {fmt('node_p99_s')}", "", ""),
+        ("node RSS", fmt("node_rss_mb", "MB"), "", ""),
+        ("start-up (build) / second build", f"{fmt('startup_s', 's')} / "
+         f"{fmt('startup_cached_s', 's')}", "", ""),
+    ]
+    lines = ["| what | median | answer | vs baseline |", "|---|---:|---|---:|"]
+    lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    return "\n".join(lines)
+
+
+def main(args) -> int:
+    res = run(quick=args.quick, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, "bench.json"), "w") as f:
+            json.dump(res, f, indent=1)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"{res['date']}, {res['cpu']}, casadi {res['casadi']}")
+        print(table(res))
+        for key, target in TARGETS:
+            value = res.get(key)
+            if value is not None:
+                print(f"target {key} <= {target:g}: {value:.4g} "
+                      f"({'met' if value <= target else 'NOT met'})")
+    return 0
