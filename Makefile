@@ -32,7 +32,10 @@ demo: venv
 	$(BIN)/dcnlp -v solve --out $(OUT)/case0 --plot $(OUT)/case0
 	$(BIN)/dcnlp sweep --out $(OUT)/sweep --plot $(OUT)/sweep
 	$(BIN)/dcnlp sweep --paper --out $(OUT)/sweep_paper --plot $(OUT)/sweep_paper
-	@echo "results and figures in $(OUT)/"
+	$(BIN)/dcnlp record-samples --out $(OUT)/bags
+	$(BIN)/replay info $(OUT)/bags/sweep
+	$(BIN)/replay $(OUT)/bags/sweep
+	@echo "results, figures and recordings in $(OUT)/"
 
 test: venv
 	$(BIN)/python -m pytest -q

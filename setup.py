@@ -51,6 +51,7 @@ setup(
         "console_scripts": [
             "dcnlp = dcnlp_planner.cli:main",
             "planner_node = dcnlp_planner.node:main",
+            "replay = dcnlp_planner.replay:main",
         ],
     },
 )

@@ -106,6 +106,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_formulation_options(sweep)
     sweep.add_argument("--out", metavar="DIR", help="also write sweep.json into DIR")
     sweep.add_argument("--plot", metavar="DIR", help="write figures of the sweep into DIR")
+    info = sub.add_parser("info", help="topics, types, counts and duration of a bag")
+    info.add_argument("bag")
+    info.add_argument("--json", action="store_true")
+    replay = sub.add_parser("replay", help="replay a bag (see 'replay --help')",
+                            add_help=False)
+    replay.add_argument("rest", nargs=argparse.REMAINDER)
+
+    samples = sub.add_parser("record-samples", help="record the sample bags with the node")
+    samples.add_argument("--out", default="bags", help="directory of the bags (default bags)")
+
     bench = sub.add_parser("bench", help="benchmark against a textbook baseline")
     bench.add_argument("--quick", action="store_true", help="a reduced run (< 1 min)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
@@ -196,7 +206,25 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return bench.main(args)
 
 
-COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep, "bench": cmd_bench}
+def cmd_record_samples(args: argparse.Namespace) -> int:
+    from dcnlp_planner.samples import record_samples
+    for path in record_samples(args.out, progress=lambda m: print(m, file=sys.stderr)):
+        print(path)
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from dcnlp_planner.replay import main as replay_main
+    return replay_main(["info", args.bag] + (["--json"] if args.json else []))
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from dcnlp_planner.replay import main as replay_main
+    return replay_main(args.rest)
+
+
+COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep, "bench": cmd_bench,
+            "record-samples": cmd_record_samples, "info": cmd_info, "replay": cmd_replay}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -32,6 +32,10 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import replace
+import json
+import math
+import os
+import signal
 import threading
 import time
 from typing import Callable
@@ -42,9 +46,10 @@ import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -60,8 +65,12 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
 MAX_PLAN_ATTEMPTS = 3
+START_MODES = ("last_plan", "home")
 STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
-              "solver.max_iter", "solver.max_cpu_time_s")
+              "solver.max_iter", "solver.max_cpu_time_s", "record", "bag_dir",
+              "bag_name")
+#: A release stamped further ahead than this (s) is refused: a clock or unit mistake.
+MAX_FUTURE_RELEASE_S = 10.0
 
 
 def _float_range(lo: float, hi: float) -> list[FloatingPointRange]:
@@ -76,6 +85,7 @@ class PlannerNode(Node):
         self._lock = threading.Lock()
         self._declare_parameters()
         self._recorder = None
+        self._pending_errors: list[str] = []
         cfg = self._planner_config()
         started = time.perf_counter()
         self.planner = InterceptPlanner(cfg)
@@ -84,6 +94,7 @@ class PlannerNode(Node):
             f"{cfg.max_obstacles} obstacles) in {time.perf_counter() - started:.2f} s")
         self._solve_times: deque[float] = deque(maxlen=20)
         self._warm_up()
+        self._start_recording()
 
         self._obstacles: dict = {}
         self._pending = None
@@ -103,6 +114,8 @@ class PlannerNode(Node):
         self._streamer = TorqueStreamer(self._publish_effort, self._now_ns)
         self._worker = threading.Thread(target=self._work, name="dcnlp-solver", daemon=True)
         self._worker.start()
+        for message in self._pending_errors:
+            self._diag("ERROR", message, {})
         self.get_logger().info("ready: waiting for target_release")
 
     # -- parameters -------------------------------------------------------------------------
@@ -143,6 +156,11 @@ class PlannerNode(Node):
         self.declare_parameter("latency_margin_s", 0.05, desc(
             "added to the expected solve time before a plan starts (s)",
             floating_point_range=_float_range(0.0, 5.0)))
+        self.declare_parameter("start_from", "last_plan", desc(
+            "arm state a plan starts from: last_plan (where the running or last plan puts the "
+            "arm) or home (at rest at home_position: an arm reset between throws)"))
+        self.declare_parameter("home_position", [0.0, 0.0, 0.0], desc(
+            "joint angles of the home configuration (rad)"))
         self.declare_parameter("hold_mode", "gravity", desc(
             "last effort command: gravity (compensation at the final state) or zero"))
         self.declare_parameter("braking.enabled", True, desc(
@@ -158,8 +176,12 @@ class PlannerNode(Node):
         self.declare_parameter("gravity_m_s2", 9.81, desc(
             "gravity along -z of base_frame (m/s^2)",
             floating_point_range=_float_range(0.1, 100.0)))
-        self.declare_parameter("record", False, desc("record every run to an MCAP bag"))
-        self.declare_parameter("bag_dir", "bags/recordings", desc("where recordings go"))
+        self.declare_parameter("record", False, desc(
+            "record every run to an MCAP bag (rosbag2 layout)", True))
+        self.declare_parameter("bag_dir", "bags/recordings", desc(
+            "directory that receives one bag per run", True))
+        self.declare_parameter("bag_name", "", desc(
+            "name of this run's bag; empty: dcnlp_<date>_<time>_<pid>", True))
         # Values declared above are checked once here; later changes go through the callback.
         result = self._check(self._parameters_as_dict())
         if not result.successful:
@@ -176,6 +198,11 @@ class PlannerNode(Node):
             return refuse(f"scheme must be one of {SCHEMES}")
         if values.get("collision") not in COLLISION_MODELS:
             return refuse(f"collision must be one of {COLLISION_MODELS}")
+        if values.get("start_from") not in START_MODES:
+            return refuse(f"start_from must be one of {START_MODES}")
+        home = list(values.get("home_position") or [])
+        if len(home) != 3 or not all(math.isfinite(v) for v in home):
+            return refuse("home_position must be three finite joint angles (rad)")
         if values.get("hold_mode") not in HOLD_MODES:
             return refuse(f"hold_mode must be one of {HOLD_MODES}")
         names = list(values.get("joint_names") or [])
@@ -235,6 +262,23 @@ class PlannerNode(Node):
         self.get_logger().info(
             f"warm-up: cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
             f"{again.status} in {again.solve_time_s * 1e3:.0f} ms")
+
+    def _start_recording(self) -> None:
+        """Open the bag when ``record`` is on; a failure is reported, planning goes on."""
+        if not self._param("record"):
+            return
+        from dcnlp_planner.recorder import NodeRecorder
+        name = self._param("bag_name") or (time.strftime("dcnlp_%Y%m%d_%H%M%S")
+                                           + f"_{os.getpid()}")
+        params = {k: json.dumps(v.tolist() if hasattr(v, "tolist") else v)
+                  for k, v in self._parameters_as_dict().items()}
+        try:
+            self._recorder = NodeRecorder(self._param("bag_dir"), name, self.get_namespace(),
+                                          self.get_name(), params)
+        except DcnlpError as err:
+            self._pending_errors.append(f"recording disabled: {err}")
+            return
+        self.get_logger().info(f"recording to {self._recorder.path}")
 
     # -- time and helpers --------------------------------------------------------------------
 
@@ -312,6 +356,13 @@ class PlannerNode(Node):
             self._diag("ERROR", f"release {request_id} rejected: {err}",
                        {"request_id": request_id, "status": "rejected"})
             return
+        if stamp and (stamp - now) * 1e-9 > MAX_FUTURE_RELEASE_S:
+            self._count("rejected")
+            self._diag("ERROR", f"release {request_id} rejected: stamped "
+                                f"{(stamp - now) * 1e-9:.1f} s in the future (more than "
+                                f"{MAX_FUTURE_RELEASE_S:g} s): check the clock",
+                       {"request_id": request_id, "status": "rejected"})
+            return
         with self._wake:
             old = self._pending
             self._pending = (request_id, release, stamp or now, now)
@@ -360,14 +411,18 @@ class PlannerNode(Node):
         for attempt in range(MAX_PLAN_ATTEMPTS):
             now = self._now_ns()
             expected = self.expected_solve_time_s()
-            start_ns = now + int((expected + params["latency_margin_s"]) * 1e9)
+            # A release announced ahead (a future stamp) starts the arm at the release.
+            start_ns = max(now + int((expected + params["latency_margin_s"]) * 1e9), release_ns)
             delay_s = (start_ns - release_ns) * 1e-9
-            values["start_delay_s"] = delay_s
-            if active is not None:
+            values.update({"start_delay_s": delay_s, "release_ns": release_ns,
+                           "start_ns": start_ns})
+            if active is not None and params["start_from"] == "last_plan":
                 a_start, a_sol, a_brake = active
                 start_state = state_at(a_sol, (start_ns - a_start) * 1e-9, a_brake)
             else:
                 start_state = np.zeros(6)
+                start_state[0::2] = params["home_position"]
+            values["start_state"] = json.dumps([round(float(v), 12) for v in start_state])
             try:
                 request = InterceptRequest(release.advanced(max(0.0, delay_s), g), obstacles,
                                            tuple(start_state), g)
@@ -436,7 +491,7 @@ class PlannerNode(Node):
         self._record("joint_trajectory", traj)
         self._streamer.start(schedule, start_ns)
         self.pub_markers.publish(markers)
-        self._record("/dcnlp_planner/markers", markers)
+        self._record("~/markers", markers)
         self._count("planned")
         degraded = sol.fallback_used or values["attempts"] > 1
         level = "WARN" if degraded else "OK"
@@ -516,11 +571,19 @@ class TorqueStreamer:
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
+    # Our own SIGINT/SIGTERM handling: rclpy's would shut the context down first, and the
+    # hold command that ends a running torque stream could no longer be published.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     node = None
     try:
         node = PlannerNode()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except DcnlpError as err:

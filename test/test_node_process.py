@@ -89,3 +89,18 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     assert np.median(gaps) == pytest.approx(tf / 50, rel=0.25)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=20) == 0
+
+
+def test_sigterm_mid_stream_ends_with_the_hold_command(planner_process):
+    proc, listener = planner_process
+    assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60)
+    time.sleep(0.5)
+    listener.release_pub.publish(release_msg(listener.node.get_clock().now().to_msg(), HIGH))
+    assert listener.wait_for(lambda lst: len(lst.efforts) >= 5, 30)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=20) == 0
+    time.sleep(0.3)
+    _, traj = listener.trajectories[-1]
+    assert len(listener.efforts) < 50 + 5 + 1  # the stream was cut short ...
+    hold = np.asarray(ArmModel().gravity(traj.points[-1].positions, 9.81)).ravel()
+    assert np.allclose(listener.efforts[-1][1].data, hold)  # ... and ended with its hold

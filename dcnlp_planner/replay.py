@@ -1,0 +1,253 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Replay of recorded runs: ``replay BAG``, ``replay BAG --publish``, ``replay info BAG``.
+
+Offline (default): every recorded request that produced a trajectory is planned again by a
+fresh planner built with the recorded parameters, from the same ball state, start state and
+obstacles, and compared with what was recorded. Exit status 1 on a regression.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+import importlib
+import json
+import math
+import sys
+import time
+from typing import Sequence
+
+import numpy as np
+
+from dcnlp_planner.bag import bag_summary, read_bag, recover_bag
+from dcnlp_planner.errors import DcnlpError
+from dcnlp_planner.problem import InterceptRequest, PlannerConfig
+
+#: What counts as the same plan: joint angles (rad), torques (N m), t_f (s), relative J.
+TOLERANCES = {"q_rad": 1e-3, "tau_nm": 1e-2, "tf_s": 1e-4, "cost_rel": 1e-4}
+
+
+def message_class(type_name: str):
+    """Return the Python class of a ROS message type such as ``nav_msgs/msg/Odometry``."""
+    pkg, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def _decode(m):
+    from rclpy.serialization import deserialize_message
+    return deserialize_message(m.data, message_class(m.type_name))
+
+
+@dataclass(frozen=True)
+class ReplayRow:
+    """One replayed request and how it compares with the recording."""
+
+    request_id: int
+    recorded_tf_s: float
+    replayed_tf_s: float
+    recorded_cost: float
+    replayed_cost: float
+    max_dq_rad: float
+    max_dtau_nm: float
+    status: str
+    ok: bool
+
+
+def _params(contents) -> dict:
+    raw = contents.metadata.get("dcnlp_planner")
+    if not raw:
+        raise DcnlpError(f"{contents.path} holds no dcnlp_planner parameters: not recorded by "
+                         "planner_node, so it cannot be replayed offline (try --publish)")
+    return {k: json.loads(v) for k, v in raw.items()}
+
+
+def replay_offline(path) -> tuple[list[ReplayRow], object]:
+    """Plan every recorded request again and compare (rows, bag contents)."""
+    from dcnlp_planner.solver import InterceptPlanner
+    from msg_adapters import conversions as conv
+
+    contents = read_bag(path)
+    params = _params(contents)
+    limit = params.get("torque_limit_nm", 0.0)
+    planner = InterceptPlanner(PlannerConfig(
+        segments=params["segments"], scheme=params["scheme"], collision=params["collision"],
+        max_obstacles=params["max_obstacles"], clearance_m=params["clearance_m"],
+        tf_min_s=params["tf_min_s"], tf_max_s=params["tf_max_s"],
+        torque_limit_nm=limit if limit > 0 else None, tol=params["solver.tol"],
+        max_iter=params["solver.max_iter"], max_cpu_time_s=params["solver.max_cpu_time_s"]))
+    statics = conv.spheres_from_parameter(params.get("static_obstacles") or [])
+    obstacles: dict = {}
+    releases, rows = [], []
+    last_traj, obstacles_at_traj = None, ()
+    base_frame, g = params["base_frame"], params["gravity_m_s2"]
+    for m in contents.messages:
+        name = m.topic.rsplit("/", 1)[-1]
+        if name == "obstacles":
+            try:
+                obstacles = conv.apply_marker_array(obstacles, _decode(m), base_frame,
+                                                    params["max_obstacles"] - len(statics))
+            except DcnlpError:
+                pass  # the node refused it too and kept its set
+        elif name == "target_release":
+            releases.append(_decode(m))
+        elif name == "joint_trajectory":
+            last_traj, obstacles_at_traj = _decode(m), statics + tuple(obstacles.values())
+        elif name == "diagnostics" and last_traj is not None:
+            diag = _decode(m)
+            values = conv.diagnostic_values(diag)
+            if "planned" not in diag.status[0].message or values.get("status") != "solved":
+                continue
+            rid = int(values["request_id"])
+            release, _ = conv.release_from_odometry(releases[rid], base_frame)
+            delay = float(values["start_delay_s"])
+            start_state = tuple(json.loads(values["start_state"]))
+            request = InterceptRequest(release.advanced(max(0.0, delay), g), obstacles_at_traj,
+                                       start_state, g)
+            sol = planner.solve(request)
+            rows.append(_compare(rid, values, last_traj, sol))
+            last_traj = None
+    return rows, contents
+
+
+def _compare(rid: int, values: dict, traj, sol) -> ReplayRow:
+    n = sol.segments
+    q_rec = np.array([p.positions for p in traj.points[:n + 1]])
+    tau_rec = np.array([p.effort for p in traj.points[:n]])
+    rec_tf, rec_cost = float(values["tf_s"]), float(values["cost"])
+    if not sol.succeeded or q_rec.shape != sol.q.shape:
+        return ReplayRow(rid, rec_tf, sol.tf_s, rec_cost, sol.cost, math.inf, math.inf,
+                         sol.status, False)
+    dq = float(np.abs(q_rec - sol.q).max())
+    dtau = float(np.abs(tau_rec - sol.tau).max())
+    # Recorded figures went through the diagnostic's 6 significant digits.
+    ok = (dq <= TOLERANCES["q_rad"] and dtau <= TOLERANCES["tau_nm"]
+          and abs(rec_tf - sol.tf_s) <= TOLERANCES["tf_s"] + 1e-6 * rec_tf
+          and abs(rec_cost - sol.cost) <= TOLERANCES["cost_rel"] * abs(rec_cost) + 1e-5)
+    return ReplayRow(rid, rec_tf, sol.tf_s, rec_cost, sol.cost, dq, dtau, sol.status, ok)
+
+
+def publish(path, rate: float, topics: Sequence[str] | None) -> int:
+    """Republish recorded messages on DDS with their original timing (scaled by ``rate``)."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    contents = read_bag(path)
+    chosen = [m for m in contents.messages if not topics or m.topic in topics]
+    if not chosen:
+        raise DcnlpError(f"no messages on {list(topics or [])} in {path}")
+    rclpy.init()
+    try:
+        node = rclpy.create_node("dcnlp_replay")
+        pubs = {}
+        for name, (type_name, qos_text) in contents.topics.items():
+            if topics and name not in topics:
+                continue
+            latched = "transient_local" in qos_text
+            qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                             else DurabilityPolicy.VOLATILE)
+            pubs[name] = node.create_publisher(message_class(type_name), name, qos)
+        time.sleep(1.0)  # discovery
+        t0, wall0 = chosen[0].log_time_ns, time.monotonic()
+        for m in chosen:
+            due = wall0 + (m.log_time_ns - t0) * 1e-9 / rate
+            time.sleep(max(0.0, due - time.monotonic()))
+            pubs[m.topic].publish(_decode(m))
+        time.sleep(0.5)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    print(f"published {len(chosen)} messages from {path}")
+    return 0
+
+
+def print_info(path, as_json: bool) -> int:
+    info = bag_summary(read_bag(path))
+    if as_json:
+        print(json.dumps(info))
+        return 0
+    print(f"Files:        {info['path']}")
+    print(f"Duration:     {info['duration_s']:.3f} s")
+    print(f"Start:        {info['start_ns'] * 1e-9:.3f} s since the epoch")
+    print(f"Messages:     {info['messages']}")
+    if info["recovered"]:
+        print(f"Note:         {info['note']}")
+    print("Topics:")
+    for t in info["topics"]:
+        print(f"  {t['name']:<36} {t['type']:<42} {t['count']:>6} msgs")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="replay", description="Replay, inspect or recover a dcnlp_planner recording. "
+        "Forms: 'replay BAG [--publish]', 'replay info BAG', 'replay recover BAG OUT'.")
+    p.add_argument("args", nargs="+", metavar="BAG", help="bag directory or .mcap file")
+    p.add_argument("--publish", action="store_true", help="republish on DDS instead")
+    p.add_argument("--rate", type=float, default=1.0, help="time scale of --publish")
+    p.add_argument("--topics", nargs="+", help="topics to --publish (default: all)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    words = list(args.args)
+    try:
+        if words[0] == "info" and len(words) == 2:
+            return print_info(words[1], args.json)
+        if words[0] == "recover" and len(words) == 3:
+            contents = recover_bag(words[1], words[2])
+            print(f"recovered {len(contents.messages)} messages into {words[2]}"
+                  + (f" ({contents.note})" if contents.note else ""))
+            return 0
+        if len(words) != 1:
+            print("replay: error: expected 'BAG', 'info BAG' or 'recover BAG OUT'",
+                  file=sys.stderr)
+            return 2
+        if args.publish:
+            if not (math.isfinite(args.rate) and args.rate > 0):
+                print("replay: error: --rate must be a positive number", file=sys.stderr)
+                return 2
+            return publish(words[0], args.rate, args.topics)
+        rows, contents = replay_offline(words[0])
+    except DcnlpError as err:
+        print(f"replay: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    if contents.recovered:
+        print(f"note: {contents.note}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"requests": [r.__dict__ for r in rows],
+                          "ok": all(r.ok for r in rows)}, default=float))
+    else:
+        print(f"{'request':>7} {'t_f rec':>9} {'t_f new':>9} {'J rec':>10} {'J new':>10} "
+              f"{'max dq':>9} {'max dtau':>9}  verdict")
+        for r in rows:
+            print(f"{r.request_id:>7} {r.recorded_tf_s:>9.5f} {r.replayed_tf_s:>9.5f} "
+                  f"{r.recorded_cost:>10.4f} {r.replayed_cost:>10.4f} {r.max_dq_rad:>9.2e} "
+                  f"{r.max_dtau_nm:>9.2e}  {'same' if r.ok else 'REGRESSION'}")
+        print(f"{len(rows)} requests replayed, {sum(not r.ok for r in rows)} regressions "
+              f"(tolerances: {TOLERANCES})")
+    if not rows:
+        print("replay: error: the bag holds no planned request", file=sys.stderr)
+        return 1
+    return 0 if all(r.ok for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,115 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Record the sample bags in ``bags/`` with the node itself: ``dcnlp record-samples``.
+
+``case0``: the paper's Case 0. ``sweep``: its obstacle sweep, one release per radius with
+the sphere sent as a latched SPHERE marker first, the arm at rest at home for every case
+(``start_from: home``), clearance 0 as in the paper. Releases are stamped 1.5 s ahead, so the
+node starts each plan at the release instant, as the paper's arm does.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+import shutil
+import threading
+import time
+
+from builtin_interfaces.msg import Time
+from nav_msgs.msg import Odometry
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
+from visualization_msgs.msg import Marker, MarkerArray
+
+from dcnlp_planner.node import LATCHED, PlannerNode, RELIABLE
+from dcnlp_planner.paper import OBSTACLE_CENTER_M, PAPER_RELEASE_M, SWEEP_RADII_M
+
+LEAD_S = 1.5
+
+
+def _release(node) -> Odometry:
+    msg = Odometry()
+    msg.header.frame_id = "base_link"
+    ns = node.get_clock().now().nanoseconds + int(LEAD_S * 1e9)
+    msg.header.stamp = Time(sec=ns // 10 ** 9, nanosec=ns % 10 ** 9)
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = \
+        PAPER_RELEASE_M
+    return msg
+
+
+def _obstacle(radius: float) -> MarkerArray:
+    clear = Marker()
+    clear.action = Marker.DELETEALL
+    markers = [clear]
+    if radius > 0:
+        m = Marker()
+        m.header.frame_id = "base_link"
+        m.ns, m.id, m.type, m.action = "table2", 0, Marker.SPHERE, Marker.ADD
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = OBSTACLE_CENTER_M
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = 2 * radius
+        markers.append(m)
+    return MarkerArray(markers=markers)
+
+
+def record(out_dir, name: str, radii, progress=print) -> Path:
+    """Run the node with recording on through one release per radius; return the bag."""
+    out = Path(out_dir)
+    if (out / name).exists():
+        shutil.rmtree(out / name)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = PlannerNode(context=context, parameter_overrides=[
+        Parameter("record", value=True), Parameter("bag_dir", value=str(out)),
+        Parameter("bag_name", value=name), Parameter("max_obstacles", value=1),
+        Parameter("clearance_m", value=0.0), Parameter("start_from", value="home")])
+    driver = rclpy.create_node("sample_driver", context=context)
+    releases = driver.create_publisher(Odometry, "target_release", RELIABLE)
+    obstacles = driver.create_publisher(MarkerArray, "obstacles", LATCHED)
+    executor = MultiThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(driver)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        time.sleep(1.0)
+        for radius in radii:
+            obstacles.publish(_obstacle(radius))
+            want = 1 if radius > 0 else 0
+            end = time.monotonic() + 5
+            while len(node._obstacles) != want and time.monotonic() < end:
+                time.sleep(0.02)
+            before = node.stats["planned"] + node.stats["failed"] + node.stats["rejected"]
+            releases.publish(_release(node))
+            end = time.monotonic() + 30
+            while (node.stats["planned"] + node.stats["failed"] + node.stats["rejected"]
+                   == before and time.monotonic() < end):
+                time.sleep(0.02)
+            time.sleep(LEAD_S + 1.2)  # the stream: 0.63 s of catch and 0.4 s of braking
+            progress(f"{name}: Rs = {radius:.1f} m recorded ({node.stats})")
+    finally:
+        node.shutdown()
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        driver.destroy_node()
+        rclpy.shutdown(context=context)
+    return out / name
+
+
+def record_samples(out_dir, progress=print) -> list[Path]:
+    """Record ``case0`` and ``sweep`` into ``out_dir``."""
+    return [record(out_dir, "case0", (0.0,), progress),
+            record(out_dir, "sweep", SWEEP_RADII_M, progress)]

@@ -1,0 +1,240 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Recording and replay: rosbag2-layout MCAP read by independent readers, crash safety."""
+
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from mcap.reader import make_reader
+from mcap_ros2.reader import read_ros2_messages
+import numpy as np
+import pytest
+import rclpy
+from rclpy.serialization import deserialize_message
+from ros_harness import fresh_domain_id, Listener, release_msg, Spinner
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import get_typestore, Stores
+import yaml
+
+from dcnlp_planner.bag import message_definition, read_bag, SEPARATOR
+from dcnlp_planner.recorder import RECORDED_TOPICS
+from dcnlp_planner.replay import main as replay_main, message_class
+
+ROOT = Path(__file__).resolve().parent.parent
+EXECUTABLE = os.path.join(os.path.dirname(sys.executable), "planner_node")
+HIGH = (1.0, 0.5, 6.0)
+TYPES = sorted({t for t, _ in RECORDED_TOPICS.values()})
+
+
+@pytest.mark.parametrize("type_name", TYPES)
+def test_schema_text_matches_the_message_class(type_name):
+    text = message_definition(type_name)
+    main, *deps = text.split(SEPARATOR + "\n")
+    fields = [line.split()[1] for line in main.splitlines()
+              if line.strip() and not line.lstrip().startswith("#") and "=" not in line]
+    assert fields == list(message_class(type_name).get_fields_and_field_types())
+    for dep in deps:
+        header, body = dep.split("\n", 1)
+        assert header.startswith("MSG: ") and header.count("/") == 2
+        dep_type = header[5:]
+        dep_fields = [line.split()[1] for line in body.splitlines()
+                      if line.strip() and not line.lstrip().startswith("#")
+                      and "=" not in line.split("#")[0]]
+        assert dep_fields == list(message_class(dep_type).get_fields_and_field_types())
+
+
+def _start(tmp_path, name, extra=()):
+    domain = fresh_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    proc = subprocess.Popen(
+        [EXECUTABLE, "--ros-args", "-p", "segments:=40", "-p", "record:=true",
+         "-p", f"bag_dir:={tmp_path}", "-p", f"bag_name:={name}",
+         "-p", "latency_margin_s:=0.3", *extra],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    listener = Listener(context)
+    spinner = Spinner(context, listener.node)
+    ok = listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60)
+    assert ok, "planner_node never subscribed"
+    time.sleep(0.5)
+    return proc, context, listener, spinner
+
+
+def _stop(context, listener, spinner):
+    spinner.stop()
+    listener.node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+def _catch(listener, count=1):
+    for _ in range(count):
+        stamp = listener.node.get_clock().now().to_msg()
+        n = len(listener.trajectories)
+        listener.release_pub.publish(release_msg(stamp, HIGH))
+        assert listener.wait_for(lambda lst, n=n: len(lst.trajectories) > n, 30)
+
+
+def test_recording_opens_in_three_independent_readers(tmp_path):
+    proc, context, listener, spinner = _start(tmp_path, "run")
+    try:
+        _catch(listener)
+        assert listener.wait_for(lambda lst: len(lst.efforts) >= 40 + 20 + 1, 30)
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+        heard_traj = listener.trajectories[-1][1]
+        heard_efforts = [m.data.tolist() for _, m in listener.efforts]
+    finally:
+        _stop(context, listener, spinner)
+    bag = tmp_path / "run"
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
+    assert meta["relative_file_paths"] == ["run_0.mcap"]
+    names = {t["topic_metadata"]["name"] for t in meta["topics_with_message_count"]}
+    assert names == {"/target_release", "/obstacles", "/joint_trajectory", "/effort_commands",
+                     "/dcnlp_planner/markers", "/diagnostics"}
+    assert all(t["topic_metadata"]["type_description_hash"].startswith("RIHS01_")
+               for t in meta["topics_with_message_count"])
+    with open(bag / "run_0.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert summary is not None  # finalized on SIGINT
+        assert meta["message_count"] == summary.statistics.message_count
+    # 1. rosbags
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader([bag], default_typestore=store) as r:
+        seen = {c.topic: 0 for c in r.connections}
+        for c, _, raw in r.messages():
+            r.deserialize(raw, c.msgtype)
+            seen[c.topic] += 1
+    assert seen["/joint_trajectory"] == 1 and seen["/target_release"] == 1
+    assert sum(seen.values()) == meta["message_count"]
+    # 2. mcap-ros2-support
+    decoded = list(read_ros2_messages(str(bag / "run_0.mcap")))
+    assert len(decoded) == meta["message_count"]
+    traj = [d.ros_msg for d in decoded if d.channel.topic == "/joint_trajectory"][0]
+    assert np.allclose([list(p.positions) for p in traj.points],
+                       [list(p.positions) for p in heard_traj.points], rtol=0, atol=0)
+    # 3. rclpy's own deserializer, against what was published
+    contents = read_bag(bag)
+    efforts = [deserialize_message(m.data, message_class(m.type_name)).data.tolist()
+               for m in contents.messages if m.topic == "/effort_commands"]
+    assert efforts == heard_efforts
+    rec = [deserialize_message(m.data, message_class(m.type_name))
+           for m in contents.messages if m.topic == "/joint_trajectory"][0]
+    assert rec == heard_traj
+    params = {k: json.loads(v) for k, v in contents.metadata["dcnlp_planner"].items()}
+    assert params["segments"] == 40
+    # The recording replays clean.
+    assert replay_main([str(bag)]) == 0
+
+
+def test_sigkill_keeps_what_was_flushed_and_recover_repairs_it(tmp_path):
+    proc, context, listener, spinner = _start(tmp_path, "killed")
+    try:
+        _catch(listener)
+        assert listener.wait_for(lambda lst: len(lst.efforts) >= 10, 10)
+        time.sleep(0.2)
+        heard = len(listener.efforts)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        _stop(context, listener, spinner)
+    bag = tmp_path / "killed"
+    assert not (bag / "metadata.yaml").exists()
+    contents = read_bag(bag)
+    assert contents.recovered and "not closed" in contents.note
+    efforts = [m for m in contents.messages if m.topic == "/effort_commands"]
+    # Everything heard before the kill had been flushed (the stream went on after it).
+    assert len(efforts) >= heard - 1
+    assert any(m.topic == "/joint_trajectory" for m in contents.messages)
+    fixed = tmp_path / "fixed"
+    assert replay_main(["recover", str(bag), str(fixed)]) == 0
+    with AnyReader([fixed], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        assert sum(1 for _ in r.messages()) == len(contents.messages)
+    assert replay_main([str(fixed)]) == 0
+
+
+def test_unwritable_bag_dir_is_an_error_and_planning_goes_on(tmp_path):
+    blocked = tmp_path / "file"
+    blocked.write_text("not a directory")
+    proc, context, listener, spinner = _start(tmp_path, "x", extra=(
+        "-p", f"bag_dir:={blocked}/sub"))
+    try:
+        _catch(listener)
+        assert listener.wait_for(lambda lst: any(
+            d.status[0].level in (DiagnosticStatus.OK, DiagnosticStatus.WARN)
+            for _, d in lst.diagnostics), 10)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        _stop(context, listener, spinner)
+    out = proc.stdout.read()
+    assert "recording disabled" in out and "cannot create bag" in out
+
+
+def _run_replay(*args):
+    return subprocess.run([sys.executable, "-m", "dcnlp_planner.replay", *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("bag", ["case0", "sweep"])
+def test_sample_bags_replay_clean(bag):
+    proc = _run_replay(str(ROOT / "bags" / bag))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "0 regressions" in proc.stdout
+
+
+def _bad_files(tmp_path):
+    sample = (ROOT / "bags" / "case0" / "case0_0.mcap").read_bytes()
+    rng = np.random.default_rng(5)
+    cases = {"empty": b"", "random": rng.bytes(5000), "magic only": sample[:8],
+             "text": b"hello, this is not a bag\n"}
+    for i, cut in enumerate(sorted(rng.integers(9, len(sample) // 20, 3))):
+        cases[f"cut {i}"] = sample[:int(cut)]
+    from mcap.writer import Writer
+    other = tmp_path / "other.mcap"
+    with open(other, "wb") as f:
+        w = Writer(f)
+        w.start(profile="x-custom", library="test")
+        sid = w.register_schema("a", "jsonschema", b"{}")
+        cid = w.register_channel("/a", "json", sid)
+        w.add_message(cid, log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+    cases["other profile"] = other.read_bytes()
+    return cases
+
+
+def test_corrupt_foreign_and_truncated_files_get_clear_errors(tmp_path):
+    for name, data in _bad_files(tmp_path).items():
+        path = tmp_path / (name.replace(" ", "_") + ".mcap")
+        path.write_bytes(data)
+        for args in (["info", str(path)], [str(path)]):
+            proc = _run_replay(*args)
+            assert "Traceback" not in proc.stderr, (name, proc.stderr)
+            if proc.returncode == 0:  # a cut that kept whole records is readable
+                assert name.startswith("cut") or name == "magic only", name
+            else:
+                assert proc.returncode in (1, 2) and "error" in proc.stderr, (name, proc.stderr)
+    proc = _run_replay("info", str(tmp_path / "missing"))
+    assert proc.returncode == 2 and "does not exist" in proc.stderr
