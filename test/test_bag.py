@@ -238,3 +238,34 @@ def test_corrupt_foreign_and_truncated_files_get_clear_errors(tmp_path):
                 assert proc.returncode in (1, 2) and "error" in proc.stderr, (name, proc.stderr)
     proc = _run_replay("info", str(tmp_path / "missing"))
     assert proc.returncode == 2 and "does not exist" in proc.stderr
+
+
+def test_publish_republishes_with_original_timing():
+    domain = fresh_domain_id()
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    listener = Listener(context)
+    spinner = Spinner(context, listener.node)
+    try:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+        proc = subprocess.run(
+            [sys.executable, "-m", "dcnlp_planner.replay", str(ROOT / "bags" / "case0"),
+             "--publish", "--rate", "2", "--topics", "/joint_trajectory", "/effort_commands"],
+            env=env, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stderr
+        assert listener.wait_for(lambda lst: lst.trajectories and len(lst.efforts) >= 121, 10)
+    finally:
+        spinner.stop()
+        listener.node.destroy_node()
+        rclpy.shutdown(context=context)
+    recorded = [m for m in read_bag(ROOT / "bags" / "case0").messages
+                if m.topic == "/effort_commands"]
+    span_recorded = (recorded[-1].log_time_ns - recorded[0].log_time_ns) * 1e-9
+    arrivals = [t for t, _ in listener.efforts]
+    assert len(listener.efforts) == len(recorded)
+    assert arrivals[-1] - arrivals[0] == pytest.approx(span_recorded / 2, abs=0.2)
+    assert listener.trajectories[0][1].points[-1].positions.tolist() == pytest.approx(
+        deserialize_message(next(m for m in read_bag(ROOT / "bags" / "case0").messages
+                                 if m.topic == "/joint_trajectory").data,
+                            message_class("trajectory_msgs/msg/JointTrajectory"))
+        .points[-1].positions.tolist())
