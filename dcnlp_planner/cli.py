@@ -60,6 +60,17 @@ def positive_int(text: str) -> int:
     return value
 
 
+def positive_int_or_one(text: str) -> int:
+    """Parse a count for argparse: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from err
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
 def _add_formulation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheme", choices=SCHEMES, default=None,
                    help="transcription (default hermite-simpson)")
@@ -97,6 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--start", nargs=6, type=finite_float, default=[0.0] * 6,
                        metavar="S", help="start state th1 w1 th2 w2 th3 w3 (rad, rad/s)")
     _add_formulation_options(solve)
+    solve.add_argument("--starts", type=positive_int_or_one, default=1, metavar="K",
+                       help="solve from K diverse initial guesses, keep the best and list "
+                            "the distinct local minima")
+    solve.add_argument("--jobs", type=positive_int_or_one, default=1, metavar="J",
+                       help="worker processes for --starts (results equal the serial run)")
+    solve.add_argument("--seed", type=int, default=0, help="seed of the --starts guesses")
     solve.add_argument("--out", metavar="DIR", help="also write solution.json into DIR")
     solve.add_argument("--plot", metavar="DIR", help="write figures of the plan into DIR")
 
@@ -148,16 +165,32 @@ def cmd_solve(args: argparse.Namespace) -> int:
                                obstacles, tuple(args.start))
     config = _config_from(args, max_obstacles=max(1, len(obstacles)))
     planner = InterceptPlanner(config)
-    sol = planner.solve(request)
+    minima = None
+    if args.starts > 1:
+        from dcnlp_planner.multistart import COST_RTOL, multistart, Q_TOL_RAD, TF_TOL_S
+        sol, minima, _ = multistart(planner, request, args.starts, args.seed, args.jobs)
+    else:
+        sol = planner.solve(request)
+    doc = sol.to_dict()
+    if minima is not None:
+        doc["local_minima"] = [m.to_dict() for m in minima]
+        doc["local_minima_tolerance"] = {"cost_rtol": COST_RTOL, "tf_s": TF_TOL_S,
+                                         "final_q_rad": Q_TOL_RAD}
     if args.json:
-        print(json.dumps(sol.to_dict()))
+        print(json.dumps(doc))
     else:
         print(_summary(sol))
+        if minima is not None:
+            print(f"{len(minima)} distinct local minima from {args.starts} starts:")
+            for m in minima:
+                qf = np.degrees(m.final_q)
+                print(f"  J = {m.cost:10.4f}  t_f = {m.tf_s:.4f} s  final angles "
+                      f"({qf[0]:.2f}, {qf[1]:.2f}, {qf[2]:.2f}) deg  found {m.found}x")
     if args.out:
         from pathlib import Path
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "solution.json").write_text(json.dumps(sol.to_dict(), indent=1))
+        (out / "solution.json").write_text(json.dumps(doc, indent=1))
     if args.plot and sol.succeeded:
         from dcnlp_planner import plots
         for path in plots.plot_solution(sol, planner.model, args.plot):

@@ -102,6 +102,20 @@ def plot_solution(sol, model: ArmModel, out_dir, name: str = "plan") -> list[Pat
     paths.append(out / f"{name}_joints.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    t_mid = 0.5 * (sol.t_s[:-1] + sol.t_s[1:])
+    labels = ("theta1", "omega1", "theta2", "omega2", "theta3", "omega3")
+    for j in range(6):
+        ax.plot(t_mid, sol.costates[:, j], label=f"lambda_{labels[j]}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("costate estimate (J per unit of state)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=3)
+    ax.set_title(f"Costates: multipliers of the dynamics defects ({_tag(sol)})", fontsize=10)
+    paths.append(out / f"{name}_costates.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
     return paths
 
 

@@ -156,11 +156,18 @@ def publish(path, rate: float, topics: Sequence[str] | None) -> int:
             if topics and name not in topics:
                 continue
             latched = "transient_local" in qos_text
-            qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+            # A deep history: a reliable sample is only safe until the reader acknowledges it.
+            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
                              else DurabilityPolicy.VOLATILE)
             pubs[name] = node.create_publisher(message_class(type_name), name, qos)
-        time.sleep(1.0)  # discovery
+        # Discovery: give every publisher up to 3 s to meet a subscriber (RViz, a planner),
+        # since volatile messages sent before that are lost.
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and not all(p.get_subscription_count() for p in
+                                                 pubs.values()):
+            time.sleep(0.05)
+        time.sleep(0.2)
         t0, wall0 = chosen[0].log_time_ns, time.monotonic()
         for m in chosen:
             due = wall0 + (m.log_time_ns - t0) * 1e-9 / rate

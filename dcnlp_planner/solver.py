@@ -111,6 +111,8 @@ class Solution:
     costates: np.ndarray
     obstacle_multipliers: np.ndarray
     fallback_used: bool = False
+    #: dJ/dR of each obstacle (J per m), from the multipliers of its constraints.
+    dcost_dradius: tuple[float, ...] = ()
 
     @property
     def succeeded(self) -> bool:
@@ -145,6 +147,7 @@ class Solution:
             "costates_layout": "segments x 6: multiplier of segment k's defect, paper state order",
             "costates": self.costates.tolist(),
             "obstacle_multipliers": self.obstacle_multipliers.tolist(),
+            "dcost_dradius": [float(v) for v in self.dcost_dradius],
         }
 
 
@@ -353,12 +356,15 @@ class InterceptPlanner:
     # -- initial guesses ---------------------------------------------------------------------
 
     def cold_guess(self, request: InterceptRequest, tf_bounds: tuple[float, float],
-                   tf_fraction: float = 0.95, elbow: int | None = None) -> WarmStart:
+                   tf_fraction: float = 0.95, elbow: int | None = None,
+                   bump_rad=None) -> WarmStart:
         """Guess smoothly: cubic joint motion from the start to an IK solution at the ball.
 
         ``tf_fraction`` places the guessed t_f inside the reach window; ``elbow`` chooses the
-        IK branch (None: the one nearer the start configuration).
+        IK branch (None: the one nearer the start configuration); ``bump_rad`` (3) adds
+        ``bump sin(pi t / t_f)`` to the joint angles, for diverse multistart guesses.
         """
+        bump = np.zeros(3) if bump_rad is None else np.asarray(bump_rad, dtype=float)
         n = self.config.segments
         lo, hi = tf_bounds
         tf = lo + tf_fraction * (hi - lo)
@@ -379,6 +385,10 @@ class InterceptPlanner:
             qd = ((6 * s ** 2 - 6 * s) * q0 + (3 * s ** 2 - 4 * s + 1) * tf * qd0
                   + (-6 * s ** 2 + 6 * s) * qf) / tf
             qdd = ((12 * s - 6) * q0 + (6 * s - 4) * tf * qd0 + (-12 * s + 6) * qf) / tf ** 2
+            w = math.pi / tf
+            q = q + bump * np.sin(math.pi * s)
+            qd = qd + bump * w * np.cos(math.pi * s)
+            qdd = qdd - bump * w * w * np.sin(math.pi * s)
             return q, qd, qdd
 
         def state(s):
@@ -448,6 +458,12 @@ class InterceptPlanner:
         shifted = max(abs(a - b) for a, b in zip(tf_bounds, start.tf_bounds))
         return bool(moved < _CLOSE_PARAMETERS and shifted < _CLOSE_TF_S)
 
+    def solve_from_guess(self, request: InterceptRequest, guess: WarmStart) -> Solution:
+        """Solve from ``guess`` as a cold start (its multipliers are ignored)."""
+        bounds = validate_request(self.model, self.config, request)
+        primal = WarmStart(guess.w, np.zeros(self._n_w), np.zeros(self._n_g))
+        return self._solve_from(request, bounds, primal, False)
+
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool) -> Solution:
         # Without multipliers a warm start is primal only: IPOPT's default barrier start.
@@ -497,6 +513,10 @@ class InterceptPlanner:
                 self.model, sim.states, request.obstacles, cfg.collision))
         costates = np.array([lam_g[rows] for rows in self._defect_rows])
         obstacle_mult = self._obstacle_multipliers(lam_g, len(request.obstacles))
+        # Each constraint is d^2 - r^2 >= 0 with r = R + clearance, so dJ/dR = 2 r sum(mu).
+        sensitivity = tuple(
+            2.0 * (o.radius_m + cfg.clearance_m) * float(obstacle_mult[:, j].sum())
+            for j, o in enumerate(request.obstacles))
         iterations = int(stats.get("iter_count", 0))
         point = WarmStart(w, lam_w, lam_g, p, tuple(tf_bounds))
         if status == "solved":
@@ -514,7 +534,7 @@ class InterceptPlanner:
             max_constraint_violation=violation, solve_time_s=elapsed,
             iterations=iterations, warm_started=warm_started,
             request=request, warm_start=point, costates=costates,
-            obstacle_multipliers=obstacle_mult)
+            obstacle_multipliers=obstacle_mult, dcost_dradius=sensitivity)
 
     def _obstacle_multipliers(self, lam_g: np.ndarray, count: int) -> np.ndarray:
         """Multipliers (>= 0) of the obstacle constraints: rows path points, cols obstacles."""

@@ -23,6 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 import rclpy
 from rclpy.executors import MultiThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -47,8 +48,10 @@ class Listener:
         n = self.node
         n.create_subscription(JointTrajectory, "joint_trajectory",
                               lambda m: self._keep(self.trajectories, m), RELIABLE)
+        # A deep history: a burst of commands must not overwrite unread ones.
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         n.create_subscription(Float64MultiArray, "effort_commands",
-                              lambda m: self._keep(self.efforts, m), RELIABLE)
+                              lambda m: self._keep(self.efforts, m), deep)
         n.create_subscription(DiagnosticArray, "/diagnostics",
                               lambda m: self._keep(self.diagnostics, m), RELIABLE)
         n.create_subscription(MarkerArray, "dcnlp_planner/markers",

@@ -79,7 +79,10 @@ def _start(tmp_path, name, extra=()):
     return proc, context, listener, spinner
 
 
-def _stop(context, listener, spinner):
+def _stop(context, listener, spinner, proc=None):
+    if proc is not None and proc.poll() is None:
+        proc.kill()  # a failed assertion must not leave a node running
+        proc.wait(timeout=10)
     spinner.stop()
     listener.node.destroy_node()
     rclpy.shutdown(context=context)
@@ -104,7 +107,7 @@ def test_recording_opens_in_three_independent_readers(tmp_path):
         heard_traj = listener.trajectories[-1][1]
         heard_efforts = [m.data.tolist() for _, m in listener.efforts]
     finally:
-        _stop(context, listener, spinner)
+        _stop(context, listener, spinner, proc)
     bag = tmp_path / "run"
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
@@ -159,7 +162,7 @@ def test_sigkill_keeps_what_was_flushed_and_recover_repairs_it(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     finally:
-        _stop(context, listener, spinner)
+        _stop(context, listener, spinner, proc)
     bag = tmp_path / "killed"
     assert not (bag / "metadata.yaml").exists()
     contents = read_bag(bag)
@@ -188,7 +191,7 @@ def test_unwritable_bag_dir_is_an_error_and_planning_goes_on(tmp_path):
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20) == 0
     finally:
-        _stop(context, listener, spinner)
+        _stop(context, listener, spinner, proc)
     out = proc.stdout.read()
     assert "recording disabled" in out and "cannot create bag" in out
 
