@@ -29,7 +29,6 @@ import logging
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 
@@ -119,78 +118,25 @@ def node_latency(requests: int, segments: int) -> dict:
     Releases are sent one at a time (the next after the previous one's diagnostic), 6 m
     above the paper's point with the y coordinate varied by up to 5 cm, stamped "now".
     """
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
-    from trajectory_msgs.msg import JointTrajectory
+    from dcnlp_planner.harness import NodeProcess
 
-    from dcnlp_planner.node import RELIABLE
-
-    exe = os.path.join(os.path.dirname(sys.executable), "planner_node")
-    domain = 90 + os.getpid() % 10
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    proc = subprocess.Popen([exe, "--ros-args", "-p", f"segments:={segments}"], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    node = rclpy.create_node("dcnlp_bench", context=context)
-    got = {"traj": 0, "diag": 0, "t_traj": 0.0}
-
-    def on_traj(_msg):
-        got["traj"] += 1
-        got["t_traj"] = time.perf_counter()
-
-    def on_diag(_msg):
-        got["diag"] += 1
-    node.create_subscription(JointTrajectory, "joint_trajectory", on_traj, RELIABLE)
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, RELIABLE)
-    pub = node.create_publisher(Odometry, "target_release", RELIABLE)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-
-    def spin_until(cond, timeout):
-        end = time.perf_counter() + timeout
-        while time.perf_counter() < end and not cond():
-            executor.spin_once(timeout_sec=0.005)
-        return cond()
-    try:
-        if not spin_until(lambda: pub.get_subscription_count() > 0, 120):
-            raise RuntimeError("planner_node did not come up")
-        spin_until(lambda: False, 0.5)
-        rng = np.random.default_rng(3)
-        latencies, answered = [], 0
-        for _ in range(requests):
-            msg = Odometry()
-            msg.header.frame_id = "base_link"
-            msg.header.stamp = node.get_clock().now().to_msg()
-            msg.pose.pose.position.x = 1.0
-            msg.pose.pose.position.y = 0.5 + rng.uniform(-0.05, 0.05)
-            msg.pose.pose.position.z = 6.0
-            traj0, diag0 = got["traj"], got["diag"]
-            sent = time.perf_counter()
-            pub.publish(msg)
-            if spin_until(lambda: got["diag"] > diag0, 10.0):
+    rng = np.random.default_rng(3)
+    latencies, answered = [], 0
+    with NodeProcess(["-p", f"segments:={segments}"]) as node:
+        for i in range(requests):
+            count = len(node.trajectories)
+            sent = node.release((1.0, 0.5 + rng.uniform(-0.05, 0.05), 6.0))
+            if node.wait(lambda: i in node.final_statuses(), 10.0):
                 answered += 1
-            if got["traj"] > traj0:
-                latencies.append(got["t_traj"] - sent)
-        with open(f"/proc/{proc.pid}/status") as f:
-            rss_kb = next(int(line.split()[1]) for line in f if line.startswith("VmRSS"))
-    finally:
-        proc.send_signal(2)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+            if len(node.trajectories) > count:
+                latencies.append(node.trajectories[count][0] - sent)
+        rss = node.rss_mb()
     if not latencies:
         raise RuntimeError("no trajectory came back")
     p50, p99, worst = _median_p99(latencies)
-    return {"node_p50_s": p50, "node_p99_s": p99, "node_max_s": worst,
-            "node_rss_mb": rss_kb / 1024.0, "node_requests": requests,
-            "node_planned": len(latencies), "node_answered": answered}
+    return {"node_p50_s": p50, "node_p99_s": p99, "node_max_s": worst, "node_rss_mb": rss,
+            "node_requests": requests, "node_planned": len(latencies),
+            "node_answered": answered}
 
 
 def run(quick: bool = False, progress=print) -> dict:

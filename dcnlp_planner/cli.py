@@ -130,6 +130,11 @@ def build_parser() -> argparse.ArgumentParser:
                             add_help=False)
     replay.add_argument("rest", nargs=argparse.REMAINDER)
 
+    stress = sub.add_parser("stress", help="burst and soak a planner_node process")
+    stress.add_argument("--burst", type=positive_int_or_one, default=1000)
+    stress.add_argument("--soak", type=finite_float, default=600.0, help="seconds")
+    stress.add_argument("--json", action="store_true")
+
     samples = sub.add_parser("record-samples", help="record the sample bags with the node")
     samples.add_argument("--out", default="bags", help="directory of the bags (default bags)")
 
@@ -246,6 +251,11 @@ def cmd_record_samples(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stress(args: argparse.Namespace) -> int:
+    from dcnlp_planner import stress
+    return stress.main(args)
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from dcnlp_planner.replay import main as replay_main
     return replay_main(["info", args.bag] + (["--json"] if args.json else []))
@@ -257,7 +267,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep, "bench": cmd_bench,
-            "record-samples": cmd_record_samples, "info": cmd_info, "replay": cmd_replay}
+            "record-samples": cmd_record_samples, "stress": cmd_stress, "info": cmd_info,
+            "replay": cmd_replay}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

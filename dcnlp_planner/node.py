@@ -61,6 +61,9 @@ from dcnlp_planner.solver import InterceptPlanner
 from msg_adapters import conversions as conv
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: Releases: a deep reader history, so a burst is answered request by request (latest
+#: wins) instead of being cut down by DDS before the node sees it.
+REQUESTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
@@ -108,7 +111,7 @@ class PlannerNode(Node):
         self.pub_effort = self.create_publisher(Float64MultiArray, "effort_commands", RELIABLE)
         self.pub_markers = self.create_publisher(MarkerArray, "~/markers", LATCHED)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE)
-        self.create_subscription(Odometry, "target_release", self._on_release, RELIABLE)
+        self.create_subscription(Odometry, "target_release", self._on_release, REQUESTS)
         self.create_subscription(MarkerArray, "obstacles", self._on_obstacles, LATCHED)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._streamer = TorqueStreamer(self._publish_effort, self._now_ns)
@@ -161,6 +164,9 @@ class PlannerNode(Node):
             "arm) or home (at rest at home_position: an arm reset between throws)"))
         self.declare_parameter("home_position", [0.0, 0.0, 0.0], desc(
             "joint angles of the home configuration (rad)"))
+        self.declare_parameter("max_intercept_error_m", 0.01, desc(
+            "largest open-loop miss of a plan that is still sent (m)",
+            floating_point_range=_float_range(1e-6, 10.0)))
         self.declare_parameter("hold_mode", "gravity", desc(
             "last effort command: gravity (compensation at the final state) or zero"))
         self.declare_parameter("braking.enabled", True, desc(
@@ -450,6 +456,14 @@ class PlannerNode(Node):
             if not sol.succeeded:
                 self._count("failed")
                 self._diag("ERROR", f"release {request_id} failed: {sol.message}", values)
+                return
+            if not sol.intercept_error_m <= params["max_intercept_error_m"]:
+                self._count("failed")
+                values["status"] = "inaccurate"
+                self._diag("ERROR", f"release {request_id}: the plan would miss the ball by "
+                                    f"{sol.intercept_error_m:.3g} m when executed (more than "
+                                    f"max_intercept_error_m = {params['max_intercept_error_m']}"
+                                    " m); nothing sent", values)
                 return
             with self._lock:
                 newer = self._pending is not None

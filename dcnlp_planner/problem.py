@@ -115,6 +115,11 @@ class InterceptRequest:
         object.__setattr__(self, "gravity_m_s2", g)
 
 
+def _require_number(name: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigurationError(f"{name} must be a number, got {value!r}")
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Structure of the NLP (fixed at build time) and solver settings.
@@ -140,6 +145,14 @@ class PlannerConfig:
     ipopt_options: tuple[tuple[str, object], ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
+        for name in ("clearance_m", "tf_min_s", "tf_max_s", "tol", "max_cpu_time_s"):
+            _require_number(name, getattr(self, name))
+        if self.torque_limit_nm is not None:
+            _require_number("torque_limit_nm", self.torque_limit_nm)
+        for name in ("segments", "max_obstacles", "max_iter", "warm_max_iter"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigurationError(f"{name} must be an integer, got {value!r}")
         if not isinstance(self.segments, int) or not 2 <= self.segments <= 2000:
             raise ConfigurationError(f"segments must be an integer in [2, 2000], got "
                                      f"{self.segments!r}")

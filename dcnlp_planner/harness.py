@@ -1,0 +1,170 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Drive a ``planner_node`` process over real DDS: used by ``bench`` and ``stress``.
+
+:class:`NodeProcess` starts the installed executable on a private ROS domain (localhost
+discovery only), and a client node that publishes releases and obstacles and records every
+trajectory, effort command and diagnostic with its arrival time.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from typing import Sequence
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from dcnlp_planner.errors import DcnlpError
+from dcnlp_planner.node import LATCHED
+
+DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def rss_mb(pid: int) -> float:
+    """Resident memory (MB) of process ``pid``."""
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024.0
+
+
+class NodeProcess:
+    """``with NodeProcess(["-p", "segments:=60"]) as node: node.release(...)``."""
+
+    def __init__(self, ros_args: Sequence[str] = (), domain_id: int | None = None) -> None:
+        self.domain = domain_id if domain_id is not None else 80 + os.getpid() % 20
+        self.ros_args = list(ros_args)
+        self.lock = threading.Lock()
+        self.trajectories: list[tuple[float, JointTrajectory]] = []
+        self.efforts: list[float] = []
+        self.diagnostics: list[tuple[float, DiagnosticArray]] = []
+
+    def __enter__(self) -> NodeProcess:
+        exe = os.path.join(os.path.dirname(sys.executable), "planner_node")
+        if not os.access(exe, os.X_OK):
+            raise DcnlpError(f"{exe} not found: install the package (make venv)")
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
+                   ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        self.proc = subprocess.Popen([exe, "--ros-args", *self.ros_args], env=env,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=self.domain)
+        self.node = rclpy.create_node("dcnlp_client", context=self.context)
+        self.node.create_subscription(JointTrajectory, "joint_trajectory",
+                                      lambda m: self._keep(self.trajectories, m), DEEP)
+        self.node.create_subscription(Float64MultiArray, "effort_commands",
+                                      lambda m: self._keep(self.efforts, None), DEEP)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                      lambda m: self._keep(self.diagnostics, m), DEEP)
+        self.releases = self.node.create_publisher(Odometry, "target_release", DEEP)
+        self.obstacles = self.node.create_publisher(MarkerArray, "obstacles", LATCHED)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._spinner = threading.Thread(target=self._spin, daemon=True)
+        self._spinner.start()
+        end = time.monotonic() + 120
+        while self.releases.get_subscription_count() == 0:
+            if self.proc.poll() is not None or time.monotonic() > end:
+                self.__exit__(None, None, None)
+                raise DcnlpError("planner_node did not come up")
+            time.sleep(0.05)
+        time.sleep(0.5)
+        return self
+
+    def _spin(self) -> None:
+        while rclpy.ok(context=self.context):
+            try:
+                self.executor.spin_once(timeout_sec=0.01)
+            except Exception:  # noqa: BLE001  (the context is going away)
+                return
+
+    def _keep(self, where, msg) -> None:
+        with self.lock:
+            where.append((time.monotonic(), msg) if msg is not None else time.monotonic())
+
+    def release(self, position, velocity=(0.0, 0.0, 0.0), frame: str = "base_link",
+                stamp_ns: int | None = None) -> float:
+        """Publish one release (stamp "now" unless given); return the send time."""
+        msg = Odometry()
+        msg.header.frame_id = frame
+        ns = self.node.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
+        msg.header.stamp = Time(sec=int(ns // 10 ** 9), nanosec=int(ns % 10 ** 9))
+        p, v = msg.pose.pose.position, msg.twist.twist.linear
+        p.x, p.y, p.z = (float(c) for c in position)
+        v.x, v.y, v.z = (float(c) for c in velocity)
+        sent = time.monotonic()
+        self.releases.publish(msg)
+        return sent
+
+    def final_statuses(self) -> dict[int, tuple[float, str, int]]:
+        """Last diagnostic of each request: id -> (arrival, status word, level)."""
+        out: dict[int, tuple[float, str, int]] = {}
+        with self.lock:
+            for t, d in self.diagnostics:
+                values = {kv.key: kv.value for kv in d.status[0].values}
+                if "request_id" in values:
+                    level = d.status[0].level
+                    out[int(values["request_id"])] = (t, values.get("status", "?"),
+                                                      int.from_bytes(level, "little")
+                                                      if isinstance(level, bytes) else int(level))
+        return out
+
+    def wait(self, predicate, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if predicate():
+                return True
+            time.sleep(0.01)
+        return predicate()
+
+    def rss_mb(self) -> float:
+        return rss_mb(self.proc.pid)
+
+    def __exit__(self, *exc) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._spinner.join(timeout=2.0)
+
+
+def percentiles(values: Sequence[float]) -> dict:
+    """p50, p90, p99 and max of ``values`` (None when empty)."""
+    import numpy as np
+    if not values:
+        return {"p50": None, "p90": None, "p99": None, "max": None}
+    arr = np.asarray(values, dtype=float)
+    return {"p50": float(np.percentile(arr, 50)), "p90": float(np.percentile(arr, 90)),
+            "p99": float(np.percentile(arr, 99)), "max": float(arr.max())}
+
+
+def finite(value) -> bool:
+    return value is not None and math.isfinite(value)
