@@ -108,7 +108,7 @@ class NodeProcess:
 
     def release(self, position, velocity=(0.0, 0.0, 0.0), frame: str = "base_link",
                 stamp_ns: int | None = None) -> float:
-        """Publish one release (stamp "now" unless given); return the send time."""
+        """Publish one ball release, stamped now unless given; return the send time."""
         msg = Odometry()
         msg.header.frame_id = frame
         ns = self.node.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns

@@ -132,7 +132,7 @@ def _compare(rid: int, values: dict, traj, sol) -> ReplayRow:
                          sol.status, False)
     dq = float(np.abs(q_rec - sol.q).max())
     dtau = float(np.abs(tau_rec - sol.tau).max())
-    # Recorded figures went through the diagnostic's 6 significant digits.
+    # Recorded figures went through the diagnostic's 9 significant digits.
     ok = (dq <= TOLERANCES["q_rad"] and dtau <= TOLERANCES["tau_nm"]
           and abs(rec_tf - sol.tf_s) <= TOLERANCES["tf_s"] + 1e-6 * rec_tf
           and abs(rec_cost - sol.cost) <= TOLERANCES["cost_rel"] * abs(rec_cost) + 1e-5)

@@ -255,7 +255,7 @@ def diagnostic(level: str, message: str, values: Mapping[str, object], stamp_ns:
 
 def _fmt(value: object) -> str:
     if isinstance(value, float):
-        return f"{value:.6g}"
+        return f"{value:.9g}"  # enough for replay to compare plans to 1e-8
     return str(value)
 
 

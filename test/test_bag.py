@@ -40,7 +40,7 @@ from dcnlp_planner.replay import main as replay_main, message_class
 
 ROOT = Path(__file__).resolve().parent.parent
 EXECUTABLE = os.path.join(os.path.dirname(sys.executable), "planner_node")
-HIGH = (1.0, 0.5, 6.0)
+HIGH = (1.0, 0.5, 12.0)
 TYPES = sorted({t for t, _ in RECORDED_TOPICS.values()})
 
 

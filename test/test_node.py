@@ -31,9 +31,9 @@ from dcnlp_planner.node import PlannerNode
 from dcnlp_planner.problem import TargetRelease
 from msg_adapters.conversions import time_to_ns
 
-# Released 6 m above the paper's point: in reach from 0.91 s to 1.27 s after release, so
-# a plan may start up to ~0.9 s late: room for the latency of a loaded test machine.
-HIGH = (1.0, 0.5, 6.0)
+# Released 12 m above the paper's point: in reach from 1.43 s to 1.69 s after release, so
+# a plan may start up to ~1.4 s late: room for the latency of a loaded test machine.
+HIGH = (1.0, 0.5, 12.0)
 MODEL = ArmModel()
 
 
@@ -63,13 +63,13 @@ def _now(node):
     return node.get_clock().now().to_msg()
 
 
-def _wait_idle(listener, quiet=0.5, timeout=10.0):
-    """Wait until the previous plan's torque stream has ended."""
+def _wait_idle(listener, node, quiet=0.3, timeout=15.0):
+    """Wait until the previous plan's torque stream has ended (streamer and wire)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         with listener.lock:
             last = max([t for t, _ in listener.efforts], default=0.0)
-        if time.monotonic() - last > quiet:
+        if not node._streamer._events and time.monotonic() - last > quiet:
             return
         time.sleep(0.05)
     raise AssertionError("the torque stream did not end")
@@ -87,7 +87,7 @@ def _send_and_wait(node, listener, msg, request_count=1, timeout=20.0):
 
 def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     node, listener = ros
-    _wait_idle(listener)
+    _wait_idle(listener, node)
     listener.clear()
     stamp = _now(node)
     (diag,) = _send_and_wait(node, listener, release_msg(stamp, HIGH))
@@ -110,7 +110,7 @@ def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     k = int(np.argmin(np.abs(np.array(times) - tf)))
     assert abs(times[k] - tf) < 1e-6
     start_after_release = (time_to_ns(traj.header.stamp) - time_to_ns(stamp)) * 1e-9
-    assert 0.0 < start_after_release < 1.0
+    assert 0.0 < start_after_release < 1.6
     ball = TargetRelease(HIGH).position_at(start_after_release + tf)
     ee = MODEL.end_effector(traj.points[k].positions)
     assert np.linalg.norm(ee - ball) < 1e-3
@@ -142,19 +142,20 @@ def _marker(mid, position, diameter, mtype=Marker.SPHERE, action=Marker.ADD, sca
 
 BAD_RELEASES = [
     ("wrong frame", release_msg(Time(), HIGH, frame="world"), "frame"),
-    ("NaN position", release_msg(Time(), (math.nan, 0.5, 6.0)), "NaN"),
+    ("NaN position", release_msg(Time(), (math.nan, 0.5, 12.0)), "NaN"),
     ("infinite velocity", release_msg(Time(), HIGH, (0.0, math.inf, 0.0)), "NaN or infinite"),
     ("absurd velocity", release_msg(Time(), HIGH, (0.0, 500.0, 0.0)), "100 m/s"),
     ("out of reach", release_msg(Time(), (6.0, 6.0, 0.0)), "reach"),
     ("already fallen", release_msg(Time(), (1.0, 0.5, -5.0)), "reach"),
     ("stamped long ago", release_msg(Time(sec=1), HIGH), "reach"),
+    ("stamped far in the future", release_msg(Time(sec=2 ** 31 - 1), HIGH), "in the future"),
 ]
 
 
 @pytest.mark.parametrize("name, msg, words", BAD_RELEASES, ids=[b[0] for b in BAD_RELEASES])
 def test_bad_release_gets_error_and_publishes_nothing(ros, name, msg, words):
     node, listener = ros
-    _wait_idle(listener)
+    _wait_idle(listener, node)
     listener.clear()
     (diag,) = _send_and_wait(node, listener, msg)
     level, message, _ = diag[-1]
@@ -208,7 +209,7 @@ def test_obstacles_are_avoided_deleted_and_an_engulfing_one_rejected(ros):
     # A sphere around the base contains link 1 whatever the arm's state: rejected.
     listener.obstacle_pub.publish(MarkerArray(markers=[_marker(8, (0.0, 0.0, 0.0), 0.4)]))
     assert listener.wait_for(lambda lst: ("obstacles", 8) in node._obstacles, 5)
-    _wait_idle(listener)
+    _wait_idle(listener, node)
     listener.clear()
     (diag,) = _send_and_wait(node, listener, release_msg(_now(node), HIGH))
     assert diag[-1][0] == DiagnosticStatus.ERROR and "start configuration" in diag[-1][1]
@@ -225,11 +226,11 @@ def test_obstacles_are_avoided_deleted_and_an_engulfing_one_rejected(ros):
 
 def test_burst_is_latest_wins_and_every_request_answered(ros):
     node, listener = ros
-    _wait_idle(listener)
+    _wait_idle(listener, node)
     listener.clear()
     before = set(listener.diag_by_request())
     for i in range(6):
-        listener.release_pub.publish(release_msg(_now(node), (1.0, 0.5 + 0.01 * i, 6.0)))
+        listener.release_pub.publish(release_msg(_now(node), (1.0, 0.5 + 0.01 * i, 12.0)))
     assert listener.wait_for(
         lambda lst: len(set(lst.diag_by_request()) - before) >= 6 and lst.trajectories, 30)
     time.sleep(1.0)
@@ -253,4 +254,33 @@ def test_parameters_are_validated(ros):
     assert node.get_parameter("hold_mode").value == "gravity"
     ok = node.set_parameters([Parameter("clearance_m", value=0.03)])[0]
     assert ok.successful
+    node.set_parameters([Parameter("clearance_m", value=0.02)])
+
+
+def test_duplicate_marker_ids_keep_the_last(ros):
+    node, listener = ros
+    a = _marker(3, (0.0, 0.0, 4.0), 0.2)
+    b = _marker(3, (0.0, 0.0, 5.0), 0.4)
+    listener.obstacle_pub.publish(MarkerArray(markers=[a, b]))
+    assert listener.wait_for(lambda lst: ("obstacles", 3) in node._obstacles, 5)
+    assert node._obstacles[("obstacles", 3)].radius_m == pytest.approx(0.2)
+    assert node._obstacles[("obstacles", 3)].center_m[2] == pytest.approx(5.0)
+    clear = Marker()
+    clear.action = Marker.DELETEALL
+    listener.obstacle_pub.publish(MarkerArray(markers=[clear]))
+    assert listener.wait_for(lambda lst: not node._obstacles, 5)
+
+
+def test_parameters_set_while_a_plan_streams(ros):
+    node, listener = ros
+    _wait_idle(listener, node)
+    listener.clear()
+    (diag,) = _send_and_wait(node, listener, release_msg(_now(node), HIGH))
+    assert diag[-1][2]["status"] == "solved"
+    assert listener.wait_for(lambda lst: len(lst.efforts) >= 3, 5)
+    assert node.set_parameters([Parameter("clearance_m", value=0.05)])[0].successful
+    assert not node.set_parameters([Parameter("segments", value=30)])[0].successful
+    assert listener.wait_for(lambda lst: len(lst.efforts) >= 60 + 10 + 1, 10)
+    time.sleep(0.3)
+    assert len(listener.efforts) == 60 + 10 + 1  # the stream ran to its hold, unchanged
     node.set_parameters([Parameter("clearance_m", value=0.02)])

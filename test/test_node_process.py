@@ -32,7 +32,7 @@ from msg_adapters.conversions import time_to_ns
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXECUTABLE = os.path.join(os.path.dirname(sys.executable), "planner_node")
-HIGH = (1.0, 0.5, 6.0)
+HIGH = (1.0, 0.5, 12.0)
 
 
 @pytest.fixture
@@ -104,3 +104,32 @@ def test_sigterm_mid_stream_ends_with_the_hold_command(planner_process):
     assert len(listener.efforts) < 50 + 5 + 1  # the stream was cut short ...
     hold = np.asarray(ArmModel().gravity(traj.points[-1].positions, 9.81)).ravel()
     assert np.allclose(listener.efforts[-1][1].data, hold)  # ... and ended with its hold
+
+
+def test_solver_limit_is_reported_and_nothing_is_sent():
+    domain = fresh_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    proc = subprocess.Popen([EXECUTABLE, "--ros-args", "-p", "segments:=30",
+                             "-p", "solver.max_iter:=2", "-p", "latency_margin_s:=0.3"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    listener = Listener(context)
+    spinner = Spinner(context, listener.node)
+    try:
+        assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60)
+        time.sleep(0.5)
+        listener.release_pub.publish(release_msg(listener.node.get_clock().now().to_msg(), HIGH))
+        assert listener.wait_for(lambda lst: lst.diagnostics, 30)
+        status = listener.diagnostics[-1][1].status[0]
+        assert status.level == DiagnosticStatus.ERROR
+        assert "Maximum_Iterations_Exceeded" in status.message
+        time.sleep(0.5)
+        assert not listener.trajectories and not listener.efforts
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=20)
+        spinner.stop()
+        listener.node.destroy_node()
+        rclpy.shutdown(context=context)
