@@ -49,26 +49,21 @@ def finite_float(text: str) -> float:
     return value
 
 
-def positive_int(text: str) -> int:
-    """Parse a segment count for argparse: an integer >= 2."""
-    try:
-        value = int(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from err
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"{value} segments is too few (need >= 2)")
-    return value
+def int_at_least(minimum: int, what: str):
+    """Build an argparse type: an integer of at least ``minimum``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from err
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} {what} is too few (need >= {minimum})")
+        return value
+    return parse
 
 
-def positive_int_or_one(text: str) -> int:
-    """Parse a count for argparse: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from err
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
-    return value
+positive_int = int_at_least(2, "segments")
+positive_int_or_one = int_at_least(1, "")
 
 
 def _add_formulation_options(p: argparse.ArgumentParser) -> None:
@@ -145,6 +140,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _write_json(directory: str, name: str, doc: dict) -> None:
+    from pathlib import Path
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / name).write_text(json.dumps(doc, indent=1))
+
+
 def _summary(sol) -> str:
     lines = [f"status: {sol.status} ({sol.message})",
              f"scheme: {sol.scheme}, n = {sol.segments}, collision: {sol.collision}"]
@@ -192,10 +194,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
                 print(f"  J = {m.cost:10.4f}  t_f = {m.tf_s:.4f} s  final angles "
                       f"({qf[0]:.2f}, {qf[1]:.2f}, {qf[2]:.2f}) deg  found {m.found}x")
     if args.out:
-        from pathlib import Path
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "solution.json").write_text(json.dumps(doc, indent=1))
+        _write_json(args.out, "solution.json", doc)
     if args.plot and sol.succeeded:
         from dcnlp_planner import plots
         for path in plots.plot_solution(sol, planner.model, args.plot):
@@ -228,10 +227,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             print(f"{c.case:>4} {c.radius_m:>7.1f} {s.cost:>10.4f} {s.tf_s:>8.4f} "
                   f"{c.paper_cost:>10.4f} {c.paper_tf_s:>9.4f}  {s.status}")
     if args.out:
-        from pathlib import Path
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "sweep.json").write_text(json.dumps(doc, indent=1))
+        _write_json(args.out, "sweep.json", doc)
     if args.plot:
         from dcnlp_planner import plots
         for path in plots.plot_sweep(cases, args.plot, config):

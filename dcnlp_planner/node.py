@@ -358,16 +358,14 @@ class PlannerNode(Node):
         try:
             release, stamp = conv.release_from_odometry(msg, self._param("base_frame"))
         except DcnlpError as err:
-            self._count("rejected")
-            self._diag("ERROR", f"release {request_id} rejected: {err}",
-                       {"request_id": request_id, "status": "rejected"})
+            self._refuse("rejected", "rejected", f"release {request_id} rejected: {err}",
+                         {"request_id": request_id})
             return
         if stamp and (stamp - now) * 1e-9 > MAX_FUTURE_RELEASE_S:
-            self._count("rejected")
-            self._diag("ERROR", f"release {request_id} rejected: stamped "
-                                f"{(stamp - now) * 1e-9:.1f} s in the future (more than "
-                                f"{MAX_FUTURE_RELEASE_S:g} s): check the clock",
-                       {"request_id": request_id, "status": "rejected"})
+            self._refuse("rejected", "rejected", f"release {request_id} rejected: stamped "
+                         f"{(stamp - now) * 1e-9:.1f} s in the future (more than "
+                         f"{MAX_FUTURE_RELEASE_S:g} s): check the clock",
+                         {"request_id": request_id})
             return
         with self._wake:
             old = self._pending
@@ -382,6 +380,12 @@ class PlannerNode(Node):
         with self._lock:
             self.stats[key] += 1
 
+    def _refuse(self, counter: str, status: str, message: str, values: dict) -> None:
+        """Count, label and report a request that gets no plan (ERROR, nothing sent)."""
+        self._count(counter)
+        values["status"] = status
+        self._diag("ERROR", message, values)
+
     # -- planning ----------------------------------------------------------------------------
 
     def _work(self) -> None:
@@ -395,10 +399,8 @@ class PlannerNode(Node):
             try:
                 self._plan(*job)
             except Exception as err:  # noqa: BLE001  (the worker must survive anything)
-                self._count("failed")
-                self.get_logger().error(f"planning {job[0]} crashed: {err!r}")
-                self._diag("ERROR", f"release {job[0]} failed: internal error {err!r}",
-                           {"request_id": job[0], "status": "failed"})
+                self._refuse("failed", "failed", f"release {job[0]} failed: internal error "
+                             f"{err!r}", {"request_id": job[0]})
 
     def _plan(self, request_id: int, release, release_ns: int, received_ns: int) -> None:
         values = {"request_id": request_id}
@@ -437,16 +439,13 @@ class PlannerNode(Node):
                 # The estimate covers everything before publishing, verification included.
                 self._solve_times.append(time.perf_counter() - began)
             except UnreachableTargetError:
-                self._count("rejected")
-                values["status"] = "rejected"
-                self._diag("ERROR", f"release {request_id} rejected: the ball is out of the "
-                                    f"arm's reach by the time a plan can start ({delay_s:.3f} s "
-                                    "after its release), or never within it", values)
+                self._refuse("rejected", "rejected", f"release {request_id} rejected: the ball "
+                             "is out of the arm's reach by the time a plan can start "
+                             f"({delay_s:.3f} s after its release), or never within it", values)
                 return
             except DcnlpError as err:
-                self._count("rejected")
-                values["status"] = "rejected"
-                self._diag("ERROR", f"release {request_id} rejected: {err}", values)
+                self._refuse("rejected", "rejected", f"release {request_id} rejected: {err}",
+                             values)
                 return
             values.update({"status": sol.status, "solve_time_s": sol.solve_time_s,
                            "iterations": sol.iterations, "cost": sol.cost, "tf_s": sol.tf_s,
@@ -454,16 +453,14 @@ class PlannerNode(Node):
                            "min_clearance_m": sol.min_clearance_m,
                            "warm_started": sol.warm_started, "attempts": attempt + 1})
             if not sol.succeeded:
-                self._count("failed")
-                self._diag("ERROR", f"release {request_id} failed: {sol.message}", values)
+                self._refuse("failed", sol.status, f"release {request_id} failed: "
+                             f"{sol.message}", values)
                 return
             if not sol.intercept_error_m <= params["max_intercept_error_m"]:
-                self._count("failed")
-                values["status"] = "inaccurate"
-                self._diag("ERROR", f"release {request_id}: the plan would miss the ball by "
-                                    f"{sol.intercept_error_m:.3g} m when executed (more than "
-                                    f"max_intercept_error_m = {params['max_intercept_error_m']}"
-                                    " m); nothing sent", values)
+                self._refuse("failed", "inaccurate", f"release {request_id}: the plan would "
+                             f"miss the ball by {sol.intercept_error_m:.3g} m when executed "
+                             f"(more than max_intercept_error_m = "
+                             f"{params['max_intercept_error_m']} m); nothing sent", values)
                 return
             with self._lock:
                 newer = self._pending is not None
@@ -480,11 +477,9 @@ class PlannerNode(Node):
                 f"release {request_id}: plan ready {late_ms:.1f} ms after its start time; "
                 "re-planning from a later start")
         else:
-            self._count("failed")
-            values["status"] = "deadline_missed"
-            self._diag("ERROR", f"release {request_id}: no plan was ready before its start time "
-                                f"in {MAX_PLAN_ATTEMPTS} attempts; nothing sent (raise "
-                                "latency_margin_s)", values)
+            self._refuse("failed", "deadline_missed", f"release {request_id}: no plan was ready "
+                         f"before its start time in {MAX_PLAN_ATTEMPTS} attempts; nothing sent "
+                         "(raise latency_margin_s)", values)
             return
         brake = None
         if params["braking.enabled"]:
@@ -492,8 +487,8 @@ class PlannerNode(Node):
                                   params["braking.duration_s"], params["braking.segments"], g)
         schedule = command_schedule(self.planner.model, sol, params["hold_mode"], brake)
         if not (np.all(np.isfinite(schedule.torques)) and np.all(np.isfinite(schedule.hold))):
-            self._count("failed")
-            self._diag("ERROR", f"release {request_id}: non-finite torques, nothing sent", values)
+            self._refuse("failed", "failed", f"release {request_id}: non-finite torques, "
+                         "nothing sent", values)
             return
         traj = conv.joint_trajectory(sol, params["joint_names"], start_ns, params["base_frame"],
                                      brake)

@@ -172,7 +172,7 @@ def publish(path, rate: float, topics: Sequence[str] | None) -> int:
         for m in chosen:
             due = wall0 + (m.log_time_ns - t0) * 1e-9 / rate
             time.sleep(max(0.0, due - time.monotonic()))
-            pubs[m.topic].publish(_decode(m))
+            pubs[m.topic].publish(m.data)  # the recorded CDR bytes, as rosbag2 plays them
         time.sleep(0.5)
         node.destroy_node()
     finally:

@@ -67,7 +67,7 @@ def _start(tmp_path, name, extra=()):
     proc = subprocess.Popen(
         [EXECUTABLE, "--ros-args", "-p", "segments:=40", "-p", "record:=true",
          "-p", f"bag_dir:={tmp_path}", "-p", f"bag_name:={name}",
-         "-p", "latency_margin_s:=0.3", *extra],
+         "-p", "latency_margin_s:=0.3", "-p", "max_intercept_error_m:=0.05", *extra],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)

@@ -45,7 +45,9 @@ def ros():
         Parameter("segments", value=60), Parameter("braking.segments", value=10),
         # A loaded test machine solves slower than the latency estimate expects; these tests
         # check behaviour, the benchmark checks speed.
-        Parameter("latency_margin_s", value=0.3)])
+        Parameter("latency_margin_s", value=0.3),
+        # n = 60 over a 1.2 s catch misses by ~1.4 cm open loop: accepted here.
+        Parameter("max_intercept_error_m", value=0.05)])
     listener = Listener(context)
     spinner = Spinner(context, node, listener.node)
     time.sleep(1.0)  # discovery
@@ -165,6 +167,13 @@ def test_bad_release_gets_error_and_publishes_nothing(ros, name, msg, words):
     assert not listener.trajectories and not listener.efforts
 
 
+def _clear_obstacles(node, listener):
+    clear = Marker()
+    clear.action = Marker.DELETEALL
+    listener.obstacle_pub.publish(MarkerArray(markers=[clear]))
+    assert listener.wait_for(lambda lst: not node._obstacles, 5)
+
+
 BAD_MARKERS = [
     ("cube", _marker(1, (0.0, 0.0, 3.0), 0.2, mtype=Marker.CUBE), "only SPHERE"),
     ("unequal scale", _marker(1, (0.0, 0.0, 3.0), 0.2, scale=(0.2, 0.3, 0.2)), "unequal"),
@@ -189,10 +198,7 @@ def test_bad_obstacles_are_refused_and_previous_set_kept(ros, name, marker, word
         d.status[0].level == DiagnosticStatus.ERROR and words in d.status[0].message
         for _, d in lst.diagnostics), 5)
     assert list(node._obstacles) == [("obstacles", 0)]
-    clear = Marker()
-    clear.action = Marker.DELETEALL
-    listener.obstacle_pub.publish(MarkerArray(markers=[clear]))
-    assert listener.wait_for(lambda lst: not node._obstacles, 5)
+    _clear_obstacles(node, listener)
 
 
 def test_obstacles_are_avoided_deleted_and_an_engulfing_one_rejected(ros):
@@ -218,10 +224,7 @@ def test_obstacles_are_avoided_deleted_and_an_engulfing_one_rejected(ros):
     unknown = _marker(99, (0, 0, 0), 0.1, action=Marker.DELETE)
     listener.obstacle_pub.publish(MarkerArray(markers=[delete, unknown]))
     assert listener.wait_for(lambda lst: list(node._obstacles) == [("obstacles", 7)], 5)
-    clear = Marker()
-    clear.action = Marker.DELETEALL
-    listener.obstacle_pub.publish(MarkerArray(markers=[clear]))
-    assert listener.wait_for(lambda lst: not node._obstacles, 5)
+    _clear_obstacles(node, listener)
 
 
 def test_burst_is_latest_wins_and_every_request_answered(ros):
@@ -265,10 +268,7 @@ def test_duplicate_marker_ids_keep_the_last(ros):
     assert listener.wait_for(lambda lst: ("obstacles", 3) in node._obstacles, 5)
     assert node._obstacles[("obstacles", 3)].radius_m == pytest.approx(0.2)
     assert node._obstacles[("obstacles", 3)].center_m[2] == pytest.approx(5.0)
-    clear = Marker()
-    clear.action = Marker.DELETEALL
-    listener.obstacle_pub.publish(MarkerArray(markers=[clear]))
-    assert listener.wait_for(lambda lst: not node._obstacles, 5)
+    _clear_obstacles(node, listener)
 
 
 def test_parameters_set_while_a_plan_streams(ros):

@@ -44,6 +44,7 @@ def planner_process():
     proc = subprocess.Popen(
         [EXECUTABLE, "--ros-args", "--params-file", os.path.join(ROOT, "config", "planner.yaml"),
          "-r", "__ns:=/arm", "-p", "segments:=50", "-p", "latency_margin_s:=0.3",
+         "-p", "max_intercept_error_m:=0.05",
          "-p", "braking.segments:=5"], env=env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     context = rclpy.Context()
