@@ -47,7 +47,9 @@ def ros():
         # check behaviour, the benchmark checks speed.
         Parameter("latency_margin_s", value=0.3),
         # n = 60 over a 1.2 s catch misses by ~1.4 cm open loop: accepted here.
-        Parameter("max_intercept_error_m", value=0.05)])
+        Parameter("max_intercept_error_m", value=0.05),
+        # Every test starts from the same arm state, whatever the previous catch left.
+        Parameter("start_from", value="home")])
     listener = Listener(context)
     spinner = Spinner(context, node, listener.node)
     time.sleep(1.0)  # discovery
@@ -130,6 +132,16 @@ def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     assert np.allclose(first, traj.points[0].effort)
     time.sleep(0.3)
     assert len(listener.efforts) == count  # nothing after the hold
+    # RViz markers: the ball's path, the planned end-effector path and the intercept point.
+    assert listener.wait_for(lambda lst: lst.markers, 5)
+    _, markers = listener.markers[-1]
+    spaces = {m.ns for m in markers.markers if m.action == Marker.ADD}
+    assert {"ball_path", "end_effector_path", "intercept"} <= spaces
+    hit = next(m for m in markers.markers if m.ns == "intercept")
+    assert np.allclose([hit.pose.position.x, hit.pose.position.y, hit.pose.position.z], ball,
+                       atol=1e-6)
+    assert all(m.header.frame_id == "base_link" for m in markers.markers
+               if m.action == Marker.ADD)
 
 
 def _marker(mid, position, diameter, mtype=Marker.SPHERE, action=Marker.ADD, scale=None):
