@@ -65,7 +65,7 @@ def _start(tmp_path, name, extra=()):
     domain = fresh_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     proc = subprocess.Popen(
-        [EXECUTABLE, "--ros-args", "-p", "segments:=40", "-p", "record:=true",
+        [EXECUTABLE, "--ros-args", "-p", "segments:=60", "-p", "record:=true",
          "-p", f"bag_dir:={tmp_path}", "-p", f"bag_name:={name}",
          "-p", "latency_margin_s:=0.3", "-p", "max_intercept_error_m:=0.05", *extra],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -91,16 +91,18 @@ def _stop(context, listener, spinner, proc=None):
 def _catch(listener, count=1):
     for _ in range(count):
         stamp = listener.node.get_clock().now().to_msg()
-        n = len(listener.trajectories)
+        n, d = len(listener.trajectories), len(listener.diagnostics)
         listener.release_pub.publish(release_msg(stamp, HIGH))
-        assert listener.wait_for(lambda lst, n=n: len(lst.trajectories) > n, 30)
+        assert listener.wait_for(lambda lst, d=d: len(lst.diagnostics) > d, 30), "no answer"
+        ok = listener.wait_for(lambda lst, n=n: len(lst.trajectories) > n, 5)
+        assert ok, listener.diagnostics[-1][1].status[0].message
 
 
 def test_recording_opens_in_three_independent_readers(tmp_path):
     proc, context, listener, spinner = _start(tmp_path, "run")
     try:
         _catch(listener)
-        assert listener.wait_for(lambda lst: len(lst.efforts) >= 40 + 20 + 1, 30)
+        assert listener.wait_for(lambda lst: len(lst.efforts) >= 60 + 20 + 1, 30)
         time.sleep(0.3)
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20) == 0
@@ -147,7 +149,7 @@ def test_recording_opens_in_three_independent_readers(tmp_path):
            for m in contents.messages if m.topic == "/joint_trajectory"][0]
     assert rec == heard_traj
     params = {k: json.loads(v) for k, v in contents.metadata["dcnlp_planner"].items()}
-    assert params["segments"] == 40
+    assert params["segments"] == 60
     # The recording replays clean.
     assert replay_main([str(bag)]) == 0
 
