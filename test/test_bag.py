@@ -255,10 +255,10 @@ def test_publish_republishes_with_original_timing():
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
         proc = subprocess.run(
             [sys.executable, "-m", "dcnlp_planner.replay", str(ROOT / "bags" / "case0"),
-             "--publish", "--rate", "2", "--topics", "/joint_trajectory", "/effort_commands"],
-            env=env, capture_output=True, text=True, timeout=60)
+             "--publish", "--rate", "0.5", "--topics", "/joint_trajectory", "/effort_commands"],
+            env=env, capture_output=True, text=True, timeout=90)
         assert proc.returncode == 0, proc.stderr
-        assert listener.wait_for(lambda lst: lst.trajectories and len(lst.efforts) >= 121, 10)
+        assert listener.wait_for(lambda lst: lst.trajectories and len(lst.efforts) >= 121, 15)
     finally:
         spinner.stop()
         listener.node.destroy_node()
@@ -268,7 +268,9 @@ def test_publish_republishes_with_original_timing():
     span_recorded = (recorded[-1].log_time_ns - recorded[0].log_time_ns) * 1e-9
     arrivals = [t for t, _ in listener.efforts]
     assert len(listener.efforts) == len(recorded)
-    assert arrivals[-1] - arrivals[0] == pytest.approx(span_recorded / 2, abs=0.2)
+    # Half speed: commands 16 ms apart, which a Python subscriber keeps up with (at 4 ms
+    # its executor falls behind and the arrival times measure the listener, not replay).
+    assert arrivals[-1] - arrivals[0] == pytest.approx(span_recorded / 0.5, abs=0.25)
     assert listener.trajectories[0][1].points[-1].positions.tolist() == pytest.approx(
         deserialize_message(next(m for m in read_bag(ROOT / "bags" / "case0").messages
                                  if m.topic == "/joint_trajectory").data,
