@@ -19,6 +19,7 @@ import os
 import threading
 import time
 
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 import rclpy
@@ -85,6 +86,16 @@ class Listener:
                 out.setdefault(int(values["request_id"]), []).append(
                     (d.status[0].level, d.status[0].message, values))
         return out
+
+
+def ahead(node, seconds=1.5):
+    """Return a stamp ``seconds`` from now: a release announced ahead starts the arm at it."""
+    ns = node.get_clock().now().nanoseconds + int(seconds * 1e9)
+    return Time(sec=ns // 10 ** 9, nanosec=ns % 10 ** 9)
+
+
+#: The paper's release point: announced ahead, its 0.6 s catch is accurate at n = 50-60.
+PAPER = (1.0, 0.5, 0.0)
 
 
 def release_msg(stamp, position, velocity=(0.0, 0.0, 0.0), frame="base_link"):

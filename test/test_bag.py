@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.serialization import deserialize_message
-from ros_harness import fresh_domain_id, Listener, release_msg, Spinner
+from ros_harness import ahead, fresh_domain_id, Listener, PAPER, release_msg, Spinner
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 import yaml
@@ -40,7 +40,6 @@ from dcnlp_planner.replay import main as replay_main, message_class
 
 ROOT = Path(__file__).resolve().parent.parent
 EXECUTABLE = os.path.join(os.path.dirname(sys.executable), "planner_node")
-HIGH = (1.0, 0.5, 12.0)
 TYPES = sorted({t for t, _ in RECORDED_TOPICS.values()})
 
 
@@ -90,9 +89,8 @@ def _stop(context, listener, spinner, proc=None):
 
 def _catch(listener, count=1):
     for _ in range(count):
-        stamp = listener.node.get_clock().now().to_msg()
         n, d = len(listener.trajectories), len(listener.diagnostics)
-        listener.release_pub.publish(release_msg(stamp, HIGH))
+        listener.release_pub.publish(release_msg(ahead(listener.node), PAPER))
         assert listener.wait_for(lambda lst, d=d: len(lst.diagnostics) > d, 30), "no answer"
         ok = listener.wait_for(lambda lst, n=n: len(lst.trajectories) > n, 5)
         assert ok, listener.diagnostics[-1][1].status[0].message

@@ -24,7 +24,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
 import rclpy
-from ros_harness import fresh_domain_id, Listener, release_msg, Spinner
+from ros_harness import ahead, fresh_domain_id, Listener, PAPER, release_msg, Spinner
 
 from dcnlp_planner.model import ArmModel
 from dcnlp_planner.problem import TargetRelease
@@ -67,8 +67,8 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60), (
         proc.stdout.read() if proc.poll() is not None else "planner_node never subscribed")
     time.sleep(0.5)
-    stamp = listener.node.get_clock().now().to_msg()
-    listener.release_pub.publish(release_msg(stamp, HIGH))
+    stamp = ahead(listener.node)
+    listener.release_pub.publish(release_msg(stamp, PAPER))
     assert listener.wait_for(lambda lst: lst.trajectories and lst.diagnostics, 30)
     _, diag = listener.diagnostics[-1]
     status = diag.status[0]
@@ -81,7 +81,8 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     tf = float(values["tf_s"])
     k = int(np.argmin(np.abs(times - tf)))
     start = (time_to_ns(traj.header.stamp) - time_to_ns(stamp)) * 1e-9
-    ball = TargetRelease(HIGH).position_at(start + tf)
+    assert start == pytest.approx(0.0, abs=1e-9)  # announced ahead: starts at the release
+    ball = TargetRelease(PAPER).position_at(start + tf)
     assert np.linalg.norm(ArmModel().end_effector(traj.points[k].positions) - ball) < 1e-3
     count = 50 + 5 + 1
     assert listener.wait_for(lambda lst: len(lst.efforts) >= count, times[-1] + 5)
@@ -96,7 +97,7 @@ def test_sigterm_mid_stream_ends_with_the_hold_command(planner_process):
     proc, listener = planner_process
     assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60)
     time.sleep(0.5)
-    listener.release_pub.publish(release_msg(listener.node.get_clock().now().to_msg(), HIGH))
+    listener.release_pub.publish(release_msg(ahead(listener.node), PAPER))
     assert listener.wait_for(lambda lst: len(lst.efforts) >= 1, 30)
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=20) == 0
