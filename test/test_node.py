@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from ros_harness import fresh_domain_id, Listener, release_msg, Spinner
+from ros_harness import ahead, fresh_domain_id, Listener, PAPER, release_msg, Spinner
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dcnlp_planner.model import ArmModel
@@ -93,8 +93,8 @@ def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     node, listener = ros
     _wait_idle(listener, node)
     listener.clear()
-    stamp = _now(node)
-    (diag,) = _send_and_wait(node, listener, release_msg(stamp, HIGH))
+    stamp = ahead(node)
+    (diag,) = _send_and_wait(node, listener, release_msg(stamp, PAPER))
     level, message, values = diag[-1]
     # WARN is a plan re-planned after a missed start (a loaded machine): still a catch.
     assert level in (DiagnosticStatus.OK, DiagnosticStatus.WARN), message
@@ -114,8 +114,8 @@ def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     k = int(np.argmin(np.abs(np.array(times) - tf)))
     assert abs(times[k] - tf) < 1e-6
     start_after_release = (time_to_ns(traj.header.stamp) - time_to_ns(stamp)) * 1e-9
-    assert 0.0 < start_after_release < 1.6
-    ball = TargetRelease(HIGH).position_at(start_after_release + tf)
+    assert start_after_release == pytest.approx(0.0, abs=1e-9)  # announced: starts at release
+    ball = TargetRelease(PAPER).position_at(start_after_release + tf)
     ee = MODEL.end_effector(traj.points[k].positions)
     assert np.linalg.norm(ee - ball) < 1e-3
     # The stream ends at rest (braking) with the gravity-compensation hold.
@@ -219,7 +219,7 @@ def test_obstacles_are_avoided_deleted_and_an_engulfing_one_rejected(ros):
     center = (0.761, -1.058, -1.486)
     listener.obstacle_pub.publish(MarkerArray(markers=[_marker(7, center, 1.0)]))
     assert listener.wait_for(lambda lst: ("obstacles", 7) in node._obstacles, 5)
-    (diag,) = _send_and_wait(node, listener, release_msg(_now(node), HIGH))
+    (diag,) = _send_and_wait(node, listener, release_msg(ahead(node), PAPER))
     level, message, values = diag[-1]
     assert level in (DiagnosticStatus.OK, DiagnosticStatus.WARN), message
     assert values["status"] == "solved"
@@ -229,7 +229,7 @@ def test_obstacles_are_avoided_deleted_and_an_engulfing_one_rejected(ros):
     assert listener.wait_for(lambda lst: ("obstacles", 8) in node._obstacles, 5)
     _wait_idle(listener, node)
     listener.clear()
-    (diag,) = _send_and_wait(node, listener, release_msg(_now(node), HIGH))
+    (diag,) = _send_and_wait(node, listener, release_msg(ahead(node), PAPER))
     assert diag[-1][0] == DiagnosticStatus.ERROR and "start configuration" in diag[-1][1]
     assert not listener.trajectories
     delete = _marker(8, (0, 0, 0), 0.1, action=Marker.DELETE)
@@ -245,7 +245,7 @@ def test_burst_is_latest_wins_and_every_request_answered(ros):
     listener.clear()
     before = set(listener.diag_by_request())
     for i in range(6):
-        listener.release_pub.publish(release_msg(_now(node), (1.0, 0.5 + 0.01 * i, 12.0)))
+        listener.release_pub.publish(release_msg(ahead(node), (1.0, 0.5 + 0.01 * i, 0.0)))
     assert listener.wait_for(
         lambda lst: len(set(lst.diag_by_request()) - before) >= 6 and lst.trajectories, 30)
     time.sleep(1.0)
@@ -287,7 +287,7 @@ def test_parameters_set_while_a_plan_streams(ros):
     node, listener = ros
     _wait_idle(listener, node)
     listener.clear()
-    (diag,) = _send_and_wait(node, listener, release_msg(_now(node), HIGH))
+    (diag,) = _send_and_wait(node, listener, release_msg(ahead(node), PAPER))
     assert diag[-1][2]["status"] == "solved"
     assert listener.wait_for(lambda lst: len(lst.efforts) >= 3, 5)
     assert node.set_parameters([Parameter("clearance_m", value=0.05)])[0].successful
@@ -296,3 +296,22 @@ def test_parameters_set_while_a_plan_streams(ros):
     time.sleep(0.3)
     assert len(listener.efforts) == 60 + 10 + 1  # the stream ran to its hold, unchanged
     node.set_parameters([Parameter("clearance_m", value=0.02)])
+
+
+def test_release_stamped_now_plans_from_a_later_start(ros):
+    """Latency compensation: a plan never starts before its own solve could have ended."""
+    node, listener = ros
+    _wait_idle(listener, node)
+    listener.clear()
+    stamp = _now(node)
+    (diag,) = _send_and_wait(node, listener, release_msg(stamp, HIGH))
+    level, message, values = diag[-1]
+    if level == DiagnosticStatus.ERROR:  # a loaded machine: the ball left before a start
+        assert "out of the arm's reach by the time a plan can start" in message
+        assert not listener.trajectories
+        return
+    assert listener.wait_for(lambda lst: lst.trajectories, 5)
+    _, traj = listener.trajectories[-1]
+    delay = (time_to_ns(traj.header.stamp) - time_to_ns(stamp)) * 1e-9
+    assert delay >= float(values["solve_time_s"])
+    assert delay == pytest.approx(float(values["start_delay_s"]), abs=1e-6)
