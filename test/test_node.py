@@ -306,8 +306,9 @@ def test_release_stamped_now_plans_from_a_later_start(ros):
     stamp = _now(node)
     (diag,) = _send_and_wait(node, listener, release_msg(stamp, HIGH))
     level, message, values = diag[-1]
-    if level == DiagnosticStatus.ERROR:  # a loaded machine: the ball left before a start
-        assert "out of the arm's reach by the time a plan can start" in message
+    if level == DiagnosticStatus.ERROR:  # a loaded machine: too late for a good catch
+        assert ("out of the arm's reach by the time a plan can start" in message
+                or "would miss the ball" in message), message
         assert not listener.trajectories
         return
     assert listener.wait_for(lambda lst: lst.trajectories, 5)
