@@ -29,12 +29,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import io
 import json
-import os
 from pathlib import Path
 import re
 import struct
 import threading
-from typing import Iterator, Sequence
+from typing import Sequence
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -415,11 +414,6 @@ def _qos_from_yaml(text: str) -> QosInfo:
         return QosInfo()
 
 
-def iter_topic(contents: BagContents, topic: str) -> Iterator[BagMessage]:
-    """Messages of one topic, in log-time order."""
-    return (m for m in contents.messages if m.topic == topic)
-
-
 def bag_summary(contents: BagContents) -> dict:
     """Topics, types, counts, start and duration, like ``ros2 bag info``."""
     times = [m.log_time_ns for m in contents.messages]
@@ -437,8 +431,3 @@ def bag_summary(contents: BagContents) -> dict:
         "note": contents.note,
         "parameters": contents.metadata.get("dcnlp_planner", {}),
     }
-
-
-def directory_size(path) -> int:
-    """Bytes used by the files below ``path``."""
-    return sum(os.path.getsize(os.path.join(b, f)) for b, _, fs in os.walk(path) for f in fs)

@@ -21,7 +21,6 @@ trajectory, effort command and diagnostic with its arrival time.
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 import subprocess
@@ -164,7 +163,3 @@ def percentiles(values: Sequence[float]) -> dict:
     arr = np.asarray(values, dtype=float)
     return {"p50": float(np.percentile(arr, 50)), "p90": float(np.percentile(arr, 90)),
             "p99": float(np.percentile(arr, 99)), "max": float(arr.max())}
-
-
-def finite(value) -> bool:
-    return value is not None and math.isfinite(value)

@@ -73,11 +73,6 @@ class ArmParameters:
                 f"got {self.inertia_convention!r}")
 
 
-def paper_state_to_q_qd(x):
-    """Split a paper-ordered state [th1 w1 th2 w2 th3 w3] into (q, qd)."""
-    return x[0::2], x[1::2]
-
-
 def q_qd_to_paper_state(q, qd):
     """Interleave joint angles and rates into the paper's state order."""
     if isinstance(q, (ca.SX, ca.MX)):

@@ -35,7 +35,6 @@ import time
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.errors import ConfigurationError
 from dcnlp_planner.model import ArmModel
 from dcnlp_planner.problem import InterceptRequest, PlannerConfig, validate_request
 from dcnlp_planner.transcription import make_transcription
@@ -548,11 +547,3 @@ class InterceptPlanner:
         blocks = np.vstack(blocks)
         # IPOPT's sign: lam_g <= 0 at an active lower bound; report the magnitude.
         return -blocks
-
-
-def ensure_same_structure(a: PlannerConfig, b: PlannerConfig) -> None:
-    """Raise if two configurations would need different NLP builds."""
-    if a.structure_key != b.structure_key:
-        raise ConfigurationError(
-            f"configuration structure {b.structure_key} differs from the built "
-            f"{a.structure_key}: build a new planner")
