@@ -294,6 +294,7 @@ class BagContents:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     recovered: bool = False
     note: str = ""
+    schemas: dict[str, str] = field(default_factory=dict)  # topic -> ros2msg schema text
 
 
 def _mcap_file(path: Path) -> Path:
@@ -354,6 +355,7 @@ def _collect(contents: BagContents, schema: Schema | None, channel: Channel,
         raise BagError(f"channel {channel.topic!r} is not cdr/ros2msg: not a ROS 2 bag")
     contents.topics.setdefault(channel.topic, (schema.name,
                                                channel.metadata.get("offered_qos_profiles", "")))
+    contents.schemas.setdefault(channel.topic, schema.data.decode("utf-8", "replace"))
     contents.messages.append(BagMessage(channel.topic, schema.name, message.data,
                                         message.log_time))
 
@@ -392,9 +394,78 @@ def _read_stream(path: Path, raw: bytes, mcap_path: Path, why: str) -> BagConten
     return contents
 
 
+def _normalized_definition(text: str, type_name: str) -> dict[str, tuple[str, ...]]:
+    """Sections of a ros2msg schema as {type: its field and constant lines}.
+
+    Comments, blank lines and spacing are dropped, so a definition copied verbatim from the
+    .msg files (as rosbag2 does) and one rewritten without comments compare equal.
+    """
+    sections: dict[str, list[str]] = {_short(type_name): []}
+    current = sections[_short(type_name)]
+    for raw in text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        if set(line) == {"="}:
+            current = None
+            continue
+        if current is None and line.startswith("MSG:"):
+            current = sections.setdefault(_short(line[4:].strip()), [])
+            continue
+        if current is None:
+            current = sections.setdefault("(unnamed section)", [])
+        current.append(" ".join(line.split()))
+    return {k: tuple(v) for k, v in sections.items()}
+
+
+def _short(type_name: str) -> str:
+    return type_name.replace("/msg/", "/")
+
+
+def schema_problems(contents: BagContents) -> dict[str, str]:
+    """Topics whose schema does not match this system's definition -> what is wrong.
+
+    The CDR bytes of a message can only be decoded with the definition they were written
+    with; a bag whose schema text differs from the installed type (another ROS version, a
+    hand-edited or forged file) would decode to garbage, so it is reported, not trusted.
+    """
+    problems: dict[str, str] = {}
+    installed: dict[str, dict | str] = {}
+    for topic, (type_name, _) in contents.topics.items():
+        if type_name not in installed:
+            try:
+                installed[type_name] = _normalized_definition(message_definition(type_name),
+                                                              type_name)
+            except BagError as err:
+                installed[type_name] = str(err)
+        expected = installed[type_name]
+        if isinstance(expected, str):
+            problems[topic] = f"its type {type_name} is not installed here ({expected})"
+            continue
+        found = _normalized_definition(contents.schemas.get(topic, ""), type_name)
+        if found != expected:
+            differing = sorted(k for k in set(found) | set(expected)
+                               if found.get(k) != expected.get(k))
+            problems[topic] = (f"its schema text for {type_name} differs from the installed "
+                               f"definition (in {', '.join(differing)})")
+    return problems
+
+
+def require_valid_schemas(contents: BagContents) -> None:
+    """Raise :class:`BagError` when any topic's schema does not match the installed type."""
+    problems = schema_problems(contents)
+    if problems:
+        listed = "; ".join(f"{t}: {why}" for t, why in sorted(problems.items()))
+        raise BagError(f"{contents.path} cannot be decoded safely: {listed}. Replay it on a "
+                       "system with the message definitions it was recorded with")
+
+
 def recover_bag(src, dst) -> BagContents:
     """Rewrite what is readable of ``src`` as a valid, closed bag at ``dst``."""
     contents = read_bag(src)
+    # The copy gets this system's schemas: data written with another definition must not be
+    # relabelled as if it matched them.
+    require_valid_schemas(contents)
     writer = BagWriter(dst, metadata=contents.metadata.get("dcnlp_planner"))
     with writer:
         for name, (type_name, qos_text) in contents.topics.items():
@@ -429,5 +500,6 @@ def bag_summary(contents: BagContents) -> dict:
                    for n, (t, _) in sorted(contents.topics.items())],
         "recovered": contents.recovered,
         "note": contents.note,
+        "schema_problems": schema_problems(contents),
         "parameters": contents.metadata.get("dcnlp_planner", {}),
     }

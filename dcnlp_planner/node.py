@@ -522,7 +522,11 @@ class PlannerNode(Node):
         self._streamer.stop(send_hold=True)
         rec, self._recorder = self._recorder, None
         if rec is not None:
-            rec.close()
+            try:
+                rec.close()
+            except DcnlpError as err:
+                # What was flushed before stays readable; `replay recover` finalizes it.
+                self.get_logger().error(f"closing the recording failed: {err}")
 
 
 class TorqueStreamer:

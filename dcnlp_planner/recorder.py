@@ -99,4 +99,8 @@ class NodeRecorder:
         began = time.monotonic()
         while self._thread.is_alive() and time.monotonic() - began < timeout_s:
             time.sleep(0.01)
+        if self._error is not None:
+            # A summary appended after a half-written record would not make the file valid.
+            raise BagError(f"{self._error}; the bag was left unfinalized: everything before "
+                           f"the failure reads back, and `replay recover` finalizes a copy")
         self.writer.close()

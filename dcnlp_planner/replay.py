@@ -32,8 +32,8 @@ from typing import Sequence
 
 import numpy as np
 
-from dcnlp_planner.bag import bag_summary, read_bag, recover_bag
-from dcnlp_planner.errors import DcnlpError
+from dcnlp_planner.bag import bag_summary, read_bag, recover_bag, require_valid_schemas
+from dcnlp_planner.errors import BagError, DcnlpError
 from dcnlp_planner.problem import InterceptRequest, PlannerConfig
 
 #: What counts as the same plan: joint angles (rad), torques (N m), t_f (s), relative J.
@@ -46,9 +46,23 @@ def message_class(type_name: str):
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
+#: The type each topic the offline replay reads must have (by the topic's last name part).
+EXPECTED_TYPES = {
+    "target_release": "nav_msgs/msg/Odometry",
+    "obstacles": "visualization_msgs/msg/MarkerArray",
+    "joint_trajectory": "trajectory_msgs/msg/JointTrajectory",
+    "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+
+
 def _decode(m):
     from rclpy.serialization import deserialize_message
-    return deserialize_message(m.data, message_class(m.type_name))
+    try:
+        return deserialize_message(m.data, message_class(m.type_name))
+    except Exception as err:  # noqa: BLE001  (the C deserializer raises several kinds)
+        raise BagError(f"message on {m.topic} at log time {m.log_time_ns} ns does not decode "
+                       f"as {m.type_name} ({type(err).__name__}: {err}): the bag is damaged "
+                       "or its schema does not describe its data") from err
 
 
 @dataclass(frozen=True)
@@ -80,6 +94,12 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
     from msg_adapters import conversions as conv
 
     contents = read_bag(path)
+    require_valid_schemas(contents)
+    for topic, (type_name, _) in contents.topics.items():
+        expected = EXPECTED_TYPES.get(topic.rsplit("/", 1)[-1])
+        if expected is not None and type_name != expected:
+            raise BagError(f"{topic} is recorded as {type_name}, but planner_node's "
+                           f"{topic.rsplit('/', 1)[-1]} is {expected}: not a planner_node bag")
     params = _params(contents)
     limit = params.get("torque_limit_nm", 0.0)
     planner = InterceptPlanner(PlannerConfig(
@@ -111,6 +131,9 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
             if "planned" not in diag.status[0].message or values.get("status") != "solved":
                 continue
             rid = int(values["request_id"])
+            if not 0 <= rid < len(releases):
+                raise BagError(f"a diagnostic names request {rid}, but the bag holds "
+                               f"{len(releases)} releases before it: the bag is damaged")
             release, _ = conv.release_from_odometry(releases[rid], base_frame)
             delay = float(values["start_delay_s"])
             start_state = tuple(json.loads(values["start_state"]))
@@ -145,6 +168,7 @@ def publish(path, rate: float, topics: Sequence[str] | None) -> int:
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     contents = read_bag(path)
+    require_valid_schemas(contents)
     chosen = [m for m in contents.messages if not topics or m.topic in topics]
     if not chosen:
         raise DcnlpError(f"no messages on {list(topics or [])} in {path}")
@@ -192,6 +216,8 @@ def print_info(path, as_json: bool) -> int:
     print(f"Messages:     {info['messages']}")
     if info["recovered"]:
         print(f"Note:         {info['note']}")
+    for topic, why in sorted(info["schema_problems"].items()):
+        print(f"Warning:      {topic}: {why}")
     print("Topics:")
     for t in info["topics"]:
         print(f"  {t['name']:<36} {t['type']:<42} {t['count']:>6} msgs")

@@ -274,3 +274,117 @@ def test_publish_republishes_with_original_timing():
                                  if m.topic == "/joint_trajectory").data,
                             message_class("trajectory_msgs/msg/JointTrajectory"))
         .points[-1].positions.tolist())
+
+
+def _forge(src: Path, dst: Path, topic: str, *, name=None, text=None, data=None) -> Path:
+    """Copy bag ``src`` with one topic's schema name, schema text or payload replaced.
+
+    Written with the mcap package's own writer, record by record, so everything but the
+    forged part is what the node recorded (parameters included).
+    """
+    from mcap.writer import Writer
+    dst.mkdir()
+    out = dst / f"{dst.name}_0.mcap"
+    with open(next(src.glob("*.mcap")), "rb") as f_in, open(out, "wb") as f_out:
+        reader = make_reader(f_in)
+        writer = Writer(f_out)
+        writer.start(profile="ros2", library="forger")
+        for meta in reader.iter_metadata():
+            writer.add_metadata(meta.name, dict(meta.metadata))
+        schema_ids, channel_ids = {}, {}
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            lying = channel.topic == topic
+            key = (schema.id, lying)
+            if key not in schema_ids:
+                schema_ids[key] = writer.register_schema(
+                    name=name if lying and name else schema.name, encoding="ros2msg",
+                    data=(text if lying and text is not None else schema.data))
+            if channel.topic not in channel_ids:
+                channel_ids[channel.topic] = writer.register_channel(
+                    channel.topic, "cdr", schema_ids[key], dict(channel.metadata))
+            payload = data(message.data) if lying and data else message.data
+            writer.add_message(channel_ids[channel.topic], log_time=message.log_time,
+                               data=payload, publish_time=message.publish_time)
+        writer.finish()
+    return dst
+
+
+def test_bags_whose_schema_lies_are_refused_with_what_lies(tmp_path):
+    sample = ROOT / "bags" / "case0"
+    odometry_text = message_definition("nav_msgs/msg/Odometry")
+    float_text = message_definition("std_msgs/msg/Float64MultiArray")
+    forged = {
+        # The text describes another message than the name says.
+        "text": (_forge(sample, tmp_path / "text", "/target_release", text=float_text.encode()),
+                 "differs from the installed definition"),
+        # A field renamed in a dependency (what another ROS release might have).
+        "field": (_forge(sample, tmp_path / "field", "/target_release", text=odometry_text
+                         .replace("float64 x\n", "float64 x_m\n", 1).encode()),
+                  "differs from the installed definition"),
+        "unknown type": (_forge(sample, tmp_path / "unknown", "/target_release",
+                                name="fake_msgs/msg/Odometry", text=odometry_text.encode()),
+                         "not installed here"),
+        # A consistent schema of the wrong type on a topic the planner reads.
+        "wrong type": (_forge(sample, tmp_path / "wrong", "/target_release",
+                              name="std_msgs/msg/Float64MultiArray", text=float_text.encode()),
+                       "not a planner_node bag"),
+        # An honest schema over bytes it does not describe.
+        "data": (_forge(sample, tmp_path / "data", "/target_release",
+                        data=lambda raw: raw[:20]), "does not decode"),
+    }
+    for what, (bag, message) in forged.items():
+        proc = _run_replay(str(bag))
+        assert proc.returncode == 2, (what, proc.stdout, proc.stderr)
+        assert "Traceback" not in proc.stderr and message in proc.stderr, (what, proc.stderr)
+        info = _run_replay("info", str(bag))
+        assert info.returncode == 0, (what, info.stderr)
+        if what in ("text", "field", "unknown type"):
+            assert "Warning:      /target_release: its" in info.stdout, (what, info.stdout)
+            # Recovery would relabel the data with this system's schema: refused.
+            rec = _run_replay("recover", str(bag), str(tmp_path / f"rec_{bag.name}"))
+            assert rec.returncode == 2 and message in rec.stderr, (what, rec.stderr)
+            assert not (tmp_path / f"rec_{bag.name}").exists()
+            pub = _run_replay(str(bag), "--publish")
+            assert pub.returncode == 2 and message in pub.stderr, (what, pub.stderr)
+    # The untouched copy is honest: the forger itself changes nothing else.
+    honest = _forge(sample, tmp_path / "honest", "/none")
+    proc = _run_replay(str(honest))
+    assert proc.returncode == 0 and "0 regressions" in proc.stdout, proc.stdout + proc.stderr
+
+
+def test_disk_full_mid_run_is_an_error_keeps_what_was_written_and_planning_goes_on(tmp_path):
+    import resource
+    proc, context, listener, spinner = _start(tmp_path, "full")
+    bag_file = tmp_path / "full" / "full_0.mcap"
+    try:
+        _catch(listener)
+        assert listener.wait_for(lambda lst: len(lst.efforts) >= 60 + 20 + 1, 30)
+        time.sleep(0.5)  # the stream's hold command, then quiet
+        kept = bag_file.stat().st_size
+        # The disk "fills up" now: the node may not grow any file past a few kB more
+        # (write() then fails with EFBIG, which the writer meets as it would ENOSPC).
+        resource.prlimit(proc.pid, resource.RLIMIT_FSIZE, (kept + 4000, kept + 4000))
+        _catch(listener)
+        assert listener.wait_for(lambda lst: any(
+            d.status[0].level == DiagnosticStatus.ERROR
+            and "recording stopped" in d.status[0].message for _, d in lst.diagnostics), 20)
+        # Planning goes on with recording off.
+        _catch(listener)
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        _stop(context, listener, spinner, proc)
+    out = proc.stdout.read()
+    assert "File too large" in out and "Traceback" not in out, out
+    contents = read_bag(tmp_path / "full")
+    assert contents.recovered  # never finalized: the summary could not be written
+    topics = [m.topic for m in contents.messages]
+    # All of the first catch was kept, and every kept message decodes.
+    assert topics.count("/target_release") >= 1 and topics.count("/joint_trajectory") >= 1
+    assert topics.count("/effort_commands") >= 60 + 20 + 1
+    for m in contents.messages:
+        deserialize_message(m.data, message_class(m.type_name))
+    fixed = tmp_path / "fixed"
+    assert replay_main(["recover", str(tmp_path / "full"), str(fixed)]) == 0
+    assert replay_main([str(fixed)]) == 0

@@ -316,3 +316,44 @@ def test_release_stamped_now_plans_from_a_later_start(ros):
     delay = (time_to_ns(traj.header.stamp) - time_to_ns(stamp)) * 1e-9
     assert delay >= float(values["solve_time_s"])
     assert delay == pytest.approx(float(values["start_delay_s"]), abs=1e-6)
+
+
+def test_plan_ready_after_its_start_time_is_reported_and_nothing_is_sent(ros):
+    """The deadline path: every solve ends after the start time it was planned for.
+
+    The planner is slowed from outside (it sleeps past the start before solving, as an
+    overloaded CPU would), so each attempt is late; the node re-plans from later starts until
+    it runs out of attempts or the ball out of the arm's reach, and sends nothing.
+    """
+    node, listener = ros
+    _wait_idle(listener, node)
+    listener.clear()
+    real_solve, saved_times = node.planner.solve, list(node._solve_times)
+    margin = node.get_parameter("latency_margin_s").value
+
+    def late_solve(request, *args, **kwargs):
+        time.sleep(node.expected_solve_time_s() + margin + 0.2)
+        return real_solve(request, *args, **kwargs)
+
+    node.planner.solve = late_solve
+    try:
+        (diag,) = _send_and_wait(node, listener, release_msg(_now(node), HIGH), timeout=60)
+    finally:
+        node.planner.solve = real_solve
+        node._solve_times.clear()
+        node._solve_times.extend(saved_times)
+    level, message, values = diag[-1]
+    assert level == DiagnosticStatus.ERROR, message
+    if values["status"] == "deadline_missed":
+        assert "no plan was ready before its start time in 3 attempts" in message
+        assert values["attempts"] == "3"
+    else:  # re-planned until the ball was gone
+        assert values["status"] == "rejected", message
+        assert "out of the arm's reach by the time a plan can start" in message
+        assert float(values["start_delay_s"]) > margin + 0.2  # a later start was tried
+    time.sleep(0.5)
+    assert not listener.trajectories and not listener.efforts
+    # The node plans the next good release as before.
+    (diag,) = _send_and_wait(node, listener, release_msg(ahead(node), PAPER))
+    assert diag[-1][0] in (DiagnosticStatus.OK, DiagnosticStatus.WARN), diag[-1][1]
+    assert listener.wait_for(lambda lst: lst.trajectories, 5)

@@ -110,11 +110,15 @@ def test_sigterm_mid_stream_ends_with_the_hold_command(planner_process):
     assert len(listener.efforts) <= 50 + 5 + 1
 
 
-def test_solver_limit_is_reported_and_nothing_is_sent():
+@pytest.mark.parametrize("limit, ipopt_status", [
+    ("solver.max_iter:=2", "Maximum_Iterations_Exceeded"),
+    # 1 ms of CPU is less than one IPOPT iteration of this problem takes.
+    ("solver.max_cpu_time_s:=0.001", "Maximum_CpuTime_Exceeded")], ids=["iterations", "cpu"])
+def test_solver_limit_is_reported_and_nothing_is_sent(limit, ipopt_status):
     domain = fresh_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     proc = subprocess.Popen([EXECUTABLE, "--ros-args", "-p", "segments:=30",
-                             "-p", "solver.max_iter:=2", "-p", "latency_margin_s:=0.3"],
+                             "-p", limit, "-p", "latency_margin_s:=0.3"],
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
@@ -127,7 +131,7 @@ def test_solver_limit_is_reported_and_nothing_is_sent():
         assert listener.wait_for(lambda lst: lst.diagnostics, 30)
         status = listener.diagnostics[-1][1].status[0]
         assert status.level == DiagnosticStatus.ERROR
-        assert "Maximum_Iterations_Exceeded" in status.message
+        assert ipopt_status in status.message, status.message
         time.sleep(0.5)
         assert not listener.trajectories and not listener.efforts
     finally:
