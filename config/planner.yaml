@@ -12,6 +12,7 @@ dcnlp_planner:
     solver.tol: 1.0e-8               # (start-up) IPOPT tolerance
     solver.max_iter: 200             # (start-up)
     solver.max_cpu_time_s: 2.0       # (start-up)
+    solver.derivatives: compiled     # (start-up) compiled C cached on disk, or sx
     clearance_m: 0.02                # margin kept from every sphere
     tf_min_s: 0.05
     tf_max_s: 2.0

@@ -29,7 +29,9 @@ import logging
 import os
 import platform
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 
 import casadi as ca
@@ -139,6 +141,24 @@ def node_latency(requests: int, segments: int) -> dict:
             "node_answered": answered}
 
 
+_BUILD_SCRIPT = """
+import json, time
+from dcnlp_planner.problem import PlannerConfig
+from dcnlp_planner.solver import InterceptPlanner
+t = time.perf_counter()
+planner = InterceptPlanner(PlannerConfig(max_obstacles=1))
+print(json.dumps([time.perf_counter() - t, planner.derivatives_cached]))
+"""
+
+
+def _build_in_new_process() -> tuple[float, bool]:
+    """Build time (s) of the planner in a fresh interpreter, and whether the cache served."""
+    proc = subprocess.run([sys.executable, "-c", _BUILD_SCRIPT], capture_output=True,
+                          text=True, timeout=600, check=True)
+    seconds, cached = json.loads(proc.stdout.strip().splitlines()[-1])
+    return float(seconds), bool(cached)
+
+
 def run(quick: bool = False, progress=print) -> dict:
     out: dict = {"cpu": cpu_name(), "date": time.strftime("%Y-%m-%d"),
                  "python": platform.python_version(), "casadi": ca.__version__,
@@ -146,14 +166,25 @@ def run(quick: bool = False, progress=print) -> dict:
     model = ArmModel()
     case0 = paper_request(0.0)
 
-    progress("start-up: building the NLP ...")
+    progress("start-up: building the NLP (empty derivative cache, then cached) ...")
+    saved = os.environ.get("DCNLP_CACHE_DIR")
+    with tempfile.TemporaryDirectory() as fresh:
+        os.environ["DCNLP_CACHE_DIR"] = fresh
+        try:
+            t = time.perf_counter()
+            planner = InterceptPlanner(PlannerConfig(max_obstacles=1), model)
+            out["startup_s"] = time.perf_counter() - t
+            # In a new process, as a restarted node would: only the disk cache is shared.
+            out["startup_cached_s"], out["startup_cached_hit"] = _build_in_new_process()
+        finally:
+            if saved is None:
+                os.environ.pop("DCNLP_CACHE_DIR", None)
+            else:
+                os.environ["DCNLP_CACHE_DIR"] = saved
+    out["derivatives"] = planner.derivatives
     t = time.perf_counter()
-    planner = InterceptPlanner(PlannerConfig(max_obstacles=1), model)
-    out["startup_s"] = time.perf_counter() - t
-    # No on-disk cache yet: a second build costs the same.
-    t = time.perf_counter()
-    InterceptPlanner(PlannerConfig(max_obstacles=1), model)
-    out["startup_cached_s"] = time.perf_counter() - t
+    planner_sx = InterceptPlanner(PlannerConfig(max_obstacles=1, derivatives="sx"), model)
+    out["startup_sx_s"] = time.perf_counter() - t
 
     progress("baseline: Opti + IPOPT defaults, explicit dynamics, cold ...")
     base_runs = [baseline_solve(case0, 100, model, _guess_for_baseline(planner, case0))
@@ -173,6 +204,12 @@ def run(quick: bool = False, progress=print) -> dict:
     out["cold_cost"] = colds[0].cost
     out["cold_intercept_error_m"] = colds[0].intercept_error_m
     out["cold_iterations"] = colds[0].iterations
+    # The lever: the same NLP with derivatives from CasADi's virtual machine.
+    sx_colds = [planner_sx.solve(case0, warm=False) for _ in range(3 if quick else 10)]
+    out["cold_sx_s"] = statistics.median(s.solve_time_s for s in sx_colds)
+    out["cold_sx_cost"] = sx_colds[0].cost
+    out["cold_sx_iterations"] = sx_colds[0].iterations
+    del planner_sx
     active = planner.solve(paper_request(0.5), warm=False)
     out["cold_active_obstacle_s"] = active.solve_time_s
     out["cold_active_obstacle_cost"] = active.cost
@@ -222,14 +259,18 @@ def table(res: dict) -> str:
         v = res.get(key)
         if v is None:
             return "n/a"
-        return f"{v * 1e3:.1f} ms" if unit == "ms" else f"{v:.1f} {unit}"
+        return f"{v * 1e3:.1f} ms" if unit == "ms" else f"{v:.2f} {unit}"
     rows = [
         ("baseline cold (Opti, defaults, explicit D^-1)", fmt("baseline_cold_s"),
          f"J = {res['baseline_cost']:.4f}, miss {res['baseline_intercept_error_m'] * 1e3:.4f} mm",
          "1.0x"),
         ("ours cold, Case 0", fmt("cold_s"),
-         f"J = {res['cold_cost']:.4f}, miss {res['cold_intercept_error_m'] * 1e3:.4f} mm",
+         f"J = {res['cold_cost']:.4f}, miss {res['cold_intercept_error_m'] * 1e3:.4f} mm, "
+         f"{res['cold_iterations']} iterations",
          f"{res['speedup_cold']:.1f}x"),
+        ("ours cold, derivatives in CasADi's SX VM (the previous default)", fmt("cold_sx_s"),
+         f"J = {res['cold_sx_cost']:.4f}, {res['cold_sx_iterations']} iterations",
+         f"{res['baseline_cold_s'] / res['cold_sx_s']:.1f}x"),
         ("ours cold, Rs = 0.5 (active obstacle)", fmt("cold_active_obstacle_s"),
          f"J = {res['cold_active_obstacle_cost']:.4f}", ""),
         ("ours warm, release moved 1-5 cm", fmt("warm_s"),
@@ -241,8 +282,9 @@ def table(res: dict) -> str:
         ("node release -> trajectory p50 / p99",
          f"{fmt('node_p50_s')} / {fmt('node_p99_s')}", "", ""),
         ("node RSS", fmt("node_rss_mb", "MB"), "", ""),
-        ("start-up (build) / second build", f"{fmt('startup_s', 's')} / "
-         f"{fmt('startup_cached_s', 's')}", "", ""),
+        ("start-up: build with compile / from the cache / SX build",
+         f"{fmt('startup_s', 's')} / {fmt('startup_cached_s', 's')} / "
+         f"{fmt('startup_sx_s', 's')}", "", ""),
     ]
     lines = ["| what | median | answer | vs baseline |", "|---|---:|---|---:|"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]

@@ -56,7 +56,8 @@ from visualization_msgs.msg import MarkerArray
 
 from dcnlp_planner.errors import DcnlpError, InvalidInputError, UnreachableTargetError
 from dcnlp_planner.execution import HOLD_MODES, braking_phase, command_schedule, state_at
-from dcnlp_planner.problem import COLLISION_MODELS, SCHEMES, InterceptRequest, PlannerConfig
+from dcnlp_planner.problem import (COLLISION_MODELS, DERIVATIVE_MODES, SCHEMES,
+                                   InterceptRequest, PlannerConfig)
 from dcnlp_planner.solver import InterceptPlanner
 from msg_adapters import conversions as conv
 
@@ -70,8 +71,8 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 MAX_PLAN_ATTEMPTS = 3
 START_MODES = ("last_plan", "home")
 STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
-              "solver.max_iter", "solver.max_cpu_time_s", "record", "bag_dir",
-              "bag_name")
+              "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives", "record",
+              "bag_dir", "bag_name")
 #: A release stamped further ahead than this (s) is refused: a clock or unit mistake.
 MAX_FUTURE_RELEASE_S = 10.0
 
@@ -156,6 +157,9 @@ class PlannerNode(Node):
             integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)]))
         self.declare_parameter("solver.max_cpu_time_s", 2.0, desc(
             "IPOPT CPU time limit (s)", True, floating_point_range=_float_range(0.001, 600.0)))
+        self.declare_parameter("solver.derivatives", "compiled", desc(
+            f"derivative evaluation: {', '.join(DERIVATIVE_MODES)} (compiled C, cached "
+            "on disk; falls back to sx without a C compiler)", True))
         self.declare_parameter("latency_margin_s", 0.05, desc(
             "added to the expected solve time before a plan starts (s)",
             floating_point_range=_float_range(0.0, 5.0)))
@@ -204,6 +208,8 @@ class PlannerNode(Node):
             return refuse(f"scheme must be one of {SCHEMES}")
         if values.get("collision") not in COLLISION_MODELS:
             return refuse(f"collision must be one of {COLLISION_MODELS}")
+        if values.get("solver.derivatives") not in DERIVATIVE_MODES:
+            return refuse(f"solver.derivatives must be one of {DERIVATIVE_MODES}")
         if values.get("start_from") not in START_MODES:
             return refuse(f"start_from must be one of {START_MODES}")
         home = list(values.get("home_position") or [])
@@ -252,7 +258,8 @@ class PlannerNode(Node):
             clearance_m=self._param("clearance_m"), tf_min_s=self._param("tf_min_s"),
             tf_max_s=self._param("tf_max_s"), torque_limit_nm=limit if limit > 0 else None,
             tol=self._param("solver.tol"), max_iter=self._param("solver.max_iter"),
-            max_cpu_time_s=self._param("solver.max_cpu_time_s"))
+            max_cpu_time_s=self._param("solver.max_cpu_time_s"),
+            derivatives=self._param("solver.derivatives"))
 
     def _warm_up(self) -> None:
         """Solve the paper's case cold, then a ball seen 0.1 s later (a typical new request).

@@ -34,6 +34,7 @@ from dcnlp_planner.model import STANDARD_GRAVITY_M_S2, ArmModel
 SCHEMES = ("hermite-simpson", "trapezoidal", "euler")
 DYNAMICS_FORMS = ("implicit", "explicit")
 COLLISION_MODELS = ("links", "points")
+DERIVATIVE_MODES = ("compiled", "sx")
 # Time step (s) used to find when the ball is inside the workspace.
 _REACH_SCAN_STEP_S = 5e-4
 
@@ -143,6 +144,9 @@ class PlannerConfig:
     warm_max_iter: int = 40
     max_cpu_time_s: float = 10.0
     ipopt_options: tuple[tuple[str, object], ...] = field(default_factory=tuple)
+    #: How the NLP's derivatives are evaluated: "compiled" (stage-wise C, cached on disk;
+    #: falls back to "sx" without a C compiler) or "sx" (CasADi's virtual machine).
+    derivatives: str = "compiled"
 
     def __post_init__(self) -> None:
         for name in ("clearance_m", "tf_min_s", "tf_max_s", "tol", "max_cpu_time_s"):
@@ -164,6 +168,9 @@ class PlannerConfig:
         if self.dynamics not in DYNAMICS_FORMS:
             raise ConfigurationError(
                 f"dynamics must be one of {DYNAMICS_FORMS}, got {self.dynamics!r}")
+        if self.derivatives not in DERIVATIVE_MODES:
+            raise ConfigurationError(f"derivatives must be one of {DERIVATIVE_MODES}, got "
+                                     f"{self.derivatives!r}")
         if not isinstance(self.max_obstacles, int) or not 0 <= self.max_obstacles <= 64:
             raise ConfigurationError(
                 f"max_obstacles must be an integer in [0, 64], got {self.max_obstacles!r}")

@@ -107,7 +107,8 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
         max_obstacles=params["max_obstacles"], clearance_m=params["clearance_m"],
         tf_min_s=params["tf_min_s"], tf_max_s=params["tf_max_s"],
         torque_limit_nm=limit if limit > 0 else None, tol=params["solver.tol"],
-        max_iter=params["solver.max_iter"], max_cpu_time_s=params["solver.max_cpu_time_s"]))
+        max_iter=params["solver.max_iter"], max_cpu_time_s=params["solver.max_cpu_time_s"],
+        derivatives=params.get("solver.derivatives", "compiled")))
     statics = conv.spheres_from_parameter(params.get("static_obstacles") or [])
     obstacles: dict = {}
     releases, rows = [], []

@@ -35,6 +35,8 @@ import time
 import casadi as ca
 import numpy as np
 
+from dcnlp_planner.compiled import build_compiled_nlp
+from dcnlp_planner.errors import ConfigurationError
 from dcnlp_planner.model import ArmModel
 from dcnlp_planner.problem import InterceptRequest, PlannerConfig, validate_request
 from dcnlp_planner.transcription import make_transcription
@@ -271,44 +273,17 @@ class InterceptPlanner:
                            ["x_k", "u_k", "z_k", "x_next", "h", "g", "obstacles"], ["eq", "ineq"])
 
     def _build(self) -> None:
-        cfg, model = self.config, self.model
+        cfg = self.config
         n, n_obs = cfg.segments, cfg.max_obstacles
         stage = self._stage_function()
         n_z = stage.size1_in(2)
         self._n_z = n_z
         self._stage_size = 9 + n_z
-
-        x_start = ca.SX.sym("x_start", 6)
-        p0, v0, g = ca.SX.sym("p0", 3), ca.SX.sym("v0", 3), ca.SX.sym("g")
-        obs = ca.SX.sym("obstacles", 4 * n_obs)
-        params = ca.vertcat(x_start, p0, v0, g, obs)
-        xs = [ca.SX.sym(f"x{k}", 6) for k in range(n + 1)]
-        us = [ca.SX.sym(f"u{k}", 3) for k in range(n)]
-        zs = [ca.SX.sym(f"z{k}", n_z) for k in range(n)]
-        tf = ca.SX.sym("tf")
-        h = tf / n
-
-        w: list = []
-        cons: list = [xs[0] - x_start]
-        kinds: list = [("start", 6)]
-        cost = 0
-        n_eq = stage.size1_out(0)
-        n_ineq = stage.size1_out(1)
-        for k in range(n):
-            w += [xs[k], us[k], zs[k]]
-            eq, ineq = stage(xs[k], us[k], zs[k], xs[k + 1], h, g, obs)
-            cons += [eq, ineq]
-            kinds += [("collocation", n_eq - 6), ("defect", 6), ("obstacle", n_ineq)]
-            cost += 0.5 * h * ca.dot(us[k], us[k])
-        w += [xs[n], tf]
-        ball = p0 + v0 * tf + 0.5 * ca.vertcat(0, 0, -g) * tf ** 2
-        cons.append(model.fk(xs[n][0::2])[2] - ball)
-        kinds.append(("intercept", 3))
-
-        w_vec = ca.vertcat(*w)
-        g_vec = ca.vertcat(*cons)
-        self._n_w = w_vec.shape[0]
-        self._n_g = g_vec.shape[0]
+        self._n_w = n * self._stage_size + 7
+        n_eq, n_ineq = stage.size1_out(0), stage.size1_out(1)
+        kinds = ([("start", 6)]
+                 + [("collocation", n_eq - 6), ("defect", 6), ("obstacle", n_ineq)] * n
+                 + [("intercept", 3)])
         lbg, ubg, self._defect_rows, self._obstacle_rows = [], [], [], []
         row = 0
         for kind, size in kinds:
@@ -320,12 +295,75 @@ class InterceptPlanner:
             elif kind == "obstacle" and size:
                 self._obstacle_rows.append(np.arange(row, row + size))
             row += size
+        self._n_g = row
         self._lbg = np.array(lbg)
         self._ubg = np.array(ubg)
-        nlp = {"x": w_vec, "p": params, "f": cost, "g": g_vec}
-        self._solver_cold = ca.nlpsol("dcnlp_cold", "ipopt", nlp, _ipopt_options(cfg, False))
-        self._solver_warm = ca.nlpsol("dcnlp_warm", "ipopt", nlp, _ipopt_options(cfg, True))
-        self._constraints = ca.Function("constraints", [w_vec, params], [g_vec])
+        n_p = 13 + 4 * n_obs
+
+        self.derivatives = cfg.derivatives
+        self.derivatives_cached = False
+        nlp, extra = None, {}
+        if cfg.derivatives == "compiled":
+            name = "dcnlp_" + "_".join(str(v) for v in cfg.structure_key).replace("-", "_")
+            try:
+                compiled = build_compiled_nlp(self._segment_function(stage),
+                                              self._terminal_function(n_p), n, n_p, name)
+            except ConfigurationError as err:
+                LOG.warning("%s; evaluating derivatives in CasADi's virtual machine instead",
+                            err)
+                self.derivatives = "sx"
+            else:
+                nlp, extra, self._constraints = (compiled.nlp, compiled.options,
+                                                 compiled.constraints)
+                self.derivatives_cached = compiled.cached
+        if nlp is None:
+            nlp = self._sx_nlp(stage, n_p)
+            self._constraints = ca.Function("constraints", [nlp["x"], nlp["p"]], [nlp["g"]])
+        self._solver_cold = ca.nlpsol("dcnlp_cold", "ipopt", nlp,
+                                      {**_ipopt_options(cfg, False), **extra})
+        self._solver_warm = ca.nlpsol("dcnlp_warm", "ipopt", nlp,
+                                      {**_ipopt_options(cfg, True), **extra})
+
+    def _segment_function(self, stage: ca.Function) -> ca.Function:
+        """``stage`` over one segment's variables ``v = (x_k, u_k, z_k, x_{k+1}, t_f)``.
+
+        Returns ``(v, [g, obstacles]) -> (residuals, the segment's cost)``, the form
+        :func:`build_compiled_nlp` differentiates.
+        """
+        n, size = self.config.segments, self._stage_size
+        v = ca.SX.sym("v", size + 7)
+        ps = ca.SX.sym("ps", 1 + 4 * self.config.max_obstacles)
+        u, tf = v[6:9], v[size + 6]
+        eq, ineq = stage(v[0:6], u, v[9:size], v[size:size + 6], tf / n, ps[0], ps[1:])
+        cost = 0.5 * tf / n * ca.dot(u, u)
+        return ca.Function("segment", [v, ps], [ca.vertcat(eq, ineq), cost])
+
+    def _terminal_function(self, n_p: int) -> ca.Function:
+        """Intercept residual (m): end effector at ``x_N`` minus the ball at ``t_f``."""
+        x_n, tf, p = ca.SX.sym("x_n", 6), ca.SX.sym("tf"), ca.SX.sym("p", n_p)
+        ball = p[6:9] + p[9:12] * tf + 0.5 * ca.vertcat(0, 0, -p[12]) * tf ** 2
+        return ca.Function("intercept", [x_n, tf, p], [self.model.fk(x_n[0::2])[2] - ball])
+
+    def _sx_nlp(self, stage: ca.Function, n_p: int) -> dict:
+        """Build the whole NLP as one SX graph (the ``derivatives="sx"`` form)."""
+        n = self.config.segments
+        params = ca.SX.sym("p", n_p)
+        x_start, g, obs = params[0:6], params[12], params[13:]
+        xs = [ca.SX.sym(f"x{k}", 6) for k in range(n + 1)]
+        us = [ca.SX.sym(f"u{k}", 3) for k in range(n)]
+        zs = [ca.SX.sym(f"z{k}", self._n_z) for k in range(n)]
+        tf = ca.SX.sym("tf")
+        h = tf / n
+        w: list = []
+        cons: list = [xs[0] - x_start]
+        cost = 0
+        for k in range(n):
+            w += [xs[k], us[k], zs[k]]
+            cons += list(stage(xs[k], us[k], zs[k], xs[k + 1], h, g, obs))
+            cost += 0.5 * h * ca.dot(us[k], us[k])
+        w += [xs[n], tf]
+        cons.append(self._terminal_function(n_p)(xs[n], tf, params))
+        return {"x": ca.vertcat(*w), "p": params, "f": cost, "g": ca.vertcat(*cons)}
 
     # -- packing ---------------------------------------------------------------------------
 

@@ -36,10 +36,13 @@ def test_baseline_reaches_our_answer():
 def test_table_reports_every_figure():
     res = {"baseline_cold_s": 10.0, "baseline_cost": 31.0, "baseline_intercept_error_m": 1e-6,
            "cold_s": 0.2, "cold_cost": 31.0, "cold_intercept_error_m": 1e-6,
+           "cold_iterations": 17, "cold_sx_s": 0.4, "cold_sx_cost": 31.0,
+           "cold_sx_iterations": 18, "startup_sx_s": 3.0,
            "cold_active_obstacle_s": 0.5, "cold_active_obstacle_cost": 38.0, "warm_s": 0.05,
            "warm_cost": 30.0, "warm_intercept_error_m": 1e-6, "warm_next_rs_s": 0.9,
            "sweep_s": 10.0, "sweep_all_solved": True, "node_p50_s": 0.3, "node_p99_s": None,
            "node_rss_mb": 400.0, "startup_s": 3.0, "startup_cached_s": 3.0,
            "speedup_cold": 50.0, "speedup_warm": 200.0}
     text = table(res)
-    assert "50.0x" in text and "200.0x" in text and "n/a" in text and "400.0 MB" in text
+    assert "50.0x" in text and "200.0x" in text and "n/a" in text and "400.00 MB" in text
+    assert "25.0x" in text  # the SX-derivative variant against the same baseline

@@ -1,0 +1,217 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Compiled stage-wise derivatives: the NLP's constraints, Jacobian and Hessian from C.
+
+Every segment of the transcription has the same residual function of its own variables
+``v_k = (x_k, u_k, z_k, x_{k+1}, t_f)``. Its value, Jacobian and Lagrangian Hessian are
+generated once as C (a few thousand lines, whatever ``n``), compiled with the system's C
+compiler and cached on disk under a hash of the source, so a second start-up only loads a
+shared library. The NLP's functions are then thin MX graphs: one mapped call per
+derivative over all segments and a constant sparse gather (Jacobian) or sum (Hessian,
+where neighbouring segments share ``x_{k+1}`` and all share ``t_f``) into the global
+pattern. Expanding the whole NLP into one SX graph instead costs about 10x more per
+evaluation in CasADi's virtual machine, and as C it is too large to compile.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import hashlib
+import logging
+import os
+from pathlib import Path
+import shutil
+import subprocess
+import tempfile
+
+import casadi as ca
+import numpy as np
+
+from dcnlp_planner.errors import ConfigurationError
+
+LOG = logging.getLogger(__name__)
+_FLAGS = ("-O2", "-fPIC", "-shared")
+
+
+def cache_dir() -> Path:
+    """Where compiled derivatives are kept: ``$DCNLP_CACHE_DIR``, else the XDG cache."""
+    env = os.environ.get("DCNLP_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "dcnlp_planner"
+
+
+def compiler() -> str | None:
+    """Return the C compiler to use (``$CC``, else cc or gcc), or None when there is none."""
+    for name in (os.environ.get("CC"), "cc", "gcc"):
+        if name and shutil.which(name):
+            return name
+    return None
+
+
+def compile_functions(name: str, functions: list[ca.Function]) -> tuple[dict, bool]:
+    """Generate C for ``functions``, compile it (or reuse the cached library) and load it.
+
+    Returns ({name: external Function}, whether the library came from the cache).
+    Raises :class:`ConfigurationError` when no C compiler works.
+    """
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    source = gen.dump()
+    cc = compiler()
+    if cc is None:
+        raise ConfigurationError("no C compiler (cc or gcc, or $CC) found to compile the NLP's "
+                                 "derivatives: install gcc, or set derivatives to 'sx'")
+    key = hashlib.sha256((source + cc + " ".join(_FLAGS) + ca.__version__).encode())
+    directory = cache_dir()
+    library = directory / f"{name}_{key.hexdigest()[:20]}.so"
+    cached = library.is_file()
+    if not cached:
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ConfigurationError(f"cannot create the derivative cache {directory}: "
+                                     f"{err.strerror or err} (set DCNLP_CACHE_DIR)") from err
+        with tempfile.TemporaryDirectory(dir=directory) as tmp:
+            c_file = Path(tmp) / f"{name}.c"
+            c_file.write_text(source)
+            out = Path(tmp) / library.name
+            proc = subprocess.run([cc, *_FLAGS, str(c_file), "-o", str(out), "-lm"],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise ConfigurationError(f"compiling the NLP's derivatives with {cc} failed: "
+                                         f"{proc.stderr.strip()[-500:]} (set derivatives to "
+                                         "'sx' to run without a compiler)")
+            # Atomic: a concurrent start-up sees the whole library or none.
+            os.replace(out, library)
+        LOG.info("compiled NLP derivatives into %s", library)
+    return {f.name(): ca.external(f.name(), str(library)) for f in functions}, cached
+
+
+@dataclass(frozen=True)
+class CompiledNlp:
+    """The NLP as MX functions over compiled stage derivatives, ready for ``nlpsol``."""
+
+    nlp: dict
+    options: dict
+    constraints: ca.Function
+    cached: bool
+
+
+def build_compiled_nlp(stage: ca.Function, terminal: ca.Function, segments: int,
+                       n_params: int, name: str) -> CompiledNlp:
+    """Assemble the NLP of ``segments`` copies of ``stage`` plus start and end constraints.
+
+    ``stage(v, ps) -> (g_k, f_k)`` with ``v`` the segment's 31-odd variables (layout in the
+    module docstring) and ``ps = p[12:]`` (gravity, obstacles); ``terminal(x_N, t_f, p) ->
+    c`` is the intercept constraint. The decision vector and constraint order are those of
+    :class:`InterceptPlanner`: stage-wise ``[x_k, u_k, z_k]``, then ``x_N``, ``t_f``;
+    constraints ``[x_0 - x_start, (g_0), ..., (g_{n-1}), c]``.
+    """
+    n = segments
+    n_v = stage.size1_in(0)
+    s = n_v - 7
+    n_gs = stage.size1_out(0)
+    n_w = n * s + 7
+
+    v = ca.SX.sym("v", n_v)
+    ps = ca.SX.sym("ps", stage.size1_in(1))
+    lam = ca.SX.sym("lam", n_gs)
+    sigma = ca.SX.sym("sigma")
+    g_k, f_k = stage(v, ps)
+    lagrangian = sigma * f_k + ca.dot(lam, g_k)
+    hess_k = ca.triu(ca.hessian(lagrangian, v)[0])
+    x_n, tf, p = ca.SX.sym("x_n", 6), ca.SX.sym("tf"), ca.SX.sym("p", n_params)
+    c = terminal(x_n, tf, p)
+    lam_c = ca.SX.sym("lam_c", c.shape[0])
+    end = ca.vertcat(x_n, tf)
+    fns = [
+        ca.Function(f"{name}_g", [v, ps], [g_k]),
+        ca.Function(f"{name}_jac", [v, ps], [ca.jacobian(g_k, v)]),
+        ca.Function(f"{name}_hess", [v, ps, lam, sigma], [hess_k]),
+        ca.Function(f"{name}_end_g", [end, p], [c]),
+        ca.Function(f"{name}_end_jac", [end, p], [ca.jacobian(c, end)]),
+        ca.Function(f"{name}_end_hess", [end, p, lam_c],
+                    [ca.triu(ca.hessian(ca.dot(lam_c, c), end)[0])]),
+    ]
+    ext, cached = compile_functions(name, fns)
+    sp = {f.name(): f.sparsity_out(0) for f in fns}
+
+    # Where each segment's variables live in w: column k of `index`.
+    k = np.arange(n)
+    index = np.vstack([k * s + i for i in range(s)] + [(k + 1) * s + i for i in range(6)]
+                      + [np.full(n, n * s + 6)])
+    end_index = np.arange(n * s, n * s + 7)
+
+    w = ca.MX.sym("w", n_w)
+    pm = ca.MX.sym("p", n_params)
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", 6 + n * n_gs + lam_c.shape[0])
+    big_v = ca.reshape(w[index.ravel(order="F").tolist()], n_v, n)
+    p_stage = pm[12:]
+    w_end = w[end_index.tolist()]
+    g_stages = ext[f"{name}_g"].map(n)(big_v, p_stage)
+    g_all = ca.vertcat(w[0:6] - pm[0:6], ca.vec(g_stages), ext[f"{name}_end_g"](w_end, pm))
+    u = ca.reshape(w[(index[6:9, :]).ravel(order="F").tolist()], 3, n)
+    cost = 0.5 * w[n_w - 1] / n * ca.sumsqr(u)
+
+    # Jacobian: every (row, column) belongs to one segment, so a gather suffices.
+    jac_block = sp[f"{name}_jac"]
+    jr, jc = (np.array(a) for a in jac_block.get_triplet())
+    end_block = sp[f"{name}_end_jac"]
+    er, ec = (np.array(a) for a in end_block.get_triplet())
+    rows = np.concatenate([np.arange(6), (6 + k[:, None] * n_gs + jr[None, :]).ravel(),
+                           6 + n * n_gs + er])
+    cols = np.concatenate([np.arange(6), index[jc, :].T.ravel(), end_index[ec]])
+    jac_sp, mapping = ca.Sparsity.triplet(lam_g.shape[0], n_w, rows.tolist(), cols.tolist(),
+                                          True)
+    order = np.argsort(np.asarray(mapping))
+    jac_blocks = ext[f"{name}_jac"].map(n)(big_v, p_stage)
+    values = ca.vertcat(ca.DM.ones(6), jac_blocks.nz[:],
+                        ext[f"{name}_end_jac"](w_end, pm).nz[:])
+    jac = ca.MX(jac_sp, values[order.tolist()])
+
+    # Hessian (upper triangle): segments overlap at x_{k+1} and t_f, so entries are summed
+    # by one constant sparse matrix-vector product.
+    hess_block = sp[f"{name}_hess"]
+    hr, hc = (np.array(a) for a in hess_block.get_triplet())
+    end_h = sp[f"{name}_end_hess"]
+    tr, tc = (np.array(a) for a in end_h.get_triplet())
+    h_rows = np.concatenate([index[hr, :].T.ravel(), end_index[tr]])
+    h_cols = np.concatenate([index[hc, :].T.ravel(), end_index[tc]])
+    # Both index maps increase with the local index, so local upper triangles stay upper.
+    assert np.all(h_rows <= h_cols)
+    hess_sp, h_map = ca.Sparsity.triplet(n_w, n_w, h_rows.tolist(), h_cols.tolist(), True)
+    summing = ca.DM(ca.Sparsity.triplet(hess_sp.nnz(), len(h_rows), list(h_map),
+                                        list(range(len(h_rows)))), 1.0)
+    lam_stages = ca.reshape(lam_g[6:6 + n * n_gs], n_gs, n)
+    hess_blocks = ext[f"{name}_hess"].map(n)(big_v, p_stage, lam_stages, lam_f)
+    h_values = ca.vertcat(hess_blocks.nz[:],
+                          ext[f"{name}_end_hess"](w_end, pm, lam_g[6 + n * n_gs:]).nz[:])
+    hess = ca.MX(hess_sp, ca.mtimes(summing, h_values))
+
+    nlp = {"x": w, "p": pm, "f": cost, "g": g_all}
+    options = {
+        "jac_g": ca.Function("nlp_jac_g", [w, pm], [g_all, jac], ["x", "p"], ["g", "jac_g_x"]),
+        "hess_lag": ca.Function("nlp_hess_l", [w, pm, lam_f, lam_g], [hess],
+                                ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]),
+        # The base class would recompute f, g and the multipliers after IPOPT by
+        # differentiating the compiled calls, which have no derivatives; IPOPT's own are used.
+        "no_nlp_grad": True, "calc_lam_p": False, "calc_lam_x": False, "calc_f": False,
+        "calc_g": False,
+    }
+    return CompiledNlp(nlp, options, ca.Function("constraints", [w, pm], [g_all]), cached)

@@ -1,0 +1,102 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Compiled stage-wise derivatives against CasADi's own SX derivatives of the whole NLP."""
+
+import logging
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from dcnlp_planner.paper import paper_request
+from dcnlp_planner.problem import PlannerConfig, validate_request
+from dcnlp_planner.solver import InterceptPlanner
+
+FORMULATIONS = [dict(max_obstacles=2), dict(scheme="euler", collision="points", max_obstacles=1),
+                dict(scheme="trapezoidal", dynamics="explicit", max_obstacles=1, segments=20)]
+
+
+def _pair(tmp_path, monkeypatch, **kw):
+    monkeypatch.setenv("DCNLP_CACHE_DIR", str(tmp_path))
+    return (InterceptPlanner(PlannerConfig(derivatives="sx", **kw)),
+            InterceptPlanner(PlannerConfig(derivatives="compiled", **kw)))
+
+
+@pytest.mark.parametrize("kw", FORMULATIONS, ids=["hs-links", "euler-points", "trap-explicit"])
+def test_compiled_derivatives_equal_casadis_sx_derivatives(tmp_path, monkeypatch, kw):
+    sx, compiled = _pair(tmp_path, monkeypatch, **kw)
+    assert compiled.derivatives == "compiled"
+    request = paper_request(0.5)
+    bounds = validate_request(sx.model, sx.config, request)
+    rng = np.random.default_rng(3)
+    # Away from any solution: the cold guess, perturbed, and random multipliers.
+    w = sx.cold_guess(request, bounds).w + 0.01 * rng.normal(size=sx._n_w)
+    p = sx.parameter_vector(request)
+    lam = rng.normal(size=sx._n_g)
+    for name, args in (("nlp_jac_g", (w, p)), ("nlp_hess_l", (w, p, 0.7, lam)),
+                       ("nlp_grad_f", (w, p))):
+        ref = sx._solver_cold.get_function(name)(*args)
+        got = compiled._solver_cold.get_function(name)(*args)
+        ref, got = (list(r) if isinstance(r, (list, tuple)) else [r] for r in (ref, got))
+        for a, b in zip(ref, got):
+            assert a.sparsity() == b.sparsity(), name
+            scale = max(1.0, float(ca.mmax(ca.fabs(a))))
+            assert float(ca.mmax(ca.fabs(a - b))) <= 1e-12 * scale, name
+    assert np.array_equal(np.asarray(sx._constraints(w, p)), np.asarray(
+        compiled._constraints(w, p)))
+
+
+def test_compiled_and_sx_planners_find_the_same_plan(tmp_path, monkeypatch):
+    sx, compiled = _pair(tmp_path, monkeypatch, max_obstacles=1)
+    for rs in (0.0, 0.5):
+        a = sx.solve(paper_request(rs), warm=False)
+        b = compiled.solve(paper_request(rs), warm=False)
+        assert a.succeeded and b.succeeded
+        assert b.cost == pytest.approx(a.cost, rel=1e-9)
+        assert np.abs(a.q - b.q).max() < 1e-7 and np.abs(a.tau - b.tau).max() < 1e-5
+        # IPOPT's multipliers come through unchanged (the warm start and costates use them).
+        assert np.abs(a.costates - b.costates).max() < 1e-5 * np.abs(a.costates).max()
+
+
+def test_second_build_loads_the_cached_library(tmp_path, monkeypatch):
+    monkeypatch.setenv("DCNLP_CACHE_DIR", str(tmp_path))
+    config = PlannerConfig(segments=12, max_obstacles=1)
+    first = InterceptPlanner(config)
+    assert first.derivatives == "compiled" and not first.derivatives_cached
+    libraries = list(tmp_path.glob("*.so"))
+    assert len(libraries) == 1
+    second = InterceptPlanner(config)
+    assert second.derivatives_cached and list(tmp_path.glob("*.so")) == libraries
+    # Another structure is another library.
+    InterceptPlanner(PlannerConfig(segments=13, max_obstacles=1))
+    assert len(list(tmp_path.glob("*.so"))) == 2
+
+
+def test_without_a_working_compiler_it_falls_back_to_sx(tmp_path, monkeypatch, caplog):
+    monkeypatch.setenv("DCNLP_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
+    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.solver"):
+        planner = InterceptPlanner(PlannerConfig(segments=12, max_obstacles=1))
+    assert planner.derivatives == "sx"
+    assert "compiling the NLP's derivatives with false failed" in caplog.text
+    assert "virtual machine instead" in caplog.text
+    assert planner.solve(paper_request(0.0), warm=False).succeeded
+    assert not list((tmp_path / "cache").glob("*.so"))
+
+
+def test_unknown_derivative_mode_is_refused():
+    from dcnlp_planner.errors import ConfigurationError
+    with pytest.raises(ConfigurationError, match="derivatives must be one of"):
+        PlannerConfig(derivatives="jit")
