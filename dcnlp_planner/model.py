@@ -301,6 +301,15 @@ class ArmModel:
         r = math.sqrt(rho2 - l1 * l1 + z * z)
         return min(l2 + l3 - r, r - abs(l2 - l3))
 
+    def reach_margins(self, points) -> np.ndarray:
+        """:meth:`reach_margin` of each row of ``points`` (N x 3, m), vectorized."""
+        l1, l2, l3 = self.params.link_lengths_m
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        rho2 = pts[:, 0] ** 2 + pts[:, 1] ** 2
+        r = np.sqrt(np.maximum(rho2 - l1 * l1, 0.0) + pts[:, 2] ** 2)
+        inside = np.minimum(l2 + l3 - r, r - abs(l2 - l3))
+        return np.where(rho2 < l1 * l1, np.sqrt(rho2) - l1, inside)
+
     def inverse_kinematics(self, point, theta1_hint: float = 0.0, elbow: int = 1) -> np.ndarray:
         """Joint angles (rad) that put the end effector at ``point`` (m, base frame).
 

@@ -210,7 +210,7 @@ def reach_window(model: ArmModel, release: TargetRelease, gravity_m_s2: float,
     """
     times = np.arange(0.0, tf_max_s + _REACH_SCAN_STEP_S, _REACH_SCAN_STEP_S)
     pts = release.position_at(times, gravity_m_s2)
-    inside = np.array([model.reach_margin(p) >= 0.0 for p in pts])
+    inside = model.reach_margins(pts) >= 0.0
     inside &= times >= tf_min_s - 1e-12
     idx = np.flatnonzero(inside)
     if idx.size == 0:

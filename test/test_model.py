@@ -150,3 +150,13 @@ def test_paper_reported_angles_miss_its_own_target(model):
     ee = model.end_effector(np.radians([0.0, 88.1012, 32.9495]))
     assert ee[1] == pytest.approx(0.4827, abs=1e-4)
     assert ee[2] == pytest.approx(-1.8562, abs=1e-4)
+
+
+def test_vectorized_reach_margin_matches_the_scalar_one(model):
+    rng = np.random.default_rng(11)
+    # Around the workspace: inside the base cylinder, inside the shell, beyond and above.
+    points = rng.uniform(-3.0, 3.0, size=(2000, 3))
+    points[:50, :2] *= 0.05
+    expected = np.array([model.reach_margin(p) for p in points])
+    assert np.allclose(model.reach_margins(points), expected, rtol=0, atol=1e-12)
+    assert (expected >= 0).any() and (expected < 0).any()
