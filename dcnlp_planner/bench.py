@@ -228,6 +228,27 @@ def run(quick: bool = False, progress=print) -> dict:
     out["warm_intercept_error_m"] = warms[-1].intercept_error_m
     out["warm_iterations_median"] = statistics.median(s.iterations for s in warms)
 
+    progress("lever: fatrop on the gap-closing form ...")
+    fat = InterceptPlanner(PlannerConfig(max_obstacles=1, nlp_solver="fatrop"), model)
+    out["fatrop_used"] = fat.nlp_solver == "fatrop"
+    fat_colds = [fat.solve(case0, warm=False) for _ in range(3 if quick else 10)]
+    out["fatrop_cold_s"] = statistics.median(s.solve_time_s for s in fat_colds)
+    out["fatrop_cold_cost"] = fat_colds[0].cost
+    out["fatrop_cold_iterations"] = fat_colds[0].iterations
+    out["fatrop_cold_intercept_error_m"] = fat_colds[0].intercept_error_m
+    fat_active = fat.solve(paper_request(0.5), warm=False)
+    out["fatrop_cold_active_obstacle_s"] = fat_active.solve_time_s
+    out["fatrop_cold_active_obstacle_cost"] = fat_active.cost
+    fat_warms = []
+    rng = np.random.default_rng(7)
+    for _ in range(5 if quick else 20):
+        fat.solve(case0, warm=False)
+        step = rng.uniform(0.01, 0.05) * rng.choice([-1, 1])
+        fat_warms.append(fat.solve(InterceptRequest(TargetRelease((1.0, 0.5 + step, 0.0)))))
+    out["fatrop_warm_s"] = statistics.median(s.solve_time_s for s in fat_warms)
+    out["fatrop_warm_all_fatrop"] = all(s.nlp_solver == "fatrop" for s in fat_warms)
+    del fat
+
     progress("ours, Table 2 sweep end to end ...")
     t = time.perf_counter()
     cases = run_sweep(planner.config, planner=planner)
@@ -273,6 +294,12 @@ def table(res: dict) -> str:
          f"{res['baseline_cold_s'] / res['cold_sx_s']:.1f}x"),
         ("ours cold, Rs = 0.5 (active obstacle)", fmt("cold_active_obstacle_s"),
          f"J = {res['cold_active_obstacle_cost']:.4f}", ""),
+        ("lever: fatrop cold, Case 0", fmt("fatrop_cold_s"),
+         f"J = {res['fatrop_cold_cost']:.4f}, {res['fatrop_cold_iterations']} iterations",
+         f"{res['baseline_cold_s'] / res['fatrop_cold_s']:.1f}x"),
+        ("lever: fatrop cold, Rs = 0.5", fmt("fatrop_cold_active_obstacle_s"),
+         f"J = {res['fatrop_cold_active_obstacle_cost']:.4f}", ""),
+        ("lever: fatrop warm, release moved 1-5 cm", fmt("fatrop_warm_s"), "", ""),
         ("ours warm, release moved 1-5 cm", fmt("warm_s"),
          f"J = {res['warm_cost']:.4f}, miss {res['warm_intercept_error_m'] * 1e3:.4f} mm",
          f"{res['speedup_warm']:.1f}x"),

@@ -32,7 +32,7 @@ import numpy as np
 from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.paper import (OBSTACLE_CENTER_M, PAPER_FORMULATION, PAPER_RELEASE_M,
                                  SWEEP_RADII_M, run_sweep)
-from dcnlp_planner.problem import (COLLISION_MODELS, DERIVATIVE_MODES, SCHEMES,
+from dcnlp_planner.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS, SCHEMES,
                                    InterceptRequest, PlannerConfig, Sphere, TargetRelease)
 
 LOG = logging.getLogger("dcnlp_planner")
@@ -79,6 +79,8 @@ def _add_formulation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tol", type=finite_float, default=1e-8, help="IPOPT tolerance")
     p.add_argument("--derivatives", choices=DERIVATIVE_MODES, default="compiled",
                    help="compiled C, cached on disk (default), or CasADi's SX virtual machine")
+    p.add_argument("--nlp-solver", choices=NLP_SOLVERS, default="ipopt",
+                   help="ipopt (default) or fatrop (stage-wise; IPOPT is its fallback)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -87,7 +89,7 @@ def _config_from(args: argparse.Namespace, max_obstacles: int) -> PlannerConfig:
     collision = args.collision or (PAPER_FORMULATION["collision"] if args.paper else "links")
     return PlannerConfig(segments=args.segments, scheme=scheme, collision=collision,
                          max_obstacles=max_obstacles, clearance_m=args.clearance, tol=args.tol,
-                         derivatives=args.derivatives)
+                         derivatives=args.derivatives, nlp_solver=args.nlp_solver)
 
 
 def build_parser() -> argparse.ArgumentParser:

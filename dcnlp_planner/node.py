@@ -56,7 +56,7 @@ from visualization_msgs.msg import MarkerArray
 
 from dcnlp_planner.errors import DcnlpError, InvalidInputError, UnreachableTargetError
 from dcnlp_planner.execution import HOLD_MODES, braking_phase, command_schedule, state_at
-from dcnlp_planner.problem import (COLLISION_MODELS, DERIVATIVE_MODES, SCHEMES,
+from dcnlp_planner.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS, SCHEMES,
                                    InterceptRequest, PlannerConfig)
 from dcnlp_planner.solver import InterceptPlanner
 from msg_adapters import conversions as conv
@@ -71,8 +71,8 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 MAX_PLAN_ATTEMPTS = 3
 START_MODES = ("last_plan", "home")
 STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
-              "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives", "record",
-              "bag_dir", "bag_name")
+              "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
+              "solver.nlp_solver", "record", "bag_dir", "bag_name")
 #: A release stamped further ahead than this (s) is refused: a clock or unit mistake.
 MAX_FUTURE_RELEASE_S = 10.0
 
@@ -160,6 +160,9 @@ class PlannerNode(Node):
         self.declare_parameter("solver.derivatives", "compiled", desc(
             f"derivative evaluation: {', '.join(DERIVATIVE_MODES)} (compiled C, cached "
             "on disk; falls back to sx without a C compiler)", True))
+        self.declare_parameter("solver.nlp_solver", "ipopt", desc(
+            f"NLP solver: {', '.join(NLP_SOLVERS)} (fatrop falls back to IPOPT on failure)",
+            True))
         self.declare_parameter("latency_margin_s", 0.05, desc(
             "added to the expected solve time before a plan starts (s)",
             floating_point_range=_float_range(0.0, 5.0)))
@@ -210,6 +213,8 @@ class PlannerNode(Node):
             return refuse(f"collision must be one of {COLLISION_MODELS}")
         if values.get("solver.derivatives") not in DERIVATIVE_MODES:
             return refuse(f"solver.derivatives must be one of {DERIVATIVE_MODES}")
+        if values.get("solver.nlp_solver") not in NLP_SOLVERS:
+            return refuse(f"solver.nlp_solver must be one of {NLP_SOLVERS}")
         if values.get("start_from") not in START_MODES:
             return refuse(f"start_from must be one of {START_MODES}")
         home = list(values.get("home_position") or [])
@@ -259,7 +264,8 @@ class PlannerNode(Node):
             tf_max_s=self._param("tf_max_s"), torque_limit_nm=limit if limit > 0 else None,
             tol=self._param("solver.tol"), max_iter=self._param("solver.max_iter"),
             max_cpu_time_s=self._param("solver.max_cpu_time_s"),
-            derivatives=self._param("solver.derivatives"))
+            derivatives=self._param("solver.derivatives"),
+            nlp_solver=self._param("solver.nlp_solver"))
 
     def _warm_up(self) -> None:
         """Solve the paper's case cold, then a ball seen 0.1 s later (a typical new request).

@@ -35,6 +35,7 @@ SCHEMES = ("hermite-simpson", "trapezoidal", "euler")
 DYNAMICS_FORMS = ("implicit", "explicit")
 COLLISION_MODELS = ("links", "points")
 DERIVATIVE_MODES = ("compiled", "sx")
+NLP_SOLVERS = ("fatrop", "ipopt")
 # Time step (s) used to find when the ball is inside the workspace.
 _REACH_SCAN_STEP_S = 5e-4
 
@@ -147,6 +148,10 @@ class PlannerConfig:
     #: How the NLP's derivatives are evaluated: "compiled" (stage-wise C, cached on disk;
     #: falls back to "sx" without a C compiler) or "sx" (CasADi's virtual machine).
     derivatives: str = "compiled"
+    #: The NLP solver: "ipopt" (sparse LDL^T with MUMPS) or "fatrop" (stage-wise Riccati on
+    #: the gap-closing form, IPOPT as its fallback). fatrop halves Case 0 but needs more
+    #: iterations, and can end in another local minimum, when obstacles are active.
+    nlp_solver: str = "ipopt"
 
     def __post_init__(self) -> None:
         for name in ("clearance_m", "tf_min_s", "tf_max_s", "tol", "max_cpu_time_s"):
@@ -168,6 +173,9 @@ class PlannerConfig:
         if self.dynamics not in DYNAMICS_FORMS:
             raise ConfigurationError(
                 f"dynamics must be one of {DYNAMICS_FORMS}, got {self.dynamics!r}")
+        if self.nlp_solver not in NLP_SOLVERS:
+            raise ConfigurationError(f"nlp_solver must be one of {NLP_SOLVERS}, got "
+                                     f"{self.nlp_solver!r}")
         if self.derivatives not in DERIVATIVE_MODES:
             raise ConfigurationError(f"derivatives must be one of {DERIVATIVE_MODES}, got "
                                      f"{self.derivatives!r}")

@@ -108,7 +108,8 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
         tf_min_s=params["tf_min_s"], tf_max_s=params["tf_max_s"],
         torque_limit_nm=limit if limit > 0 else None, tol=params["solver.tol"],
         max_iter=params["solver.max_iter"], max_cpu_time_s=params["solver.max_cpu_time_s"],
-        derivatives=params.get("solver.derivatives", "compiled")))
+        derivatives=params.get("solver.derivatives", "compiled"),
+        nlp_solver=params.get("solver.nlp_solver", "ipopt")))
     statics = conv.spheres_from_parameter(params.get("static_obstacles") or [])
     obstacles: dict = {}
     releases, rows = [], []

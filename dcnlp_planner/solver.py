@@ -37,6 +37,7 @@ import numpy as np
 
 from dcnlp_planner.compiled import build_compiled_nlp
 from dcnlp_planner.errors import ConfigurationError
+from dcnlp_planner.gapclosing import build_gap_closing_nlp
 from dcnlp_planner.model import ArmModel
 from dcnlp_planner.problem import InterceptRequest, PlannerConfig, validate_request
 from dcnlp_planner.transcription import make_transcription
@@ -114,6 +115,8 @@ class Solution:
     fallback_used: bool = False
     #: dJ/dR of each obstacle (J per m), from the multipliers of its constraints.
     dcost_dradius: tuple[float, ...] = ()
+    #: Which NLP solver produced the plan ("fatrop", or "ipopt" also after a fatrop failure).
+    nlp_solver: str = "ipopt"
 
     @property
     def succeeded(self) -> bool:
@@ -145,6 +148,7 @@ class Solution:
             "iterations": self.iterations,
             "warm_started": self.warm_started,
             "fallback_used": self.fallback_used,
+            "nlp_solver": self.nlp_solver,
             "costates_layout": "segments x 6: multiplier of segment k's defect, paper state order",
             "costates": self.costates.tolist(),
             "obstacle_multipliers": self.obstacle_multipliers.tolist(),
@@ -179,6 +183,15 @@ def _ipopt_options(config: PlannerConfig, warm: bool) -> dict:
     for key, value in config.ipopt_options:
         opts[key if key.startswith("ipopt.") else "ipopt." + key] = value
     return opts
+
+
+def _fatrop_options(config: PlannerConfig, warm: bool) -> dict:
+    opts = {"tol": config.tol, "max_iter": config.max_iter, "print_level": 0}
+    if warm:
+        # As for IPOPT: start near the previous optimum with a small barrier.
+        opts.update({"mu_init": 1e-6, "bound_push": 1e-9, "bound_frac": 1e-9,
+                     "max_iter": min(config.max_iter, config.warm_max_iter)})
+    return {"print_time": False, "fatrop": opts}
 
 
 class InterceptPlanner:
@@ -323,6 +336,32 @@ class InterceptPlanner:
                                       {**_ipopt_options(cfg, False), **extra})
         self._solver_warm = ca.nlpsol("dcnlp_warm", "ipopt", nlp,
                                       {**_ipopt_options(cfg, True), **extra})
+        self.nlp_solver = "ipopt"
+        self._gap = None
+        if cfg.nlp_solver == "fatrop":
+            self._build_fatrop(stage, n_eq, n_p)
+
+    def _build_fatrop(self, stage: ca.Function, n_eq: int, n_p: int) -> None:
+        """Build the gap-closing form for fatrop; IPOPT (built above) stays the fallback."""
+        cfg = self.config
+        if self.derivatives != "compiled":
+            LOG.warning("fatrop needs compiled derivatives (derivatives is %r); using IPOPT",
+                        self.derivatives)
+            return
+        name = "dcnlp_gap_" + "_".join(str(v) for v in cfg.structure_key).replace("-", "_")
+        try:
+            gap = build_gap_closing_nlp(stage, self._terminal_function(n_p), cfg.segments,
+                                        n_p, n_eq, 6, name)
+        except ConfigurationError as err:
+            LOG.warning("%s; using IPOPT", err)
+            return
+        self._gap = gap
+        self.nlp_solver = "fatrop"
+        self.derivatives_cached = self.derivatives_cached and gap.cached
+        self._fatrop_cold = ca.nlpsol("dcnlp_fatrop_cold", "fatrop", gap.nlp,
+                                      {**gap.options, **_fatrop_options(cfg, False)})
+        self._fatrop_warm = ca.nlpsol("dcnlp_fatrop_warm", "fatrop", gap.nlp,
+                                      {**gap.options, **_fatrop_options(cfg, True)})
 
     def _segment_function(self, stage: ca.Function) -> ca.Function:
         """``stage`` over one segment's variables ``v = (x_k, u_k, z_k, x_{k+1}, t_f)``.
@@ -516,13 +555,57 @@ class InterceptPlanner:
                 lbw[size * k + 6:size * k + 9] = -self.config.torque_limit_nm
                 ubw[size * k + 6:size * k + 9] = self.config.torque_limit_nm
         w0 = np.clip(start.w, lbw, ubw)
+        spent = 0.0
+        if self._gap is not None:
+            result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started)
+            if stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded":
+                return self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
+                                    tf_bounds)
+            LOG.info("fatrop ended %s after %d iterations; solving with IPOPT",
+                     stats["return_status"], stats["iter_count"])
         began = time.perf_counter()
         result = solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg,
                         lam_x0=start.lam_w, lam_g0=start.lam_g)
-        elapsed = time.perf_counter() - began
-        stats = solver.stats()
+        elapsed = time.perf_counter() - began + spent
+        stats = dict(solver.stats(), solver="ipopt", fatrop_failed=self._gap is not None)
         return self._finish(request, result, stats, elapsed, warm_started, p, lbw, ubw,
                             tf_bounds)
+
+    def _run_fatrop(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
+                    warm: bool) -> tuple[dict, dict, float]:
+        """Solve the gap-closing form; the result comes back in the planner's layout."""
+        gap = self._gap
+        lbx, ubx = lbw[gap.to_gap], ubw[gap.to_gap]
+        # t_f is bounded on its first copy only: the gap rows tie the others to it.
+        lbx[gap.tf_columns[1:]], ubx[gap.tf_columns[1:]] = -np.inf, np.inf
+        solver = self._fatrop_warm if warm else self._fatrop_cold
+        began, cpu = time.perf_counter(), time.process_time()
+        out = solver(x0=w0[gap.to_gap], p=p, lbx=lbx, ubx=ubx, lbg=gap.lbg, ubg=gap.ubg)
+        elapsed, cpu = time.perf_counter() - began, time.process_time() - cpu
+        raw = solver.stats()
+        x_gap = np.asarray(out["x"]).ravel()
+        lam_x_gap = np.asarray(out["lam_x"]).ravel()
+        lam_x = lam_x_gap[gap.from_gap]
+        lam_x[-1] = lam_x_gap[gap.tf_columns].sum()
+        result = {"x": x_gap[gap.from_gap], "f": out["f"], "lam_x": lam_x,
+                  "lam_g": np.asarray(gap.multipliers(x_gap, p, out["lam_g"])).ravel()}
+        iterations = int(raw.get("iter_count", 0))
+        success = bool(raw.get("success", False))
+        if success:
+            status = "Solve_Succeeded"
+        elif cpu > self.config.max_cpu_time_s:
+            # fatrop has no CPU-time limit of its own: a plan that took longer is not used.
+            status = "Maximum_CpuTime_Exceeded"
+        elif iterations >= (min(self.config.max_iter, self.config.warm_max_iter) if warm
+                            else self.config.max_iter):
+            status = "Maximum_Iterations_Exceeded"
+        else:
+            status = f"fatrop_return_{raw.get('return_status', 'unknown')}"
+        if success and cpu > self.config.max_cpu_time_s:
+            success, status = False, "Maximum_CpuTime_Exceeded"
+        stats = {"success": success, "return_status": status, "iter_count": iterations,
+                 "solver": "fatrop", "fatrop_failed": False}
+        return result, stats, elapsed
 
     def _finish(self, request, result, stats, elapsed, warm_started, p, lbw, ubw,
                 tf_bounds) -> Solution:
@@ -571,7 +654,8 @@ class InterceptPlanner:
             max_constraint_violation=violation, solve_time_s=elapsed,
             iterations=iterations, warm_started=warm_started,
             request=request, warm_start=point, costates=costates,
-            obstacle_multipliers=obstacle_mult, dcost_dradius=sensitivity)
+            obstacle_multipliers=obstacle_mult, dcost_dradius=sensitivity,
+            nlp_solver=stats.get("solver", "ipopt"))
 
     def _obstacle_multipliers(self, lam_g: np.ndarray, count: int) -> np.ndarray:
         """Multipliers (>= 0) of the obstacle constraints: rows path points, cols obstacles."""

@@ -100,3 +100,53 @@ def test_unknown_derivative_mode_is_refused():
     from dcnlp_planner.errors import ConfigurationError
     with pytest.raises(ConfigurationError, match="derivatives must be one of"):
         PlannerConfig(derivatives="jit")
+
+
+@pytest.fixture(scope="module")
+def solver_pair():
+    return (InterceptPlanner(PlannerConfig(max_obstacles=1, nlp_solver="ipopt")),
+            InterceptPlanner(PlannerConfig(max_obstacles=1, nlp_solver="fatrop")))
+
+
+@pytest.mark.parametrize("rs", [0.0, 0.5])
+def test_fatrop_on_the_gap_closing_form_finds_ipopts_plan_and_multipliers(solver_pair, rs):
+    ipopt, fatrop = solver_pair
+    assert fatrop.nlp_solver == "fatrop"
+    a = ipopt.solve(paper_request(rs), warm=False)
+    b = fatrop.solve(paper_request(rs), warm=False)
+    assert a.succeeded and b.succeeded and b.nlp_solver == "fatrop" and a.nlp_solver == "ipopt"
+    assert b.cost == pytest.approx(a.cost, rel=1e-8)
+    assert np.abs(a.q - b.q).max() < 1e-5 and b.intercept_error_m < 1e-4
+    # The multipliers mapped back to the planner's layout are IPOPT's: the defect's
+    # (costates) through A^-T (nu - J^T lam), the obstacles' unchanged.
+    scale = np.abs(a.costates).max()
+    assert np.abs(a.costates - b.costates).max() < 1e-4 * scale
+    assert np.allclose(a.obstacle_multipliers, b.obstacle_multipliers, rtol=1e-3, atol=1e-6)
+    # A close request warm-starts fatrop too, and stays on IPOPT's answer.
+    moved = paper_request(rs)
+    moved = type(moved)(type(moved.release)((1.0, 0.52, 0.0)), moved.obstacles)
+    a2, b2 = ipopt.solve(moved), fatrop.solve(moved)
+    assert b2.warm_started and b2.nlp_solver == "fatrop"
+    assert b2.cost == pytest.approx(a2.cost, rel=1e-8)
+
+
+def test_a_failed_fatrop_solve_falls_back_to_ipopt(solver_pair):
+    _, fatrop = solver_pair
+    saved = fatrop._fatrop_cold
+    # A real fatrop solver that cannot converge: one iteration allowed.
+    fatrop._fatrop_cold = ca.nlpsol("one_step", "fatrop", fatrop._gap.nlp, {
+        **fatrop._gap.options, "print_time": False,
+        "fatrop": {"max_iter": 1, "print_level": 0}})
+    try:
+        sol = fatrop.solve(paper_request(0.0), warm=False)
+    finally:
+        fatrop._fatrop_cold = saved
+    assert sol.succeeded and sol.nlp_solver == "ipopt"
+    assert sol.cost == pytest.approx(31.0651, abs=1e-4)
+
+
+def test_fatrop_needs_a_gap_closing_transcription():
+    planner = InterceptPlanner(PlannerConfig(scheme="trapezoidal", dynamics="explicit",
+                                             segments=10, max_obstacles=0, nlp_solver="fatrop"))
+    assert planner.nlp_solver == "ipopt"  # explicit trapezoidal: F is implicit in x_{k+1}
+    assert planner.solve(paper_request(0.0), warm=False).succeeded
