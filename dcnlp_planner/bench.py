@@ -209,10 +209,12 @@ def run(quick: bool = False, progress=print) -> dict:
     out["cold_sx_s"] = statistics.median(s.solve_time_s for s in sx_colds)
     out["cold_sx_cost"] = sx_colds[0].cost
     out["cold_sx_iterations"] = sx_colds[0].iterations
+    out["cold_sx_intercept_error_m"] = sx_colds[0].intercept_error_m
     del planner_sx
     active = planner.solve(paper_request(0.5), warm=False)
     out["cold_active_obstacle_s"] = active.solve_time_s
     out["cold_active_obstacle_cost"] = active.cost
+    out["cold_active_obstacle_intercept_error_m"] = active.intercept_error_m
 
     progress("ours, warm re-plans (release moved 1-5 cm) ...")
     warms = []
@@ -239,6 +241,7 @@ def run(quick: bool = False, progress=print) -> dict:
     fat_active = fat.solve(paper_request(0.5), warm=False)
     out["fatrop_cold_active_obstacle_s"] = fat_active.solve_time_s
     out["fatrop_cold_active_obstacle_cost"] = fat_active.cost
+    out["fatrop_cold_active_obstacle_intercept_error_m"] = fat_active.intercept_error_m
     fat_warms = []
     rng = np.random.default_rng(7)
     for _ in range(5 if quick else 20):
@@ -247,6 +250,8 @@ def run(quick: bool = False, progress=print) -> dict:
         fat_warms.append(fat.solve(InterceptRequest(TargetRelease((1.0, 0.5 + step, 0.0)))))
     out["fatrop_warm_s"] = statistics.median(s.solve_time_s for s in fat_warms)
     out["fatrop_warm_all_fatrop"] = all(s.nlp_solver == "fatrop" for s in fat_warms)
+    out["fatrop_warm_cost"] = fat_warms[-1].cost
+    out["fatrop_warm_intercept_error_m"] = fat_warms[-1].intercept_error_m
     del fat
 
     progress("ours, Table 2 sweep end to end ...")
@@ -254,6 +259,7 @@ def run(quick: bool = False, progress=print) -> dict:
     cases = run_sweep(planner.config, planner=planner)
     out["sweep_s"] = time.perf_counter() - t
     out["sweep_cost_case10"] = cases[-1].solution.cost
+    out["sweep_intercept_error_m_max"] = max(c.solution.intercept_error_m for c in cases)
     out["sweep_all_solved"] = all(c.solution.succeeded for c in cases)
     steps = [c.solution.solve_time_s for c in cases[1:]]
     out["warm_next_rs_s"] = statistics.median(steps)
