@@ -323,7 +323,8 @@ def test_plan_ready_after_its_start_time_is_reported_and_nothing_is_sent(ros):
 
     The planner is slowed from outside (it sleeps past the start before solving, as an
     overloaded CPU would), so each attempt is late; the node re-plans from later starts until
-    it runs out of attempts or the ball out of the arm's reach, and sends nothing.
+    it runs out of attempts, the ball leaves the arm's reach, or the only catch left would
+    miss; each is an ERROR, and nothing is sent.
     """
     node, listener = ros
     _wait_idle(listener, node)
@@ -347,10 +348,12 @@ def test_plan_ready_after_its_start_time_is_reported_and_nothing_is_sent(ros):
     if values["status"] == "deadline_missed":
         assert "no plan was ready before its start time in 3 attempts" in message
         assert values["attempts"] == "3"
-    else:  # re-planned until the ball was gone
-        assert values["status"] == "rejected", message
+    elif values["status"] == "rejected":  # re-planned until the ball was gone
         assert "out of the arm's reach by the time a plan can start" in message
         assert float(values["start_delay_s"]) > margin + 0.2  # a later start was tried
+    else:  # re-planned into a catch so late that it would miss
+        assert values["status"] == "inaccurate", message
+        assert "would miss the ball" in message and int(values["attempts"]) >= 2
     time.sleep(0.5)
     assert not listener.trajectories and not listener.efforts
     # The node plans the next good release as before.
