@@ -150,3 +150,14 @@ def test_fatrop_needs_a_gap_closing_transcription():
                                              segments=10, max_obstacles=0, nlp_solver="fatrop"))
     assert planner.nlp_solver == "ipopt"  # explicit trapezoidal: F is implicit in x_{k+1}
     assert planner.solve(paper_request(0.0), warm=False).succeeded
+
+
+def test_an_unusable_cache_directory_falls_back_to_sx(tmp_path, monkeypatch, caplog):
+    blocked = tmp_path / "a_file"
+    blocked.write_text("not a directory")
+    monkeypatch.setenv("DCNLP_CACHE_DIR", str(blocked / "cache"))
+    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.solver"):
+        planner = InterceptPlanner(PlannerConfig(segments=11, max_obstacles=0))
+    assert planner.derivatives == "sx"
+    assert "cannot create the derivative cache" in caplog.text and "DCNLP_CACHE_DIR" in caplog.text
+    assert planner.solve(paper_request(0.0), warm=False).succeeded
