@@ -186,7 +186,10 @@ def _ipopt_options(config: PlannerConfig, warm: bool) -> dict:
 
 
 def _fatrop_options(config: PlannerConfig, warm: bool) -> dict:
-    opts = {"tol": config.tol, "max_iter": config.max_iter, "print_level": 0}
+    # A larger first barrier than fatrop's 0.1: measured on the Table 2 cases and 36 random
+    # requests, it needs fewer iterations and, with 4 slots at Rs = 0.8, it no longer ends in
+    # a minimum 3x above IPOPT's.
+    opts = {"tol": config.tol, "max_iter": config.max_iter, "print_level": 0, "mu_init": 1.0}
     if warm:
         # As for IPOPT: start near the previous optimum with a small barrier.
         opts.update({"mu_init": 1e-6, "bound_push": 1e-9, "bound_frac": 1e-9,
