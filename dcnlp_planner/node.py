@@ -46,6 +46,7 @@ import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -533,6 +534,10 @@ class PlannerNode(Node):
             self._wake.notify_all()
         self._worker.join(timeout=5.0)
         self._streamer.stop(send_hold=True)
+        # The hold must reach the controller before the publisher goes away: a reliable
+        # sample still unacknowledged when the process exits is lost.
+        for pub in (self.pub_effort, self.pub_diag):
+            pub.wait_for_all_acked(Duration(seconds=1.0))
         rec, self._recorder = self._recorder, None
         if rec is not None:
             try:

@@ -266,9 +266,14 @@ def test_publish_republishes_with_original_timing():
     span_recorded = (recorded[-1].log_time_ns - recorded[0].log_time_ns) * 1e-9
     arrivals = [t for t, _ in listener.efforts]
     assert len(listener.efforts) == len(recorded)
-    # Half speed: commands 16 ms apart, which a Python subscriber keeps up with (at 4 ms
-    # its executor falls behind and the arrival times measure the listener, not replay).
-    assert arrivals[-1] - arrivals[0] == pytest.approx(span_recorded / 0.5, abs=0.25)
+    # Half speed: commands about 12 ms apart, which a Python subscriber keeps up with (at
+    # 4 ms its executor falls behind and the arrival times measure the listener, not
+    # replay). The median gap is immune to one scheduler stall on a loaded machine; the span
+    # still tells half speed (2 s) from full speed (1 s) or from all at once.
+    gaps_recorded = np.diff([m.log_time_ns * 1e-9 for m in recorded])
+    assert np.median(np.diff(arrivals)) == pytest.approx(np.median(gaps_recorded) / 0.5,
+                                                         rel=0.2)
+    assert arrivals[-1] - arrivals[0] == pytest.approx(span_recorded / 0.5, abs=0.5)
     assert listener.trajectories[0][1].points[-1].positions.tolist() == pytest.approx(
         deserialize_message(next(m for m in read_bag(ROOT / "bags" / "case0").messages
                                  if m.topic == "/joint_trajectory").data,
