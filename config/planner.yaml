@@ -18,6 +18,7 @@ dcnlp_planner:
     tf_min_s: 0.05
     tf_max_s: 2.0
     torque_limit_nm: 0.0             # 0 = no limit (as in the paper)
+    velocity_limit_rad_s: 0.0        # joint-rate bound (rad/s), 0 = none
     gravity_m_s2: 9.81               # along -z of base_frame
     latency_margin_s: 0.05           # added to the expected solve time before a plan starts
     hold_mode: gravity               # last effort command: gravity compensation | zero

@@ -79,6 +79,10 @@ def _add_formulation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tol", type=finite_float, default=1e-8, help="IPOPT tolerance")
     p.add_argument("--derivatives", choices=DERIVATIVE_MODES, default="compiled",
                    help="compiled C, cached on disk (default), or CasADi's SX virtual machine")
+    p.add_argument("--torque-limit", type=finite_float, default=None, metavar="NM",
+                   help="symmetric bound on every joint torque, N m (default none)")
+    p.add_argument("--velocity-limit", type=finite_float, default=None, metavar="RAD_S",
+                   help="symmetric bound on every joint rate, rad/s (default none)")
     p.add_argument("--nlp-solver", choices=NLP_SOLVERS, default="ipopt",
                    help="ipopt (default) or fatrop (stage-wise; IPOPT is its fallback)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -89,7 +93,9 @@ def _config_from(args: argparse.Namespace, max_obstacles: int) -> PlannerConfig:
     collision = args.collision or (PAPER_FORMULATION["collision"] if args.paper else "links")
     return PlannerConfig(segments=args.segments, scheme=scheme, collision=collision,
                          max_obstacles=max_obstacles, clearance_m=args.clearance, tol=args.tol,
-                         derivatives=args.derivatives, nlp_solver=args.nlp_solver)
+                         derivatives=args.derivatives, nlp_solver=args.nlp_solver,
+                         torque_limit_nm=args.torque_limit,
+                         velocity_limit_rad_s=args.velocity_limit)
 
 
 def build_parser() -> argparse.ArgumentParser:

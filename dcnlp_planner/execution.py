@@ -138,3 +138,28 @@ def state_at(sol, t_s: float, braking: BrakingPhase | None = None) -> np.ndarray
             out[1::2] = d00 * q[k] + d10 * qd[k] + d01 * q[k + 1] + d11 * qd[k + 1]
             return out
     raise AssertionError("unreachable: t_s lies before t_end")
+
+
+def limit_violation(schedule: CommandSchedule, sol, torque_limit_nm: float | None,
+                    velocity_limit_rad_s: float | None, braking: BrakingPhase | None = None,
+                    tolerance: float = 1e-6) -> str | None:
+    """Say which command or rate would break a set limit, or None when all are within.
+
+    The NLP bounds the catch's torques and node rates; the braking phase and the hold come
+    after it and are checked here, so a stream never carries more than the limits allow.
+    """
+    if torque_limit_nm is not None:
+        worst = float(np.max(np.abs(np.vstack([schedule.torques, schedule.hold[None, :]]))))
+        if worst > torque_limit_nm * (1 + tolerance) + tolerance:
+            where = ("hold" if np.max(np.abs(schedule.hold)) >= worst
+                     else "braking" if braking is not None
+                     and np.max(np.abs(braking.tau)) >= worst else "catch")
+            return (f"the {where} command needs {worst:.3f} N m, more than torque_limit_nm = "
+                    f"{torque_limit_nm:g}")
+    if velocity_limit_rad_s is not None:
+        rates = [np.abs(sol.qd)] + ([np.abs(braking.qd)] if braking is not None else [])
+        worst = float(max(np.max(r) for r in rates))
+        if worst > velocity_limit_rad_s * (1 + tolerance) + tolerance:
+            return (f"the plan moves a joint at {worst:.3f} rad/s, more than "
+                    f"velocity_limit_rad_s = {velocity_limit_rad_s:g}")
+    return None

@@ -56,7 +56,8 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from dcnlp_planner.errors import DcnlpError, InvalidInputError, UnreachableTargetError
-from dcnlp_planner.execution import HOLD_MODES, braking_phase, command_schedule, state_at
+from dcnlp_planner.execution import (HOLD_MODES, braking_phase, command_schedule,
+                                     limit_violation, state_at)
 from dcnlp_planner.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS, SCHEMES,
                                    InterceptRequest, PlannerConfig)
 from dcnlp_planner.solver import InterceptPlanner
@@ -150,6 +151,9 @@ class PlannerNode(Node):
             "longest allowed intercept time (s)", floating_point_range=_float_range(0.02, 60.0)))
         self.declare_parameter("torque_limit_nm", 0.0, desc(
             "symmetric torque bound, 0 = none (N m)",
+            floating_point_range=_float_range(0.0, 1e4)))
+        self.declare_parameter("velocity_limit_rad_s", 0.0, desc(
+            "symmetric joint-rate bound, 0 = none (rad/s)",
             floating_point_range=_float_range(0.0, 1e4)))
         self.declare_parameter("solver.tol", 1e-8, desc(
             "IPOPT tolerance", True, floating_point_range=_float_range(1e-12, 1e-2)))
@@ -258,11 +262,13 @@ class PlannerNode(Node):
 
     def _planner_config(self) -> PlannerConfig:
         limit = self._param("torque_limit_nm")
+        rate_limit = self._param("velocity_limit_rad_s")
         return PlannerConfig(
             segments=self._param("segments"), scheme=self._param("scheme"),
             collision=self._param("collision"), max_obstacles=self._param("max_obstacles"),
             clearance_m=self._param("clearance_m"), tf_min_s=self._param("tf_min_s"),
             tf_max_s=self._param("tf_max_s"), torque_limit_nm=limit if limit > 0 else None,
+            velocity_limit_rad_s=rate_limit if rate_limit > 0 else None,
             tol=self._param("solver.tol"), max_iter=self._param("solver.max_iter"),
             max_cpu_time_s=self._param("solver.max_cpu_time_s"),
             derivatives=self._param("solver.derivatives"),
@@ -424,9 +430,11 @@ class PlannerNode(Node):
             obstacles += tuple(self._obstacles.values())
             active = self._active
         limit = params["torque_limit_nm"]
+        rate_limit = params["velocity_limit_rad_s"]
         self.planner.config = replace(
             self.planner.config, clearance_m=params["clearance_m"], tf_min_s=params["tf_min_s"],
-            tf_max_s=params["tf_max_s"], torque_limit_nm=limit if limit > 0 else None)
+            tf_max_s=params["tf_max_s"], torque_limit_nm=limit if limit > 0 else None,
+            velocity_limit_rad_s=rate_limit if rate_limit > 0 else None)
         g = params["gravity_m_s2"]
         # A plan that is ready after its own start time is re-planned from a later start;
         # the late plan is then a close warm start, so the retry is quick.
@@ -503,6 +511,12 @@ class PlannerNode(Node):
         if not (np.all(np.isfinite(schedule.torques)) and np.all(np.isfinite(schedule.hold))):
             self._refuse("failed", "failed", f"release {request_id}: non-finite torques, "
                          "nothing sent", values)
+            return
+        broken = limit_violation(schedule, sol, self.planner.config.torque_limit_nm,
+                                 self.planner.config.velocity_limit_rad_s, brake)
+        if broken is not None:
+            self._refuse("failed", "limit", f"release {request_id}: {broken}; nothing sent "
+                         "(lengthen braking.duration_s or raise the limit)", values)
             return
         traj = conv.joint_trajectory(sol, params["joint_names"], start_ns, params["base_frame"],
                                      brake)

@@ -139,6 +139,8 @@ class PlannerConfig:
     tf_min_s: float = 0.05
     tf_max_s: float = 2.0
     torque_limit_nm: float | None = None
+    #: Symmetric bound on every joint rate (rad/s) at the nodes and midpoints; None = none.
+    velocity_limit_rad_s: float | None = None
     tol: float = 1e-8
     max_iter: int = 500
     #: Iteration cap of a warm-started solve before it falls back to the cold guess.
@@ -158,6 +160,8 @@ class PlannerConfig:
             _require_number(name, getattr(self, name))
         if self.torque_limit_nm is not None:
             _require_number("torque_limit_nm", self.torque_limit_nm)
+        if self.velocity_limit_rad_s is not None:
+            _require_number("velocity_limit_rad_s", self.velocity_limit_rad_s)
         for name in ("segments", "max_obstacles", "max_iter", "warm_max_iter"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
@@ -189,6 +193,10 @@ class PlannerConfig:
             raise ConfigurationError(
                 f"t_f bounds must satisfy 0 < tf_min_s < tf_max_s <= 60 s, got "
                 f"({self.tf_min_s!r}, {self.tf_max_s!r})")
+        if self.velocity_limit_rad_s is not None and not (
+                math.isfinite(self.velocity_limit_rad_s) and self.velocity_limit_rad_s > 0):
+            raise ConfigurationError(f"velocity_limit_rad_s must be positive or None, got "
+                                     f"{self.velocity_limit_rad_s!r}")
         if self.torque_limit_nm is not None and not (
                 math.isfinite(self.torque_limit_nm) and self.torque_limit_nm > 0):
             raise ConfigurationError(
@@ -274,6 +282,11 @@ def validate_request(model: ArmModel, config: PlannerConfig,
     lo, hi = reach_window(model, request.release, request.gravity_m_s2,
                           config.tf_min_s, config.tf_max_s)
     q0 = np.asarray(request.start_state)[0::2]
+    rates = np.abs(np.asarray(request.start_state)[1::2])
+    if config.velocity_limit_rad_s is not None and rates.max() > config.velocity_limit_rad_s:
+        raise InvalidInputError(
+            f"the start state's joint rates {np.round(rates, 3).tolist()} rad/s exceed "
+            f"velocity_limit_rad_s = {config.velocity_limit_rad_s:g}: no plan can start there")
     if request.obstacles:
         start = arm_clearances(model, q0, request.obstacles, config.collision)
         bad = np.flatnonzero(start < config.clearance_m)

@@ -107,6 +107,7 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
         max_obstacles=params["max_obstacles"], clearance_m=params["clearance_m"],
         tf_min_s=params["tf_min_s"], tf_max_s=params["tf_max_s"],
         torque_limit_nm=limit if limit > 0 else None, tol=params["solver.tol"],
+        velocity_limit_rad_s=params.get("velocity_limit_rad_s", 0.0) or None,
         max_iter=params["solver.max_iter"], max_cpu_time_s=params["solver.max_cpu_time_s"],
         derivatives=params.get("solver.derivatives", "compiled"),
         nlp_solver=params.get("solver.nlp_solver", "ipopt")))

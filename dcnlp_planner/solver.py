@@ -552,11 +552,20 @@ class InterceptPlanner:
         lbw = np.full(self._n_w, -np.inf)
         ubw = np.full(self._n_w, np.inf)
         lbw[-1], ubw[-1] = tf_bounds
+        size, n = self._stage_size, self.config.segments
         if self.config.torque_limit_nm is not None:
-            size = self._stage_size
-            for k in range(self.config.segments):
+            for k in range(n):
                 lbw[size * k + 6:size * k + 9] = -self.config.torque_limit_nm
                 ubw[size * k + 6:size * k + 9] = self.config.torque_limit_nm
+        if self.config.velocity_limit_rad_s is not None:
+            # Joint rates of every node state and interior (midpoint) state; the start
+            # state's rates were checked against the limit by validate_request.
+            offsets = [0] + [9 + 6 * i for i in range(len(self._interior_fractions))]
+            rates = [size * k + o + j for k in range(n) for o in offsets for j in (1, 3, 5)]
+            rates += [size * n + j for j in (1, 3, 5)]
+            lbw[rates] = -self.config.velocity_limit_rad_s
+            ubw[rates] = self.config.velocity_limit_rad_s
+            lbw[[1, 3, 5]], ubw[[1, 3, 5]] = -np.inf, np.inf  # fixed by the start constraint
         w0 = np.clip(start.w, lbw, ubw)
         spent = 0.0
         if self._gap is not None:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from dcnlp_planner.errors import ConfigurationError
-from dcnlp_planner.execution import braking_phase, command_schedule, state_at
+from dcnlp_planner.execution import braking_phase, command_schedule, limit_violation, state_at
 from dcnlp_planner.paper import paper_request
 from dcnlp_planner.problem import PlannerConfig
 from dcnlp_planner.solver import InterceptPlanner
@@ -78,3 +78,35 @@ def test_state_at_interpolates_the_plan_and_rests_after_braking(plan):
     assert np.allclose(after[0::2], brake.q[-1]) and np.allclose(after[1::2], 0.0)
     moving = state_at(sol, sol.tf_s + 5.0)
     assert np.allclose(moving[1::2], sol.qd[-1])
+
+
+def test_limits_are_checked_on_braking_and_hold_commands(plan):
+    planner, sol = plan
+    brake = braking_phase(planner.model, sol.q[-1], sol.qd[-1], 0.4, 10, 9.81)
+    schedule = command_schedule(planner.model, sol, "gravity", brake)
+    hold = np.abs(schedule.hold).max()
+    braking = np.abs(brake.tau).max()
+    catch = np.abs(sol.tau).max()
+    assert limit_violation(schedule, sol, None, None, brake) is None
+    everything = max(hold, braking, catch)
+    assert limit_violation(schedule, sol, everything * 1.001, None, brake) is None
+    # Just below the largest command: refused, naming where it is.
+    msg = limit_violation(schedule, sol, everything * 0.999, None, brake)
+    biggest = ("hold" if hold >= everything else "braking" if braking >= everything
+               else "catch")
+    assert msg is not None and f"the {biggest} command needs" in msg
+    # Without braking the hold is checked against the limit too: a limit the catch keeps
+    # but the hold does not is refused as the hold's.
+    no_brake = command_schedule(planner.model, sol, "gravity", None)
+    held = np.abs(no_brake.hold).max()
+    if held > catch:
+        assert "the hold command needs" in limit_violation(no_brake, sol, 0.5 * (held + catch),
+                                                           None)
+    else:
+        assert limit_violation(no_brake, sol, 0.5 * (held + catch), None).startswith(
+            "the catch command needs")
+    # Joint rates: the plan's own and the braking phase's (which only slows down).
+    fastest = np.abs(sol.qd).max()
+    assert np.abs(brake.qd).max() <= fastest + 1e-12
+    assert limit_violation(schedule, sol, None, fastest * 1.001, brake) is None
+    assert "rad/s" in limit_violation(schedule, sol, None, fastest * 0.9, brake)

@@ -360,3 +360,33 @@ def test_plan_ready_after_its_start_time_is_reported_and_nothing_is_sent(ros):
     (diag,) = _send_and_wait(node, listener, release_msg(ahead(node), PAPER))
     assert diag[-1][0] in (DiagnosticStatus.OK, DiagnosticStatus.WARN), diag[-1][1]
     assert listener.wait_for(lambda lst: lst.trajectories, 5)
+
+
+def test_torque_and_velocity_limits_are_enforced_on_every_command(ros):
+    node, listener = ros
+    _wait_idle(listener, node)
+    listener.clear()
+    # 20 N m is enough for the catch (about 15 N m) but not for stopping a joint that moves
+    # at 20+ rad/s within braking.duration_s: the stream would break the limit, so no plan.
+    assert node.set_parameters([Parameter("torque_limit_nm", value=20.0)])[0].successful
+    try:
+        (diag,) = _send_and_wait(node, listener, release_msg(ahead(node), PAPER))
+        level, message, values = diag[-1]
+        assert level == DiagnosticStatus.ERROR and values["status"] == "limit", message
+        assert "the braking command needs" in message and "torque_limit_nm = 20" in message
+        time.sleep(0.3)
+        assert not listener.trajectories and not listener.efforts
+    finally:
+        node.set_parameters([Parameter("torque_limit_nm", value=0.0)])
+    # A joint-rate limit shapes the plan itself; every published point keeps it.
+    assert node.set_parameters([Parameter("velocity_limit_rad_s", value=15.0)])[0].successful
+    try:
+        (diag,) = _send_and_wait(node, listener, release_msg(ahead(node), PAPER))
+        assert diag[-1][0] in (DiagnosticStatus.OK, DiagnosticStatus.WARN), diag[-1][1]
+        assert listener.wait_for(lambda lst: lst.trajectories, 5)
+        _, traj = listener.trajectories[-1]
+        rates = np.array([p.velocities for p in traj.points])
+        assert np.abs(rates).max() <= 15.0 * (1 + 1e-6)
+        assert np.abs(rates).max() > 10.0  # the limit is active, not trivially kept
+    finally:
+        node.set_parameters([Parameter("velocity_limit_rad_s", value=0.0)])

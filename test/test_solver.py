@@ -164,6 +164,29 @@ def test_torque_limit_is_enforced(hs):
     assert np.abs(sol.tau).max() <= 20.0 + 1e-7
 
 
+def test_velocity_limit_is_enforced_at_nodes_and_midpoints(hs, case0):
+    free_max = np.abs(case0.qd).max()
+    limit = 0.7 * free_max
+    planner = InterceptPlanner(replace(hs.config, velocity_limit_rad_s=limit))
+    sol = planner.solve(paper_request(0.0), warm=False)
+    assert sol.succeeded and sol.intercept_error_m < 1e-4
+    # IPOPT keeps bounds to its bound_relax_factor (1e-8 relative).
+    assert np.abs(sol.qd).max() <= limit * (1 + 1e-7)
+    # The midpoint states are bounded too (rows 1, 3, 5 of z_k's interior state).
+    body = sol.warm_start.w[:100 * planner._stage_size].reshape(100, planner._stage_size)
+    assert np.abs(body[:, [10, 12, 14]]).max() <= limit * (1 + 1e-7)
+    assert sol.cost > case0.cost  # slower joints cost energy
+
+
+def test_start_faster_than_the_velocity_limit_is_refused(hs):
+    from dcnlp_planner.errors import InvalidInputError
+    planner = InterceptPlanner(replace(hs.config, velocity_limit_rad_s=1.0, max_obstacles=0,
+                                       segments=20))
+    with pytest.raises(InvalidInputError, match="exceed velocity_limit_rad_s"):
+        planner.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0)),
+                                       start_state=(0.0, 2.0, 0.0, 0.0, 0.0, 0.0)))
+
+
 def test_moving_start_state_and_thrown_ball():
     planner = InterceptPlanner(PlannerConfig(max_obstacles=0))
     req = InterceptRequest(TargetRelease((1.2, 0.2, 0.3), (0.0, -0.3, 1.0)),
