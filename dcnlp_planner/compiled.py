@@ -102,14 +102,6 @@ def compile_functions(name: str, functions: list[ca.Function]) -> tuple[dict, bo
     return {f.name(): ca.external(f.name(), str(library)) for f in functions}, cached
 
 
-def generated_source(functions: list[ca.Function]) -> str:
-    """C source CasADi generates for ``functions`` (one translation unit)."""
-    gen = ca.CodeGenerator("nlp.c", {"with_header": False})
-    for f in functions:
-        gen.add(f)
-    return gen.dump()
-
-
 @dataclass(frozen=True)
 class CompiledNlp:
     """The NLP as MX functions over compiled stage derivatives, ready for ``nlpsol``."""
