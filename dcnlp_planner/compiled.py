@@ -102,6 +102,35 @@ def compile_functions(name: str, functions: list[ca.Function]) -> tuple[dict, bo
     return {f.name(): ca.external(f.name(), str(library)) for f in functions}, cached
 
 
+def sparse_from_triplets(nrow: int, ncol: int, rows, cols, values: ca.MX) -> ca.MX:
+    """Sparse ``nrow x ncol`` MX whose entry ``(rows[t], cols[t])`` is ``values[t]``.
+
+    Entries given more than once are summed (one constant sparse matrix-vector product);
+    when every entry is given once, the values are only gathered into the pattern's order.
+    """
+    rows, cols = np.asarray(rows).tolist(), np.asarray(cols).tolist()
+    pattern, mapping = ca.Sparsity.triplet(nrow, ncol, rows, cols, True)
+    mapping = np.asarray(mapping)
+    if pattern.nnz() == mapping.size:
+        return ca.MX(pattern, values[np.argsort(mapping).tolist()])
+    summing = ca.DM(ca.Sparsity.triplet(pattern.nnz(), mapping.size, mapping.tolist(),
+                                        list(range(mapping.size))), 1.0)
+    return ca.MX(pattern, ca.mtimes(summing, values))
+
+
+def hessian_triplets(block: ca.Sparsity, index: np.ndarray, end_block: ca.Sparsity,
+                     end_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns in w of every stage's Hessian block, then of the end block's.
+
+    ``index[:, k]`` says where stage k's local variables live in w; the order is that of
+    the blocks' nonzeros stage after stage, as a mapped call returns them.
+    """
+    hr, hc = (np.array(a) for a in block.get_triplet())
+    tr, tc = (np.array(a) for a in end_block.get_triplet())
+    return (np.concatenate([index[hr, :].T.ravel(), end_index[tr]]),
+            np.concatenate([index[hc, :].T.ravel(), end_index[tc]]))
+
+
 @dataclass(frozen=True)
 class CompiledNlp:
     """The NLP as MX functions over compiled stage derivatives, ready for ``nlpsol``."""
@@ -177,32 +206,21 @@ def build_compiled_nlp(stage: ca.Function, terminal: ca.Function, segments: int,
     rows = np.concatenate([np.arange(6), (6 + k[:, None] * n_gs + jr[None, :]).ravel(),
                            6 + n * n_gs + er])
     cols = np.concatenate([np.arange(6), index[jc, :].T.ravel(), end_index[ec]])
-    jac_sp, mapping = ca.Sparsity.triplet(lam_g.shape[0], n_w, rows.tolist(), cols.tolist(),
-                                          True)
-    order = np.argsort(np.asarray(mapping))
     jac_blocks = ext[f"{name}_jac"].map(n)(big_v, p_stage)
     values = ca.vertcat(ca.DM.ones(6), jac_blocks.nz[:],
                         ext[f"{name}_end_jac"](w_end, pm).nz[:])
-    jac = ca.MX(jac_sp, values[order.tolist()])
+    jac = sparse_from_triplets(lam_g.shape[0], n_w, rows, cols, values)
 
-    # Hessian (upper triangle): segments overlap at x_{k+1} and t_f, so entries are summed
-    # by one constant sparse matrix-vector product.
-    hess_block = sp[f"{name}_hess"]
-    hr, hc = (np.array(a) for a in hess_block.get_triplet())
-    end_h = sp[f"{name}_end_hess"]
-    tr, tc = (np.array(a) for a in end_h.get_triplet())
-    h_rows = np.concatenate([index[hr, :].T.ravel(), end_index[tr]])
-    h_cols = np.concatenate([index[hc, :].T.ravel(), end_index[tc]])
+    # Hessian (upper triangle): segments overlap at x_{k+1} and t_f, so entries are summed.
+    h_rows, h_cols = hessian_triplets(sp[f"{name}_hess"], index, sp[f"{name}_end_hess"],
+                                      end_index)
     # Both index maps increase with the local index, so local upper triangles stay upper.
     assert np.all(h_rows <= h_cols)
-    hess_sp, h_map = ca.Sparsity.triplet(n_w, n_w, h_rows.tolist(), h_cols.tolist(), True)
-    summing = ca.DM(ca.Sparsity.triplet(hess_sp.nnz(), len(h_rows), list(h_map),
-                                        list(range(len(h_rows)))), 1.0)
     lam_stages = ca.reshape(lam_g[6:6 + n * n_gs], n_gs, n)
     hess_blocks = ext[f"{name}_hess"].map(n)(big_v, p_stage, lam_stages, lam_f)
     h_values = ca.vertcat(hess_blocks.nz[:],
                           ext[f"{name}_end_hess"](w_end, pm, lam_g[6 + n * n_gs:]).nz[:])
-    hess = ca.MX(hess_sp, ca.mtimes(summing, h_values))
+    hess = sparse_from_triplets(n_w, n_w, h_rows, h_cols, h_values)
 
     nlp = {"x": w, "p": pm, "f": cost, "g": g_all}
     options = {

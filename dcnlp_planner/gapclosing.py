@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.compiled import compile_functions
+from dcnlp_planner.compiled import compile_functions, hessian_triplets, sparse_from_triplets
 from dcnlp_planner.errors import ConfigurationError
 
 
@@ -199,28 +199,20 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
     rows += [np.array(const_rows), row_start[n] + er]
     cols += [np.array(const_cols), end_index[ec]]
     rows, cols = np.concatenate(rows), np.concatenate(cols)
-    jac_sp, mapping = ca.Sparsity.triplet(n_g, n_wg, rows.tolist(), cols.tolist(), True)
-    order = np.argsort(np.asarray(mapping))
     jac_blocks = ext[f"{name}_jac"].map(n)(big_v, p_stage)
     values = ca.vertcat(jac_blocks.nz[:], ca.DM(const_vals),
                         ext[f"{name}_end_jac"](w_end, pm).nz[:])
-    jac = ca.MX(jac_sp, values[order.tolist()])
+    jac = sparse_from_triplets(n_g, n_wg, rows, cols, values)
 
     # Hessian: block diagonal (every stage's functions see only that stage's variables).
-    hb = sp[f"{name}_hess"]
-    hr, hc = (np.array(a) for a in hb.get_triplet())
-    thb = sp[f"{name}_end_hess"]
-    tr, tc = (np.array(a) for a in thb.get_triplet())
-    h_rows = np.concatenate([v_index[hr, :].T.ravel(), end_index[tr]])
-    h_cols = np.concatenate([v_index[hc, :].T.ravel(), end_index[tc]])
-    hess_sp, h_map = ca.Sparsity.triplet(n_wg, n_wg, h_rows.tolist(), h_cols.tolist(), True)
-    h_order = np.argsort(np.asarray(h_map))
+    h_rows, h_cols = hessian_triplets(sp[f"{name}_hess"], v_index, sp[f"{name}_end_hess"],
+                                      end_index)
     lam_gaps = ca.reshape(lam_g[gap_rows[0:6, :].ravel(order="F").tolist()], 6, n)
     lam_paths = ca.reshape(lam_g[path_rows.ravel(order="F").tolist()], n_path, n)
     hess_blocks = ext[f"{name}_hess"].map(n)(big_v, p_stage, lam_gaps, lam_paths, lam_f)
     h_values = ca.vertcat(hess_blocks.nz[:], ext[f"{name}_end_hess"](
         w_end, pm, lam_g[int(row_start[n]):]).nz[:])
-    hess = ca.MX(hess_sp, h_values[h_order.tolist()])
+    hess = sparse_from_triplets(n_wg, n_wg, h_rows, h_cols, h_values)
     grad_f = ca.gradient(cost_all, w)
     grad_lag = lam_f * grad_f + ca.mtimes(jac.T, lam_g)
 

@@ -315,15 +315,24 @@ class InterceptPlanner:
         self._lbg = np.array(lbg)
         self._ubg = np.array(ubg)
         n_p = 13 + 4 * n_obs
+        # Bounded columns of w, set per request in _solve_from: torques, and the joint rates
+        # of every node and interior (midpoint) state. x_0's rates are left out: the start
+        # constraint fixes them, and validate_request checks them against the limit.
+        k = np.arange(n)[:, None] * self._stage_size
+        self._torque_columns = (k + np.arange(6, 9)).ravel()
+        offsets = [0] + [9 + 6 * i for i in range(len(self._interior_fractions))]
+        rates = (k + np.array([o + j for o in offsets for j in (1, 3, 5)])).ravel()
+        self._rate_columns = np.concatenate([rates[3:],
+                                             n * self._stage_size + np.array([1, 3, 5])])
+        terminal = self._terminal_function(n_p)
 
         self.derivatives = cfg.derivatives
         self.derivatives_cached = False
         nlp, extra = None, {}
         if cfg.derivatives == "compiled":
-            name = "dcnlp_" + "_".join(str(v) for v in cfg.structure_key).replace("-", "_")
             try:
-                compiled = build_compiled_nlp(self._segment_function(stage),
-                                              self._terminal_function(n_p), n, n_p, name)
+                compiled = build_compiled_nlp(self._segment_function(stage), terminal, n, n_p,
+                                              self._library_name("dcnlp"))
             except ConfigurationError as err:
                 LOG.warning("%s; evaluating derivatives in CasADi's virtual machine instead",
                             err)
@@ -333,7 +342,7 @@ class InterceptPlanner:
                                                  compiled.constraints)
                 self.derivatives_cached = compiled.cached
         if nlp is None:
-            nlp = self._sx_nlp(stage, n_p)
+            nlp = self._sx_nlp(stage, terminal, n_p)
             self._constraints = ca.Function("constraints", [nlp["x"], nlp["p"]], [nlp["g"]])
         self._solver_cold = ca.nlpsol("dcnlp_cold", "ipopt", nlp,
                                       {**_ipopt_options(cfg, False), **extra})
@@ -342,19 +351,24 @@ class InterceptPlanner:
         self.nlp_solver = "ipopt"
         self._gap = None
         if cfg.nlp_solver == "fatrop":
-            self._build_fatrop(stage, n_eq, n_p)
+            self._build_fatrop(stage, terminal, n_eq, n_p)
 
-    def _build_fatrop(self, stage: ca.Function, n_eq: int, n_p: int) -> None:
+    def _library_name(self, prefix: str) -> str:
+        """C-identifier name of this structure's compiled library."""
+        key = "_".join(str(v) for v in self.config.structure_key)
+        return f"{prefix}_{key}".replace("-", "_")
+
+    def _build_fatrop(self, stage: ca.Function, terminal: ca.Function, n_eq: int,
+                      n_p: int) -> None:
         """Build the gap-closing form for fatrop; IPOPT (built above) stays the fallback."""
         cfg = self.config
         if self.derivatives != "compiled":
             LOG.warning("fatrop needs compiled derivatives (derivatives is %r); using IPOPT",
                         self.derivatives)
             return
-        name = "dcnlp_gap_" + "_".join(str(v) for v in cfg.structure_key).replace("-", "_")
         try:
-            gap = build_gap_closing_nlp(stage, self._terminal_function(n_p), cfg.segments,
-                                        n_p, n_eq, 6, name)
+            gap = build_gap_closing_nlp(stage, terminal, cfg.segments, n_p, n_eq, 6,
+                                        self._library_name("dcnlp_gap"))
         except ConfigurationError as err:
             LOG.warning("%s; using IPOPT", err)
             return
@@ -386,7 +400,7 @@ class InterceptPlanner:
         ball = p[6:9] + p[9:12] * tf + 0.5 * ca.vertcat(0, 0, -p[12]) * tf ** 2
         return ca.Function("intercept", [x_n, tf, p], [self.model.fk(x_n[0::2])[2] - ball])
 
-    def _sx_nlp(self, stage: ca.Function, n_p: int) -> dict:
+    def _sx_nlp(self, stage: ca.Function, terminal: ca.Function, n_p: int) -> dict:
         """Build the whole NLP as one SX graph (the ``derivatives="sx"`` form)."""
         n = self.config.segments
         params = ca.SX.sym("p", n_p)
@@ -404,7 +418,7 @@ class InterceptPlanner:
             cons += list(stage(xs[k], us[k], zs[k], xs[k + 1], h, g, obs))
             cost += 0.5 * h * ca.dot(us[k], us[k])
         w += [xs[n], tf]
-        cons.append(self._terminal_function(n_p)(xs[n], tf, params))
+        cons.append(terminal(xs[n], tf, params))
         return {"x": ca.vertcat(*w), "p": params, "f": cost, "g": ca.vertcat(*cons)}
 
     # -- packing ---------------------------------------------------------------------------
@@ -552,20 +566,12 @@ class InterceptPlanner:
         lbw = np.full(self._n_w, -np.inf)
         ubw = np.full(self._n_w, np.inf)
         lbw[-1], ubw[-1] = tf_bounds
-        size, n = self._stage_size, self.config.segments
         if self.config.torque_limit_nm is not None:
-            for k in range(n):
-                lbw[size * k + 6:size * k + 9] = -self.config.torque_limit_nm
-                ubw[size * k + 6:size * k + 9] = self.config.torque_limit_nm
+            lbw[self._torque_columns] = -self.config.torque_limit_nm
+            ubw[self._torque_columns] = self.config.torque_limit_nm
         if self.config.velocity_limit_rad_s is not None:
-            # Joint rates of every node state and interior (midpoint) state; the start
-            # state's rates were checked against the limit by validate_request.
-            offsets = [0] + [9 + 6 * i for i in range(len(self._interior_fractions))]
-            rates = [size * k + o + j for k in range(n) for o in offsets for j in (1, 3, 5)]
-            rates += [size * n + j for j in (1, 3, 5)]
-            lbw[rates] = -self.config.velocity_limit_rad_s
-            ubw[rates] = self.config.velocity_limit_rad_s
-            lbw[[1, 3, 5]], ubw[[1, 3, 5]] = -np.inf, np.inf  # fixed by the start constraint
+            lbw[self._rate_columns] = -self.config.velocity_limit_rad_s
+            ubw[self._rate_columns] = self.config.velocity_limit_rad_s
         w0 = np.clip(start.w, lbw, ubw)
         spent = 0.0
         if self._gap is not None:
@@ -579,7 +585,7 @@ class InterceptPlanner:
         result = solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg,
                         lam_x0=start.lam_w, lam_g0=start.lam_g)
         elapsed = time.perf_counter() - began + spent
-        stats = dict(solver.stats(), solver="ipopt", fatrop_failed=self._gap is not None)
+        stats = dict(solver.stats(), solver="ipopt")
         return self._finish(request, result, stats, elapsed, warm_started, p, lbw, ubw,
                             tf_bounds)
 
@@ -603,20 +609,18 @@ class InterceptPlanner:
                   "lam_g": np.asarray(gap.multipliers(x_gap, p, out["lam_g"])).ravel()}
         iterations = int(raw.get("iter_count", 0))
         success = bool(raw.get("success", False))
-        if success:
-            status = "Solve_Succeeded"
-        elif cpu > self.config.max_cpu_time_s:
+        if cpu > self.config.max_cpu_time_s:
             # fatrop has no CPU-time limit of its own: a plan that took longer is not used.
-            status = "Maximum_CpuTime_Exceeded"
+            success, status = False, "Maximum_CpuTime_Exceeded"
+        elif success:
+            status = "Solve_Succeeded"
         elif iterations >= (min(self.config.max_iter, self.config.warm_max_iter) if warm
                             else self.config.max_iter):
             status = "Maximum_Iterations_Exceeded"
         else:
             status = f"fatrop_return_{raw.get('return_status', 'unknown')}"
-        if success and cpu > self.config.max_cpu_time_s:
-            success, status = False, "Maximum_CpuTime_Exceeded"
         stats = {"success": success, "return_status": status, "iter_count": iterations,
-                 "solver": "fatrop", "fatrop_failed": False}
+                 "solver": "fatrop"}
         return result, stats, elapsed
 
     def _finish(self, request, result, stats, elapsed, warm_started, p, lbw, ubw,
