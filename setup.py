@@ -24,7 +24,8 @@ PACKAGE = "dcnlp_planner"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=[PACKAGE, "msg_adapters"],
+    packages=[PACKAGE, *(f"{PACKAGE}.{sub}" for sub in ("core", "ros", "bag", "tools")),
+              "msg_adapters"],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -49,9 +50,9 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "dcnlp = dcnlp_planner.cli:main",
-            "planner_node = dcnlp_planner.node:main",
-            "replay = dcnlp_planner.replay:main",
+            "dcnlp = dcnlp_planner.tools.cli:main",
+            "planner_node = dcnlp_planner.ros.node:main",
+            "replay = dcnlp_planner.bag.replay:main",
         ],
     },
 )

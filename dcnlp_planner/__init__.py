@@ -14,9 +14,15 @@
 
 """dcnlp_planner: least-energy interception of a falling ball by a three-link arm.
 
-The numerical core (``model``, ``problem``, ``transcription``, ``solver``, ``verification``)
-imports numpy and CasADi only; the ROS node, the message adapters and the recorder live
-beside it and are imported only where they are used.
+One subpackage a concern, so the folder names say where each part lives:
+
+* ``core``: the arm model, the problem, the transcriptions, the NLP and its solvers, the
+  open-loop verification and the torque schedule. numpy and CasADi only, no ROS.
+* ``ros``: the planner node, its parameters, the torque streamer and the recorder hook.
+* ``bag``: rosbag2-layout MCAP bags (schemas, writer, reader, recovery) and their replay.
+* ``tools``: the ``dcnlp`` command line, the bench, stress, plots, multistart, samples.
+
+``msg_adapters`` (beside this package) turns ROS messages into the core's typed data and back.
 """
 
 __version__ = "0.1.0"

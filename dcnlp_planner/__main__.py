@@ -16,6 +16,6 @@
 
 import sys
 
-from dcnlp_planner.cli import main
+from dcnlp_planner.tools.cli import main
 
 sys.exit(main())

@@ -33,7 +33,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dcnlp_planner.errors import InvalidInputError
-from dcnlp_planner.problem import Sphere, TargetRelease
+from dcnlp_planner.core.problem import Sphere, TargetRelease
 
 ObstacleKey = tuple[str, int]
 #: Largest sphere radius (m) accepted from a marker: anything larger is a unit mistake.

@@ -29,7 +29,7 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from dcnlp_planner.node import LATCHED, RELIABLE
+from dcnlp_planner.ros.node import LATCHED, RELIABLE
 
 _DOMAINS = itertools.count((os.getpid() % 40) * 2 + 10)
 

@@ -21,10 +21,10 @@ import sys
 import numpy as np
 import pytest
 
-from dcnlp_planner.multistart import multistart
-from dcnlp_planner.paper import paper_request, run_sweep
-from dcnlp_planner.problem import PlannerConfig
-from dcnlp_planner.solver import InterceptPlanner
+from dcnlp_planner.tools.multistart import multistart
+from dcnlp_planner.core.paper import paper_request, run_sweep
+from dcnlp_planner.core.problem import PlannerConfig
+from dcnlp_planner.core.solver import InterceptPlanner
 
 
 def test_multipliers_predict_dj_drs():
@@ -97,7 +97,7 @@ def test_cli_starts_lists_local_minima():
 
 
 def test_figures_are_written(tmp_path):
-    from dcnlp_planner import plots
+    from dcnlp_planner.tools import plots
     planner = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=1))
     sol = planner.solve(paper_request(0.5))
     files = plots.plot_solution(sol, planner.model, tmp_path / "one")

@@ -34,9 +34,9 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 import yaml
 
-from dcnlp_planner.bag import message_definition, read_bag, SEPARATOR
-from dcnlp_planner.recorder import RECORDED_TOPICS
-from dcnlp_planner.replay import main as replay_main, message_class
+from dcnlp_planner.bag.rosbag2 import message_definition, read_bag, SEPARATOR
+from dcnlp_planner.ros.recorder import RECORDED_TOPICS
+from dcnlp_planner.bag.replay import main as replay_main, message_class
 
 ROOT = Path(__file__).resolve().parent.parent
 EXECUTABLE = os.path.join(os.path.dirname(sys.executable), "planner_node")
@@ -197,7 +197,7 @@ def test_unwritable_bag_dir_is_an_error_and_planning_goes_on(tmp_path):
 
 
 def _run_replay(*args):
-    return subprocess.run([sys.executable, "-m", "dcnlp_planner.replay", *args],
+    return subprocess.run([sys.executable, "-m", "dcnlp_planner.bag.replay", *args],
                           capture_output=True, text=True, timeout=300)
 
 
@@ -252,7 +252,7 @@ def test_publish_republishes_with_original_timing():
     try:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
         proc = subprocess.run(
-            [sys.executable, "-m", "dcnlp_planner.replay", str(ROOT / "bags" / "case0"),
+            [sys.executable, "-m", "dcnlp_planner.bag.replay", str(ROOT / "bags" / "case0"),
              "--publish", "--rate", "0.5", "--topics", "/joint_trajectory", "/effort_commands"],
             env=env, capture_output=True, text=True, timeout=90)
         assert proc.returncode == 0, proc.stderr

@@ -16,10 +16,10 @@
 
 import pytest
 
-from dcnlp_planner.bench import _guess_for_baseline, baseline_solve, table
-from dcnlp_planner.paper import paper_request
-from dcnlp_planner.problem import PlannerConfig
-from dcnlp_planner.solver import InterceptPlanner
+from dcnlp_planner.tools.bench import _guess_for_baseline, baseline_solve, table
+from dcnlp_planner.core.paper import paper_request
+from dcnlp_planner.core.problem import PlannerConfig
+from dcnlp_planner.core.solver import InterceptPlanner
 
 
 def test_baseline_reaches_our_answer():

@@ -20,9 +20,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from dcnlp_planner.paper import paper_request
-from dcnlp_planner.problem import PlannerConfig, validate_request
-from dcnlp_planner.solver import InterceptPlanner
+from dcnlp_planner.core.paper import paper_request
+from dcnlp_planner.core.problem import PlannerConfig, validate_request
+from dcnlp_planner.core.solver import InterceptPlanner
 
 FORMULATIONS = [dict(max_obstacles=2), dict(scheme="euler", collision="points", max_obstacles=1),
                 dict(scheme="trapezoidal", dynamics="explicit", max_obstacles=1, segments=20)]
@@ -87,7 +87,7 @@ def test_second_build_loads_the_cached_library(tmp_path, monkeypatch):
 def test_without_a_working_compiler_it_falls_back_to_sx(tmp_path, monkeypatch, caplog):
     monkeypatch.setenv("DCNLP_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
-    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.solver"):
+    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.core.solver"):
         planner = InterceptPlanner(PlannerConfig(segments=12, max_obstacles=1))
     assert planner.derivatives == "sx"
     assert "compiling the NLP's derivatives with false failed" in caplog.text
@@ -156,7 +156,7 @@ def test_an_unusable_cache_directory_falls_back_to_sx(tmp_path, monkeypatch, cap
     blocked = tmp_path / "a_file"
     blocked.write_text("not a directory")
     monkeypatch.setenv("DCNLP_CACHE_DIR", str(blocked / "cache"))
-    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.solver"):
+    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.core.solver"):
         planner = InterceptPlanner(PlannerConfig(segments=11, max_obstacles=0))
     assert planner.derivatives == "sx"
     assert "cannot create the derivative cache" in caplog.text and "DCNLP_CACHE_DIR" in caplog.text

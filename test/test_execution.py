@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 from dcnlp_planner.errors import ConfigurationError
-from dcnlp_planner.execution import braking_phase, command_schedule, limit_violation, state_at
-from dcnlp_planner.paper import paper_request
-from dcnlp_planner.problem import PlannerConfig
-from dcnlp_planner.solver import InterceptPlanner
+from dcnlp_planner.core.execution import braking_phase, command_schedule, limit_violation, state_at
+from dcnlp_planner.core.paper import paper_request
+from dcnlp_planner.core.problem import PlannerConfig
+from dcnlp_planner.core.solver import InterceptPlanner
 
 
 @pytest.fixture(scope="module")

@@ -21,9 +21,9 @@ import pytest
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dcnlp_planner.errors import DcnlpError
-from dcnlp_planner.model import ArmModel
-from dcnlp_planner.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
-                                   validate_request)
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
+                                        validate_request)
 from msg_adapters import conversions as conv
 
 MODEL = ArmModel()

@@ -20,7 +20,7 @@ import pytest
 import reference_dynamics as ref
 
 from dcnlp_planner.errors import ConfigurationError, UnreachableTargetError
-from dcnlp_planner.model import ArmModel, ArmParameters, paper_fk_eq9
+from dcnlp_planner.core.model import ArmModel, ArmParameters, paper_fk_eq9
 
 RNG = np.random.default_rng(20261212)
 STATES = [RNG.uniform(-np.pi, np.pi, size=(3, 3)) * [[1], [2], [5]] for _ in range(25)]

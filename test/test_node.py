@@ -26,9 +26,9 @@ from rclpy.parameter import Parameter
 from ros_harness import ahead, fresh_domain_id, Listener, PAPER, release_msg, Spinner
 from visualization_msgs.msg import Marker, MarkerArray
 
-from dcnlp_planner.model import ArmModel
-from dcnlp_planner.node import PlannerNode
-from dcnlp_planner.problem import TargetRelease
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.ros.node import PlannerNode
+from dcnlp_planner.core.problem import TargetRelease
 from msg_adapters.conversions import time_to_ns
 
 # Released 12 m above the paper's point: in reach from 1.43 s to 1.69 s after release, so

@@ -26,8 +26,8 @@ import pytest
 import rclpy
 from ros_harness import ahead, fresh_domain_id, Listener, PAPER, release_msg, Spinner
 
-from dcnlp_planner.model import ArmModel
-from dcnlp_planner.problem import TargetRelease
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.problem import TargetRelease
 from msg_adapters.conversions import time_to_ns
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

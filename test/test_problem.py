@@ -21,9 +21,9 @@ import pytest
 
 from dcnlp_planner.errors import (ConfigurationError, InvalidInputError, ObstacleConflictError,
                                   UnreachableTargetError)
-from dcnlp_planner.model import ArmModel
-from dcnlp_planner.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
-                                   reach_window, validate_request)
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
+                                        reach_window, validate_request)
 
 MODEL = ArmModel()
 PAPER = TargetRelease((1.0, 0.5, 0.0))

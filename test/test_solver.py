@@ -19,11 +19,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from dcnlp_planner.paper import paper_request, run_sweep
-from dcnlp_planner.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
-                                   arm_clearances)
-from dcnlp_planner.solver import InterceptPlanner
-from dcnlp_planner.verification import min_clearance_along
+from dcnlp_planner.core.paper import paper_request, run_sweep
+from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
+                                        arm_clearances)
+from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.core.verification import min_clearance_along
 
 
 @pytest.fixture(scope="module")

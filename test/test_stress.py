@@ -14,7 +14,7 @@
 
 """Load: a burst and a short soak against a planner_node process (the long soak: stress)."""
 
-from dcnlp_planner import stress
+from dcnlp_planner.tools import stress
 
 
 def test_burst_and_short_soak_leave_nothing_unaccounted():

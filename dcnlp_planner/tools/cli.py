@@ -30,10 +30,10 @@ from typing import Sequence
 import numpy as np
 
 from dcnlp_planner.errors import DcnlpError
-from dcnlp_planner.paper import (OBSTACLE_CENTER_M, PAPER_FORMULATION, PAPER_RELEASE_M,
-                                 SWEEP_RADII_M, run_sweep)
-from dcnlp_planner.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS, SCHEMES,
-                                   InterceptRequest, PlannerConfig, Sphere, TargetRelease)
+from dcnlp_planner.core.paper import (OBSTACLE_CENTER_M, PAPER_FORMULATION, PAPER_RELEASE_M,
+                                      SWEEP_RADII_M, run_sweep)
+from dcnlp_planner.core.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS, SCHEMES,
+                                        InterceptRequest, PlannerConfig, Sphere, TargetRelease)
 
 LOG = logging.getLogger("dcnlp_planner")
 
@@ -176,7 +176,7 @@ def _summary(sol) -> str:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from dcnlp_planner.solver import InterceptPlanner
+    from dcnlp_planner.core.solver import InterceptPlanner
 
     obstacles = tuple(Sphere(tuple(o[:3]), o[3]) for o in args.obstacle)
     request = InterceptRequest(TargetRelease(tuple(args.release), tuple(args.velocity)),
@@ -185,7 +185,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     planner = InterceptPlanner(config)
     minima = None
     if args.starts > 1:
-        from dcnlp_planner.multistart import COST_RTOL, multistart, Q_TOL_RAD, TF_TOL_S
+        from dcnlp_planner.tools.multistart import COST_RTOL, multistart, Q_TOL_RAD, TF_TOL_S
         sol, minima, _ = multistart(planner, request, args.starts, args.seed, args.jobs)
     else:
         sol = planner.solve(request)
@@ -207,7 +207,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if args.out:
         _write_json(args.out, "solution.json", doc)
     if args.plot and sol.succeeded:
-        from dcnlp_planner import plots
+        from dcnlp_planner.tools import plots
         for path in plots.plot_solution(sol, planner.model, args.plot):
             LOG.info("wrote %s", path)
     return 0 if sol.succeeded else 1
@@ -240,36 +240,36 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.out:
         _write_json(args.out, "sweep.json", doc)
     if args.plot:
-        from dcnlp_planner import plots
+        from dcnlp_planner.tools import plots
         for path in plots.plot_sweep(cases, args.plot, config):
             LOG.info("wrote %s", path)
     return 0 if all(c.solution.succeeded for c in cases) else 1
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from dcnlp_planner import bench
+    from dcnlp_planner.tools import bench
     return bench.main(args)
 
 
 def cmd_record_samples(args: argparse.Namespace) -> int:
-    from dcnlp_planner.samples import record_samples
+    from dcnlp_planner.tools.samples import record_samples
     for path in record_samples(args.out, progress=lambda m: print(m, file=sys.stderr)):
         print(path)
     return 0
 
 
 def cmd_stress(args: argparse.Namespace) -> int:
-    from dcnlp_planner import stress
+    from dcnlp_planner.tools import stress
     return stress.main(args)
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from dcnlp_planner.replay import main as replay_main
+    from dcnlp_planner.bag.replay import main as replay_main
     return replay_main(["info", args.bag] + (["--json"] if args.json else []))
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from dcnlp_planner.replay import main as replay_main
+    from dcnlp_planner.bag.replay import main as replay_main
     return replay_main(args.rest)
 
 

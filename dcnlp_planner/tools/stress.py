@@ -31,7 +31,7 @@ import time
 import numpy as np
 from visualization_msgs.msg import Marker, MarkerArray
 
-from dcnlp_planner.harness import NodeProcess, percentiles
+from dcnlp_planner.tools.harness import NodeProcess, percentiles
 
 BAD_RELEASES = (
     ("NaN position", {"position": (math.nan, 0.5, 6.0)}),

@@ -35,13 +35,13 @@ import time
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.compiled import build_compiled_nlp
+from dcnlp_planner.core.compiled import build_compiled_nlp
 from dcnlp_planner.errors import ConfigurationError
-from dcnlp_planner.gapclosing import build_gap_closing_nlp
-from dcnlp_planner.model import ArmModel
-from dcnlp_planner.problem import InterceptRequest, PlannerConfig, validate_request
-from dcnlp_planner.transcription import make_transcription
-from dcnlp_planner.verification import OpenLoopSimulator, min_clearance_along
+from dcnlp_planner.core.gapclosing import build_gap_closing_nlp
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, validate_request
+from dcnlp_planner.core.transcription import make_transcription
+from dcnlp_planner.core.verification import OpenLoopSimulator, min_clearance_along
 
 LOG = logging.getLogger(__name__)
 

@@ -29,7 +29,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
-from dcnlp_planner.model import ArmModel  # noqa: E402
+from dcnlp_planner.core.model import ArmModel  # noqa: E402
 
 JOINTS = ("theta1", "theta2", "theta3")
 

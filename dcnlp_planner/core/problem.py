@@ -29,7 +29,7 @@ import numpy as np
 
 from dcnlp_planner.errors import (ConfigurationError, InvalidInputError, ObstacleConflictError,
                                   UnreachableTargetError)
-from dcnlp_planner.model import STANDARD_GRAVITY_M_S2, ArmModel
+from dcnlp_planner.core.model import STANDARD_GRAVITY_M_S2, ArmModel
 
 SCHEMES = ("hermite-simpson", "trapezoidal", "euler")
 DYNAMICS_FORMS = ("implicit", "explicit")

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.model import ArmModel
-from dcnlp_planner.problem import Sphere, arm_clearances
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.problem import Sphere, arm_clearances
 
 _SIM_TOL = 1e-12
 

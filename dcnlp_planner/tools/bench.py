@@ -37,11 +37,12 @@ import time
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.model import ArmModel
-from dcnlp_planner.paper import paper_request, run_sweep
-from dcnlp_planner.problem import InterceptRequest, PlannerConfig, TargetRelease, validate_request
-from dcnlp_planner.solver import InterceptPlanner
-from dcnlp_planner.verification import OpenLoopSimulator
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.paper import paper_request, run_sweep
+from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, TargetRelease,
+                                        validate_request)
+from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.core.verification import OpenLoopSimulator
 
 LOG = logging.getLogger(__name__)
 
@@ -120,7 +121,7 @@ def node_latency(requests: int, segments: int) -> dict:
     Releases are sent one at a time (the next after the previous one's diagnostic), 6 m
     above the paper's point with the y coordinate varied by up to 5 cm, stamped "now".
     """
-    from dcnlp_planner.harness import NodeProcess
+    from dcnlp_planner.tools.harness import NodeProcess
 
     rng = np.random.default_rng(3)
     latencies, answered = [], 0
@@ -143,8 +144,8 @@ def node_latency(requests: int, segments: int) -> dict:
 
 _BUILD_SCRIPT = """
 import json, time
-from dcnlp_planner.problem import PlannerConfig
-from dcnlp_planner.solver import InterceptPlanner
+from dcnlp_planner.core.problem import PlannerConfig
+from dcnlp_planner.core.solver import InterceptPlanner
 t = time.perf_counter()
 planner = InterceptPlanner(PlannerConfig(max_obstacles=1))
 print(json.dumps([time.perf_counter() - t, planner.derivatives_cached]))

@@ -32,7 +32,7 @@ import math
 import numpy as np
 
 from dcnlp_planner.errors import ConfigurationError
-from dcnlp_planner.model import ArmModel
+from dcnlp_planner.core.model import ArmModel
 
 HOLD_MODES = ("gravity", "zero")
 

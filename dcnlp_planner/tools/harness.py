@@ -40,7 +40,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from dcnlp_planner.errors import DcnlpError
-from dcnlp_planner.node import LATCHED
+from dcnlp_planner.ros.node import LATCHED
 
 DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
 

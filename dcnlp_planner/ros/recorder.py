@@ -27,7 +27,7 @@ import time
 
 from rclpy.serialization import serialize_message
 
-from dcnlp_planner.bag import BagWriter, QosInfo
+from dcnlp_planner.bag.rosbag2 import BagWriter, QosInfo
 from dcnlp_planner.errors import BagError
 
 #: What the node records: topic name as stored in the bag -> (type, offered QoS).

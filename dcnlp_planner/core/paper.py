@@ -29,8 +29,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from dcnlp_planner.problem import InterceptRequest, PlannerConfig, Sphere, TargetRelease
-from dcnlp_planner.solver import InterceptPlanner, Solution
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, Sphere, TargetRelease
+from dcnlp_planner.core.solver import InterceptPlanner, Solution
 
 PAPER_RELEASE_M = (1.0, 0.5, 0.0)
 PAPER_VELOCITY_M_S = (0.0, 0.0, 0.0)

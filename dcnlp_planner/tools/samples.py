@@ -34,8 +34,8 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from visualization_msgs.msg import Marker, MarkerArray
 
-from dcnlp_planner.node import LATCHED, PlannerNode, RELIABLE
-from dcnlp_planner.paper import OBSTACLE_CENTER_M, PAPER_RELEASE_M, SWEEP_RADII_M
+from dcnlp_planner.ros.node import LATCHED, PlannerNode, RELIABLE
+from dcnlp_planner.core.paper import OBSTACLE_CENTER_M, PAPER_RELEASE_M, SWEEP_RADII_M
 
 LEAD_S = 1.5
 

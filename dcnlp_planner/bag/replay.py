@@ -32,9 +32,9 @@ from typing import Sequence
 
 import numpy as np
 
-from dcnlp_planner.bag import bag_summary, read_bag, recover_bag, require_valid_schemas
+from dcnlp_planner.bag.rosbag2 import bag_summary, read_bag, recover_bag, require_valid_schemas
 from dcnlp_planner.errors import BagError, DcnlpError
-from dcnlp_planner.problem import InterceptRequest, PlannerConfig
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
 
 #: What counts as the same plan: joint angles (rad), torques (N m), t_f (s), relative J.
 TOLERANCES = {"q_rad": 1e-3, "tau_nm": 1e-2, "tf_s": 1e-4, "cost_rel": 1e-4}
@@ -90,7 +90,7 @@ def _params(contents) -> dict:
 
 def replay_offline(path) -> tuple[list[ReplayRow], object]:
     """Plan every recorded request again and compare (rows, bag contents)."""
-    from dcnlp_planner.solver import InterceptPlanner
+    from dcnlp_planner.core.solver import InterceptPlanner
     from msg_adapters import conversions as conv
 
     contents = read_bag(path)

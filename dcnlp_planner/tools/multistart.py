@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dcnlp_planner.problem import InterceptRequest, PlannerConfig, validate_request
-from dcnlp_planner.solver import InterceptPlanner, Solution
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, validate_request
+from dcnlp_planner.core.solver import InterceptPlanner, Solution
 
 #: Two solutions are one local minimum when J agrees to this relative amount, t_f to
 #: TF_TOL_S and every final joint angle to Q_TOL_RAD.

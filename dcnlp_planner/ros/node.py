@@ -15,8 +15,8 @@
 """The ROS 2 planner node: ``ros2 run dcnlp_planner planner_node``.
 
 Thin by design: messages become typed data in :mod:`msg_adapters`, plans come from
-:class:`~dcnlp_planner.solver.InterceptPlanner`, the torque schedule from
-:mod:`dcnlp_planner.execution`. What lives here is threading and timing:
+:class:`~dcnlp_planner.core.solver.InterceptPlanner`, the torque schedule from
+:mod:`dcnlp_planner.core.execution`. What lives here is threading and timing:
 
 * Solving runs in a worker thread, never in the executor. Requests are latest-wins: a
   request still waiting when a newer one arrives is *superseded* (WARN diagnostic), and so is
@@ -56,11 +56,11 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from dcnlp_planner.errors import DcnlpError, InvalidInputError, UnreachableTargetError
-from dcnlp_planner.execution import (HOLD_MODES, braking_phase, command_schedule,
-                                     limit_violation, state_at)
-from dcnlp_planner.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS, SCHEMES,
-                                   InterceptRequest, PlannerConfig)
-from dcnlp_planner.solver import InterceptPlanner
+from dcnlp_planner.core.execution import (HOLD_MODES, braking_phase, command_schedule,
+                                          limit_violation, state_at)
+from dcnlp_planner.core.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS, SCHEMES,
+                                        InterceptRequest, PlannerConfig)
+from dcnlp_planner.core.solver import InterceptPlanner
 from msg_adapters import conversions as conv
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -279,7 +279,7 @@ class PlannerNode(Node):
 
         This primes the warm start and the latency estimate with representative times.
         """
-        from dcnlp_planner.paper import paper_request
+        from dcnlp_planner.core.paper import paper_request
         cold = self.planner.solve(paper_request(0.0), warm=False)
         later = paper_request(0.0)
         later = replace(later, release=later.release.advanced(0.1))
@@ -293,7 +293,7 @@ class PlannerNode(Node):
         """Open the bag when ``record`` is on; a failure is reported, planning goes on."""
         if not self._param("record"):
             return
-        from dcnlp_planner.recorder import NodeRecorder
+        from dcnlp_planner.ros.recorder import NodeRecorder
         name = self._param("bag_name") or (time.strftime("dcnlp_%Y%m%d_%H%M%S")
                                            + f"_{os.getpid()}")
         params = {k: json.dumps(v.tolist() if hasattr(v, "tolist") else v)

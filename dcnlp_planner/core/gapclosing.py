@@ -32,7 +32,7 @@ CasADi's fatrop interface takes no user derivative functions, but it loads ``nlp
 ``nlp_hess_l`` and the rest from the oracle's shared library when they are there. So the
 oracle and all its derivatives (block-diagonal Hessian, since every stage's functions see
 only that stage's variables) are generated and compiled together, cached like
-:mod:`dcnlp_planner.compiled`'s.
+:mod:`dcnlp_planner.core.compiled`'s.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.compiled import compile_functions, hessian_triplets, sparse_from_triplets
+from dcnlp_planner.core.compiled import compile_functions, hessian_triplets, sparse_from_triplets
 from dcnlp_planner.errors import ConfigurationError
 
 

@@ -1,0 +1,100 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""The package layout's dependency rule, read from the import statements themselves.
+
+``core`` is the numerical core: it imports no ROS runtime, no message package, and nothing
+of ``ros``, ``bag``, ``tools`` or ``msg_adapters``. ``msg_adapters`` converts messages and
+never spins: no rclpy at all. ``bag`` works without a ROS runtime except where it
+republishes (``replay --publish``) or decodes, which it does through lazy imports.
+"""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "dcnlp_planner"
+#: Python packages of ROS that a module may import only outside the core.
+ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "geometry_msgs",
+                "nav_msgs", "trajectory_msgs", "visualization_msgs", "diagnostic_msgs",
+                "sensor_msgs", "ament_index_python", "launch", "launch_ros"}
+
+
+def _imports(path: Path, top_level_only: bool = False) -> set[str]:
+    """Dotted names a module imports (``top_level_only``: not inside functions)."""
+    tree = ast.parse(path.read_text(), str(path))
+    nodes = tree.body if top_level_only else ast.walk(tree)
+    out = set()
+    for node in nodes:
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+    return out
+
+
+def _modules(folder: Path) -> list[Path]:
+    return sorted(folder.rglob("*.py"))
+
+
+def test_every_concern_has_its_folder():
+    assert {p.name for p in PKG.iterdir() if (p / "__init__.py").is_file()} == {
+        "core", "ros", "bag", "tools"}
+    loose = {p.name for p in PKG.glob("*.py")}
+    assert loose == {"__init__.py", "__main__.py", "errors.py"}, loose
+
+
+@pytest.mark.parametrize("path", _modules(PKG / "core"), ids=lambda p: p.name)
+def test_core_imports_no_ros_and_nothing_outside_the_core(path):
+    for name in _imports(path):
+        top = name.split(".")[0]
+        assert top not in ROS_PACKAGES and top != "msg_adapters", (path.name, name)
+        if top == "dcnlp_planner":
+            assert name == "dcnlp_planner.errors" or name.startswith("dcnlp_planner.core"), \
+                (path.name, name)
+
+
+@pytest.mark.parametrize("path", _modules(ROOT / "msg_adapters"), ids=lambda p: p.name)
+def test_adapters_never_spin(path):
+    for name in _imports(path):
+        assert name.split(".")[0] != "rclpy", (path.name, name)
+        assert not name.startswith(("dcnlp_planner.ros", "dcnlp_planner.tools",
+                                    "dcnlp_planner.bag")), (path.name, name)
+
+
+@pytest.mark.parametrize("path", _modules(PKG / "bag"), ids=lambda p: p.name)
+def test_bag_needs_no_ros_runtime_to_import(path):
+    for name in _imports(path, top_level_only=True):
+        assert name.split(".")[0] != "rclpy", (path.name, name)
+        assert not name.startswith(("dcnlp_planner.ros", "dcnlp_planner.tools")), \
+            (path.name, name)
+
+
+def test_core_imports_in_a_fresh_interpreter_without_ros():
+    """Importing every core module loads no ROS module at all."""
+    import subprocess
+    import sys
+    names = [f"dcnlp_planner.core.{p.stem}" for p in _modules(PKG / "core")
+             if p.stem != "__init__"]
+    code = ("import importlib, sys\n"
+            f"for n in {names!r}: importlib.import_module(n)\n"
+            f"bad = sorted(m for m in sys.modules if m.split('.')[0] in {sorted(ROS_PACKAGES)!r}"
+            " or m.startswith('msg_adapters'))\n"
+            "print(bad); sys.exit(1 if bad else 0)\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
