@@ -6,8 +6,7 @@ BIN := $(VENV)/bin
 OUT ?= results
 SOURCES := $(shell find dcnlp_planner msg_adapters -name '*.py' 2>/dev/null) \
 	setup.py setup.cfg package.xml $(wildcard config/*.yaml) $(wildcard launch/*.py) \
-	$(wildcard urdf/*.urdf)
-export AMENT_PREFIX_PATH := $(abspath $(VENV))
+	$(wildcard bags/*/*) rosdep.yaml
 export PYTHONDONTWRITEBYTECODE := 1
 
 .PHONY: demo test bench venv clean

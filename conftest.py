@@ -12,14 +12,13 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Shared pytest set-up: the source tree first on sys.path, the ament prefix of the venv."""
+"""Shared pytest set-up: the test helpers on sys.path, DDS discovery kept on this machine."""
 
 import os
 import sys
 
-# The ROS wheels install their ament prefix at the venv root; ament_index_python finds
-# message definitions there only if AMENT_PREFIX_PATH says so.
-os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+# AMENT_PREFIX_PATH is deliberately left as the user's shell has it (usually unset): the
+# package finds the ROS wheels' ament index at the interpreter's prefix by itself.
 os.environ.setdefault("MPLBACKEND", "Agg")
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "test"))
 # ROS tests talk over real DDS: keep discovery on this machine. Each test module picks its
