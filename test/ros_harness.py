@@ -30,6 +30,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from dcnlp_planner.ros.node import LATCHED, RELIABLE
+from dcnlp_planner.ros.spinning import BackgroundSpinner
 
 _DOMAINS = itertools.count((os.getpid() % 40) * 2 + 10)
 
@@ -108,16 +109,8 @@ def release_msg(stamp, position, velocity=(0.0, 0.0, 0.0), frame="base_link"):
     return msg
 
 
-class Spinner:
-    """Spins nodes in a background thread of a multi-threaded executor."""
+class Spinner(BackgroundSpinner):
+    """Spins nodes in a background thread; ``stop()`` joins it, then tears everything down."""
 
     def __init__(self, context, *nodes):
-        self.executor = MultiThreadedExecutor(context=context)
-        for n in nodes:
-            self.executor.add_node(n)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
-
-    def stop(self):
-        self.executor.shutdown(timeout_sec=2.0)
-        self.thread.join(timeout=5.0)
+        super().__init__(context, nodes, executor=MultiThreadedExecutor(context=context))

@@ -58,9 +58,6 @@ def ros():
     finally:
         node.shutdown()
         spinner.stop()
-        node.destroy_node()
-        listener.node.destroy_node()
-        rclpy.shutdown(context=context)
 
 
 def _now(node):

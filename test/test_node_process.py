@@ -57,8 +57,6 @@ def planner_process():
         if proc.poll() is None:
             proc.kill()
         spinner.stop()
-        listener.node.destroy_node()
-        rclpy.shutdown(context=context)
 
 
 def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
@@ -139,5 +137,45 @@ def test_solver_limit_is_reported_and_nothing_is_sent(limit, ipopt_status):
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=20)
         spinner.stop()
-        listener.node.destroy_node()
-        rclpy.shutdown(context=context)
+
+
+def test_shipped_parameter_file_applies_under_a_namespace(tmp_path):
+    """The shipped config, one value changed, reaches a node launched under a namespace.
+
+    Launch's ``namespace:=ns1`` and ``ros2 run ... -r __ns:=/ns1`` give the node the same
+    fully qualified name; a file keyed ``dcnlp_planner:`` would silently not apply to it.
+    """
+    import yaml
+    from rclpy.parameter_client import AsyncParameterClient
+    doc = yaml.safe_load(open(os.path.join(ROOT, "config", "planner.yaml")))
+    params = next(iter(doc.values()))["ros__parameters"]
+    params.update({"segments": 30, "tf_max_s": 1.75, "joint_names": ["a1", "a2", "a3"]})
+    path = tmp_path / "planner.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    domain = fresh_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    proc = subprocess.Popen([EXECUTABLE, "--ros-args", "--params-file", str(path),
+                             "-r", "__ns:=/ns1"], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    listener = Listener(context, namespace="/ns1")
+    spinner = Spinner(context, listener.node)
+    try:
+        assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60)
+        client = AsyncParameterClient(listener.node, "/ns1/dcnlp_planner")
+        assert client.wait_for_services(timeout_sec=10.0)
+        future = client.get_parameters(["segments", "tf_max_s", "joint_names", "scheme"])
+        end = time.monotonic() + 10
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.02)
+        values = [v for v in future.result().values]
+        assert values[0].integer_value == 30
+        assert values[1].double_value == pytest.approx(1.75)
+        assert list(values[2].string_array_value) == ["a1", "a2", "a3"]
+        assert values[3].string_value == params["scheme"]
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=20)
+        spinner.stop()

@@ -33,7 +33,6 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -41,6 +40,7 @@ from visualization_msgs.msg import MarkerArray
 
 from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.ros.node import LATCHED
+from dcnlp_planner.ros.spinning import BackgroundSpinner
 
 DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -81,10 +81,7 @@ class NodeProcess:
                                       lambda m: self._keep(self.diagnostics, m), DEEP)
         self.releases = self.node.create_publisher(Odometry, "target_release", DEEP)
         self.obstacles = self.node.create_publisher(MarkerArray, "obstacles", LATCHED)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._spinner = threading.Thread(target=self._spin, daemon=True)
-        self._spinner.start()
+        self._spinner = BackgroundSpinner(self.context, [self.node])
         end = time.monotonic() + 120
         while self.releases.get_subscription_count() == 0:
             if self.proc.poll() is not None or time.monotonic() > end:
@@ -93,13 +90,6 @@ class NodeProcess:
             time.sleep(0.05)
         time.sleep(0.5)
         return self
-
-    def _spin(self) -> None:
-        while rclpy.ok(context=self.context):
-            try:
-                self.executor.spin_once(timeout_sec=0.01)
-            except Exception:  # noqa: BLE001  (the context is going away)
-                return
 
     def _keep(self, where, msg) -> None:
         with self.lock:
@@ -150,9 +140,7 @@ class NodeProcess:
                 self.proc.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._spinner.join(timeout=2.0)
+        self._spinner.stop()
 
 
 def percentiles(values: Sequence[float]) -> dict:

@@ -24,17 +24,17 @@ from __future__ import annotations
 
 from pathlib import Path
 import shutil
-import threading
 import time
+from typing import Mapping
 
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dcnlp_planner.ros.node import LATCHED, PlannerNode, RELIABLE
+from dcnlp_planner.ros.spinning import BackgroundSpinner
 from dcnlp_planner.core.paper import OBSTACLE_CENTER_M, PAPER_RELEASE_M, SWEEP_RADII_M
 
 LEAD_S = 1.5
@@ -65,8 +65,12 @@ def _obstacle(radius: float) -> MarkerArray:
     return MarkerArray(markers=markers)
 
 
-def record(out_dir, name: str, radii, progress=print) -> Path:
-    """Run the node with recording on through one release per radius; return the bag."""
+def record(out_dir, name: str, radii, progress=print,
+           overrides: Mapping[str, object] | None = None) -> Path:
+    """Run the node with recording on through one release per radius; return the bag.
+
+    ``overrides``: further node parameters (name -> value), e.g. fewer segments in tests.
+    """
     out = Path(out_dir)
     if (out / name).exists():
         shutil.rmtree(out / name)
@@ -75,22 +79,22 @@ def record(out_dir, name: str, radii, progress=print) -> Path:
     node = PlannerNode(context=context, parameter_overrides=[
         Parameter("record", value=True), Parameter("bag_dir", value=str(out)),
         Parameter("bag_name", value=name), Parameter("max_obstacles", value=1),
-        Parameter("clearance_m", value=0.0), Parameter("start_from", value="home")])
+        Parameter("clearance_m", value=0.0), Parameter("start_from", value="home"),
+        *(Parameter(k, value=v) for k, v in (overrides or {}).items())])
     driver = rclpy.create_node("sample_driver", context=context)
     releases = driver.create_publisher(Odometry, "target_release", RELIABLE)
     obstacles = driver.create_publisher(MarkerArray, "obstacles", LATCHED)
-    executor = MultiThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(driver)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    spinner = BackgroundSpinner(context, [node, driver])
     try:
         time.sleep(1.0)
         for radius in radii:
             obstacles.publish(_obstacle(radius))
-            want = 1 if radius > 0 else 0
+            # Wait for this very sphere, not just for a count of one: the previous radius
+            # also counts one, and a release planned around it would record the wrong case.
+            want = [radius] if radius > 0 else []
             end = time.monotonic() + 5
-            while len(node._obstacles) != want and time.monotonic() < end:
+            while (sorted(o.radius_m for o in node._obstacles.values()) != want
+                   and time.monotonic() < end):
                 time.sleep(0.02)
             before = node.stats["planned"] + node.stats["failed"] + node.stats["rejected"]
             releases.publish(_release(node))
@@ -101,11 +105,10 @@ def record(out_dir, name: str, radii, progress=print) -> Path:
             time.sleep(LEAD_S + 1.2)  # the stream: 0.63 s of catch and 0.4 s of braking
             progress(f"{name}: Rs = {radius:.1f} m recorded ({node.stats})")
     finally:
+        # The planner's own threads first (worker, torque stream, recorder), then the
+        # spinning thread, the executor and the context, in that order.
         node.shutdown()
-        executor.shutdown(timeout_sec=2.0)
-        node.destroy_node()
-        driver.destroy_node()
-        rclpy.shutdown(context=context)
+        spinner.stop()
     return out / name
 
 

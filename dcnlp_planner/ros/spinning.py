@@ -1,0 +1,80 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""In-process rclpy with an orderly end: spin in a thread, stop it, then tear down.
+
+Shutting a context down while another thread is still inside ``executor.spin`` can abort
+the process ("terminate called without an active exception": a C++ thread destroyed while
+joinable). :class:`BackgroundSpinner` therefore stops in a fixed order: the spinning
+thread is told to stop and joined, then the executor is shut down, then the nodes are
+destroyed, then the context. Every in-process user (samples, harness, tests) goes through it.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Iterable
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
+
+LOG = logging.getLogger(__name__)
+
+
+class BackgroundSpinner:
+    """Spin ``nodes`` of ``context`` in a thread until :meth:`stop`.
+
+    >>> context = rclpy.Context(); rclpy.init(context=context)
+    >>> spinner = BackgroundSpinner(context, [node])
+    >>> ...
+    >>> spinner.stop()   # joins, shuts the executor, destroys the nodes, shuts the context
+    """
+
+    def __init__(self, context: Context, nodes: Iterable[Node],
+                 executor: Executor | None = None, period_s: float = 0.01) -> None:
+        self.context = context
+        self.nodes = list(nodes)
+        self.executor = executor if executor is not None else SingleThreadedExecutor(
+            context=context)
+        for node in self.nodes:
+            self.executor.add_node(node)
+        self._period_s = period_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name="dcnlp-spin", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        # spin_once with a short timeout, not spin(): the loop must notice _stop promptly.
+        while not self._stop.is_set() and self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=self._period_s)
+            except rclpy.executors.ExternalShutdownException:
+                return
+
+    def stop(self, *, shutdown_context: bool = True, timeout_s: float = 5.0) -> bool:
+        """Stop spinning and tear down in order; return False if the thread did not end."""
+        self._stop.set()
+        self._thread.join(timeout=timeout_s)
+        joined = not self._thread.is_alive()
+        if not joined:
+            LOG.warning("the spinning thread did not end within %.1f s", timeout_s)
+        self.executor.shutdown(timeout_sec=timeout_s)
+        for node in self.nodes:
+            node.destroy_node()
+        if shutdown_context:
+            rclpy.try_shutdown(context=self.context)
+        return joined
