@@ -21,6 +21,7 @@ diagnostic.
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Mapping, Sequence
 
@@ -34,6 +35,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from dcnlp_planner.errors import InvalidInputError
 from dcnlp_planner.core.problem import Sphere, TargetRelease
+from dcnlp_planner.core.solver import WarmStart
 
 ObstacleKey = tuple[str, int]
 #: Largest sphere radius (m) accepted from a marker: anything larger is a unit mistake.
@@ -192,6 +194,46 @@ def effort_command(torques: Sequence[float]) -> Float64MultiArray:
     msg.layout.dim = [MultiArrayDimension(label="joints", size=3, stride=3)]
     msg.data = values
     return msg
+
+
+#: Labels of a recorded solver start, in the order its vectors are concatenated.
+START_LAYOUT = ("w", "lam_w", "lam_g")
+
+
+def solver_start(start: WarmStart) -> Float64MultiArray:
+    """Pack a solver's primal-dual start point into one array, a labelled dimension a part.
+
+    The parts: the decision vector, its bound multipliers, the constraint multipliers.
+    """
+    parts = [np.asarray(getattr(start, name), dtype=float).ravel() for name in START_LAYOUT]
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=int(p.size), stride=int(p.size))
+                      for label, p in zip(START_LAYOUT, parts)]
+    msg.data = np.concatenate(parts).tolist()
+    return msg
+
+
+def solver_start_from(msg: Float64MultiArray) -> WarmStart:
+    """Read back what :func:`solver_start` packed; refuse any other layout."""
+    labels = tuple(d.label for d in msg.layout.dim)
+    sizes = [int(d.size) for d in msg.layout.dim]
+    data = np.asarray(msg.data, dtype=float)
+    if labels != START_LAYOUT or sum(sizes) != data.size:
+        raise InvalidInputError(
+            f"a solver start needs dimensions {list(START_LAYOUT)} adding up to its data, got "
+            f"{list(labels)} of sizes {sizes} for {data.size} values")
+    w, lam_w, lam_g = np.split(data, np.cumsum(sizes)[:2])
+    return WarmStart(w, lam_w, lam_g)
+
+
+def spheres_json(spheres: Sequence[Sphere]) -> str:
+    """Spheres as JSON ``[[x, y, z, r], ...]`` (m), exactly as planned (17 digits)."""
+    return json.dumps([[*map(float, s.center_m), float(s.radius_m)] for s in spheres])
+
+
+def spheres_from_json(text: str) -> tuple[Sphere, ...]:
+    """Read what :func:`spheres_json` wrote."""
+    return tuple(Sphere(tuple(v[:3]), v[3]) for v in json.loads(text))
 
 
 def _marker(ns: str, mid: int, mtype: int, frame_id: str, stamp_ns: int) -> Marker:

@@ -83,8 +83,6 @@ def _stop(context, listener, spinner, proc=None):
         proc.kill()  # a failed assertion must not leave a node running
         proc.wait(timeout=10)
     spinner.stop()
-    listener.node.destroy_node()
-    rclpy.shutdown(context=context)
 
 
 def _catch(listener, count=1):
@@ -114,7 +112,7 @@ def test_recording_opens_in_three_independent_readers(tmp_path):
     assert meta["relative_file_paths"] == ["run_0.mcap"]
     names = {t["topic_metadata"]["name"] for t in meta["topics_with_message_count"]}
     assert names == {"/target_release", "/obstacles", "/joint_trajectory", "/effort_commands",
-                     "/dcnlp_planner/markers", "/diagnostics"}
+                     "/dcnlp_planner/markers", "/diagnostics", "/dcnlp_planner/plan_start"}
     assert all(t["topic_metadata"]["type_description_hash"].startswith("RIHS01_")
                for t in meta["topics_with_message_count"])
     with open(bag / "run_0.mcap", "rb") as f:
@@ -203,9 +201,48 @@ def _run_replay(*args):
 
 @pytest.mark.parametrize("bag", ["case0", "sweep"])
 def test_sample_bags_replay_clean(bag):
-    proc = _run_replay(str(ROOT / "bags" / bag))
+    proc = _run_replay(str(ROOT / "bags" / bag), "--json")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "0 regressions" in proc.stdout
+    rows = json.loads(proc.stdout)["requests"]
+    # Each plan is solved again from the start the node recorded: the same solve, exactly.
+    assert rows and all(r["start"] == "recorded" and r["ok"] for r in rows)
+    assert max(r["max_dq_rad"] for r in rows) == 0.0
+
+
+def test_replay_without_recorded_starts_uses_its_own_and_says_so(tmp_path, capsys):
+    """A bag from before ``plan_start`` existed still replays, marked ``own``."""
+    src = ROOT / "bags" / "case0"
+    contents = read_bag(src)
+    dst = tmp_path / "old"
+    dst.mkdir()
+    from mcap.writer import Writer
+    with open(next(src.glob("*.mcap")), "rb") as f_in, open(dst / "old_0.mcap", "wb") as f_out:
+        reader = make_reader(f_in)
+        summary = reader.get_summary()
+        writer = Writer(f_out)
+        writer.start(profile=reader.get_header().profile, library="test")
+        ids = {}
+        for schema in summary.schemas.values():
+            ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+        channels = {}
+        for channel in summary.channels.values():
+            if channel.topic.endswith("plan_start"):
+                continue
+            channels[channel.id] = writer.register_channel(
+                channel.topic, channel.message_encoding, ids[channel.schema_id],
+                channel.metadata)
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, record.metadata)
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            if channel.id in channels:
+                writer.add_message(channels[channel.id], message.log_time, message.data,
+                                   message.publish_time)
+        writer.finish()
+    assert any(m.topic.endswith("plan_start") for m in contents.messages)
+    capsys.readouterr()
+    assert replay_main([str(dst / "old_0.mcap"), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["requests"]
+    assert [r["start"] for r in rows] == ["own"] and rows[0]["ok"]
 
 
 def _bad_files(tmp_path):
@@ -259,8 +296,6 @@ def test_publish_republishes_with_original_timing():
         assert listener.wait_for(lambda lst: lst.trajectories and len(lst.efforts) >= 121, 15)
     finally:
         spinner.stop()
-        listener.node.destroy_node()
-        rclpy.shutdown(context=context)
     recorded = [m for m in read_bag(ROOT / "bags" / "case0").messages
                 if m.topic == "/effort_commands"]
     span_recorded = (recorded[-1].log_time_ns - recorded[0].log_time_ns) * 1e-9

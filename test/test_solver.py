@@ -19,6 +19,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from dcnlp_planner.errors import ConfigurationError
 from dcnlp_planner.core.paper import paper_request, run_sweep
 from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
                                         arm_clearances)
@@ -221,3 +222,28 @@ def test_table2_structure(hs):
     assert costs[2] > costs[1] + 0.1                      # Rs = 0.4: first active case
     assert costs[2] < costs[3] < costs[4]                 # J rises with Rs
     assert all(0.55 < c.solution.tf_s < 0.6285 for c in cases)
+
+
+def test_a_plan_repeats_exactly_from_its_recorded_start():
+    """``Solution.initial`` + ``warm_started`` is all a replay needs to repeat a solve.
+
+    The warm start a planner holds depends on what it solved before (on a busy node, on
+    timing); solved from the recorded start, a fresh planner gets the same plan bit for bit.
+    """
+    cfg = PlannerConfig(segments=40)
+    node = InterceptPlanner(cfg)
+    node.solve(paper_request(0.0))
+    request = paper_request(0.0)
+    request = replace(request, release=TargetRelease((1.02, 0.5, 0.0)))
+    warm = node.solve(request)
+    assert warm.succeeded and warm.warm_started and warm.initial is not None
+    fresh = InterceptPlanner(cfg)
+    again = fresh.solve_from_start(request, warm.initial, warm=warm.warm_started)
+    assert again.iterations == warm.iterations
+    assert np.array_equal(again.q, warm.q) and np.array_equal(again.tau, warm.tau)
+    # Without it, the fresh planner starts cold: another path to (nearly) the same optimum.
+    cold = fresh.solve(request, warm=False)
+    assert cold.iterations != warm.iterations
+    with pytest.raises(ConfigurationError, match="another structure"):
+        InterceptPlanner(PlannerConfig(segments=30)).solve_from_start(
+            request, warm.initial, warm=True)

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 2507888359
+    nanoseconds: 2506546198
   starting_time:
-    nanoseconds_since_epoch: 1797077378842057668
-  message_count: 126
+    nanoseconds_since_epoch: 1797392285354914525
+  message_count: 127
   topics_with_message_count:
   - topic_metadata:
       name: /target_release
@@ -139,6 +139,28 @@ rosbag2_bagfile_information:
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
     message_count: 1
+  - topic_metadata:
+      name: /dcnlp_planner/plan_start
+      type: std_msgs/msg/Float64MultiArray
+      serialization_format: cdr
+      offered_qos_profiles:
+      - history: keep_last
+        depth: 10
+        reliability: reliable
+        durability: volatile
+        deadline:
+          sec: 2147483647
+          nsec: 4294967295
+        lifespan:
+          sec: 2147483647
+          nsec: 4294967295
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 2147483647
+          nsec: 4294967295
+        avoid_ros_namespace_conventions: false
+      type_description_hash: RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
+    message_count: 1
   compression_format: ''
   compression_mode: ''
   relative_file_paths:
@@ -146,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: case0_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797077378842057668
+      nanoseconds_since_epoch: 1797392285354914525
     duration:
-      nanoseconds: 2507888359
-    message_count: 126
+      nanoseconds: 2506546198
+    message_count: 127
   custom_data: null
   ros_distro: jazzy

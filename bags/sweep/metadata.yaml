@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 36246314316
+    nanoseconds: 34559815681
   starting_time:
-    nanoseconds_since_epoch: 1797077387227295772
-  message_count: 1386
+    nanoseconds_since_epoch: 1797392290148391662
+  message_count: 1397
   topics_with_message_count:
   - topic_metadata:
       name: /target_release
@@ -139,6 +139,28 @@ rosbag2_bagfile_information:
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
     message_count: 11
+  - topic_metadata:
+      name: /dcnlp_planner/plan_start
+      type: std_msgs/msg/Float64MultiArray
+      serialization_format: cdr
+      offered_qos_profiles:
+      - history: keep_last
+        depth: 10
+        reliability: reliable
+        durability: volatile
+        deadline:
+          sec: 2147483647
+          nsec: 4294967295
+        lifespan:
+          sec: 2147483647
+          nsec: 4294967295
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 2147483647
+          nsec: 4294967295
+        avoid_ros_namespace_conventions: false
+      type_description_hash: RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
+    message_count: 11
   compression_format: ''
   compression_mode: ''
   relative_file_paths:
@@ -146,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: sweep_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797077387227295772
+      nanoseconds_since_epoch: 1797392290148391662
     duration:
-      nanoseconds: 36246314316
-    message_count: 1386
+      nanoseconds: 34559815681
+    message_count: 1397
   custom_data: null
   ros_distro: jazzy

@@ -17,12 +17,21 @@
 Offline (default): every recorded request that produced a trajectory is planned again by a
 fresh planner built with the recorded parameters, from the same ball state, start state and
 obstacles, and compared with what was recorded. Exit status 1 on a regression.
+
+What "the same" means. The node records, with each published plan, the obstacles it planned
+around (diagnostic value ``obstacles``) and the exact primal-dual point its solve started
+from (topic ``~/plan_start``). The replay solves from that point with the same options, so
+the solve repeats step for step: a difference is a change in the code or the libraries,
+never the warm start a busy machine happened to leave, a re-planned attempt or a warm start
+that fell back to cold. Bags recorded before ``~/plan_start`` existed are replayed as
+before, with the replaying planner's own warm starts (row ``start`` "own"), which can differ
+from the node's when it was busy.
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import importlib
 import json
 import math
@@ -78,6 +87,8 @@ class ReplayRow:
     max_dtau_nm: float
     status: str
     ok: bool
+    #: "recorded": solved from the node's own start point; "own": this replay's warm start.
+    start: str = "recorded"
 
 
 def _params(contents) -> dict:
@@ -114,7 +125,7 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
     statics = conv.spheres_from_parameter(params.get("static_obstacles") or [])
     obstacles: dict = {}
     releases, rows = [], []
-    last_traj, obstacles_at_traj = None, ()
+    last_traj, obstacles_at_traj, last_start = None, (), None
     base_frame, g = params["base_frame"], params["gravity_m_s2"]
     for m in contents.messages:
         name = m.topic.rsplit("/", 1)[-1]
@@ -126,6 +137,11 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
                 pass  # the node refused it too and kept its set
         elif name == "target_release":
             releases.append(_decode(m))
+        elif name == "plan_start":
+            try:
+                last_start = conv.solver_start_from(_decode(m))
+            except DcnlpError as err:
+                raise BagError(f"{m.topic} at log time {m.log_time_ns} ns: {err}") from err
         elif name == "joint_trajectory":
             last_traj, obstacles_at_traj = _decode(m), statics + tuple(obstacles.values())
         elif name == "diagnostics" and last_traj is not None:
@@ -140,11 +156,18 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
             release, _ = conv.release_from_odometry(releases[rid], base_frame)
             delay = float(values["start_delay_s"])
             start_state = tuple(json.loads(values["start_state"]))
-            request = InterceptRequest(release.advanced(max(0.0, delay), g), obstacles_at_traj,
+            used = (conv.spheres_from_json(values["obstacles"]) if "obstacles" in values
+                    else obstacles_at_traj)
+            request = InterceptRequest(release.advanced(max(0.0, delay), g), used,
                                        start_state, g)
-            sol = planner.solve(request)
-            rows.append(_compare(rid, values, last_traj, sol))
-            last_traj = None
+            if last_start is not None:
+                sol = planner.solve_from_start(request, last_start,
+                                               warm=values.get("start") == "warm")
+            else:
+                sol = planner.solve(request)
+            row = _compare(rid, values, last_traj, sol)
+            rows.append(row if last_start is not None else replace(row, start="own"))
+            last_traj, last_start = None, None
     return rows, contents
 
 
@@ -272,11 +295,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                           "ok": all(r.ok for r in rows)}, default=float))
     else:
         print(f"{'request':>7} {'t_f rec':>9} {'t_f new':>9} {'J rec':>10} {'J new':>10} "
-              f"{'max dq':>9} {'max dtau':>9}  verdict")
+              f"{'max dq':>9} {'max dtau':>9} {'start':>8}  verdict")
         for r in rows:
             print(f"{r.request_id:>7} {r.recorded_tf_s:>9.5f} {r.replayed_tf_s:>9.5f} "
                   f"{r.recorded_cost:>10.4f} {r.replayed_cost:>10.4f} {r.max_dq_rad:>9.2e} "
-                  f"{r.max_dtau_nm:>9.2e}  {'same' if r.ok else 'REGRESSION'}")
+                  f"{r.max_dtau_nm:>9.2e} {r.start:>8}  {'same' if r.ok else 'REGRESSION'}")
         print(f"{len(rows)} requests replayed, {sum(not r.ok for r in rows)} regressions "
               f"(tolerances: {TOLERANCES})")
     if not rows:

@@ -117,6 +117,9 @@ class Solution:
     dcost_dradius: tuple[float, ...] = ()
     #: Which NLP solver produced the plan ("fatrop", or "ipopt" also after a fatrop failure).
     nlp_solver: str = "ipopt"
+    #: The point the (final) solve started from. With ``warm_started`` it is all that
+    #: :meth:`InterceptPlanner.solve_from_start` needs to reproduce this plan exactly.
+    initial: WarmStart | None = None
 
     @property
     def succeeded(self) -> bool:
@@ -553,9 +556,24 @@ class InterceptPlanner:
 
     def solve_from_guess(self, request: InterceptRequest, guess: WarmStart) -> Solution:
         """Solve from ``guess`` as a cold start (its multipliers are ignored)."""
-        bounds = validate_request(self.model, self.config, request)
         primal = WarmStart(guess.w, np.zeros(self._n_w), np.zeros(self._n_g))
-        return self._solve_from(request, bounds, primal, False)
+        return self.solve_from_start(request, primal, warm=False)
+
+    def solve_from_start(self, request: InterceptRequest, start: WarmStart, *,
+                         warm: bool) -> Solution:
+        """Solve from exactly ``start`` with the warm (or cold) solver options, no fallback.
+
+        Given a plan's ``initial`` and ``warm_started``, this repeats its solve step for
+        step: the offline replay uses it so that its verdict does not depend on which warm
+        start a busy node happened to have.
+        """
+        bounds = validate_request(self.model, self.config, request)
+        if start.w.shape != (self._n_w,) or start.lam_g.shape != (self._n_g,):
+            raise ConfigurationError(
+                f"a start of {start.w.size} variables and {start.lam_g.size} constraints does "
+                f"not fit this NLP ({self._n_w} and {self._n_g}): it was recorded with "
+                "another structure (segments, scheme, collision or max_obstacles)")
+        return self._solve_from(request, bounds, start, warm)
 
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool) -> Solution:
@@ -578,7 +596,7 @@ class InterceptPlanner:
             result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started)
             if stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded":
                 return self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
-                                    tf_bounds)
+                                    tf_bounds, start)
             LOG.info("fatrop ended %s after %d iterations; solving with IPOPT",
                      stats["return_status"], stats["iter_count"])
         began = time.perf_counter()
@@ -587,7 +605,7 @@ class InterceptPlanner:
         elapsed = time.perf_counter() - began + spent
         stats = dict(solver.stats(), solver="ipopt")
         return self._finish(request, result, stats, elapsed, warm_started, p, lbw, ubw,
-                            tf_bounds)
+                            tf_bounds, start)
 
     def _run_fatrop(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
                     warm: bool) -> tuple[dict, dict, float]:
@@ -624,7 +642,7 @@ class InterceptPlanner:
         return result, stats, elapsed
 
     def _finish(self, request, result, stats, elapsed, warm_started, p, lbw, ubw,
-                tf_bounds) -> Solution:
+                tf_bounds, start: WarmStart) -> Solution:
         cfg = self.config
         w = np.asarray(result["x"]).ravel()
         lam_w = np.asarray(result["lam_x"]).ravel()
@@ -671,7 +689,7 @@ class InterceptPlanner:
             iterations=iterations, warm_started=warm_started,
             request=request, warm_start=point, costates=costates,
             obstacle_multipliers=obstacle_mult, dcost_dradius=sensitivity,
-            nlp_solver=stats.get("solver", "ipopt"))
+            nlp_solver=stats.get("solver", "ipopt"), initial=start)
 
     def _obstacle_multipliers(self, lam_g: np.ndarray, count: int) -> np.ndarray:
         """Multipliers (>= 0) of the obstacle constraints: rows path points, cols obstacles."""

@@ -473,7 +473,10 @@ class PlannerNode(Node):
                            "iterations": sol.iterations, "cost": sol.cost, "tf_s": sol.tf_s,
                            "intercept_error_m": sol.intercept_error_m,
                            "min_clearance_m": sol.min_clearance_m,
-                           "warm_started": sol.warm_started, "attempts": attempt + 1})
+                           "warm_started": sol.warm_started, "attempts": attempt + 1,
+                           # What the offline replay needs to repeat this solve exactly.
+                           "start": "warm" if sol.warm_started else "cold",
+                           "obstacles": conv.spheres_json(obstacles)})
             if not sol.succeeded:
                 self._refuse("failed", sol.status, f"release {request_id} failed: "
                              f"{sol.message}", values)
@@ -524,6 +527,10 @@ class PlannerNode(Node):
                                     obstacles)
         with self._lock:
             self._active = (start_ns, sol, brake)
+        if self._recorder is not None and sol.initial is not None:
+            # Recorded only: the exact start makes the offline replay independent of which
+            # warm start this node had (it depends on timing when the machine is busy).
+            self._record("~/plan_start", conv.solver_start(sol.initial))
         self.pub_traj.publish(traj)
         self._record("joint_trajectory", traj)
         self._streamer.start(schedule, start_ns)

@@ -38,6 +38,8 @@ RECORDED_TOPICS = {
     "effort_commands": ("std_msgs/msg/Float64MultiArray", QosInfo()),
     "~/markers": ("visualization_msgs/msg/MarkerArray", QosInfo("reliable", "transient_local", 1)),
     "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", QosInfo()),
+    # Not published: the primal-dual point each published plan's solve started from.
+    "~/plan_start": ("std_msgs/msg/Float64MultiArray", QosInfo()),
 }
 
 
