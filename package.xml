@@ -11,15 +11,29 @@
   <maintainer email="maintainers@users.noreply.dcnlpplanner.example">dcnlp_planner maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every ROS package the code imports (test/test_packaging.py checks the list). -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- The launch file. -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <!-- Python libraries. numpy and yaml have system keys; casadi and mcap are not packaged
+       for Ubuntu, so they are pip keys, defined in rosdep.yaml beside this file (the README
+       says how to register it with rosdep). -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-casadi-pip</exec_depend>
+  <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- Figures of the dcnlp tools (solve and sweep with their plot option). -->
+  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>

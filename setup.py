@@ -31,7 +31,12 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
         (os.path.join("share", PACKAGE, "config"), glob("config/*.yaml")),
         (os.path.join("share", PACKAGE, "launch"), glob("launch/*.launch.py")),
-        (os.path.join("share", PACKAGE, "urdf"), glob("urdf/*.urdf")),
+        ("share/" + PACKAGE, ["rosdep.yaml"]),
+        # The sample recordings, so `ros2 run dcnlp_planner replay info` has something to
+        # read on an installed package: share/dcnlp_planner/bags/<bag>/.
+        *((os.path.join("share", PACKAGE, bag.rstrip("/")), sorted(glob(os.path.join(bag, "*"))))
+          for bag in sorted(glob("bags/*/")) if glob(os.path.join(bag, "*"))),
+        ("share/" + PACKAGE + "/bags", ["bags/README.md"]),
     ],
     # On a Jazzy install rclpy and the messages come from ROS itself; the PyPI wheels
     # below are what a plain virtual environment needs instead.
@@ -47,7 +52,6 @@ setup(
     maintainer_email="maintainers@users.noreply.dcnlpplanner.example",
     description="Least-energy falling-ball interception for a three-link arm (DCNLP).",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "dcnlp = dcnlp_planner.tools.cli:main",

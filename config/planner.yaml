@@ -1,7 +1,9 @@
 # Default parameters of planner_node (ros2 launch dcnlp_planner planner.launch.py).
 # Units: m, s, N m. Parameters marked (start-up) shape the compiled NLP and cannot change at
 # run time; the others can be set with `ros2 param set` and are validated on set.
-dcnlp_planner:
+# `/**` applies the file to the node whatever its namespace and name (launch namespace:=,
+# ros2 run ... -r __ns:=, -r __node:=), the ROS 2 convention for a package's shipped config.
+/**:
   ros__parameters:
     base_frame: base_link            # frame of releases, obstacles and outputs (no tf2)
     joint_names: [joint1, joint2, joint3]

@@ -17,6 +17,7 @@
 import glob
 import json
 import os
+import pathlib
 import subprocess
 import sys
 
@@ -42,6 +43,13 @@ def test_setup_py_install_layout(tmp_path):
     assert (prefix / "share" / "dcnlp_planner" / "package.xml").is_file()
     assert (prefix / "share" / "dcnlp_planner" / "config" / "planner.yaml").is_file()
     assert (prefix / "share" / "dcnlp_planner" / "launch" / "planner.launch.py").is_file()
+    share = prefix / "share" / "dcnlp_planner"
+    for bag in ("case0", "sweep"):
+        assert (share / "bags" / bag / "metadata.yaml").is_file(), bag
+        assert (share / "bags" / bag / f"{bag}_0.mcap").is_file(), bag
+    assert (share / "rosdep.yaml").is_file()
+    empty = [str(d) for d, dirs, files in os.walk(share) if not dirs and not files]
+    assert not empty, f"empty install folders: {empty}"
     site = glob.glob(str(prefix / "lib" / "python3*" / "site-packages"))
     assert site, "no site-packages in the install tree"
     env = dict(os.environ, PYTHONPATH=site[0])
@@ -50,3 +58,13 @@ def test_setup_py_install_layout(tmp_path):
                          text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout)["status"] == "solved"
+    for sub in ("core", "ros", "bag", "tools"):
+        assert (pathlib.Path(site[0]) / "dcnlp_planner" / sub / "__init__.py").is_file(), sub
+    # The installed replay reads the installed sample bag (AMENT_PREFIX_PATH as a sourced
+    # install sets it: this prefix first, then the one holding the message packages).
+    env["AMENT_PREFIX_PATH"] = os.pathsep.join([str(prefix), sys.prefix])
+    info = subprocess.run([str(prefix / "lib" / "dcnlp_planner" / "replay"), "info",
+                           str(share / "bags" / "case0"), "--json"], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert info.returncode == 0, info.stderr
+    assert json.loads(info.stdout)["messages"] > 100
