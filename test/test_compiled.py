@@ -42,9 +42,9 @@ def test_compiled_derivatives_equal_casadis_sx_derivatives(tmp_path, monkeypatch
     bounds = validate_request(sx.model, sx.config, request)
     rng = np.random.default_rng(3)
     # Away from any solution: the cold guess, perturbed, and random multipliers.
-    w = sx.cold_guess(request, bounds).w + 0.01 * rng.normal(size=sx._n_w)
+    w = sx.cold_guess(request, bounds).w + 0.01 * rng.normal(size=sx.nlp.n_w)
     p = sx.parameter_vector(request)
-    lam = rng.normal(size=sx._n_g)
+    lam = rng.normal(size=sx.nlp.n_g)
     for name, args in (("nlp_jac_g", (w, p)), ("nlp_hess_l", (w, p, 0.7, lam)),
                        ("nlp_grad_f", (w, p))):
         ref = sx._solver_cold.get_function(name)(*args)
@@ -54,8 +54,8 @@ def test_compiled_derivatives_equal_casadis_sx_derivatives(tmp_path, monkeypatch
             assert a.sparsity() == b.sparsity(), name
             scale = max(1.0, float(ca.mmax(ca.fabs(a))))
             assert float(ca.mmax(ca.fabs(a - b))) <= 1e-12 * scale, name
-    assert np.array_equal(np.asarray(sx._constraints(w, p)), np.asarray(
-        compiled._constraints(w, p)))
+    assert np.array_equal(np.asarray(sx.nlp.constraints(w, p)), np.asarray(
+        compiled.nlp.constraints(w, p)))
 
 
 def test_compiled_and_sx_planners_find_the_same_plan(tmp_path, monkeypatch):
@@ -87,7 +87,7 @@ def test_second_build_loads_the_cached_library(tmp_path, monkeypatch):
 def test_without_a_working_compiler_it_falls_back_to_sx(tmp_path, monkeypatch, caplog):
     monkeypatch.setenv("DCNLP_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
-    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.core.solver"):
+    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.core"):
         planner = InterceptPlanner(PlannerConfig(segments=12, max_obstacles=1))
     assert planner.derivatives == "sx"
     assert "compiling the NLP's derivatives with false failed" in caplog.text
@@ -156,7 +156,7 @@ def test_an_unusable_cache_directory_falls_back_to_sx(tmp_path, monkeypatch, cap
     blocked = tmp_path / "a_file"
     blocked.write_text("not a directory")
     monkeypatch.setenv("DCNLP_CACHE_DIR", str(blocked / "cache"))
-    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.core.solver"):
+    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.core"):
         planner = InterceptPlanner(PlannerConfig(segments=11, max_obstacles=0))
     assert planner.derivatives == "sx"
     assert "cannot create the derivative cache" in caplog.text and "DCNLP_CACHE_DIR" in caplog.text

@@ -174,7 +174,7 @@ def test_velocity_limit_is_enforced_at_nodes_and_midpoints(hs, case0):
     # IPOPT keeps bounds to its bound_relax_factor (1e-8 relative).
     assert np.abs(sol.qd).max() <= limit * (1 + 1e-7)
     # The midpoint states are bounded too (rows 1, 3, 5 of z_k's interior state).
-    body = sol.warm_start.w[:100 * planner._stage_size].reshape(100, planner._stage_size)
+    body = sol.warm_start.w[:100 * planner.nlp.stage_size].reshape(100, planner.nlp.stage_size)
     assert np.abs(body[:, [10, 12, 14]]).max() <= limit * (1 + 1e-7)
     assert sol.cost > case0.cost  # slower joints cost energy
 

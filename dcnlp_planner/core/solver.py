@@ -12,17 +12,13 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The interception NLP, built once per structure and solved many times, warm-started.
+"""Solving the interception NLP: IPOPT (or fatrop), warm starts, and an honest verdict.
 
-Decision variables are ordered stage-wise, ``w = [x_0, u_0, x_1, u_1, ..., x_n, t_f]``, and
-constraints follow the same stages, so the constraint Jacobian is block-banded as the paper's
-Table 1 shows (plus the dense ``t_f`` column). Every per-request value is an NLP parameter:
-
-``p = [x_start (6), p0 (3, m), v0 (3, m/s), g (m/s^2), obstacles (4 x max_obstacles)]``
-
-where each obstacle slot is ``[cx, cy, cz, r]`` with ``r`` the radius plus clearance (m); an
-unused slot has ``r = 0`` and a far-away centre, which makes its constraints inactive.
-Bounds on ``t_f`` and on torques are passed at call time, so they are per-request too.
+:class:`InterceptPlanner` owns one :class:`~dcnlp_planner.core.nlp.InterceptNlp` (built
+once per structure) and its solver instances, and decides per request where a solve starts:
+the last optimum when the new request is close to it, else the cold guess of
+:mod:`dcnlp_planner.core.guess`. Every plan is checked by an open-loop simulation before its
+status is reported (:class:`Solution`).
 """
 
 from __future__ import annotations
@@ -35,18 +31,15 @@ import time
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.core.compiled import build_compiled_nlp
-from dcnlp_planner.errors import ConfigurationError
-from dcnlp_planner.core.gapclosing import build_gap_closing_nlp
+from dcnlp_planner.core.guess import cold_guess
 from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
 from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, validate_request
-from dcnlp_planner.core.transcription import make_transcription
-from dcnlp_planner.core.verification import OpenLoopSimulator, min_clearance_along
+from dcnlp_planner.core.verification import min_clearance_along, OpenLoopSimulator
+from dcnlp_planner.errors import ConfigurationError
 
 LOG = logging.getLogger(__name__)
 
-# Where unused obstacle slots sit (m): far from anything the arm can reach.
-_PARKED_CENTER = (0.0, 0.0, 1.0e3)
 _STATUS_WORDS = {
     "Solve_Succeeded": "solved",
     "Solved_To_Acceptable_Level": "solved",
@@ -55,21 +48,6 @@ _STATUS_WORDS = {
     "Maximum_CpuTime_Exceeded": "time_limit",
     "Maximum_WallTime_Exceeded": "time_limit",
 }
-
-
-@dataclass(frozen=True)
-class WarmStart:
-    """A primal-dual point of the NLP: decision vector and its multipliers.
-
-    ``parameters`` and ``tf_bounds`` (s) record the request it solved, so the planner can
-    tell whether a new request is close enough for a full primal-dual warm start.
-    """
-
-    w: np.ndarray
-    lam_w: np.ndarray
-    lam_g: np.ndarray
-    parameters: np.ndarray | None = None
-    tf_bounds: tuple[float, float] | None = None
 
 
 #: A request whose NLP parameters (m, m/s, rad) all moved less than this, and whose t_f
@@ -211,10 +189,11 @@ class InterceptPlanner:
                  *, verify: bool = True) -> None:
         self.config = config if config is not None else PlannerConfig()
         self.model = model if model is not None else ArmModel()
-        self.scheme = make_transcription(self.config.scheme)
         self.verify = verify
         self._last: WarmStart | None = None
         started = time.perf_counter()
+        self.nlp = InterceptNlp(self.config, self.model)
+        self.scheme = self.nlp.scheme
         self._build()
         self.simulator = OpenLoopSimulator(self.model, self.config.segments) if verify else None
         self.build_time_s = time.perf_counter() - started
@@ -223,288 +202,36 @@ class InterceptPlanner:
 
     # -- construction ----------------------------------------------------------------------
 
-    def _obstacle_terms(self, x, obs) -> list:
-        """Squared distance minus squared radius (m^2) for each obstacle slot and body part."""
-        cfg, model = self.config, self.model
-        lengths = model.params.link_lengths_m
-        j2, j3, ee = model.fk(x[0::2])
-        terms = []
-        for j in range(cfg.max_obstacles):
-            c = obs[4 * j:4 * j + 3]
-            r2 = obs[4 * j + 3] ** 2
-            if cfg.collision == "points":
-                for pt in (j2, j3, ee):
-                    e = pt - c
-                    terms.append(ca.dot(e, e) - r2)
-            else:
-                chain = [ca.SX.zeros(3), j2, j3, ee]
-                for i in range(3):
-                    # Closest point of the link to the centre; the link length is fixed,
-                    # so no division by a decision variable.
-                    a, d = chain[i], chain[i + 1] - chain[i]
-                    s = ca.fmin(ca.fmax(ca.dot(c - a, d) / lengths[i] ** 2, 0.0), 1.0)
-                    e = a + s * d - c
-                    terms.append(ca.dot(e, e) - r2)
-        return terms
-
-    def _stage_function(self) -> ca.Function:
-        """One segment's residuals: ``(x_k, u_k, z_k, x_next, h, g, obs) -> (eq, ineq)``.
-
-        ``z_k`` holds the scheme's interior states and, with implicit dynamics, one
-        acceleration (3) per dynamics evaluation. The last 6 rows of ``eq`` are the defect.
-        """
-        cfg, model, scheme = self.config, self.model, self.scheme
-        n_int = len(scheme.interior_fractions)
-        calls: list[float] = []
-
-        def probe(x, fraction):
-            calls.append(fraction)
-            return ca.SX.zeros(6)
-        scheme.segment(probe, ca.SX.sym("a", 6), [ca.SX.sym("b", 6)] * n_int,
-                       ca.SX.sym("c", 6), ca.SX.sym("h"))
-        n_acc = len(calls) if cfg.dynamics == "implicit" else 0
-        self._interior_fractions = scheme.interior_fractions
-        self._acceleration_fractions = tuple(calls) if n_acc else ()
-
-        x_k, x_next, u = ca.SX.sym("x_k", 6), ca.SX.sym("x_next", 6), ca.SX.sym("u", 3)
-        h, g = ca.SX.sym("h"), ca.SX.sym("g")
-        obs = ca.SX.sym("obstacles", 4 * cfg.max_obstacles)
-        z = ca.SX.sym("z", 6 * n_int + 3 * n_acc)
-        interior = [z[6 * i:6 * i + 6] for i in range(n_int)]
-        accels = [z[6 * n_int + 3 * j:6 * n_int + 3 * j + 3] for j in range(n_acc)]
-        id_residuals: list = []
-
-        def f(x, fraction):
-            if cfg.dynamics == "explicit":
-                return model.forward_dynamics(x, u, g)
-            a = accels[len(id_residuals)]
-            id_residuals.append(model.inverse_dynamics(x[0::2], x[1::2], a, g) - u)
-            out = ca.SX.zeros(6)
-            out[0::2], out[1::2] = x[1::2], a
-            return out
-
-        residuals = scheme.segment(f, x_k, interior, x_next, h)
-        path_states = (interior if cfg.collision == "links" else []) + [x_next]
-        ineq = [t for xp in path_states for t in self._obstacle_terms(xp, obs)]
-        eq = ca.vertcat(*id_residuals, *residuals)
-        return ca.Function("stage", [x_k, u, z, x_next, h, g, obs],
-                           [eq, ca.vertcat(*ineq) if ineq else ca.SX(0, 1)],
-                           ["x_k", "u_k", "z_k", "x_next", "h", "g", "obstacles"], ["eq", "ineq"])
-
     def _build(self) -> None:
-        cfg = self.config
-        n, n_obs = cfg.segments, cfg.max_obstacles
-        stage = self._stage_function()
-        n_z = stage.size1_in(2)
-        self._n_z = n_z
-        self._stage_size = 9 + n_z
-        self._n_w = n * self._stage_size + 7
-        n_eq, n_ineq = stage.size1_out(0), stage.size1_out(1)
-        kinds = ([("start", 6)]
-                 + [("collocation", n_eq - 6), ("defect", 6), ("obstacle", n_ineq)] * n
-                 + [("intercept", 3)])
-        lbg, ubg, self._defect_rows, self._obstacle_rows = [], [], [], []
-        row = 0
-        for kind, size in kinds:
-            lo, hi = (0.0, math.inf) if kind == "obstacle" else (0.0, 0.0)
-            lbg += [lo] * size
-            ubg += [hi] * size
-            if kind == "defect":
-                self._defect_rows.append(np.arange(row, row + size))
-            elif kind == "obstacle" and size:
-                self._obstacle_rows.append(np.arange(row, row + size))
-            row += size
-        self._n_g = row
-        self._lbg = np.array(lbg)
-        self._ubg = np.array(ubg)
-        n_p = 13 + 4 * n_obs
-        # Bounded columns of w, set per request in _solve_from: torques, and the joint rates
-        # of every node and interior (midpoint) state. x_0's rates are left out: the start
-        # constraint fixes them, and validate_request checks them against the limit.
-        k = np.arange(n)[:, None] * self._stage_size
-        self._torque_columns = (k + np.arange(6, 9)).ravel()
-        offsets = [0] + [9 + 6 * i for i in range(len(self._interior_fractions))]
-        rates = (k + np.array([o + j for o in offsets for j in (1, 3, 5)])).ravel()
-        self._rate_columns = np.concatenate([rates[3:],
-                                             n * self._stage_size + np.array([1, 3, 5])])
-        terminal = self._terminal_function(n_p)
-
-        self.derivatives = cfg.derivatives
-        self.derivatives_cached = False
-        nlp, extra = None, {}
-        if cfg.derivatives == "compiled":
-            try:
-                compiled = build_compiled_nlp(self._segment_function(stage), terminal, n, n_p,
-                                              self._library_name("dcnlp"))
-            except ConfigurationError as err:
-                LOG.warning("%s; evaluating derivatives in CasADi's virtual machine instead",
-                            err)
-                self.derivatives = "sx"
-            else:
-                nlp, extra, self._constraints = (compiled.nlp, compiled.options,
-                                                 compiled.constraints)
-                self.derivatives_cached = compiled.cached
-        if nlp is None:
-            nlp = self._sx_nlp(stage, terminal, n_p)
-            self._constraints = ca.Function("constraints", [nlp["x"], nlp["p"]], [nlp["g"]])
-        self._solver_cold = ca.nlpsol("dcnlp_cold", "ipopt", nlp,
-                                      {**_ipopt_options(cfg, False), **extra})
-        self._solver_warm = ca.nlpsol("dcnlp_warm", "ipopt", nlp,
-                                      {**_ipopt_options(cfg, True), **extra})
+        cfg, nlp = self.config, self.nlp
+        self.derivatives = nlp.derivatives
+        self.derivatives_cached = nlp.derivatives_cached
+        self._solver_cold = ca.nlpsol("dcnlp_cold", "ipopt", nlp.nlp,
+                                      {**_ipopt_options(cfg, False), **nlp.solver_options})
+        self._solver_warm = ca.nlpsol("dcnlp_warm", "ipopt", nlp.nlp,
+                                      {**_ipopt_options(cfg, True), **nlp.solver_options})
         self.nlp_solver = "ipopt"
-        self._gap = None
-        if cfg.nlp_solver == "fatrop":
-            self._build_fatrop(stage, terminal, n_eq, n_p)
+        self._gap = nlp.gap_closing() if cfg.nlp_solver == "fatrop" else None
+        if self._gap is not None:
+            gap = self._gap
+            self.nlp_solver = "fatrop"
+            self.derivatives_cached = self.derivatives_cached and gap.cached
+            self._fatrop_cold = ca.nlpsol("dcnlp_fatrop_cold", "fatrop", gap.nlp,
+                                          {**gap.options, **_fatrop_options(cfg, False)})
+            self._fatrop_warm = ca.nlpsol("dcnlp_fatrop_warm", "fatrop", gap.nlp,
+                                          {**gap.options, **_fatrop_options(cfg, True)})
 
-    def _library_name(self, prefix: str) -> str:
-        """C-identifier name of this structure's compiled library."""
-        key = "_".join(str(v) for v in self.config.structure_key)
-        return f"{prefix}_{key}".replace("-", "_")
-
-    def _build_fatrop(self, stage: ca.Function, terminal: ca.Function, n_eq: int,
-                      n_p: int) -> None:
-        """Build the gap-closing form for fatrop; IPOPT (built above) stays the fallback."""
-        cfg = self.config
-        if self.derivatives != "compiled":
-            LOG.warning("fatrop needs compiled derivatives (derivatives is %r); using IPOPT",
-                        self.derivatives)
-            return
-        try:
-            gap = build_gap_closing_nlp(stage, terminal, cfg.segments, n_p, n_eq, 6,
-                                        self._library_name("dcnlp_gap"))
-        except ConfigurationError as err:
-            LOG.warning("%s; using IPOPT", err)
-            return
-        self._gap = gap
-        self.nlp_solver = "fatrop"
-        self.derivatives_cached = self.derivatives_cached and gap.cached
-        self._fatrop_cold = ca.nlpsol("dcnlp_fatrop_cold", "fatrop", gap.nlp,
-                                      {**gap.options, **_fatrop_options(cfg, False)})
-        self._fatrop_warm = ca.nlpsol("dcnlp_fatrop_warm", "fatrop", gap.nlp,
-                                      {**gap.options, **_fatrop_options(cfg, True)})
-
-    def _segment_function(self, stage: ca.Function) -> ca.Function:
-        """``stage`` over one segment's variables ``v = (x_k, u_k, z_k, x_{k+1}, t_f)``.
-
-        Returns ``(v, [g, obstacles]) -> (residuals, the segment's cost)``, the form
-        :func:`build_compiled_nlp` differentiates.
-        """
-        n, size = self.config.segments, self._stage_size
-        v = ca.SX.sym("v", size + 7)
-        ps = ca.SX.sym("ps", 1 + 4 * self.config.max_obstacles)
-        u, tf = v[6:9], v[size + 6]
-        eq, ineq = stage(v[0:6], u, v[9:size], v[size:size + 6], tf / n, ps[0], ps[1:])
-        cost = 0.5 * tf / n * ca.dot(u, u)
-        return ca.Function("segment", [v, ps], [ca.vertcat(eq, ineq), cost])
-
-    def _terminal_function(self, n_p: int) -> ca.Function:
-        """Intercept residual (m): end effector at ``x_N`` minus the ball at ``t_f``."""
-        x_n, tf, p = ca.SX.sym("x_n", 6), ca.SX.sym("tf"), ca.SX.sym("p", n_p)
-        ball = p[6:9] + p[9:12] * tf + 0.5 * ca.vertcat(0, 0, -p[12]) * tf ** 2
-        return ca.Function("intercept", [x_n, tf, p], [self.model.fk(x_n[0::2])[2] - ball])
-
-    def _sx_nlp(self, stage: ca.Function, terminal: ca.Function, n_p: int) -> dict:
-        """Build the whole NLP as one SX graph (the ``derivatives="sx"`` form)."""
-        n = self.config.segments
-        params = ca.SX.sym("p", n_p)
-        x_start, g, obs = params[0:6], params[12], params[13:]
-        xs = [ca.SX.sym(f"x{k}", 6) for k in range(n + 1)]
-        us = [ca.SX.sym(f"u{k}", 3) for k in range(n)]
-        zs = [ca.SX.sym(f"z{k}", self._n_z) for k in range(n)]
-        tf = ca.SX.sym("tf")
-        h = tf / n
-        w: list = []
-        cons: list = [xs[0] - x_start]
-        cost = 0
-        for k in range(n):
-            w += [xs[k], us[k], zs[k]]
-            cons += list(stage(xs[k], us[k], zs[k], xs[k + 1], h, g, obs))
-            cost += 0.5 * h * ca.dot(us[k], us[k])
-        w += [xs[n], tf]
-        cons.append(terminal(xs[n], tf, params))
-        return {"x": ca.vertcat(*w), "p": params, "f": cost, "g": ca.vertcat(*cons)}
-
-    # -- packing ---------------------------------------------------------------------------
-
-    def _unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        n, size = self.config.segments, self._stage_size
-        body = w[:n * size].reshape(n, size)
-        states = np.vstack([body[:, :6], w[n * size:n * size + 6][None, :]])
-        return states, body[:, 6:9].copy(), float(w[-1])
-
-    def _pack(self, states: np.ndarray, torques: np.ndarray, extras: np.ndarray,
-              tf: float) -> np.ndarray:
-        body = np.hstack([states[:-1], torques, extras])
-        return np.concatenate([body.ravel(), states[-1], [tf]])
+    # -- layout ----------------------------------------------------------------------------
 
     def parameter_vector(self, request: InterceptRequest) -> np.ndarray:
-        """Return the NLP parameter vector for ``request`` (layout: module docstring)."""
-        slots = []
-        for j in range(self.config.max_obstacles):
-            if j < len(request.obstacles):
-                s = request.obstacles[j]
-                slots += [*s.center_m, s.radius_m + self.config.clearance_m]
-            else:
-                slots += [*_PARKED_CENTER, 0.0]
-        return np.array([*request.start_state, *request.release.position_m,
-                         *request.release.velocity_m_s, request.gravity_m_s2, *slots])
-
-    # -- initial guesses ---------------------------------------------------------------------
+        """Return the NLP parameter vector for ``request`` with this config's clearance."""
+        return self.nlp.parameter_vector(request, self.config.clearance_m)
 
     def cold_guess(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                    tf_fraction: float = 0.95, elbow: int | None = None,
                    bump_rad=None) -> WarmStart:
-        """Guess smoothly: cubic joint motion from the start to an IK solution at the ball.
-
-        ``tf_fraction`` places the guessed t_f inside the reach window; ``elbow`` chooses the
-        IK branch (None: the one nearer the start configuration); ``bump_rad`` (3) adds
-        ``bump sin(pi t / t_f)`` to the joint angles, for diverse multistart guesses.
-        """
-        bump = np.zeros(3) if bump_rad is None else np.asarray(bump_rad, dtype=float)
-        n = self.config.segments
-        lo, hi = tf_bounds
-        tf = lo + tf_fraction * (hi - lo)
-        x0 = np.asarray(request.start_state)
-        q0, qd0 = x0[0::2], x0[1::2]
-        ball = request.release.position_at(tf, request.gravity_m_s2)
-        options = []
-        for e in ((1, -1) if elbow is None else (elbow,)):
-            qf = self.model.inverse_kinematics(ball, theta1_hint=float(q0[0]), elbow=e)
-            options.append(q0 + (qf - q0 + math.pi) % (2 * math.pi) - math.pi)
-        qf = min(options, key=lambda v: float(np.linalg.norm(v - q0)))
-
-        def cubic(s):
-            """Cubic Hermite from (q0, qd0) to (qf, 0): angle, rate and acceleration."""
-            s = np.atleast_1d(s)[:, None]
-            q = ((2 * s ** 3 - 3 * s ** 2 + 1) * q0 + (s ** 3 - 2 * s ** 2 + s) * tf * qd0
-                 + (-2 * s ** 3 + 3 * s ** 2) * qf)
-            qd = ((6 * s ** 2 - 6 * s) * q0 + (3 * s ** 2 - 4 * s + 1) * tf * qd0
-                  + (-6 * s ** 2 + 6 * s) * qf) / tf
-            qdd = ((12 * s - 6) * q0 + (6 * s - 4) * tf * qd0 + (-12 * s + 6) * qf) / tf ** 2
-            w = math.pi / tf
-            q = q + bump * np.sin(math.pi * s)
-            qd = qd + bump * w * np.cos(math.pi * s)
-            qdd = qdd - bump * w * w * np.sin(math.pi * s)
-            return q, qd, qdd
-
-        def state(s):
-            q, qd, _ = cubic(s)
-            out = np.empty((q.shape[0], 6))
-            out[:, 0::2], out[:, 1::2] = q, qd
-            return out
-
-        nodes = np.arange(n + 1) / n
-        states = state(nodes)
-        mid = (np.arange(n) + 0.5) / n
-        qm, qdm, qddm = cubic(mid)
-        g = request.gravity_m_s2
-        torques = np.array([np.asarray(self.model.inverse_dynamics(
-            qm[k], qdm[k], qddm[k], g)).ravel() for k in range(n)])
-        extras = [state((np.arange(n) + f) / n) for f in self._interior_fractions]
-        extras += [cubic((np.arange(n) + f) / n)[2] for f in self._acceleration_fractions]
-        extra = np.hstack(extras) if extras else np.zeros((n, 0))
-        w = self._pack(states, torques, extra, tf)
-        return WarmStart(w, np.zeros(self._n_w), np.zeros(self._n_g))
+        """See :func:`dcnlp_planner.core.guess.cold_guess`."""
+        return cold_guess(self.nlp, request, tf_bounds, tf_fraction, elbow, bump_rad)
 
     # -- solving ---------------------------------------------------------------------------
 
@@ -556,7 +283,7 @@ class InterceptPlanner:
 
     def solve_from_guess(self, request: InterceptRequest, guess: WarmStart) -> Solution:
         """Solve from ``guess`` as a cold start (its multipliers are ignored)."""
-        primal = WarmStart(guess.w, np.zeros(self._n_w), np.zeros(self._n_g))
+        primal = self.nlp.zero_multipliers(guess.w)
         return self.solve_from_start(request, primal, warm=False)
 
     def solve_from_start(self, request: InterceptRequest, start: WarmStart, *,
@@ -568,10 +295,10 @@ class InterceptPlanner:
         start a busy node happened to have.
         """
         bounds = validate_request(self.model, self.config, request)
-        if start.w.shape != (self._n_w,) or start.lam_g.shape != (self._n_g,):
+        if start.w.shape != (self.nlp.n_w,) or start.lam_g.shape != (self.nlp.n_g,):
             raise ConfigurationError(
                 f"a start of {start.w.size} variables and {start.lam_g.size} constraints does "
-                f"not fit this NLP ({self._n_w} and {self._n_g}): it was recorded with "
+                f"not fit this NLP ({self.nlp.n_w} and {self.nlp.n_g}): it was recorded with "
                 "another structure (segments, scheme, collision or max_obstacles)")
         return self._solve_from(request, bounds, start, warm)
 
@@ -581,15 +308,8 @@ class InterceptPlanner:
         dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
         solver = self._solver_warm if dual else self._solver_cold
         p = self.parameter_vector(request)
-        lbw = np.full(self._n_w, -np.inf)
-        ubw = np.full(self._n_w, np.inf)
-        lbw[-1], ubw[-1] = tf_bounds
-        if self.config.torque_limit_nm is not None:
-            lbw[self._torque_columns] = -self.config.torque_limit_nm
-            ubw[self._torque_columns] = self.config.torque_limit_nm
-        if self.config.velocity_limit_rad_s is not None:
-            lbw[self._rate_columns] = -self.config.velocity_limit_rad_s
-            ubw[self._rate_columns] = self.config.velocity_limit_rad_s
+        lbw, ubw = self.nlp.bounds(tf_bounds, self.config.torque_limit_nm,
+                                   self.config.velocity_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
         spent = 0.0
         if self._gap is not None:
@@ -600,7 +320,7 @@ class InterceptPlanner:
             LOG.info("fatrop ended %s after %d iterations; solving with IPOPT",
                      stats["return_status"], stats["iter_count"])
         began = time.perf_counter()
-        result = solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg,
+        result = solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self.nlp.lbg, ubg=self.nlp.ubg,
                         lam_x0=start.lam_w, lam_g0=start.lam_g)
         elapsed = time.perf_counter() - began + spent
         stats = dict(solver.stats(), solver="ipopt")
@@ -647,9 +367,9 @@ class InterceptPlanner:
         w = np.asarray(result["x"]).ravel()
         lam_w = np.asarray(result["lam_x"]).ravel()
         lam_g = np.asarray(result["lam_g"]).ravel()
-        states, torques, tf = self._unpack(w)
-        g_val = np.asarray(self._constraints(w, p)).ravel()
-        violation = float(max(0.0, np.max(self._lbg - g_val), np.max(g_val - self._ubg),
+        states, torques, tf = self.nlp.unpack(w)
+        g_val = np.asarray(self.nlp.constraints(w, p)).ravel()
+        violation = float(max(0.0, np.max(self.nlp.lbg - g_val), np.max(g_val - self.nlp.ubg),
                               np.max(lbw - w), np.max(w - ubw)))
         return_status = stats.get("return_status", "unknown")
         status = _STATUS_WORDS.get(return_status, "failed")
@@ -665,7 +385,7 @@ class InterceptPlanner:
             error = float(np.linalg.norm(self.model.end_effector(sim.final_state[0::2]) - ball))
             clearances = tuple(float(c) for c in min_clearance_along(
                 self.model, sim.states, request.obstacles, cfg.collision))
-        costates = np.array([lam_g[rows] for rows in self._defect_rows])
+        costates = np.array([lam_g[rows] for rows in self.nlp.defect_rows])
         obstacle_mult = self._obstacle_multipliers(lam_g, len(request.obstacles))
         # Each constraint is d^2 - r^2 >= 0 with r = R + clearance, so dJ/dR = 2 r sum(mu).
         sensitivity = tuple(
@@ -693,13 +413,13 @@ class InterceptPlanner:
 
     def _obstacle_multipliers(self, lam_g: np.ndarray, count: int) -> np.ndarray:
         """Multipliers (>= 0) of the obstacle constraints: rows path points, cols obstacles."""
-        if not self._obstacle_rows or count == 0:
+        if not self.nlp.obstacle_rows or count == 0:
             return np.zeros((0, count))
         n_obs = self.config.max_obstacles
         # Each stage's block is ordered (path state, obstacle slot, body part); the three
         # body parts are joint 2, joint 3, end effector (points) or links 1-3 (links).
         blocks = [np.asarray(lam_g[rows]).reshape(-1, n_obs, 3)[:, :count].sum(axis=2)
-                  for rows in self._obstacle_rows]
+                  for rows in self.nlp.obstacle_rows]
         blocks = np.vstack(blocks)
         # IPOPT's sign: lam_g <= 0 at an active lower bound; report the magnitude.
         return -blocks

@@ -111,7 +111,7 @@ def baseline_solve(request: InterceptRequest, segments: int, model: ArmModel,
 def _guess_for_baseline(planner: InterceptPlanner, request: InterceptRequest) -> dict:
     bounds = validate_request(planner.model, planner.config, request)
     w = planner.cold_guess(request, bounds).w
-    states, torques, tf = planner._unpack(w)
+    states, torques, tf = planner.nlp.unpack(w)
     return {"states": states, "torques": torques, "tf": tf, "tf_bounds": bounds}
 
 

@@ -1,0 +1,314 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""The interception NLP of one structure: variables, constraints, derivatives. Built once.
+
+Decision variables are ordered stage-wise, ``w = [x_0, u_0, z_0, x_1, ..., x_n, t_f]``
+(``z_k``: the scheme's interior states and, with implicit dynamics, accelerations), and
+constraints follow the same stages, so the constraint Jacobian is block-banded as the paper's
+Table 1 shows (plus the dense ``t_f`` column). Every per-request value is an NLP parameter:
+
+``p = [x_start (6), p0 (3, m), v0 (3, m/s), g (m/s^2), obstacles (4 x max_obstacles)]``
+
+where each obstacle slot is ``[cx, cy, cz, r]`` with ``r`` the radius plus clearance (m); an
+unused slot has ``r = 0`` and a far-away centre, which makes its constraints inactive.
+Bounds on ``t_f``, torques and joint rates are passed at call time (:meth:`bounds`).
+
+This module knows nothing of solvers' options or warm-start policy: that is
+:mod:`dcnlp_planner.core.solver`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import logging
+import math
+
+import casadi as ca
+import numpy as np
+
+from dcnlp_planner.core.compiled import build_compiled_nlp
+from dcnlp_planner.core.gapclosing import build_gap_closing_nlp, GapClosingNlp
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
+from dcnlp_planner.core.transcription import make_transcription
+from dcnlp_planner.errors import ConfigurationError
+
+LOG = logging.getLogger(__name__)
+
+# Where unused obstacle slots sit (m): far from anything the arm can reach.
+PARKED_CENTER = (0.0, 0.0, 1.0e3)
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """A primal-dual point of the NLP: decision vector and its multipliers.
+
+    ``parameters`` and ``tf_bounds`` (s) record the request it solved, so the planner can
+    tell whether a new request is close enough for a full primal-dual warm start.
+    """
+
+    w: np.ndarray
+    lam_w: np.ndarray
+    lam_g: np.ndarray
+    parameters: np.ndarray | None = None
+    tf_bounds: tuple[float, float] | None = None
+
+
+class InterceptNlp:
+    """The NLP for one :class:`PlannerConfig` structure (segments, scheme, collision, slots).
+
+    Attributes a solver uses: ``nlp`` (CasADi's ``{x, p, f, g}`` or the compiled oracle) with
+    ``solver_options``, ``constraints(w, p)``, ``lbg``/``ubg``, ``n_w``/``n_g``, and the row
+    and column indices of defects, obstacles, torques and rates.
+    """
+
+    def __init__(self, config: PlannerConfig, model: ArmModel) -> None:
+        self.config, self.model = config, model
+        cfg = config
+        self.scheme = make_transcription(cfg.scheme)
+        n, n_obs = cfg.segments, cfg.max_obstacles
+        stage = self.stage_function()
+        n_z = stage.size1_in(2)
+        self.n_z = n_z
+        self.stage_size = 9 + n_z
+        self.n_w = n * self.stage_size + 7
+        n_eq, n_ineq = stage.size1_out(0), stage.size1_out(1)
+        kinds = ([("start", 6)]
+                 + [("collocation", n_eq - 6), ("defect", 6), ("obstacle", n_ineq)] * n
+                 + [("intercept", 3)])
+        lbg, ubg, self.defect_rows, self.obstacle_rows = [], [], [], []
+        row = 0
+        for kind, size in kinds:
+            lo, hi = (0.0, math.inf) if kind == "obstacle" else (0.0, 0.0)
+            lbg += [lo] * size
+            ubg += [hi] * size
+            if kind == "defect":
+                self.defect_rows.append(np.arange(row, row + size))
+            elif kind == "obstacle" and size:
+                self.obstacle_rows.append(np.arange(row, row + size))
+            row += size
+        self.n_g = row
+        self.lbg = np.array(lbg)
+        self.ubg = np.array(ubg)
+        n_p = 13 + 4 * n_obs
+        # Bounded columns of w, set per request by bounds(): torques, and the joint rates
+        # of every node and interior (midpoint) state. x_0's rates are left out: the start
+        # constraint fixes them, and validate_request checks them against the limit.
+        k = np.arange(n)[:, None] * self.stage_size
+        self.torque_columns = (k + np.arange(6, 9)).ravel()
+        offsets = [0] + [9 + 6 * i for i in range(len(self.interior_fractions))]
+        rates = (k + np.array([o + j for o in offsets for j in (1, 3, 5)])).ravel()
+        self.rate_columns = np.concatenate([rates[3:],
+                                            n * self.stage_size + np.array([1, 3, 5])])
+        terminal = self.terminal_function(n_p)
+
+        self.derivatives = cfg.derivatives
+        self.derivatives_cached = False
+        nlp, extra = None, {}
+        self.stage, self.terminal, self.n_eq, self.n_p = stage, terminal, n_eq, n_p
+        if cfg.derivatives == "compiled":
+            try:
+                compiled = build_compiled_nlp(self.segment_function(stage), terminal, n, n_p,
+                                              self.library_name("dcnlp"))
+            except ConfigurationError as err:
+                LOG.warning("%s; evaluating derivatives in CasADi's virtual machine instead",
+                            err)
+                self.derivatives = "sx"
+            else:
+                nlp, extra, self.constraints = (compiled.nlp, compiled.options,
+                                                compiled.constraints)
+                self.derivatives_cached = compiled.cached
+        if nlp is None:
+            nlp = self.sx_nlp(stage, terminal, n_p)
+            self.constraints = ca.Function("constraints", [nlp["x"], nlp["p"]], [nlp["g"]])
+        self.nlp, self.solver_options = nlp, extra
+
+    def obstacle_terms(self, x, obs) -> list:
+        """Squared distance minus squared radius (m^2) for each obstacle slot and body part."""
+        cfg, model = self.config, self.model
+        lengths = model.params.link_lengths_m
+        j2, j3, ee = model.fk(x[0::2])
+        terms = []
+        for j in range(cfg.max_obstacles):
+            c = obs[4 * j:4 * j + 3]
+            r2 = obs[4 * j + 3] ** 2
+            if cfg.collision == "points":
+                for pt in (j2, j3, ee):
+                    e = pt - c
+                    terms.append(ca.dot(e, e) - r2)
+            else:
+                chain = [ca.SX.zeros(3), j2, j3, ee]
+                for i in range(3):
+                    # Closest point of the link to the centre; the link length is fixed,
+                    # so no division by a decision variable.
+                    a, d = chain[i], chain[i + 1] - chain[i]
+                    s = ca.fmin(ca.fmax(ca.dot(c - a, d) / lengths[i] ** 2, 0.0), 1.0)
+                    e = a + s * d - c
+                    terms.append(ca.dot(e, e) - r2)
+        return terms
+
+    def stage_function(self) -> ca.Function:
+        """One segment's residuals: ``(x_k, u_k, z_k, x_next, h, g, obs) -> (eq, ineq)``.
+
+        ``z_k`` holds the scheme's interior states and, with implicit dynamics, one
+        acceleration (3) per dynamics evaluation. The last 6 rows of ``eq`` are the defect.
+        """
+        cfg, model, scheme = self.config, self.model, self.scheme
+        n_int = len(scheme.interior_fractions)
+        calls: list[float] = []
+
+        def probe(x, fraction):
+            calls.append(fraction)
+            return ca.SX.zeros(6)
+        scheme.segment(probe, ca.SX.sym("a", 6), [ca.SX.sym("b", 6)] * n_int,
+                       ca.SX.sym("c", 6), ca.SX.sym("h"))
+        n_acc = len(calls) if cfg.dynamics == "implicit" else 0
+        self.interior_fractions = scheme.interior_fractions
+        self.acceleration_fractions = tuple(calls) if n_acc else ()
+
+        x_k, x_next, u = ca.SX.sym("x_k", 6), ca.SX.sym("x_next", 6), ca.SX.sym("u", 3)
+        h, g = ca.SX.sym("h"), ca.SX.sym("g")
+        obs = ca.SX.sym("obstacles", 4 * cfg.max_obstacles)
+        z = ca.SX.sym("z", 6 * n_int + 3 * n_acc)
+        interior = [z[6 * i:6 * i + 6] for i in range(n_int)]
+        accels = [z[6 * n_int + 3 * j:6 * n_int + 3 * j + 3] for j in range(n_acc)]
+        id_residuals: list = []
+
+        def f(x, fraction):
+            if cfg.dynamics == "explicit":
+                return model.forward_dynamics(x, u, g)
+            a = accels[len(id_residuals)]
+            id_residuals.append(model.inverse_dynamics(x[0::2], x[1::2], a, g) - u)
+            out = ca.SX.zeros(6)
+            out[0::2], out[1::2] = x[1::2], a
+            return out
+
+        residuals = scheme.segment(f, x_k, interior, x_next, h)
+        path_states = (interior if cfg.collision == "links" else []) + [x_next]
+        ineq = [t for xp in path_states for t in self.obstacle_terms(xp, obs)]
+        eq = ca.vertcat(*id_residuals, *residuals)
+        return ca.Function("stage", [x_k, u, z, x_next, h, g, obs],
+                           [eq, ca.vertcat(*ineq) if ineq else ca.SX(0, 1)],
+                           ["x_k", "u_k", "z_k", "x_next", "h", "g", "obstacles"], ["eq", "ineq"])
+
+    def library_name(self, prefix: str) -> str:
+        """C-identifier name of this structure's compiled library."""
+        key = "_".join(str(v) for v in self.config.structure_key)
+        return f"{prefix}_{key}".replace("-", "_")
+
+    def gap_closing(self) -> GapClosingNlp | None:
+        """Build the gap-closing form fatrop solves; None (logged) where it cannot."""
+        cfg = self.config
+        if self.derivatives != "compiled":
+            LOG.warning("fatrop needs compiled derivatives (derivatives is %r); using IPOPT",
+                        self.derivatives)
+            return None
+        try:
+            gap = build_gap_closing_nlp(self.stage, self.terminal, cfg.segments, self.n_p,
+                                        self.n_eq, 6, self.library_name("dcnlp_gap"))
+        except ConfigurationError as err:
+            LOG.warning("%s; using IPOPT", err)
+            return None
+        return gap
+
+    def segment_function(self, stage: ca.Function) -> ca.Function:
+        """``stage`` over one segment's variables ``v = (x_k, u_k, z_k, x_{k+1}, t_f)``.
+
+        Returns ``(v, [g, obstacles]) -> (residuals, the segment's cost)``, the form
+        :func:`build_compiled_nlp` differentiates.
+        """
+        n, size = self.config.segments, self.stage_size
+        v = ca.SX.sym("v", size + 7)
+        ps = ca.SX.sym("ps", 1 + 4 * self.config.max_obstacles)
+        u, tf = v[6:9], v[size + 6]
+        eq, ineq = stage(v[0:6], u, v[9:size], v[size:size + 6], tf / n, ps[0], ps[1:])
+        cost = 0.5 * tf / n * ca.dot(u, u)
+        return ca.Function("segment", [v, ps], [ca.vertcat(eq, ineq), cost])
+
+    def terminal_function(self, n_p: int) -> ca.Function:
+        """Intercept residual (m): end effector at ``x_N`` minus the ball at ``t_f``."""
+        x_n, tf, p = ca.SX.sym("x_n", 6), ca.SX.sym("tf"), ca.SX.sym("p", n_p)
+        ball = p[6:9] + p[9:12] * tf + 0.5 * ca.vertcat(0, 0, -p[12]) * tf ** 2
+        return ca.Function("intercept", [x_n, tf, p], [self.model.fk(x_n[0::2])[2] - ball])
+
+    def sx_nlp(self, stage: ca.Function, terminal: ca.Function, n_p: int) -> dict:
+        """Build the whole NLP as one SX graph (the ``derivatives="sx"`` form)."""
+        n = self.config.segments
+        params = ca.SX.sym("p", n_p)
+        x_start, g, obs = params[0:6], params[12], params[13:]
+        xs = [ca.SX.sym(f"x{k}", 6) for k in range(n + 1)]
+        us = [ca.SX.sym(f"u{k}", 3) for k in range(n)]
+        zs = [ca.SX.sym(f"z{k}", self.n_z) for k in range(n)]
+        tf = ca.SX.sym("tf")
+        h = tf / n
+        w: list = []
+        cons: list = [xs[0] - x_start]
+        cost = 0
+        for k in range(n):
+            w += [xs[k], us[k], zs[k]]
+            cons += list(stage(xs[k], us[k], zs[k], xs[k + 1], h, g, obs))
+            cost += 0.5 * h * ca.dot(us[k], us[k])
+        w += [xs[n], tf]
+        cons.append(terminal(xs[n], tf, params))
+        return {"x": ca.vertcat(*w), "p": params, "f": cost, "g": ca.vertcat(*cons)}
+
+    # -- packing -------------------------------------------------------------------------
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Split ``w`` into node states ((n+1) x 6), torques (n x 3, N m) and t_f (s)."""
+        n, size = self.config.segments, self.stage_size
+        body = w[:n * size].reshape(n, size)
+        states = np.vstack([body[:, :6], w[n * size:n * size + 6][None, :]])
+        return states, body[:, 6:9].copy(), float(w[-1])
+
+    def pack(self, states: np.ndarray, torques: np.ndarray, extras: np.ndarray,
+             tf: float) -> np.ndarray:
+        """Inverse of :meth:`unpack`, with each stage's interior variables ``extras``."""
+        body = np.hstack([states[:-1], torques, extras])
+        return np.concatenate([body.ravel(), states[-1], [tf]])
+
+    def parameter_vector(self, request: InterceptRequest, clearance_m: float) -> np.ndarray:
+        """Return the NLP parameter vector for ``request`` (layout: module docstring).
+
+        ``clearance_m`` is added to every sphere's radius: it may change between requests.
+        """
+        slots = []
+        for j in range(self.config.max_obstacles):
+            if j < len(request.obstacles):
+                s = request.obstacles[j]
+                slots += [*s.center_m, s.radius_m + clearance_m]
+            else:
+                slots += [*PARKED_CENTER, 0.0]
+        return np.array([*request.start_state, *request.release.position_m,
+                         *request.release.velocity_m_s, request.gravity_m_s2, *slots])
+
+    def bounds(self, tf_bounds: tuple[float, float], torque_limit_nm: float | None,
+               velocity_limit_rad_s: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of ``w`` for one request: t_f window (s), torques (N m), joint rates (rad/s)."""
+        lbw = np.full(self.n_w, -np.inf)
+        ubw = np.full(self.n_w, np.inf)
+        lbw[-1], ubw[-1] = tf_bounds
+        if torque_limit_nm is not None:
+            lbw[self.torque_columns] = -torque_limit_nm
+            ubw[self.torque_columns] = torque_limit_nm
+        if velocity_limit_rad_s is not None:
+            lbw[self.rate_columns] = -velocity_limit_rad_s
+            ubw[self.rate_columns] = velocity_limit_rad_s
+        return lbw, ubw
+
+    def zero_multipliers(self, w: np.ndarray) -> WarmStart:
+        """Return a primal-only start at ``w``: IPOPT's default barrier start from it."""
+        return WarmStart(np.asarray(w, dtype=float), np.zeros(self.n_w), np.zeros(self.n_g))
