@@ -74,3 +74,12 @@ def test_shipped_parameter_file_applies_to_any_namespace():
     doc = yaml.safe_load((ROOT / "config" / "planner.yaml").read_text())
     assert list(doc) == ["/**"], "the file must be keyed /** to apply under a namespace"
     assert "ros__parameters" in doc["/**"]
+
+
+def test_every_key_of_the_shipped_parameter_file_is_a_declared_parameter():
+    from dcnlp_planner.ros.parameters import declarations, problem
+    declared = {name: default for name, default, _ in declarations()}
+    shipped = yaml.safe_load((ROOT / "config" / "planner.yaml").read_text())["/**"][
+        "ros__parameters"]
+    assert set(shipped) <= set(declared), set(shipped) - set(declared)
+    assert problem({**declared, **shipped}) is None

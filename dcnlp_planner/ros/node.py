@@ -33,18 +33,15 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import replace
 import json
-import math
 import os
 import signal
 import threading
 import time
-from typing import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 import numpy as np
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -55,12 +52,13 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from dcnlp_planner.errors import DcnlpError, InvalidInputError, UnreachableTargetError
-from dcnlp_planner.core.execution import (HOLD_MODES, braking_phase, command_schedule,
-                                          limit_violation, state_at)
-from dcnlp_planner.core.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS, SCHEMES,
-                                        InterceptRequest, PlannerConfig)
+from dcnlp_planner.core.execution import (braking_phase, command_schedule, limit_violation,
+                                          state_at)
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
 from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.errors import DcnlpError, InvalidInputError, UnreachableTargetError
+from dcnlp_planner.ros import parameters
+from dcnlp_planner.ros.streamer import TorqueStreamer
 from msg_adapters import conversions as conv
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -69,18 +67,10 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 REQUESTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
+#: A plan ready after its own start time is re-planned from a later start this often.
 MAX_PLAN_ATTEMPTS = 3
-START_MODES = ("last_plan", "home")
-STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
-              "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
-              "solver.nlp_solver", "record", "bag_dir", "bag_name")
 #: A release stamped further ahead than this (s) is refused: a clock or unit mistake.
 MAX_FUTURE_RELEASE_S = 10.0
-
-
-def _float_range(lo: float, hi: float) -> list[FloatingPointRange]:
-    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
 
 
 class PlannerNode(Node):
@@ -127,130 +117,26 @@ class PlannerNode(Node):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
-        def desc(text: str, read_only: bool = False, **ranges) -> ParameterDescriptor:
-            return ParameterDescriptor(description=text, read_only=read_only, **ranges)
-        self.declare_parameter("base_frame", "base_link",
-                               desc("frame of releases, obstacles and outputs"))
-        self.declare_parameter("joint_names", ["joint1", "joint2", "joint3"],
-                               desc("names in JointTrajectory, joint 1 to 3"))
-        self.declare_parameter("segments", 100, desc(
-            "collocation segments n", True, integer_range=[IntegerRange(
-                from_value=4, to_value=400, step=1)]))
-        self.declare_parameter("scheme", "hermite-simpson",
-                               desc(f"transcription: {', '.join(SCHEMES)}", True))
-        self.declare_parameter("collision", "links",
-                               desc(f"obstacle model: {', '.join(COLLISION_MODELS)}", True))
-        self.declare_parameter("max_obstacles", 4, desc(
-            "obstacle slots in the NLP", True, integer_range=[IntegerRange(
-                from_value=0, to_value=32, step=1)]))
-        self.declare_parameter("clearance_m", 0.02, desc(
-            "margin kept from every sphere (m)", floating_point_range=_float_range(0.0, 1.0)))
-        self.declare_parameter("tf_min_s", 0.05, desc(
-            "shortest allowed intercept time (s)", floating_point_range=_float_range(0.01, 10.0)))
-        self.declare_parameter("tf_max_s", 2.0, desc(
-            "longest allowed intercept time (s)", floating_point_range=_float_range(0.02, 60.0)))
-        self.declare_parameter("torque_limit_nm", 0.0, desc(
-            "symmetric torque bound, 0 = none (N m)",
-            floating_point_range=_float_range(0.0, 1e4)))
-        self.declare_parameter("velocity_limit_rad_s", 0.0, desc(
-            "symmetric joint-rate bound, 0 = none (rad/s)",
-            floating_point_range=_float_range(0.0, 1e4)))
-        self.declare_parameter("solver.tol", 1e-8, desc(
-            "IPOPT tolerance", True, floating_point_range=_float_range(1e-12, 1e-2)))
-        self.declare_parameter("solver.max_iter", 200, desc(
-            "IPOPT iteration limit", True,
-            integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)]))
-        self.declare_parameter("solver.max_cpu_time_s", 2.0, desc(
-            "IPOPT CPU time limit (s)", True, floating_point_range=_float_range(0.001, 600.0)))
-        self.declare_parameter("solver.derivatives", "compiled", desc(
-            f"derivative evaluation: {', '.join(DERIVATIVE_MODES)} (compiled C, cached "
-            "on disk; falls back to sx without a C compiler)", True))
-        self.declare_parameter("solver.nlp_solver", "ipopt", desc(
-            f"NLP solver: {', '.join(NLP_SOLVERS)} (fatrop falls back to IPOPT on failure)",
-            True))
-        self.declare_parameter("latency_margin_s", 0.05, desc(
-            "added to the expected solve time before a plan starts (s)",
-            floating_point_range=_float_range(0.0, 5.0)))
-        self.declare_parameter("start_from", "last_plan", desc(
-            "arm state a plan starts from: last_plan (where the running or last plan puts the "
-            "arm) or home (at rest at home_position: an arm reset between throws)"))
-        self.declare_parameter("home_position", [0.0, 0.0, 0.0], desc(
-            "joint angles of the home configuration (rad)"))
-        self.declare_parameter("max_intercept_error_m", 0.01, desc(
-            "largest open-loop miss of a plan that is still sent (m)",
-            floating_point_range=_float_range(1e-6, 10.0)))
-        self.declare_parameter("hold_mode", "gravity", desc(
-            "last effort command: gravity (compensation at the final state) or zero"))
-        self.declare_parameter("braking.enabled", True, desc(
-            "append a stop after the intercept so the trajectory ends at rest"))
-        self.declare_parameter("braking.duration_s", 0.4, desc(
-            "length of the braking phase (s)", floating_point_range=_float_range(0.01, 10.0)))
-        self.declare_parameter("braking.segments", 20, desc(
-            "segments of the braking phase", integer_range=[IntegerRange(
-                from_value=1, to_value=400, step=1)]))
-        self.declare_parameter("static_obstacles", [0.0] * 0, ParameterDescriptor(
-            description="spheres always present: flat [x, y, z, r, ...] (m)",
-            type=rclpy.Parameter.Type.DOUBLE_ARRAY.value))
-        self.declare_parameter("gravity_m_s2", 9.81, desc(
-            "gravity along -z of base_frame (m/s^2)",
-            floating_point_range=_float_range(0.1, 100.0)))
-        self.declare_parameter("record", False, desc(
-            "record every run to an MCAP bag (rosbag2 layout)", True))
-        self.declare_parameter("bag_dir", "bags/recordings", desc(
-            "directory that receives one bag per run", True))
-        self.declare_parameter("bag_name", "", desc(
-            "name of this run's bag; empty: dcnlp_<date>_<time>_<pid>", True))
+        for name, default, descriptor in parameters.declarations():
+            self.declare_parameter(name, default, descriptor)
         # Values declared above are checked once here; later changes go through the callback.
-        result = self._check(self._parameters_as_dict())
-        if not result.successful:
-            raise InvalidInputError(f"bad parameter at start-up: {result.reason}")
+        reason = parameters.problem(self._parameters_as_dict())
+        if reason is not None:
+            raise InvalidInputError(f"bad parameter at start-up: {reason}")
 
     def _parameters_as_dict(self) -> dict:
         return {name: p.value for name, p in self._parameters.items()}
 
-    def _check(self, values: dict) -> SetParametersResult:
-        """Cross-field and enum checks that descriptors cannot express."""
-        def refuse(reason: str) -> SetParametersResult:
-            return SetParametersResult(successful=False, reason=reason)
-        if values.get("scheme") not in SCHEMES:
-            return refuse(f"scheme must be one of {SCHEMES}")
-        if values.get("collision") not in COLLISION_MODELS:
-            return refuse(f"collision must be one of {COLLISION_MODELS}")
-        if values.get("solver.derivatives") not in DERIVATIVE_MODES:
-            return refuse(f"solver.derivatives must be one of {DERIVATIVE_MODES}")
-        if values.get("solver.nlp_solver") not in NLP_SOLVERS:
-            return refuse(f"solver.nlp_solver must be one of {NLP_SOLVERS}")
-        if values.get("start_from") not in START_MODES:
-            return refuse(f"start_from must be one of {START_MODES}")
-        home = list(values.get("home_position") or [])
-        if len(home) != 3 or not all(math.isfinite(v) for v in home):
-            return refuse("home_position must be three finite joint angles (rad)")
-        if values.get("hold_mode") not in HOLD_MODES:
-            return refuse(f"hold_mode must be one of {HOLD_MODES}")
-        names = list(values.get("joint_names") or [])
-        if len(names) != 3 or len(set(names)) != 3 or not all(names):
-            return refuse("joint_names must be three distinct non-empty names")
-        if not values.get("base_frame"):
-            return refuse("base_frame must not be empty")
-        if not values["tf_min_s"] < values["tf_max_s"]:
-            return refuse("tf_min_s must be smaller than tf_max_s")
-        try:
-            statics = conv.spheres_from_parameter(list(values.get("static_obstacles") or []))
-        except DcnlpError as err:
-            return refuse(str(err))
-        if len(statics) > values["max_obstacles"]:
-            return refuse(f"{len(statics)} static obstacles exceed max_obstacles")
-        return SetParametersResult(successful=True)
-
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = self._parameters_as_dict()
         for p in params:
-            if p.name in STRUCTURAL and p.value != values.get(p.name):
+            if p.name in parameters.STRUCTURAL and p.value != values.get(p.name):
                 return SetParametersResult(
                     successful=False, reason=f"{p.name} shapes the compiled NLP: set it at "
                                              f"start-up (launch file or --ros-args -p)")
             values[p.name] = p.value
-        result = self._check(values)
+        reason = parameters.problem(values)
+        result = SetParametersResult(successful=reason is None, reason=reason or "")
         if result.successful:
             self.get_logger().info("parameters changed: " + ", ".join(p.name for p in params))
         else:
@@ -261,18 +147,7 @@ class PlannerNode(Node):
         return self.get_parameter(name).value
 
     def _planner_config(self) -> PlannerConfig:
-        limit = self._param("torque_limit_nm")
-        rate_limit = self._param("velocity_limit_rad_s")
-        return PlannerConfig(
-            segments=self._param("segments"), scheme=self._param("scheme"),
-            collision=self._param("collision"), max_obstacles=self._param("max_obstacles"),
-            clearance_m=self._param("clearance_m"), tf_min_s=self._param("tf_min_s"),
-            tf_max_s=self._param("tf_max_s"), torque_limit_nm=limit if limit > 0 else None,
-            velocity_limit_rad_s=rate_limit if rate_limit > 0 else None,
-            tol=self._param("solver.tol"), max_iter=self._param("solver.max_iter"),
-            max_cpu_time_s=self._param("solver.max_cpu_time_s"),
-            derivatives=self._param("solver.derivatives"),
-            nlp_solver=self._param("solver.nlp_solver"))
+        return parameters.planner_config(self._parameters_as_dict())
 
     def _warm_up(self) -> None:
         """Solve the paper's case cold, then a ball seen 0.1 s later (a typical new request).
@@ -423,7 +298,15 @@ class PlannerNode(Node):
                              f"{err!r}", {"request_id": job[0]})
 
     def _plan(self, request_id: int, release, release_ns: int, received_ns: int) -> None:
+        """Solve for one release in time for its own start, then check and send the plan."""
         values = {"request_id": request_id}
+        planned = self._solve_in_time(request_id, release, release_ns, values)
+        if planned is not None:
+            self._send(request_id, *planned, values)
+
+    def _solve_in_time(self, request_id: int, release, release_ns: int,
+                       values: dict) -> tuple | None:
+        """Return ``(solution, start_ns, params, obstacles)``, or None once refused."""
         with self._lock:
             params = self._parameters_as_dict()
             obstacles = conv.spheres_from_parameter(list(params["static_obstacles"] or []))
@@ -464,11 +347,11 @@ class PlannerNode(Node):
                 self._refuse("rejected", "rejected", f"release {request_id} rejected: the ball "
                              "is out of the arm's reach by the time a plan can start "
                              f"({delay_s:.3f} s after its release), or never within it", values)
-                return
+                return None
             except DcnlpError as err:
                 self._refuse("rejected", "rejected", f"release {request_id} rejected: {err}",
                              values)
-                return
+                return None
             values.update({"status": sol.status, "solve_time_s": sol.solve_time_s,
                            "iterations": sol.iterations, "cost": sol.cost, "tf_s": sol.tf_s,
                            "intercept_error_m": sol.intercept_error_m,
@@ -480,13 +363,13 @@ class PlannerNode(Node):
             if not sol.succeeded:
                 self._refuse("failed", sol.status, f"release {request_id} failed: "
                              f"{sol.message}", values)
-                return
+                return None
             if not sol.intercept_error_m <= params["max_intercept_error_m"]:
                 self._refuse("failed", "inaccurate", f"release {request_id}: the plan would "
                              f"miss the ball by {sol.intercept_error_m:.3g} m when executed "
                              f"(more than max_intercept_error_m = "
                              f"{params['max_intercept_error_m']} m); nothing sent", values)
-                return
+                return None
             with self._lock:
                 newer = self._pending is not None
             if newer:
@@ -494,7 +377,7 @@ class PlannerNode(Node):
                 values["status"] = "superseded"
                 self._diag("WARN", f"release {request_id} planned but superseded by a newer "
                                    "release; not executed", values)
-                return
+                return None
             late_ms = (self._now_ns() - start_ns) * 1e-6
             if late_ms <= 0:
                 break
@@ -505,7 +388,13 @@ class PlannerNode(Node):
             self._refuse("failed", "deadline_missed", f"release {request_id}: no plan was ready "
                          f"before its start time in {MAX_PLAN_ATTEMPTS} attempts; nothing sent "
                          "(raise latency_margin_s)", values)
-            return
+            return None
+        return sol, start_ns, params, obstacles
+
+    def _send(self, request_id: int, sol, start_ns: int, params: dict, obstacles: tuple,
+              values: dict) -> None:
+        """Check the command stream against the limits, then publish and stream it."""
+        g = params["gravity_m_s2"]
         brake = None
         if params["braking.enabled"]:
             brake = braking_phase(self.planner.model, sol.q[-1], sol.qd[-1],
@@ -566,60 +455,6 @@ class PlannerNode(Node):
             except DcnlpError as err:
                 # What was flushed before stays readable; `replay recover` finalizes it.
                 self.get_logger().error(f"closing the recording failed: {err}")
-
-
-class TorqueStreamer:
-    """Send timed effort commands from a thread of its own.
-
-    A new schedule replaces the old one from its start time on, and every stream ends with
-    the schedule's hold command.
-    """
-
-    def __init__(self, publish: Callable[[np.ndarray], None],
-                 now_ns: Callable[[], int]) -> None:
-        self._publish = publish
-        self._now_ns = now_ns
-        self._events: list[tuple[int, np.ndarray]] = []
-        self._hold: np.ndarray | None = None
-        self._cv = threading.Condition()
-        self._stopped = False
-        self._thread = threading.Thread(target=self._run, name="dcnlp-effort", daemon=True)
-        self._thread.start()
-
-    def start(self, schedule, start_ns: int) -> None:
-        events = [(start_ns + int(round(t * 1e9)), tau)
-                  for t, tau in zip(schedule.start_times_s, schedule.torques)]
-        events.append((start_ns + int(round(schedule.hold_time_s * 1e9)), schedule.hold))
-        with self._cv:
-            self._events = [e for e in self._events if e[0] < start_ns] + events
-            self._hold = schedule.hold
-            self._cv.notify()
-
-    def _run(self) -> None:
-        while True:
-            with self._cv:
-                while not self._stopped and not self._events:
-                    self._cv.wait()
-                if self._stopped:
-                    return
-                due, torques = self._events[0]
-                wait_s = (due - self._now_ns()) * 1e-9
-                if wait_s > 0:
-                    # Sleep at most 2 ms at a time: a new schedule may arrive meanwhile.
-                    self._cv.wait(min(wait_s, 0.002))
-                    continue
-                self._events.pop(0)
-            self._publish(torques)
-
-    def stop(self, send_hold: bool = False) -> None:
-        with self._cv:
-            pending_hold = self._hold if (send_hold and self._events) else None
-            self._events = []
-            self._stopped = True
-            self._cv.notify()
-        self._thread.join(timeout=2.0)
-        if pending_hold is not None:
-            self._publish(pending_hold)
 
 
 def main(args=None) -> None:

@@ -1,0 +1,172 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""The planner node's parameters: declarations, validation and the PlannerConfig they make.
+
+Kept apart from the node so the checks are plain functions of a ``{name: value}`` dict.
+Parameters in :data:`STRUCTURAL` shape the compiled NLP (or the recording) and are fixed at
+start-up; the others are validated on every set and used from the next request on.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType)
+
+from dcnlp_planner.core.execution import HOLD_MODES
+from dcnlp_planner.core.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS,
+                                        PlannerConfig, SCHEMES)
+from dcnlp_planner.errors import DcnlpError
+from msg_adapters import conversions as conv
+
+START_MODES = ("last_plan", "home")
+#: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
+STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
+              "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
+              "solver.nlp_solver", "record", "bag_dir", "bag_name")
+
+
+def _float_range(lo: float, hi: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+
+
+def desc(text: str, read_only: bool = False, **ranges) -> ParameterDescriptor:
+    """Build a descriptor; ``read_only`` for start-up parameters (see :data:`STRUCTURAL`)."""
+    return ParameterDescriptor(description=text, read_only=read_only, **ranges)
+
+
+def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
+    """Every parameter as ``(name, default, descriptor)``, in declaration order."""
+    return [
+        ("base_frame", "base_link", desc("frame of releases, obstacles and outputs")),
+        ("joint_names", ["joint1", "joint2", "joint3"],
+         desc("names in JointTrajectory, joint 1 to 3")),
+        ("segments", 100, desc(
+            "collocation segments n", True, integer_range=[IntegerRange(
+                from_value=4, to_value=400, step=1)])),
+        ("scheme", "hermite-simpson", desc(f"transcription: {', '.join(SCHEMES)}", True)),
+        ("collision", "links",
+         desc(f"obstacle model: {', '.join(COLLISION_MODELS)}", True)),
+        ("max_obstacles", 4, desc(
+            "obstacle slots in the NLP", True, integer_range=[IntegerRange(
+                from_value=0, to_value=32, step=1)])),
+        ("clearance_m", 0.02, desc(
+            "margin kept from every sphere (m)", floating_point_range=_float_range(0.0, 1.0))),
+        ("tf_min_s", 0.05, desc(
+            "shortest allowed intercept time (s)", floating_point_range=_float_range(0.01, 10.0))),
+        ("tf_max_s", 2.0, desc(
+            "longest allowed intercept time (s)", floating_point_range=_float_range(0.02, 60.0))),
+        ("torque_limit_nm", 0.0, desc(
+            "symmetric torque bound, 0 = none (N m)",
+            floating_point_range=_float_range(0.0, 1e4))),
+        ("velocity_limit_rad_s", 0.0, desc(
+            "symmetric joint-rate bound, 0 = none (rad/s)",
+            floating_point_range=_float_range(0.0, 1e4))),
+        ("solver.tol", 1e-8, desc(
+            "IPOPT tolerance", True, floating_point_range=_float_range(1e-12, 1e-2))),
+        ("solver.max_iter", 200, desc(
+            "IPOPT iteration limit", True,
+            integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)])),
+        ("solver.max_cpu_time_s", 2.0, desc(
+            "IPOPT CPU time limit (s)", True, floating_point_range=_float_range(0.001, 600.0))),
+        ("solver.derivatives", "compiled", desc(
+            f"derivative evaluation: {', '.join(DERIVATIVE_MODES)} (compiled C, cached "
+            "on disk; falls back to sx without a C compiler)", True)),
+        ("solver.nlp_solver", "ipopt", desc(
+            f"NLP solver: {', '.join(NLP_SOLVERS)} (fatrop falls back to IPOPT on failure)",
+            True)),
+        ("latency_margin_s", 0.05, desc(
+            "added to the expected solve time before a plan starts (s)",
+            floating_point_range=_float_range(0.0, 5.0))),
+        ("start_from", "last_plan", desc(
+            "arm state a plan starts from: last_plan (where the running or last plan puts the "
+            "arm) or home (at rest at home_position: an arm reset between throws)")),
+        ("home_position", [0.0, 0.0, 0.0], desc(
+            "joint angles of the home configuration (rad)")),
+        ("max_intercept_error_m", 0.01, desc(
+            "largest open-loop miss of a plan that is still sent (m)",
+            floating_point_range=_float_range(1e-6, 10.0))),
+        ("hold_mode", "gravity", desc(
+            "last effort command: gravity (compensation at the final state) or zero")),
+        ("braking.enabled", True, desc(
+            "append a stop after the intercept so the trajectory ends at rest")),
+        ("braking.duration_s", 0.4, desc(
+            "length of the braking phase (s)", floating_point_range=_float_range(0.01, 10.0))),
+        ("braking.segments", 20, desc(
+            "segments of the braking phase", integer_range=[IntegerRange(
+                from_value=1, to_value=400, step=1)])),
+        ("static_obstacles", [0.0] * 0, ParameterDescriptor(
+            description="spheres always present: flat [x, y, z, r, ...] (m)",
+            type=ParameterType.PARAMETER_DOUBLE_ARRAY)),
+        ("gravity_m_s2", 9.81, desc(
+            "gravity along -z of base_frame (m/s^2)",
+            floating_point_range=_float_range(0.1, 100.0))),
+        ("record", False, desc(
+            "record every run to an MCAP bag (rosbag2 layout)", True)),
+        ("bag_dir", "bags/recordings", desc(
+            "directory that receives one bag per run", True)),
+        ("bag_name", "", desc(
+            "name of this run's bag; empty: dcnlp_<date>_<time>_<pid>", True)),
+    ]
+
+
+def problem(values: Mapping[str, object]) -> str | None:
+    """Say what is wrong with ``values`` (checks descriptors cannot express), or None."""
+    if values.get("scheme") not in SCHEMES:
+        return f"scheme must be one of {SCHEMES}"
+    if values.get("collision") not in COLLISION_MODELS:
+        return f"collision must be one of {COLLISION_MODELS}"
+    if values.get("solver.derivatives") not in DERIVATIVE_MODES:
+        return f"solver.derivatives must be one of {DERIVATIVE_MODES}"
+    if values.get("solver.nlp_solver") not in NLP_SOLVERS:
+        return f"solver.nlp_solver must be one of {NLP_SOLVERS}"
+    if values.get("start_from") not in START_MODES:
+        return f"start_from must be one of {START_MODES}"
+    home = list(values.get("home_position") or [])
+    if len(home) != 3 or not all(math.isfinite(v) for v in home):
+        return "home_position must be three finite joint angles (rad)"
+    if values.get("hold_mode") not in HOLD_MODES:
+        return f"hold_mode must be one of {HOLD_MODES}"
+    names = list(values.get("joint_names") or [])
+    if len(names) != 3 or len(set(names)) != 3 or not all(names):
+        return "joint_names must be three distinct non-empty names"
+    if not values.get("base_frame"):
+        return "base_frame must not be empty"
+    if not values["tf_min_s"] < values["tf_max_s"]:
+        return "tf_min_s must be smaller than tf_max_s"
+    try:
+        statics = conv.spheres_from_parameter(list(values.get("static_obstacles") or []))
+    except DcnlpError as err:
+        return str(err)
+    if len(statics) > values["max_obstacles"]:
+        return f"{len(statics)} static obstacles exceed max_obstacles"
+    return None
+
+
+def planner_config(values: Mapping[str, object]) -> PlannerConfig:
+    """Build the planner's configuration from the node's parameter values."""
+    limit, rate_limit = values["torque_limit_nm"], values["velocity_limit_rad_s"]
+    return PlannerConfig(
+        segments=values["segments"], scheme=values["scheme"], collision=values["collision"],
+        max_obstacles=values["max_obstacles"], clearance_m=values["clearance_m"],
+        tf_min_s=values["tf_min_s"], tf_max_s=values["tf_max_s"],
+        torque_limit_nm=limit if limit > 0 else None,
+        velocity_limit_rad_s=rate_limit if rate_limit > 0 else None,
+        tol=values["solver.tol"], max_iter=values["solver.max_iter"],
+        max_cpu_time_s=values["solver.max_cpu_time_s"],
+        derivatives=values["solver.derivatives"], nlp_solver=values["solver.nlp_solver"])
