@@ -21,6 +21,7 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <!-- The launch file. -->
   <exec_depend>launch</exec_depend>

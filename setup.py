@@ -24,8 +24,8 @@ PACKAGE = "dcnlp_planner"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=[PACKAGE, *(f"{PACKAGE}.{sub}" for sub in ("core", "ros", "bag", "tools")),
-              "msg_adapters"],
+    packages=[PACKAGE, "msg_adapters", *(f"{PACKAGE}.{sub}" for sub in (
+        "core", "supervisor", "ros", "bag", "tools"))],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),

@@ -23,6 +23,11 @@
     velocity_limit_rad_s: 0.0        # joint-rate bound (rad/s), 0 = none
     gravity_m_s2: 9.81               # along -z of base_frame
     latency_margin_s: 0.05           # added to the expected solve time before a plan starts
+    latency_budget_s: 0.0            # solve start to plan start (s); 0 = track recent solves
+    max_latency_budget_s: 0.5        # bound of the tracked budget: it cannot latch up
+    gate_m: 0.05                     # an id-less estimate this near the ball's prediction refines it
+    gate_sigmas: 3.0                 # ... widened by this many sigmas of pose.covariance
+    joint_state_max_age_s: 0.05      # fresher joint_states correct a plan's start state
     hold_mode: gravity               # last effort command: gravity compensation | zero
     braking.enabled: true            # end the trajectory at rest (stock JTC accepts it)
     braking.duration_s: 0.4

@@ -29,6 +29,7 @@ from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
 import numpy as np
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
@@ -36,6 +37,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from dcnlp_planner.errors import InvalidInputError
 from dcnlp_planner.core.problem import Sphere, TargetRelease
 from dcnlp_planner.core.solver import WarmStart
+from dcnlp_planner.supervisor.catch import BallEstimate, JointMeasurement
 
 ObstacleKey = tuple[str, int]
 #: Largest sphere radius (m) accepted from a marker: anything larger is a unit mistake.
@@ -89,6 +91,64 @@ def release_from_odometry(msg, base_frame: str) -> tuple[TargetRelease, int]:
         raise InvalidInputError(
             f"target_release position {position} m is beyond 1 km: check the units")
     return TargetRelease(position, velocity), time_to_ns(msg.header.stamp)
+
+
+def _largest_variance(covariance, what: str) -> float | None:
+    """Return the largest position (or linear) variance of a 6x6 row-major covariance.
+
+    In m^2 or (m/s)^2; None when the tracker sends none (all zeros, ROS's "unknown").
+    """
+    values = [float(v) for v in covariance]
+    if not all(math.isfinite(v) for v in values):
+        raise InvalidInputError(f"{what} holds a NaN or infinite entry: the estimate is "
+                                "refused (send zeros for an unknown covariance)")
+    if not any(values):
+        return None
+    diagonal = [values[7 * i] for i in range(3)]
+    if min(diagonal) < 0.0:
+        raise InvalidInputError(f"{what} has a negative variance on its diagonal: {diagonal}")
+    return max(diagonal)
+
+
+def estimate_from_odometry(msg, base_frame: str, sequence: int, now_ns: int) -> BallEstimate:
+    """Read a tracker estimate from ``nav_msgs/Odometry``.
+
+    The ball's state at ``header.stamp`` (zero: ``now_ns``) from ``pose.pose.position`` and
+    ``twist.twist.linear``; ``child_frame_id`` is the tracker's target id (empty: none);
+    the position and linear-velocity blocks of ``pose.covariance`` and
+    ``twist.covariance`` widen the identity gate.
+    """
+    release, stamp = release_from_odometry(msg, base_frame)
+    pos_var = _largest_variance(msg.pose.covariance, "pose.covariance")
+    vel_var = _largest_variance(msg.twist.covariance, "twist.covariance")
+    return BallEstimate(
+        sequence=sequence, stamp_ns=stamp or now_ns, release=release,
+        target_id=str(msg.child_frame_id),
+        position_sigma_m=None if pos_var is None else math.sqrt(pos_var),
+        velocity_sigma_m_s=None if vel_var is None else math.sqrt(vel_var))
+
+
+def joint_measurement(msg: JointState, joint_names: Sequence[str]) -> JointMeasurement:
+    """Read our three joints from ``sensor_msgs/JointState`` (other joints are ignored).
+
+    Every joint of ``joint_names`` must be present with a finite position and velocity.
+    """
+    names = list(msg.name)
+    missing = [n for n in joint_names if n not in names]
+    if missing:
+        raise InvalidInputError(
+            f"joint_states lacks joint(s) {missing} (it names {names}): check joint_names")
+    if len(msg.position) != len(names) or len(msg.velocity) != len(names):
+        raise InvalidInputError(
+            f"joint_states has {len(names)} names but {len(msg.position)} positions and "
+            f"{len(msg.velocity)} velocities: positions and velocities are both needed")
+    state = []
+    for n in joint_names:
+        i = names.index(n)
+        state += [float(msg.position[i]), float(msg.velocity[i])]
+    if not all(math.isfinite(v) for v in state):
+        raise InvalidInputError(f"joint_states has a NaN or infinite value: {state}")
+    return JointMeasurement(time_to_ns(msg.header.stamp), tuple(state))
 
 
 def _sphere_from_marker(marker: Marker, base_frame: str) -> Sphere:

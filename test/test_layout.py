@@ -16,7 +16,8 @@
 """The package layout's dependency rule, read from the import statements themselves.
 
 ``core`` is the numerical core: it imports no ROS runtime, no message package, and nothing
-of ``ros``, ``bag``, ``tools`` or ``msg_adapters``. ``msg_adapters`` converts messages and
+of ``ros``, ``bag``, ``tools`` or ``msg_adapters``. ``supervisor`` is pure Python over the
+core, with the same rule. ``msg_adapters`` converts messages and
 never spins: no rclpy at all. ``bag`` works without a ROS runtime except where it
 republishes (``replay --publish``) or decodes, which it does through lazy imports.
 """
@@ -53,7 +54,7 @@ def _modules(folder: Path) -> list[Path]:
 
 def test_every_concern_has_its_folder():
     assert {p.name for p in PKG.iterdir() if (p / "__init__.py").is_file()} == {
-        "core", "ros", "bag", "tools"}
+        "core", "supervisor", "ros", "bag", "tools"}
     loose = {p.name for p in PKG.glob("*.py")}
     assert loose == {"__init__.py", "__main__.py", "errors.py"}, loose
 
@@ -66,6 +67,16 @@ def test_core_imports_no_ros_and_nothing_outside_the_core(path):
         if top == "dcnlp_planner":
             assert name == "dcnlp_planner.errors" or name.startswith("dcnlp_planner.core"), \
                 (path.name, name)
+
+
+@pytest.mark.parametrize("path", _modules(PKG / "supervisor"), ids=lambda p: p.name)
+def test_supervisor_is_pure_python_over_the_core(path):
+    for name in _imports(path):
+        top = name.split(".")[0]
+        assert top not in ROS_PACKAGES and top != "msg_adapters", (path.name, name)
+        if top == "dcnlp_planner":
+            assert name == "dcnlp_planner.errors" or name.startswith(
+                ("dcnlp_planner.core", "dcnlp_planner.supervisor")), (path.name, name)
 
 
 @pytest.mark.parametrize("path", _modules(ROOT / "msg_adapters"), ids=lambda p: p.name)

@@ -236,22 +236,30 @@ def test_obstacles_are_avoided_deleted_and_an_engulfing_one_rejected(ros):
     _clear_obstacles(node, listener)
 
 
-def test_burst_is_latest_wins_and_every_request_answered(ros):
+def test_a_burst_of_one_ball_is_planned_from_its_newest_estimate(ros):
+    """Six estimates of one ball at once: no plan is thrown away for being older, every
+    estimate is accounted for, and the plan that ends up in force is the newest one's."""
     node, listener = ros
     _wait_idle(listener, node)
     listener.clear()
-    before = set(listener.diag_by_request())
+    before = dict(node.stats)
+    stamp = ahead(node)
     for i in range(6):
-        listener.release_pub.publish(release_msg(ahead(node), (1.0, 0.5 + 0.01 * i, 0.0)))
-    assert listener.wait_for(
-        lambda lst: len(set(lst.diag_by_request()) - before) >= 6 and lst.trajectories, 30)
-    time.sleep(1.0)
-    answers = {k: v for k, v in listener.diag_by_request().items() if k not in before}
-    assert len(answers) == 6
-    finals = [v[-1][2]["status"] for v in answers.values()]
-    assert finals[-1] == "solved"
-    assert "superseded" in finals
-    assert all(s in ("solved", "superseded") for s in finals)
+        msg = release_msg(stamp, (1.0, 0.5 + 0.01 * i, 0.0))
+        msg.child_frame_id = "burst"
+        listener.release_pub.publish(msg)
+    assert listener.wait_for(lambda lst: lst.trajectories, 30)
+    time.sleep(1.5)
+    got = {k: node.stats[k] - before[k] for k in before}
+    assert got["received"] == 6 and got["rejected"] == got["failed"] == 0
+    assert got["planned"] == 1  # one ball: one full solve, then updates of it
+    final = [v for _, m in listener.diagnostics for v in [m.status[0]]
+             if "planned" in v.message or "updated" in v.message][-1]
+    values = {kv.key: kv.value for kv in final.values}
+    assert values["target_id"] == "burst"
+    plan = node.supervisor.plan_in_force
+    assert plan.estimate.sequence == node._next_id - 1  # the newest estimate's plan
+    assert plan.estimate.release.position_m[1] == pytest.approx(0.55)
 
 
 def test_parameters_are_validated(ros):
@@ -326,7 +334,7 @@ def test_plan_ready_after_its_start_time_is_reported_and_nothing_is_sent(ros):
     node, listener = ros
     _wait_idle(listener, node)
     listener.clear()
-    real_solve, saved_times = node.planner.solve, list(node._solve_times)
+    real_solve = node.planner.solve
     margin = node.get_parameter("latency_margin_s").value
 
     def late_solve(request, *args, **kwargs):
@@ -338,8 +346,8 @@ def test_plan_ready_after_its_start_time_is_reported_and_nothing_is_sent(ros):
         (diag,) = _send_and_wait(node, listener, release_msg(_now(node), HIGH), timeout=60)
     finally:
         node.planner.solve = real_solve
-        node._solve_times.clear()
-        node._solve_times.extend(saved_times)
+    # No latch-up: the slow solves raised the latency budget, but never past its bound.
+    assert node.expected_solve_time_s() <= node.get_parameter("max_latency_budget_s").value
     level, message, values = diag[-1]
     assert level == DiagnosticStatus.ERROR, message
     if values["status"] == "deadline_missed":

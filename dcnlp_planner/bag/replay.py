@@ -147,7 +147,9 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
         elif name == "diagnostics" and last_traj is not None:
             diag = _decode(m)
             values = conv.diagnostic_values(diag)
-            if "planned" not in diag.status[0].message or values.get("status") != "solved":
+            text = diag.status[0].message
+            if ("planned" not in text and "updated" not in text) or values.get(
+                    "status") != "solved":
                 continue
             rid = int(values["request_id"])
             if not 0 <= rid < len(releases):

@@ -25,8 +25,10 @@ import math
 
 import numpy as np
 
+from dcnlp_planner.core.execution import state_at
 from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
 from dcnlp_planner.core.problem import InterceptRequest
+from dcnlp_planner.errors import ConfigurationError
 
 
 def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[float, float],
@@ -83,3 +85,48 @@ def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[fl
     extra = np.hstack(extras) if extras else np.zeros((n, 0))
     w = nlp.pack(states, torques, extra, tf)
     return nlp.zero_multipliers(w)
+
+
+def shifted_guess(nlp: InterceptNlp, sol, dt_s: float, *, duals: bool = True) -> WarmStart:
+    """Return the rest of plan ``sol`` from ``dt_s`` (s after its start) on, resampled.
+
+    The re-plan that splices into ``sol`` at ``dt_s`` starts where ``sol`` puts the arm then,
+    with ``t_f' = t_f - dt_s``: what remains of ``sol`` is a near-optimal answer to it (for
+    the same ball, exactly so in the continuous problem). Nodes and interior states come from
+    ``sol``'s cubic Hermite interpolation, torques from the old segment holding each new
+    segment's midpoint, accelerations from the forward dynamics. With ``duals`` the
+    multipliers are carried over stage by stage as well (the nearest old stage), which lets
+    the warm solver options (a small barrier) start right away.
+    """
+    n = nlp.config.segments
+    tf = float(sol.tf_s) - float(dt_s)
+    if not (0.0 <= dt_s and tf > 0.0):
+        raise ConfigurationError(
+            f"cannot splice at {dt_s:.4f} s into a plan of {sol.tf_s:.4f} s: it is over by then")
+    h = tf / n
+    old_h = float(sol.tf_s) / sol.segments
+    nodes = dt_s + h * np.arange(n + 1)
+    states = np.array([state_at(sol, t) for t in nodes])
+    mids = dt_s + h * (np.arange(n) + 0.5)
+    old_k = np.minimum((mids / old_h).astype(int), sol.segments - 1)
+    torques = np.asarray(sol.tau)[old_k]
+    extras = [np.array([state_at(sol, dt_s + (k + f) * h) for k in range(n)])
+              for f in nlp.interior_fractions]
+    if nlp.acceleration_fractions:
+        fd = nlp.model.forward_dynamics.map(n)
+        g = sol.request.gravity_m_s2
+        for f in nlp.acceleration_fractions:
+            x = np.array([state_at(sol, dt_s + (k + f) * h) for k in range(n)])
+            xdot = np.asarray(fd(x.T, torques.T, g)).T
+            extras.append(xdot[:, 1::2])
+    w = nlp.pack(states, torques, np.hstack(extras) if extras else np.zeros((n, 0)), tf)
+    start = sol.warm_start
+    if not duals or start is None or start.lam_g.shape != (nlp.n_g,):
+        return nlp.zero_multipliers(w)
+    stage_rows = (nlp.n_g - 9) // n
+    g_index = np.concatenate([np.arange(6)] + [
+        6 + old_k[k] * stage_rows + np.arange(stage_rows) for k in range(n)]
+        + [np.arange(nlp.n_g - 3, nlp.n_g)])
+    w_index = np.concatenate([old_k[k] * nlp.stage_size + np.arange(nlp.stage_size)
+                              for k in range(n)] + [np.arange(nlp.n_w - 7, nlp.n_w)])
+    return WarmStart(w, np.asarray(start.lam_w)[w_index], np.asarray(start.lam_g)[g_index])

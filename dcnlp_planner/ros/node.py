@@ -14,23 +14,25 @@
 
 """The ROS 2 planner node: ``ros2 run dcnlp_planner planner_node``.
 
-Thin by design: messages become typed data in :mod:`msg_adapters`, plans come from
-:class:`~dcnlp_planner.core.solver.InterceptPlanner`, the torque schedule from
-:mod:`dcnlp_planner.core.execution`. What lives here is threading and timing:
+Thin by design: messages become typed data in :mod:`msg_adapters`; what to plan, when, from
+where, and whether a finished plan is sent is decided by the pure-Python
+:class:`~dcnlp_planner.supervisor.catch.CatchSupervisor`. What lives here is threading,
+publishing and recording:
 
-* Solving runs in a worker thread, never in the executor. Requests are latest-wins: a
-  request still waiting when a newer one arrives is *superseded* (WARN diagnostic), and so is
-  a plan that finishes after a newer release came in. Every request gets one diagnostic.
-* Latency compensation: a plan starts at ``now + expected solve time + latency_margin_s``,
-  from the ball state predicted for that instant and the arm state the running plan (if any)
-  predicts for it. A plan that is ready after its own start time is refused (deadline).
+* Estimates on ``target_release`` and measured ``joint_states`` go to the supervisor as
+  they arrive. A worker thread (never the executor) runs its planning steps whenever the
+  newest estimate has not been planned from yet, so a tracker stream is re-planned
+  continuously, as fast as the solver allows, and a burst costs no more than its newest
+  estimate.
+* Every published plan (a full solve, or an update spliced into the plan in force at its
+  start time) gets one diagnostic; so does every refusal. Estimates absorbed by a newer one
+  are counted, not reported.
 * Torques stream from a separate thread, one command per segment at its start time, then a
   hold command. A new plan replaces the stream from its own start time on.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import replace
 import json
 import os
@@ -40,25 +42,25 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
-import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from dcnlp_planner.core.execution import (braking_phase, command_schedule, limit_violation,
-                                          state_at)
-from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
+from dcnlp_planner.core.execution import state_at
+from dcnlp_planner.core.problem import PlannerConfig
 from dcnlp_planner.core.solver import InterceptPlanner
-from dcnlp_planner.errors import DcnlpError, InvalidInputError, UnreachableTargetError
+from dcnlp_planner.errors import DcnlpError, InvalidInputError
 from dcnlp_planner.ros import parameters
 from dcnlp_planner.ros.streamer import TorqueStreamer
+from dcnlp_planner.supervisor.catch import CatchSupervisor, Outcome, Plan, SupervisorSettings
 from msg_adapters import conversions as conv
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -67,10 +69,6 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 REQUESTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: A plan ready after its own start time is re-planned from a later start this often.
-MAX_PLAN_ATTEMPTS = 3
-#: A release stamped further ahead than this (s) is refused: a clock or unit mistake.
-MAX_FUTURE_RELEASE_S = 10.0
 
 
 class PlannerNode(Node):
@@ -88,17 +86,17 @@ class PlannerNode(Node):
         self.get_logger().info(
             f"built the {cfg.scheme}/{cfg.collision} NLP (n = {cfg.segments}, up to "
             f"{cfg.max_obstacles} obstacles) in {time.perf_counter() - started:.2f} s")
-        self._solve_times: deque[float] = deque(maxlen=20)
+        self.supervisor = CatchSupervisor(self.planner, self._now_ns)
         self._warm_up()
         self._start_recording()
 
         self._obstacles: dict = {}
-        self._pending = None
         self._next_id = 0
-        self._active = None  # (start_ns, solution, braking) of the plan being executed
+        self._throttled: dict[str, int] = {}
         self._stop = threading.Event()
         self._wake = threading.Condition(self._lock)
-        self.stats = {"received": 0, "planned": 0, "superseded": 0, "rejected": 0, "failed": 0}
+        self.stats = {"received": 0, "planned": 0, "updated": 0, "superseded": 0,
+                      "rejected": 0, "failed": 0}
 
         self.pub_traj = self.create_publisher(JointTrajectory, "joint_trajectory", RELIABLE)
         self.pub_effort = self.create_publisher(Float64MultiArray, "effort_commands", RELIABLE)
@@ -106,6 +104,9 @@ class PlannerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE)
         self.create_subscription(Odometry, "target_release", self._on_release, REQUESTS)
         self.create_subscription(MarkerArray, "obstacles", self._on_obstacles, LATCHED)
+        # Best effort receives from reliable and best-effort publishers alike.
+        self.create_subscription(JointState, "joint_states", self._on_joint_states,
+                                 qos_profile_sensor_data)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._streamer = TorqueStreamer(self._publish_effort, self._now_ns)
         self._worker = threading.Thread(target=self._work, name="dcnlp-solver", daemon=True)
@@ -150,19 +151,33 @@ class PlannerNode(Node):
         return parameters.planner_config(self._parameters_as_dict())
 
     def _warm_up(self) -> None:
-        """Solve the paper's case cold, then a ball seen 0.1 s later (a typical new request).
+        """Solve the paper's case cold, a ball seen 0.1 s later, and one spliced update.
 
-        This primes the warm start and the latency estimate with representative times.
+        This primes the warm start and the supervisor's latency estimates (full solves and
+        updates) with representative times.
         """
+        from dcnlp_planner.core.guess import shifted_guess
         from dcnlp_planner.core.paper import paper_request
         cold = self.planner.solve(paper_request(0.0), warm=False)
         later = paper_request(0.0)
         later = replace(later, release=later.release.advanced(0.1))
         again = self.planner.solve(later)
-        self._solve_times.extend([cold.solve_time_s, again.solve_time_s])
+        self.supervisor.record_solve_time("full", cold.solve_time_s)
+        self.supervisor.record_solve_time("full", again.solve_time_s)
+        note = ""
+        if again.succeeded:
+            began = time.perf_counter()
+            dt = 0.05
+            spliced = replace(later, release=later.release.advanced(dt),
+                              start_state=tuple(state_at(again, dt)))
+            update = self.planner.solve_from_start(
+                spliced, shifted_guess(self.planner.nlp, again, dt), warm=True)
+            self.supervisor.record_solve_time("update", time.perf_counter() - began)
+            note = f", update {update.status} in {update.solve_time_s * 1e3:.0f} ms"
+        self.planner.reset()
         self.get_logger().info(
             f"warm-up: cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
-            f"{again.status} in {again.solve_time_s * 1e3:.0f} ms")
+            f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}")
 
     def _start_recording(self) -> None:
         """Open the bag when ``record`` is on; a failure is reported, planning goes on."""
@@ -187,14 +202,8 @@ class PlannerNode(Node):
         return self.get_clock().now().nanoseconds
 
     def expected_solve_time_s(self) -> float:
-        """Return what the next plan is expected to take (s).
-
-        1.5 x the 75th percentile of the last 20 solves: one slow outlier does not push
-        every later plan's start out of the ball's reach (a miss is re-planned anyway).
-        """
-        if not self._solve_times:
-            return 0.5
-        return 1.5 * float(np.percentile(np.asarray(self._solve_times), 75))
+        """Return the latency budget (s) of a full solve (the supervisor's estimate)."""
+        return self.supervisor.latency_budget_s("full")
 
     def attach_recorder(self, recorder) -> None:
         """Record every input and output through ``recorder.write(topic, msg, t_ns)``."""
@@ -249,27 +258,35 @@ class PlannerNode(Node):
             request_id = self._next_id
             self._next_id += 1
             self.stats["received"] += 1
-        now = self._now_ns()
         try:
-            release, stamp = conv.release_from_odometry(msg, self._param("base_frame"))
+            est = conv.estimate_from_odometry(msg, self._param("base_frame"), request_id,
+                                              self._now_ns())
         except DcnlpError as err:
             self._refuse("rejected", "rejected", f"release {request_id} rejected: {err}",
                          {"request_id": request_id})
             return
-        if stamp and (stamp - now) * 1e-9 > MAX_FUTURE_RELEASE_S:
-            self._refuse("rejected", "rejected", f"release {request_id} rejected: stamped "
-                         f"{(stamp - now) * 1e-9:.1f} s in the future (more than "
-                         f"{MAX_FUTURE_RELEASE_S:g} s): check the clock",
-                         {"request_id": request_id})
+        refusal = self.supervisor.on_estimate(est)
+        if refusal is not None:
+            self._report(refusal)
             return
         with self._wake:
-            old = self._pending
-            self._pending = (request_id, release, stamp or now, now)
             self._wake.notify()
-        if old is not None:
-            self._count("superseded")
-            self._diag("WARN", f"release {old[0]} superseded by release {request_id} before "
-                               "its solve started", {"request_id": old[0], "status": "superseded"})
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        self._record("joint_states", msg)
+        try:
+            measured = conv.joint_measurement(msg, self._param("joint_names"))
+        except DcnlpError as err:
+            # A robot publishes joint_states at 100-1000 Hz: one ERROR a second is enough.
+            self._throttled_error("joint_states", f"joint_states ignored: {err}")
+            return
+        self.supervisor.on_joint_state(measured)
+
+    def _throttled_error(self, key: str, message: str, period_s: float = 1.0) -> None:
+        now = self._now_ns()
+        if now - self._throttled.get(key, -10 ** 18) >= period_s * 1e9:
+            self._throttled[key] = now
+            self._diag("ERROR", message, {"status": "rejected"})
 
     def _count(self, key: str) -> None:
         with self._lock:
@@ -286,156 +303,72 @@ class PlannerNode(Node):
     def _work(self) -> None:
         while not self._stop.is_set():
             with self._wake:
-                while self._pending is None and not self._stop.is_set():
+                while not self.supervisor.has_work() and not self._stop.is_set():
                     self._wake.wait(0.2)
                 if self._stop.is_set():
                     return
-                job, self._pending = self._pending, None
             try:
-                self._plan(*job)
+                self._step()
             except Exception as err:  # noqa: BLE001  (the worker must survive anything)
-                self._refuse("failed", "failed", f"release {job[0]} failed: internal error "
-                             f"{err!r}", {"request_id": job[0]})
+                self._refuse("failed", "failed", f"planning failed: internal error {err!r}",
+                             {})
 
-    def _plan(self, request_id: int, release, release_ns: int, received_ns: int) -> None:
-        """Solve for one release in time for its own start, then check and send the plan."""
-        values = {"request_id": request_id}
-        planned = self._solve_in_time(request_id, release, release_ns, values)
-        if planned is not None:
-            self._send(request_id, *planned, values)
+    def _settings(self, params: dict) -> SupervisorSettings:
+        obstacles = conv.spheres_from_parameter(list(params["static_obstacles"] or []))
+        with self._lock:
+            obstacles += tuple(self._obstacles.values())
+        return parameters.supervisor_settings(params, obstacles)
 
-    def _solve_in_time(self, request_id: int, release, release_ns: int,
-                       values: dict) -> tuple | None:
-        """Return ``(solution, start_ns, params, obstacles)``, or None once refused."""
+    def _step(self) -> None:
+        """Bring the planner and supervisor up to the parameters, plan once, act on it."""
         with self._lock:
             params = self._parameters_as_dict()
-            obstacles = conv.spheres_from_parameter(list(params["static_obstacles"] or []))
-            obstacles += tuple(self._obstacles.values())
-            active = self._active
-        limit = params["torque_limit_nm"]
-        rate_limit = params["velocity_limit_rad_s"]
+        limit, rate_limit = params["torque_limit_nm"], params["velocity_limit_rad_s"]
         self.planner.config = replace(
             self.planner.config, clearance_m=params["clearance_m"], tf_min_s=params["tf_min_s"],
             tf_max_s=params["tf_max_s"], torque_limit_nm=limit if limit > 0 else None,
             velocity_limit_rad_s=rate_limit if rate_limit > 0 else None)
-        g = params["gravity_m_s2"]
-        # A plan that is ready after its own start time is re-planned from a later start;
-        # the late plan is then a close warm start, so the retry is quick.
-        for attempt in range(MAX_PLAN_ATTEMPTS):
-            now = self._now_ns()
-            expected = self.expected_solve_time_s()
-            # A release announced ahead (a future stamp) starts the arm at the release.
-            start_ns = max(now + int((expected + params["latency_margin_s"]) * 1e9), release_ns)
-            delay_s = (start_ns - release_ns) * 1e-9
-            values.update({"start_delay_s": delay_s, "release_ns": release_ns,
-                           "start_ns": start_ns})
-            if active is not None and params["start_from"] == "last_plan":
-                a_start, a_sol, a_brake = active
-                start_state = state_at(a_sol, (start_ns - a_start) * 1e-9, a_brake)
-            else:
-                start_state = np.zeros(6)
-                start_state[0::2] = params["home_position"]
-            values["start_state"] = json.dumps([round(float(v), 12) for v in start_state])
-            try:
-                request = InterceptRequest(release.advanced(max(0.0, delay_s), g), obstacles,
-                                           tuple(start_state), g)
-                began = time.perf_counter()
-                sol = self.planner.solve(request)
-                # The estimate covers everything before publishing, verification included.
-                self._solve_times.append(time.perf_counter() - began)
-            except UnreachableTargetError:
-                self._refuse("rejected", "rejected", f"release {request_id} rejected: the ball "
-                             "is out of the arm's reach by the time a plan can start "
-                             f"({delay_s:.3f} s after its release), or never within it", values)
-                return None
-            except DcnlpError as err:
-                self._refuse("rejected", "rejected", f"release {request_id} rejected: {err}",
-                             values)
-                return None
-            values.update({"status": sol.status, "solve_time_s": sol.solve_time_s,
-                           "iterations": sol.iterations, "cost": sol.cost, "tf_s": sol.tf_s,
-                           "intercept_error_m": sol.intercept_error_m,
-                           "min_clearance_m": sol.min_clearance_m,
-                           "warm_started": sol.warm_started, "attempts": attempt + 1,
-                           # What the offline replay needs to repeat this solve exactly.
-                           "start": "warm" if sol.warm_started else "cold",
-                           "obstacles": conv.spheres_json(obstacles)})
-            if not sol.succeeded:
-                self._refuse("failed", sol.status, f"release {request_id} failed: "
-                             f"{sol.message}", values)
-                return None
-            if not sol.intercept_error_m <= params["max_intercept_error_m"]:
-                self._refuse("failed", "inaccurate", f"release {request_id}: the plan would "
-                             f"miss the ball by {sol.intercept_error_m:.3g} m when executed "
-                             f"(more than max_intercept_error_m = "
-                             f"{params['max_intercept_error_m']} m); nothing sent", values)
-                return None
+        self.supervisor.settings = self._settings(params)
+        before = self.supervisor.stats["skipped"]
+        outcome = self.supervisor.step()
+        skipped = self.supervisor.stats["skipped"] - before
+        if skipped:
             with self._lock:
-                newer = self._pending is not None
-            if newer:
-                self._count("superseded")
-                values["status"] = "superseded"
-                self._diag("WARN", f"release {request_id} planned but superseded by a newer "
-                                   "release; not executed", values)
-                return None
-            late_ms = (self._now_ns() - start_ns) * 1e-6
-            if late_ms <= 0:
-                break
-            self.get_logger().warning(
-                f"release {request_id}: plan ready {late_ms:.1f} ms after its start time; "
-                "re-planning from a later start")
-        else:
-            self._refuse("failed", "deadline_missed", f"release {request_id}: no plan was ready "
-                         f"before its start time in {MAX_PLAN_ATTEMPTS} attempts; nothing sent "
-                         "(raise latency_margin_s)", values)
-            return None
-        return sol, start_ns, params, obstacles
+                self.stats["superseded"] += skipped
+        if outcome is not None:
+            if outcome.values:
+                outcome.values["obstacles"] = conv.spheres_json(
+                    self.supervisor.settings.obstacles)
+            self._report(outcome, params)
 
-    def _send(self, request_id: int, sol, start_ns: int, params: dict, obstacles: tuple,
-              values: dict) -> None:
-        """Check the command stream against the limits, then publish and stream it."""
-        g = params["gravity_m_s2"]
-        brake = None
-        if params["braking.enabled"]:
-            brake = braking_phase(self.planner.model, sol.q[-1], sol.qd[-1],
-                                  params["braking.duration_s"], params["braking.segments"], g)
-        schedule = command_schedule(self.planner.model, sol, params["hold_mode"], brake)
-        if not (np.all(np.isfinite(schedule.torques)) and np.all(np.isfinite(schedule.hold))):
-            self._refuse("failed", "failed", f"release {request_id}: non-finite torques, "
-                         "nothing sent", values)
-            return
-        broken = limit_violation(schedule, sol, self.planner.config.torque_limit_nm,
-                                 self.planner.config.velocity_limit_rad_s, brake)
-        if broken is not None:
-            self._refuse("failed", "limit", f"release {request_id}: {broken}; nothing sent "
-                         "(lengthen braking.duration_s or raise the limit)", values)
-            return
+    def _report(self, outcome: Outcome, params: dict | None = None) -> None:
+        """Publish a plan, report a refusal, or log a re-plan."""
+        if outcome.kind == "publish":
+            self._publish_plan(outcome.plan, params or self._parameters_as_dict())
+            self._count("planned" if outcome.plan.mode == "full" else "updated")
+            self._diag(outcome.level, outcome.message, outcome.values)
+        elif outcome.kind == "refuse":
+            counter = "rejected" if outcome.status in ("rejected", "stale") else "failed"
+            self._count(counter)
+            self._diag(outcome.level, outcome.message, outcome.values)
+        else:
+            self.get_logger().debug(outcome.message)
+
+    def _publish_plan(self, plan: Plan, params: dict) -> None:
+        sol, start_ns = plan.solution, plan.start_ns
         traj = conv.joint_trajectory(sol, params["joint_names"], start_ns, params["base_frame"],
-                                     brake)
+                                     plan.braking)
         markers = conv.plan_markers(sol, self.planner.model, params["base_frame"], start_ns,
-                                    obstacles)
-        with self._lock:
-            self._active = (start_ns, sol, brake)
+                                    sol.request.obstacles)
         if self._recorder is not None and sol.initial is not None:
             # Recorded only: the exact start makes the offline replay independent of which
             # warm start this node had (it depends on timing when the machine is busy).
             self._record("~/plan_start", conv.solver_start(sol.initial))
         self.pub_traj.publish(traj)
         self._record("joint_trajectory", traj)
-        self._streamer.start(schedule, start_ns)
+        self._streamer.start(plan.schedule, start_ns)
         self.pub_markers.publish(markers)
         self._record("~/markers", markers)
-        self._count("planned")
-        degraded = sol.fallback_used or values["attempts"] > 1
-        level = "WARN" if degraded else "OK"
-        note = ""
-        if values["attempts"] > 1:
-            note = " (degraded: re-planned after a missed start time)"
-        if sol.fallback_used:
-            note += " (warm start failed; solved cold)"
-        self._diag(level, f"release {request_id} planned{note}: catch at t_f = {sol.tf_s:.3f} s,"
-                          f" J = {sol.cost:.2f}, solved in {sol.solve_time_s * 1e3:.0f} ms, "
-                          f"open-loop miss {sol.intercept_error_m * 1e3:.3f} mm", values)
 
     def shutdown(self) -> None:
         """Stop the worker, finish the torque stream with its hold command, close recording."""

@@ -32,6 +32,7 @@ from dcnlp_planner.core.execution import HOLD_MODES
 from dcnlp_planner.core.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS,
                                         PlannerConfig, SCHEMES)
 from dcnlp_planner.errors import DcnlpError
+from dcnlp_planner.supervisor.catch import SupervisorSettings
 from msg_adapters import conversions as conv
 
 START_MODES = ("last_plan", "home")
@@ -116,6 +117,22 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("gravity_m_s2", 9.81, desc(
             "gravity along -z of base_frame (m/s^2)",
             floating_point_range=_float_range(0.1, 100.0))),
+        ("gate_m", 0.05, desc(
+            "an estimate without a target id within this distance of the current ball's "
+            "prediction (plus gate_sigmas of its covariance) refines it (m)",
+            floating_point_range=_float_range(0.0, 10.0))),
+        ("gate_sigmas", 3.0, desc(
+            "standard deviations of the estimates' position covariance added to gate_m",
+            floating_point_range=_float_range(0.0, 100.0))),
+        ("latency_budget_s", 0.0, desc(
+            "time from the start of a solve to its plan's start (s); 0: track what solves "
+            "take now", floating_point_range=_float_range(0.0, 5.0))),
+        ("max_latency_budget_s", 0.5, desc(
+            "upper bound of the tracked latency budget (s)",
+            floating_point_range=_float_range(0.001, 5.0))),
+        ("joint_state_max_age_s", 0.05, desc(
+            "plans start from joint_states measured at most this long ago (s); older, from "
+            "the plan in force", floating_point_range=_float_range(0.0, 10.0))),
         ("record", False, desc(
             "record every run to an MCAP bag (rosbag2 layout)", True)),
         ("bag_dir", "bags/recordings", desc(
@@ -153,6 +170,8 @@ def problem(values: Mapping[str, object]) -> str | None:
         statics = conv.spheres_from_parameter(list(values.get("static_obstacles") or []))
     except DcnlpError as err:
         return str(err)
+    if values.get("max_latency_budget_s", 1.0) < values.get("latency_margin_s", 0.0):
+        return "max_latency_budget_s must not be smaller than latency_margin_s"
     if len(statics) > values["max_obstacles"]:
         return f"{len(statics)} static obstacles exceed max_obstacles"
     return None
@@ -170,3 +189,19 @@ def planner_config(values: Mapping[str, object]) -> PlannerConfig:
         tol=values["solver.tol"], max_iter=values["solver.max_iter"],
         max_cpu_time_s=values["solver.max_cpu_time_s"],
         derivatives=values["solver.derivatives"], nlp_solver=values["solver.nlp_solver"])
+
+
+def supervisor_settings(values: Mapping[str, object], obstacles) -> SupervisorSettings:
+    """Build the catch supervisor's settings from the parameter values and the obstacles."""
+    return SupervisorSettings(
+        gravity_m_s2=values["gravity_m_s2"], obstacles=tuple(obstacles),
+        gate_m=values["gate_m"], gate_sigmas=values["gate_sigmas"],
+        latency_budget_s=values["latency_budget_s"],
+        latency_margin_s=values["latency_margin_s"],
+        max_latency_budget_s=values["max_latency_budget_s"],
+        joint_state_max_age_s=values["joint_state_max_age_s"],
+        max_intercept_error_m=values["max_intercept_error_m"],
+        start_from=values["start_from"], home_position=tuple(values["home_position"]),
+        hold_mode=values["hold_mode"], braking_enabled=values["braking.enabled"],
+        braking_duration_s=values["braking.duration_s"],
+        braking_segments=values["braking.segments"])

@@ -36,6 +36,7 @@ RECORDED_TOPICS = {
     "obstacles": ("visualization_msgs/msg/MarkerArray", QosInfo("reliable", "transient_local", 1)),
     "joint_trajectory": ("trajectory_msgs/msg/JointTrajectory", QosInfo()),
     "effort_commands": ("std_msgs/msg/Float64MultiArray", QosInfo()),
+    "joint_states": ("sensor_msgs/msg/JointState", QosInfo("best_effort", "volatile", 5)),
     "~/markers": ("visualization_msgs/msg/MarkerArray", QosInfo("reliable", "transient_local", 1)),
     "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", QosInfo()),
     # Not published: the primal-dual point each published plan's solve started from.

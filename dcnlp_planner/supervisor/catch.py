@@ -1,0 +1,493 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The catch supervisor: from a stream of ball estimates to a plan in force, refined.
+
+Pure Python over the core; the clock is passed in (``clock_ns() -> int``, ns on the same
+time base as the estimates' stamps), so every decision can be driven deterministically.
+
+Targets, not requests
+    An estimate refines the current target when it carries the same non-empty tracker id
+    (``target_id``, the Odometry's ``child_frame_id``), or, without an id, when its position
+    lies within the gate of the current target's prediction at its stamp: ``gate_m`` plus
+    ``gate_sigmas`` standard deviations of both estimates' position uncertainty (from
+    ``pose.covariance``). Anything else is a new ball and a new target.
+
+The loop (:meth:`CatchSupervisor.step`, called by a worker whenever there is work)
+    Each step plans from the newest estimate. The plan starts at the splice time
+    ``t_s = now + latency budget`` (or at the estimate's stamp, if that is later: a release
+    announced ahead). With a plan in force for the same target, the new plan is an *update*:
+    it starts from the state the plan in force commands at ``t_s`` (corrected by
+    ``joint_states`` when they are fresh), so positions, velocities and torques stay
+    continuous, and it is warm-started from the rest of the plan in force, shifted to ``t_s``
+    (:func:`~dcnlp_planner.core.guess.shifted_guess`): about 4 IPOPT iterations. A new ball,
+    or an update that fails, gets a *full* solve. A finished plan is published if it is
+    ready before ``t_s`` and still catches the newest estimate's prediction within
+    ``max_intercept_error_m``; otherwise the step re-plans at once.
+
+The latency budget
+    By default it tracks what solves take now: 1.5 x the 75th percentile of the last 20
+    solves of the same kind (full or update), plus ``latency_margin_s``, clamped to
+    ``[min_latency_budget_s, max_latency_budget_s]``. Refusals add no samples, but the cap
+    keeps them from freezing it; ``latency_budget_s`` > 0 fixes it instead.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field, replace
+import json
+import logging
+import math
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+
+from dcnlp_planner.core.execution import (braking_phase, BrakingPhase, command_schedule,
+                                          CommandSchedule, limit_violation, state_at)
+from dcnlp_planner.core.guess import shifted_guess
+from dcnlp_planner.core.problem import InterceptRequest, Sphere, TargetRelease
+from dcnlp_planner.core.solver import InterceptPlanner, Solution
+from dcnlp_planner.errors import DcnlpError, UnreachableTargetError
+
+LOG = logging.getLogger(__name__)
+
+#: Full solves of one estimate that may miss their start time before it is refused.
+MAX_PLAN_ATTEMPTS = 3
+
+
+@dataclass(frozen=True)
+class BallEstimate:
+    """One tracker estimate: the ball's state at ``stamp_ns``, in the planner's base frame.
+
+    ``position_sigma_m`` is the square root of the largest position variance of
+    ``pose.covariance`` (m), None when the tracker sends none (all zeros); ``sequence``
+    numbers the estimates as the node received them.
+    """
+
+    sequence: int
+    stamp_ns: int
+    release: TargetRelease
+    target_id: str = ""
+    position_sigma_m: float | None = None
+    velocity_sigma_m_s: float | None = None
+
+
+@dataclass(frozen=True)
+class JointMeasurement:
+    """Measured joint state at ``stamp_ns``: ``state`` in paper order (rad, rad/s)."""
+
+    stamp_ns: int
+    state: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class SupervisorSettings:
+    """What the node's parameters set; times in s, distances in m."""
+
+    gravity_m_s2: float = 9.81
+    obstacles: tuple[Sphere, ...] = ()
+    gate_m: float = 0.05
+    gate_sigmas: float = 3.0
+    latency_budget_s: float = 0.0
+    latency_margin_s: float = 0.005
+    min_latency_budget_s: float = 0.005
+    max_latency_budget_s: float = 0.5
+    joint_state_max_age_s: float = 0.05
+    max_intercept_error_m: float = 0.01
+    max_future_s: float = 10.0
+    #: No update is spliced in closer than this to the plan in force's catch.
+    min_update_lead_s: float = 0.03
+    start_from: str = "last_plan"
+    home_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    hold_mode: str = "gravity"
+    braking_enabled: bool = True
+    braking_duration_s: float = 0.4
+    braking_segments: int = 20
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A plan as published: its solution, from ``start_ns`` on, for one target."""
+
+    target: int
+    estimate: BallEstimate
+    start_ns: int
+    solution: Solution
+    braking: BrakingPhase | None
+    schedule: CommandSchedule
+    #: "full" (a solve of its own) or "update" (spliced into the plan in force).
+    mode: str
+    #: Where the start state came from: "plan", "joint_states" or "home".
+    start_source: str
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one step (or one estimate) comes to.
+
+    ``kind``: "publish" (``plan`` is the new plan in force), "refuse" (nothing is sent; a
+    diagnostic at ``level`` says why), "replan" (a finished plan no longer fit the newest
+    estimate or its start time; the next step plans again at once) or "keep" (the plan in
+    force stays, e.g. too close to its catch to splice). "replan" and "keep" are logged,
+    not reported.
+    """
+
+    kind: str
+    level: str
+    status: str
+    message: str
+    values: dict = field(default_factory=dict)
+    plan: Plan | None = None
+
+
+class CatchSupervisor:
+    """Keeps one plan in force per target and refines it as estimates arrive.
+
+    Thread-safe: :meth:`on_estimate` and :meth:`on_joint_state` may run in subscription
+    callbacks while a worker calls :meth:`step`.
+    """
+
+    def __init__(self, planner: InterceptPlanner, clock_ns: Callable[[], int],
+                 settings: SupervisorSettings | None = None) -> None:
+        self.planner = planner
+        self.clock_ns = clock_ns
+        self.settings = settings if settings is not None else SupervisorSettings()
+        self._lock = threading.Lock()
+        self._target = 0            # serial of the current target (0: none yet)
+        self._newest: BallEstimate | None = None
+        self._planned = -1          # sequence of the newest estimate a step has taken
+        self._attempts = 0          # late full solves of the current estimate
+        self._retry = False         # plan the newest estimate again (its plan was late)
+        self._lost = 0              # a target that left the reach: its estimates are dropped
+        self._in_force: Plan | None = None
+        self._joints: JointMeasurement | None = None
+        self._times = {"full": deque(maxlen=20), "update": deque(maxlen=20)}
+        self.stats = {"estimates": 0, "targets": 0, "refined": 0, "published": 0,
+                      "updates": 0, "full": 0, "replanned": 0, "skipped": 0, "refused": 0}
+
+    # -- inputs ------------------------------------------------------------------------------
+
+    def on_estimate(self, est: BallEstimate) -> Outcome | None:
+        """Take a new estimate; return a refusal to report, or None once it is accepted."""
+        cfg = self.settings
+        now = self.clock_ns()
+        with self._lock:
+            self.stats["estimates"] += 1
+            if (est.stamp_ns - now) * 1e-9 > cfg.max_future_s:
+                self.stats["refused"] += 1
+                return Outcome("refuse", "ERROR", "rejected", (
+                    f"estimate {est.sequence} rejected: stamped "
+                    f"{(est.stamp_ns - now) * 1e-9:.1f} s in the future (more than "
+                    f"{cfg.max_future_s:g} s): check the tracker's clock"),
+                    {"request_id": est.sequence})
+            old = self._newest
+            same = old is not None and self._same_target(old, est)
+            if same and est.stamp_ns < old.stamp_ns:
+                self.stats["refused"] += 1
+                return Outcome("refuse", "WARN", "stale", (
+                    f"estimate {est.sequence} ignored: stamped "
+                    f"{(old.stamp_ns - est.stamp_ns) * 1e-9:.3f} s before estimate "
+                    f"{old.sequence} of the same ball (stamps going backwards); the newer "
+                    "one is kept"), {"request_id": est.sequence})
+            if same:
+                self.stats["refined"] += 1
+            else:
+                self._target += 1
+                self.stats["targets"] += 1
+                self._attempts = 0
+            self._newest = est
+        return None
+
+    def _same_target(self, old: BallEstimate, new: BallEstimate) -> bool:
+        if old.target_id or new.target_id:
+            return old.target_id == new.target_id
+        cfg = self.settings
+        dt = (new.stamp_ns - old.stamp_ns) * 1e-9
+        predicted = old.release.position_at(dt, cfg.gravity_m_s2)
+        var = ((old.position_sigma_m or 0.0) ** 2 + (new.position_sigma_m or 0.0) ** 2
+               + (dt * (old.velocity_sigma_m_s or 0.0)) ** 2)
+        gate = cfg.gate_m + cfg.gate_sigmas * math.sqrt(var)
+        return float(np.linalg.norm(np.asarray(new.release.position_m) - predicted)) <= gate
+
+    def on_joint_state(self, measurement: JointMeasurement) -> None:
+        """Keep the newest measured joint state (older stamps are ignored)."""
+        with self._lock:
+            if self._joints is None or measurement.stamp_ns >= self._joints.stamp_ns:
+                self._joints = measurement
+
+    # -- state -------------------------------------------------------------------------------
+
+    @property
+    def plan_in_force(self) -> Plan | None:
+        with self._lock:
+            return self._in_force
+
+    def has_work(self) -> bool:
+        """Whether the newest estimate still needs planning."""
+        with self._lock:
+            return self._newest is not None and (self._newest.sequence != self._planned
+                                                 or self._retry)
+
+    def latency_budget_s(self, kind: str) -> float:
+        """Time (s) from the start of a ``kind`` solve ("full" or "update") to its plan's start."""
+        cfg = self.settings
+        if cfg.latency_budget_s > 0:
+            return cfg.latency_budget_s
+        with self._lock:
+            samples = list(self._times[kind]) or list(self._times["full"])
+        expected = 1.5 * float(np.percentile(samples, 75)) if samples else 0.5
+        return float(np.clip(expected + cfg.latency_margin_s, cfg.min_latency_budget_s,
+                             cfg.max_latency_budget_s))
+
+    def record_solve_time(self, kind: str, seconds: float) -> None:
+        """Add a sample to the latency estimate of ``kind`` (e.g. a warm-up solve)."""
+        with self._lock:
+            self._times[kind].append(float(seconds))
+
+    def forget_plan(self) -> None:
+        """Drop the plan in force (the node's stream has ended or was stopped)."""
+        with self._lock:
+            self._in_force = None
+
+    # -- the loop ------------------------------------------------------------------------------
+
+    def step(self) -> Outcome | None:
+        """Plan from the newest estimate once; None when there is nothing new to plan."""
+        with self._lock:
+            est, target = self._newest, self._target
+            if est is None or (est.sequence == self._planned and not self._retry):
+                return None
+            if est.sequence != self._planned and self._planned >= 0:
+                self.stats["skipped"] += max(0, est.sequence - self._planned - 1)
+            self._planned, self._retry = est.sequence, False
+            if target == self._lost:
+                return None
+            in_force, joints = self._in_force, self._joints
+        values: dict = {"request_id": est.sequence, "target": target,
+                        "target_id": est.target_id}
+        tracking = in_force is not None and in_force.target == target
+        if tracking:
+            outcome = self._update(est, target, in_force, joints, values)
+            if outcome is not None:
+                return outcome
+            values.setdefault("fallback_reason", "the update did not converge")
+        return self._full(est, target, in_force, joints, values, tracking)
+
+    def _splice(self, kind: str, est: BallEstimate) -> int:
+        return max(self.clock_ns() + int(self.latency_budget_s(kind) * 1e9), est.stamp_ns)
+
+    def _request(self, est: BallEstimate, start_ns: int, start_state) -> InterceptRequest:
+        cfg = self.settings
+        ball = est.release.advanced(max(0.0, (start_ns - est.stamp_ns) * 1e-9), cfg.gravity_m_s2)
+        return InterceptRequest(ball, cfg.obstacles, tuple(float(v) for v in start_state),
+                                cfg.gravity_m_s2)
+
+    def _start_state(self, start_ns: int, in_force: Plan | None, joints: JointMeasurement | None,
+                     update: bool) -> tuple[np.ndarray, str]:
+        """Arm state (paper order) at ``start_ns`` and where it came from."""
+        cfg = self.settings
+        fresh = (joints is not None
+                 and (self.clock_ns() - joints.stamp_ns) * 1e-9 <= cfg.joint_state_max_age_s)
+        if in_force is not None and (update or cfg.start_from == "last_plan"):
+            def planned(t_ns: int) -> np.ndarray:
+                return state_at(in_force.solution, (t_ns - in_force.start_ns) * 1e-9,
+                                in_force.braking)
+            if fresh:
+                # Measured, then carried to start_ns along the plan: the plan's own motion
+                # between the measurement and the splice, added to where the arm really is.
+                return (np.asarray(joints.state) + planned(start_ns) - planned(joints.stamp_ns),
+                        "joint_states")
+            return planned(start_ns), "plan"
+        if fresh and cfg.start_from == "last_plan":
+            return np.asarray(joints.state, dtype=float), "joint_states"
+        home = np.zeros(6)
+        home[0::2] = cfg.home_position
+        return home, "home"
+
+    def _update(self, est, target, in_force: Plan, joints, values) -> Outcome | None:
+        """Splice into the plan in force; None when a full solve should be tried instead."""
+        cfg = self.settings
+        began = time.perf_counter()
+        start_ns = self._splice("update", est)
+        dt = (start_ns - in_force.start_ns) * 1e-9
+        if in_force.solution.tf_s - dt < cfg.min_update_lead_s:
+            values.update(status="final", mode="update")
+            return Outcome("keep", "DEBUG", "final", (
+                f"estimate {est.sequence}: the catch is {in_force.solution.tf_s - dt:.3f} s "
+                "after the next splice time; the plan in force is kept to the end"), values)
+        state, source = self._start_state(start_ns, in_force, joints, update=True)
+        try:
+            request = self._request(est, start_ns, state)
+            guess = shifted_guess(self.planner.nlp, in_force.solution, dt)
+            sol = self.planner.solve_from_start(request, guess, warm=True)
+        except UnreachableTargetError as err:
+            values.update(status="lost", mode="update", start_delay_s=dt)
+            with self._lock:
+                self._lost = target
+                self.stats["refused"] += 1
+            return Outcome("refuse", "ERROR", "lost", (
+                f"estimate {est.sequence}: the ball can no longer be caught ({err}); the plan "
+                "in force runs out and brakes to rest"), values)
+        except DcnlpError as err:
+            values["fallback_reason"] = str(err)
+            return None
+        self.record_solve_time("update", time.perf_counter() - began)
+        if not sol.succeeded:
+            return None
+        return self._finish(est, target, sol, start_ns, source, "update", values)
+
+    def _full(self, est, target, in_force, joints, values, tracking: bool) -> Outcome:
+        began = time.perf_counter()
+        start_ns = self._splice("full", est)
+        # Still the same ball: splice into the plan in force even when start_from is home.
+        state, source = self._start_state(start_ns, in_force, joints, update=tracking)
+        values.update(mode="full", start_delay_s=(start_ns - est.stamp_ns) * 1e-9)
+        try:
+            request = self._request(est, start_ns, state)
+            sol = self.planner.solve(request)
+        except UnreachableTargetError:
+            values["status"] = "rejected"
+            self._count("refused")
+            return Outcome("refuse", "ERROR", "rejected", (
+                f"release {est.sequence} rejected: the ball is out of the arm's reach by the "
+                f"time a plan can start ({values['start_delay_s']:.3f} s after its estimate), "
+                "or never within it"), values)
+        except DcnlpError as err:
+            values["status"] = "rejected"
+            self._count("refused")
+            return Outcome("refuse", "ERROR", "rejected",
+                           f"release {est.sequence} rejected: {err}", values)
+        self.record_solve_time("full", time.perf_counter() - began)
+        return self._finish(est, target, sol, start_ns, source, "full", values)
+
+    def _count(self, key: str) -> None:
+        with self._lock:
+            self.stats[key] += 1
+
+    def _finish(self, est, target, sol: Solution, start_ns: int, source: str, mode: str,
+                values: dict) -> Outcome:
+        """Check a finished plan and decide: publish, re-plan at once, or refuse."""
+        cfg = self.settings
+        with self._lock:
+            attempts = self._attempts = self._attempts + 1 if mode == "full" else 1
+        values.update({
+            "status": sol.status, "mode": mode, "start_source": source,
+            "solve_time_s": sol.solve_time_s, "iterations": sol.iterations, "cost": sol.cost,
+            "tf_s": sol.tf_s, "intercept_error_m": sol.intercept_error_m,
+            "min_clearance_m": sol.min_clearance_m, "warm_started": sol.warm_started,
+            "start": "warm" if sol.warm_started else "cold", "attempts": attempts,
+            "start_ns": start_ns, "release_ns": est.stamp_ns,
+            "start_delay_s": (start_ns - est.stamp_ns) * 1e-9,
+            # Full precision (JSON floats round-trip): the replay repeats this very solve.
+            "start_state": json.dumps([float(v) for v in sol.request.start_state])})
+        if not sol.succeeded:
+            self._count("refused")
+            return Outcome("refuse", "ERROR", sol.status,
+                           f"release {est.sequence} failed: {sol.message}", values)
+        if not sol.intercept_error_m <= cfg.max_intercept_error_m:
+            self._count("refused")
+            values["status"] = "inaccurate"
+            return Outcome("refuse", "ERROR", "inaccurate", (
+                f"release {est.sequence}: the plan would miss the ball by "
+                f"{sol.intercept_error_m:.3g} m when executed (more than max_intercept_error_m "
+                f"= {cfg.max_intercept_error_m} m); nothing sent"), values)
+        late_ms = (self.clock_ns() - start_ns) * 1e-6
+        if late_ms > 0:
+            return self._late(est, mode, late_ms, attempts, values)
+        with self._lock:
+            newest = self._newest
+        if newest is not None and newest.sequence != est.sequence:
+            # A newer estimate came in while solving: keep the plan if it still catches the
+            # ball that estimate predicts, else plan again from it right away.
+            miss = self._miss(sol, start_ns, newest)
+            values["newest_miss_m"] = miss
+            if not miss <= cfg.max_intercept_error_m:
+                self._count("replanned")
+                values["status"] = "replan"
+                return Outcome("replan", "DEBUG", "replan", (
+                    f"estimate {est.sequence}'s plan misses estimate {newest.sequence}'s ball "
+                    f"by {miss * 1e3:.1f} mm; re-planning from it"), values)
+        return self._checked(est, target, sol, start_ns, source, mode, values)
+
+    def _late(self, est, mode: str, late_ms: float, attempts: int, values: dict) -> Outcome:
+        retry = mode == "update" or attempts < MAX_PLAN_ATTEMPTS
+        if retry:
+            with self._lock:
+                self._retry = self._retry or self._newest is est
+            self._count("replanned")
+            return Outcome("replan", "WARN", "late", (
+                f"estimate {est.sequence}: plan ready {late_ms:.1f} ms after its start time; "
+                "re-planning from a later start"), values)
+        self._count("refused")
+        values["status"] = "deadline_missed"
+        return Outcome("refuse", "ERROR", "deadline_missed", (
+            f"release {est.sequence}: no plan was ready before its start time in "
+            f"{MAX_PLAN_ATTEMPTS} attempts; nothing sent (raise latency_margin_s or "
+            "latency_budget_s)"), values)
+
+    def _miss(self, sol: Solution, start_ns: int, est: BallEstimate) -> float:
+        """Distance (m) from the plan's catch point to where ``est`` puts the ball then."""
+        catch_ns = start_ns + int(round(sol.tf_s * 1e9))
+        ball = est.release.position_at((catch_ns - est.stamp_ns) * 1e-9,
+                                       self.settings.gravity_m_s2)
+        return float(np.linalg.norm(self.planner.model.end_effector(sol.q[-1]) - ball))
+
+    def _checked(self, est, target, sol, start_ns, source, mode, values) -> Outcome:
+        """Braking, the command schedule and the limits; then the plan is in force."""
+        cfg, model = self.settings, self.planner.model
+        brake = None
+        if cfg.braking_enabled:
+            brake = braking_phase(model, sol.q[-1], sol.qd[-1], cfg.braking_duration_s,
+                                  cfg.braking_segments, cfg.gravity_m_s2)
+        schedule = command_schedule(model, sol, cfg.hold_mode, brake)
+        if not (np.all(np.isfinite(schedule.torques)) and np.all(np.isfinite(schedule.hold))):
+            self._count("refused")
+            values["status"] = "failed"
+            return Outcome("refuse", "ERROR", "failed", f"release {est.sequence}: non-finite "
+                           "torques, nothing sent", values)
+        broken = limit_violation(schedule, sol, self.planner.config.torque_limit_nm,
+                                 self.planner.config.velocity_limit_rad_s, brake)
+        if broken is not None:
+            self._count("refused")
+            values["status"] = "limit"
+            return Outcome("refuse", "ERROR", "limit", f"release {est.sequence}: {broken}; "
+                           "nothing sent (lengthen braking.duration_s or raise the limit)",
+                           values)
+        plan = Plan(target, est, start_ns, sol, brake, schedule, mode, source)
+        with self._lock:
+            self._in_force = plan
+            self._attempts = 0
+            self.stats["published"] += 1
+            self.stats[mode if mode == "full" else "updates"] += 1
+        note = ""
+        if values["attempts"] > 1:
+            note = " (degraded: re-planned after a missed start time)"
+        if sol.fallback_used:
+            note += " (warm start failed; solved cold)"
+        if "fallback_reason" in values:
+            note += f" (full solve: {values['fallback_reason']})"
+        level = "WARN" if note else "OK"
+        what = "planned" if mode == "full" else "updated"
+        return Outcome("publish", level, sol.status, (
+            f"release {est.sequence} {what}{note}: catch at t_f = {sol.tf_s:.3f} s, "
+            f"J = {sol.cost:.2f}, solved in {sol.solve_time_s * 1e3:.0f} ms, open-loop miss "
+            f"{sol.intercept_error_m * 1e3:.3f} mm"), values, plan)
+
+
+def with_obstacles(settings: SupervisorSettings, obstacles) -> SupervisorSettings:
+    """Return ``settings`` with another obstacle set (the node's markers change)."""
+    return replace(settings, obstacles=tuple(obstacles))

@@ -1,0 +1,251 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""The catch supervisor with a fake clock and the real planner: every decision, repeatably.
+
+The clock only moves when a test moves it (or when a hook placed on it fires), so what the
+supervisor decides does not depend on how fast this machine solves.
+"""
+
+import numpy as np
+import pytest
+
+from dcnlp_planner.core.execution import state_at
+from dcnlp_planner.core.problem import PlannerConfig, TargetRelease
+from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.supervisor.catch import (BallEstimate, CatchSupervisor, JointMeasurement,
+                                            MAX_PLAN_ATTEMPTS, SupervisorSettings)
+
+PAPER = TargetRelease((1.0, 0.5, 0.0))
+T0 = 1_000_000_000_000  # ns: the fake clock's epoch
+
+
+class FakeClock:
+    """Time (ns) that moves only when told; ``hooks`` run on the n-th reading."""
+
+    def __init__(self, now_ns: int = T0):
+        self.now_ns = now_ns
+        self.readings = 0
+        self.hooks: dict[int, object] = {}
+
+    def __call__(self) -> int:
+        self.readings += 1
+        hook = self.hooks.pop(self.readings, None)
+        if hook is not None:
+            hook()
+        return self.now_ns
+
+    def advance(self, seconds: float) -> None:
+        self.now_ns += int(round(seconds * 1e9))
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return InterceptPlanner(PlannerConfig(segments=40, max_obstacles=0))
+
+
+@pytest.fixture
+def clock():
+    return FakeClock()
+
+
+def _supervisor(planner, clock, **settings):
+    planner.reset()
+    return CatchSupervisor(planner, clock, SupervisorSettings(
+        latency_budget_s=settings.pop("latency_budget_s", 0.02),
+        max_intercept_error_m=0.02, **settings))
+
+
+def _estimate(seq, stamp_ns, release=PAPER, target_id="", sigma=None):
+    return BallEstimate(seq, stamp_ns, release, target_id, sigma)
+
+
+def _seen_at(release: TargetRelease, release_ns: int, stamp_ns: int, noise=(0.0, 0.0, 0.0)):
+    """The ball ``release`` (released at ``release_ns``) as a tracker sees it at ``stamp_ns``."""
+    seen = release.advanced((stamp_ns - release_ns) * 1e-9)
+    return TargetRelease(tuple(np.add(seen.position_m, noise)), seen.velocity_m_s)
+
+
+def test_estimates_with_one_id_are_one_target_and_another_id_is_a_new_one(planner, clock):
+    sup = _supervisor(planner, clock)
+    assert sup.on_estimate(_estimate(0, T0, target_id="a")) is None
+    far = TargetRelease((3.0, -2.0, 1.0))
+    assert sup.on_estimate(_estimate(1, T0 + 10 ** 7, far, target_id="a")) is None
+    assert sup.stats["targets"] == 1 and sup.stats["refined"] == 1
+    assert sup.on_estimate(_estimate(2, T0 + 2 * 10 ** 7, target_id="b")) is None
+    assert sup.stats["targets"] == 2
+
+
+def test_without_an_id_the_gate_decides_and_covariance_widens_it(planner, clock):
+    sup = _supervisor(planner, clock, gate_m=0.05, gate_sigmas=3.0)
+    sup.on_estimate(_estimate(0, T0))
+    later = T0 + 20_000_000
+    near = _seen_at(PAPER, T0, later, noise=(0.03, 0.0, 0.0))
+    sup.on_estimate(_estimate(1, later, near))
+    assert sup.stats["targets"] == 1  # 3 cm from the prediction: the same ball
+    off = _seen_at(PAPER, T0, later + 10 ** 7, noise=(0.2, 0.0, 0.0))
+    sup.on_estimate(_estimate(2, later + 10 ** 7, off))
+    assert sup.stats["targets"] == 2  # 20 cm off: another ball
+    # The same 20 cm with a tracker that says it is 10 cm unsure: within 3 sigma.
+    sup = _supervisor(planner, clock)
+    sup.on_estimate(_estimate(0, T0, sigma=0.1))
+    sup.on_estimate(_estimate(1, later + 10 ** 7, off, sigma=0.1))
+    assert sup.stats["targets"] == 1
+
+
+def test_stamps_going_backwards_and_far_future_stamps_are_refused(planner, clock):
+    sup = _supervisor(planner, clock)
+    sup.on_estimate(_estimate(0, T0 + 10 ** 8, target_id="a"))
+    back = sup.on_estimate(_estimate(1, T0, target_id="a"))
+    assert back.kind == "refuse" and back.status == "stale" and "backwards" in back.message
+    future = sup.on_estimate(_estimate(2, T0 + 11 * 10 ** 9, target_id="a"))
+    assert future.level == "ERROR" and "in the future" in future.message
+    # The newer, valid estimate is the one kept.
+    out = sup.step()
+    assert out.values["request_id"] == 0
+
+
+def test_first_estimate_gets_a_full_plan_starting_at_an_announced_release(planner, clock):
+    sup = _supervisor(planner, clock)
+    sup.on_estimate(_estimate(0, T0 + 10 ** 9))  # released one second from now
+    out = sup.step()
+    assert out.kind == "publish", out.message
+    plan = out.plan
+    assert plan.mode == "full" and plan.start_ns == T0 + 10 ** 9
+    assert plan.start_source == "home" and out.values["start_delay_s"] == 0.0
+    assert sup.step() is None and not sup.has_work()
+
+
+def _thrown_and_planned(planner, clock, **settings):
+    sup = _supervisor(planner, clock, **settings)
+    sup.on_estimate(_estimate(0, T0, target_id="ball"))
+    first = sup.step()
+    assert first.kind == "publish", first.message
+    return sup, first.plan
+
+
+def test_an_update_splices_continuously_into_the_plan_in_force(planner, clock):
+    sup, first = _thrown_and_planned(planner, clock)
+    clock.advance(0.1)
+    noisy = _seen_at(PAPER, T0, clock.now_ns, noise=(0.002, -0.001, 0.0))
+    sup.on_estimate(_estimate(1, clock.now_ns, noisy, target_id="ball"))
+    out = sup.step()
+    assert out.kind == "publish", out.message
+    plan = out.plan
+    assert plan.mode == "update" and plan.start_source == "plan"
+    assert plan.start_ns == clock.now_ns + 20_000_000  # the fixed latency budget
+    # Positions and velocities continue the plan in force at the splice time.
+    expected = state_at(first.solution, (plan.start_ns - first.start_ns) * 1e-9, first.braking)
+    assert np.allclose(plan.solution.request.start_state, expected, atol=1e-12)
+    # Warm from the shifted plan: a few iterations, and the catch moves by the noise only.
+    assert plan.solution.iterations <= 8 and plan.solution.warm_started
+    catch_first = first.start_ns * 1e-9 + first.solution.tf_s
+    catch_new = plan.start_ns * 1e-9 + plan.solution.tf_s
+    assert catch_new == pytest.approx(catch_first, abs=0.01)
+
+
+def test_fresh_joint_states_correct_the_start_and_stale_ones_do_not(planner, clock):
+    sup, first = _thrown_and_planned(planner, clock, joint_state_max_age_s=0.05)
+    clock.advance(0.1)
+    t_meas = clock.now_ns - 10_000_000
+    planned = state_at(first.solution, (t_meas - first.start_ns) * 1e-9, first.braking)
+    offset = np.array([0.01, 0.0, -0.02, 0.0, 0.0, 0.05])  # the arm lags its plan a little
+    sup.on_joint_state(JointMeasurement(t_meas, tuple(planned + offset)))
+    sup.on_estimate(_estimate(1, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "ball"))
+    out = sup.step()
+    assert out.plan.start_source == "joint_states"
+    at_splice = state_at(first.solution, (out.plan.start_ns - first.start_ns) * 1e-9)
+    assert np.allclose(out.plan.solution.request.start_state, at_splice + offset, atol=1e-12)
+    clock.advance(0.2)  # the last measurement is now 0.21 s old
+    sup.on_estimate(_estimate(2, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "ball"))
+    assert sup.step().plan.start_source == "plan"
+
+
+def test_a_plan_that_misses_a_newer_estimate_is_replanned_and_one_that_fits_is_kept(
+        planner, clock):
+    sup, first = _thrown_and_planned(planner, clock)
+    clock.advance(0.05)
+    sup.on_estimate(_estimate(1, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "ball"))
+    # While estimate 1 is being solved, estimate 2 arrives: 5 cm off. Placed on the clock
+    # reading the supervisor takes after the solve (its deadline check: the second reading
+    # of a step without joint states, the splice time being the first).
+    moved = _seen_at(PAPER, T0, clock.now_ns, noise=(0.05, 0.0, 0.0))
+    readings = clock.readings
+    clock.hooks[readings + 2] = lambda: sup.on_estimate(
+        _estimate(2, clock.now_ns, moved, "ball"))
+    out = sup.step()
+    assert out.kind == "replan" and "misses estimate 2" in out.message
+    assert sup.has_work()
+    again = sup.step()
+    assert again.kind == "publish" and again.values["request_id"] == 2
+    # A newer estimate that agrees (1 mm) does not cost the finished plan.
+    clock.advance(0.05)
+    sup.on_estimate(_estimate(3, clock.now_ns, _seen_at(moved, clock.now_ns - 50_000_000,
+                                                        clock.now_ns), "ball"))
+    readings = clock.readings
+    agree = _seen_at(moved, clock.now_ns - 50_000_000, clock.now_ns, noise=(0.001, 0, 0))
+    clock.hooks[readings + 2] = lambda: sup.on_estimate(_estimate(4, clock.now_ns, agree, "ball"))
+    kept = sup.step()
+    assert kept.kind == "publish" and kept.values["newest_miss_m"] < 0.02
+
+
+def test_a_late_plan_is_replanned_and_after_three_late_full_solves_refused(planner, clock):
+    sup = _supervisor(planner, clock, latency_budget_s=0.02)
+    sup.on_estimate(_estimate(0, T0))
+    for attempt in range(1, MAX_PLAN_ATTEMPTS + 1):
+        # Each solve "takes" 50 ms: the clock jumps while the planner runs.
+        readings = clock.readings
+        clock.hooks[readings + 2] = lambda: clock.advance(0.05)
+        out = sup.step()
+        if attempt < MAX_PLAN_ATTEMPTS:
+            assert out.kind == "replan" and out.status == "late", out.message
+            assert sup.has_work()
+    assert out.kind == "refuse" and out.status == "deadline_missed"
+    assert "3 attempts" in out.message and not sup.has_work()
+
+
+def test_the_latency_budget_tracks_solves_is_bounded_and_can_be_fixed(planner, clock):
+    sup = _supervisor(planner, clock, latency_budget_s=0.0, max_latency_budget_s=0.3,
+                      latency_margin_s=0.005)
+    for _ in range(20):
+        sup.record_solve_time("update", 0.004)
+    assert sup.latency_budget_s("update") == pytest.approx(1.5 * 0.004 + 0.005)
+    for _ in range(20):
+        sup.record_solve_time("full", 5.0)  # a stalled machine
+    assert sup.latency_budget_s("full") == 0.3  # bounded: it cannot latch past the reach
+    sup.settings = SupervisorSettings(latency_budget_s=0.07)
+    assert sup.latency_budget_s("full") == sup.latency_budget_s("update") == 0.07
+
+
+def test_a_ball_that_leaves_the_reach_drops_its_target_and_the_plan_runs_out(planner, clock):
+    sup, first = _thrown_and_planned(planner, clock)
+    clock.advance(0.1)
+    gone = TargetRelease((40.0, 0.0, 0.0))  # the tracker now puts the ball far away
+    sup.on_estimate(_estimate(1, clock.now_ns, gone, "ball"))
+    out = sup.step()
+    assert out.kind == "refuse" and out.status == "lost" and "brakes to rest" in out.message
+    assert sup.plan_in_force is first  # still in force: it ends braked, at rest
+    assert first.braking is not None and np.allclose(first.schedule.end_qd, 0.0)
+    clock.advance(0.01)
+    sup.on_estimate(_estimate(2, clock.now_ns, gone, "ball"))
+    assert sup.step() is None  # the lost target is not re-planned at every estimate
+
+
+def test_no_update_is_spliced_into_the_last_moments_before_the_catch(planner, clock):
+    sup, first = _thrown_and_planned(planner, clock, min_update_lead_s=0.03)
+    clock.advance(first.solution.tf_s - 0.03)
+    sup.on_estimate(_estimate(1, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "ball"))
+    out = sup.step()
+    assert out.kind == "keep" and sup.plan_in_force is first
