@@ -22,7 +22,7 @@
     torque_limit_nm: 0.0             # 0 = no limit (as in the paper)
     velocity_limit_rad_s: 0.0        # joint-rate bound (rad/s), 0 = none
     gravity_m_s2: 9.81               # along -z of base_frame
-    latency_margin_s: 0.05           # added to the expected solve time before a plan starts
+    latency_margin_s: 0.02           # added to the expected solve time before a plan starts
     latency_budget_s: 0.0            # solve start to plan start (s); 0 = track recent solves
     max_latency_budget_s: 0.5        # bound of the tracked budget: it cannot latch up
     gate_m: 0.05                     # an id-less estimate this near the ball's prediction refines it

@@ -112,7 +112,8 @@ def test_recording_opens_in_three_independent_readers(tmp_path):
     assert meta["relative_file_paths"] == ["run_0.mcap"]
     names = {t["topic_metadata"]["name"] for t in meta["topics_with_message_count"]}
     assert names == {"/target_release", "/obstacles", "/joint_trajectory", "/effort_commands",
-                     "/dcnlp_planner/markers", "/diagnostics", "/dcnlp_planner/plan_start"}
+                     "/dcnlp_planner/markers", "/diagnostics", "/dcnlp_planner/plan_start",
+                     "/joint_states"}
     assert all(t["topic_metadata"]["type_description_hash"].startswith("RIHS01_")
                for t in meta["topics_with_message_count"])
     with open(bag / "run_0.mcap", "rb") as f:

@@ -110,3 +110,15 @@ def test_limits_are_checked_on_braking_and_hold_commands(plan):
     assert np.abs(brake.qd).max() <= fastest + 1e-12
     assert limit_violation(schedule, sol, None, fastest * 1.001, brake) is None
     assert "rad/s" in limit_violation(schedule, sol, None, fastest * 0.9, brake)
+
+
+def test_states_at_equals_state_at_everywhere_braking_included():
+    from dcnlp_planner.core.execution import states_at
+    planner = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=0))
+    sol = planner.solve(paper_request(0.0), warm=False)
+    brake = braking_phase(planner.model, sol.q[-1], sol.qd[-1], 0.3, 8, 9.81)
+    times = np.concatenate([np.linspace(-0.1, sol.tf_s + 0.5, 157), sol.t_s])
+    for b in (None, brake):
+        many = states_at(sol, times, b)
+        one = np.array([state_at(sol, t, b) for t in times])
+        assert np.allclose(many, one, atol=1e-12, rtol=0)

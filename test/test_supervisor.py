@@ -249,3 +249,22 @@ def test_no_update_is_spliced_into_the_last_moments_before_the_catch(planner, cl
     sup.on_estimate(_estimate(1, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "ball"))
     out = sup.step()
     assert out.kind == "keep" and sup.plan_in_force is first
+
+
+def test_every_estimate_is_accounted_for_by_its_own_outcome_or_a_later_ones_range(
+        planner, clock):
+    sup = _supervisor(planner, clock)
+    for seq in range(5):  # a burst: five estimates of one ball before the first step
+        sup.on_estimate(_estimate(seq, T0 + seq * 1_000_000, target_id="ball"))
+    out = sup.step()
+    assert out.values["request_id"] == 4 and out.values["absorbed"] == "0-3"
+    # A plan made obsolete by a newer estimate is not reported itself: the next one says so.
+    clock.advance(0.05)
+    sup.on_estimate(_estimate(5, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "ball"))
+    moved = _seen_at(PAPER, T0, clock.now_ns, noise=(0.05, 0.0, 0.0))
+    clock.hooks[clock.readings + 2] = lambda: sup.on_estimate(
+        _estimate(6, clock.now_ns, moved, "ball"))
+    assert sup.step().kind == "replan"
+    after = sup.step()
+    assert after.values["request_id"] == 6 and after.values["absorbed"] == "5-5"
+    assert sup.step() is None

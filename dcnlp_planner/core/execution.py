@@ -140,6 +140,34 @@ def state_at(sol, t_s: float, braking: BrakingPhase | None = None) -> np.ndarray
     raise AssertionError("unreachable: t_s lies before t_end")
 
 
+def states_at(sol, times_s, braking: BrakingPhase | None = None) -> np.ndarray:
+    """:func:`state_at` at many times at once: (len(times_s), 6), paper order."""
+    times_s = np.atleast_1d(np.asarray(times_s, dtype=float))
+    out = np.empty((times_s.size, 6))
+    t_all = [sol.t_s]
+    q_all, qd_all = [sol.q], [sol.qd]
+    if braking is not None:
+        t_all.append(sol.tf_s + braking.t_s[1:])
+        q_all.append(braking.q[1:])
+        qd_all.append(braking.qd[1:])
+    times, q, qd = np.concatenate(t_all), np.vstack(q_all), np.vstack(qd_all)
+    t = np.clip(times_s, 0.0, times[-1])
+    k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+    h = (times[k + 1] - times[k])[:, None]
+    s = ((t - times[k])[:, None]) / h
+    h00, h10 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s
+    h01, h11 = -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
+    out[:, 0::2] = h00 * q[k] + h10 * h * qd[k] + h01 * q[k + 1] + h11 * h * qd[k + 1]
+    d00, d10 = (6 * s ** 2 - 6 * s) / h, 3 * s ** 2 - 4 * s + 1
+    d01, d11 = (-6 * s ** 2 + 6 * s) / h, 3 * s ** 2 - 2 * s
+    out[:, 1::2] = d00 * q[k] + d10 * qd[k] + d01 * q[k + 1] + d11 * qd[k + 1]
+    past = times_s >= times[-1]
+    if np.any(past):
+        out[past, 0::2] = q[-1]
+        out[past, 1::2] = 0.0 if braking is not None else qd[-1]
+    return out
+
+
 def limit_violation(schedule: CommandSchedule, sol, torque_limit_nm: float | None,
                     velocity_limit_rad_s: float | None, braking: BrakingPhase | None = None,
                     tolerance: float = 1e-6) -> str | None:

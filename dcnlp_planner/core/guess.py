@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from dcnlp_planner.core.execution import state_at
+from dcnlp_planner.core.execution import states_at
 from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
 from dcnlp_planner.core.problem import InterceptRequest
 from dcnlp_planner.errors import ConfigurationError
@@ -106,17 +106,17 @@ def shifted_guess(nlp: InterceptNlp, sol, dt_s: float, *, duals: bool = True) ->
     h = tf / n
     old_h = float(sol.tf_s) / sol.segments
     nodes = dt_s + h * np.arange(n + 1)
-    states = np.array([state_at(sol, t) for t in nodes])
+    states = states_at(sol, nodes)
     mids = dt_s + h * (np.arange(n) + 0.5)
     old_k = np.minimum((mids / old_h).astype(int), sol.segments - 1)
     torques = np.asarray(sol.tau)[old_k]
-    extras = [np.array([state_at(sol, dt_s + (k + f) * h) for k in range(n)])
-              for f in nlp.interior_fractions]
+    segments = np.arange(n)
+    extras = [states_at(sol, dt_s + (segments + f) * h) for f in nlp.interior_fractions]
     if nlp.acceleration_fractions:
         fd = nlp.model.forward_dynamics.map(n)
         g = sol.request.gravity_m_s2
         for f in nlp.acceleration_fractions:
-            x = np.array([state_at(sol, dt_s + (k + f) * h) for k in range(n)])
+            x = states_at(sol, dt_s + (segments + f) * h)
             xdot = np.asarray(fd(x.T, torques.T, g)).T
             extras.append(xdot[:, 1::2])
     w = nlp.pack(states, torques, np.hstack(extras) if extras else np.zeros((n, 0)), tf)

@@ -158,6 +158,9 @@ class PlannerNode(Node):
         """
         from dcnlp_planner.core.guess import shifted_guess
         from dcnlp_planner.core.paper import paper_request
+        # The first solve of a process pays one-time costs (memory, the solver's set-up):
+        # it is not a sample of what the next one takes.
+        self.planner.solve(paper_request(0.0), warm=False)
         cold = self.planner.solve(paper_request(0.0), warm=False)
         later = paper_request(0.0)
         later = replace(later, release=later.release.advanced(0.1))
@@ -350,6 +353,8 @@ class PlannerNode(Node):
         elif outcome.kind == "refuse":
             counter = "rejected" if outcome.status in ("rejected", "stale") else "failed"
             self._count(counter)
+            self._diag(outcome.level, outcome.message, outcome.values)
+        elif outcome.kind == "keep":
             self._diag(outcome.level, outcome.message, outcome.values)
         else:
             self.get_logger().debug(outcome.message)

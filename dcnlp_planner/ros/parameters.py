@@ -91,7 +91,7 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("solver.nlp_solver", "ipopt", desc(
             f"NLP solver: {', '.join(NLP_SOLVERS)} (fatrop falls back to IPOPT on failure)",
             True)),
-        ("latency_margin_s", 0.05, desc(
+        ("latency_margin_s", 0.02, desc(
             "added to the expected solve time before a plan starts (s)",
             floating_point_range=_float_range(0.0, 5.0))),
         ("start_from", "last_plan", desc(

@@ -141,9 +141,8 @@ class Outcome:
 
     ``kind``: "publish" (``plan`` is the new plan in force), "refuse" (nothing is sent; a
     diagnostic at ``level`` says why), "replan" (a finished plan no longer fit the newest
-    estimate or its start time; the next step plans again at once) or "keep" (the plan in
-    force stays, e.g. too close to its catch to splice). "replan" and "keep" are logged,
-    not reported.
+    estimate or its start time; the next step plans again at once; logged, not reported)
+    or "keep" (the plan in force stays, too close to its catch to splice; reported OK).
     """
 
     kind: str
@@ -172,7 +171,8 @@ class CatchSupervisor:
         self._planned = -1          # sequence of the newest estimate a step has taken
         self._attempts = 0          # late full solves of the current estimate
         self._retry = False         # plan the newest estimate again (its plan was late)
-        self._lost = 0              # a target that left the reach: its estimates are dropped
+        self._lost = 0              # a target lost or past its catch: estimates dropped
+        self._unreported = -1       # first estimate sequence no outcome has accounted for
         self._in_force: Plan | None = None
         self._joints: JointMeasurement | None = None
         self._times = {"full": deque(maxlen=20), "update": deque(maxlen=20)}
@@ -203,6 +203,8 @@ class CatchSupervisor:
                     f"{(old.stamp_ns - est.stamp_ns) * 1e-9:.3f} s before estimate "
                     f"{old.sequence} of the same ball (stamps going backwards); the newer "
                     "one is kept"), {"request_id": est.sequence})
+            if self._unreported < 0:
+                self._unreported = est.sequence
             if same:
                 self.stats["refined"] += 1
             else:
@@ -266,7 +268,24 @@ class CatchSupervisor:
     # -- the loop ------------------------------------------------------------------------------
 
     def step(self) -> Outcome | None:
-        """Plan from the newest estimate once; None when there is nothing new to plan."""
+        """Plan from the newest estimate once; None when there is nothing new to plan.
+
+        A reported outcome (publish, refuse, keep) names in ``values["absorbed"]`` the range
+        of earlier estimates no outcome has reported yet ("a-b"): those a newer one
+        superseded, or whose finished plan a newer one made obsolete. So every estimate is
+        accounted for, by its own outcome or by a later one's range.
+        """
+        outcome = self._step_once()
+        if outcome is None or outcome.kind == "replan":
+            return outcome
+        seq = int(outcome.values.get("request_id", -1))
+        with self._lock:
+            if 0 <= self._unreported < seq:
+                outcome.values["absorbed"] = f"{self._unreported}-{seq - 1}"
+            self._unreported = max(self._unreported, seq + 1)
+        return outcome
+
+    def _step_once(self) -> Outcome | None:
         with self._lock:
             est, target = self._newest, self._target
             if est is None or (est.sequence == self._planned and not self._retry):
@@ -324,9 +343,14 @@ class CatchSupervisor:
         began = time.perf_counter()
         start_ns = self._splice("update", est)
         dt = (start_ns - in_force.start_ns) * 1e-9
-        if in_force.solution.tf_s - dt < cfg.min_update_lead_s:
+        # An update needs its own t_f >= tf_min_s: closer to the catch, keep the plan.
+        lead = max(cfg.min_update_lead_s, self.planner.config.tf_min_s + 0.01)
+        if in_force.solution.tf_s - dt < lead:
             values.update(status="final", mode="update")
-            return Outcome("keep", "DEBUG", "final", (
+            with self._lock:
+                # Done with this ball: its later estimates are counted, not planned.
+                self._lost = target
+            return Outcome("keep", "OK", "final", (
                 f"estimate {est.sequence}: the catch is {in_force.solution.tf_s - dt:.3f} s "
                 "after the next splice time; the plan in force is kept to the end"), values)
         state, source = self._start_state(start_ns, in_force, joints, update=True)
@@ -336,6 +360,15 @@ class CatchSupervisor:
             sol = self.planner.solve_from_start(request, guess, warm=True)
         except UnreachableTargetError as err:
             values.update(status="lost", mode="update", start_delay_s=dt)
+            miss, sigma = self._miss(in_force.solution, in_force.start_ns, est)
+            if miss <= cfg.max_intercept_error_m + cfg.gate_sigmas * sigma:
+                # No new plan fits any more (the ball leaves the reach right after the
+                # catch), but the one in force still catches it: keep it.
+                values.update(status="final", newest_miss_m=miss)
+                return Outcome("keep", "OK", "final", (
+                    f"estimate {est.sequence}: no later catch is possible, and the plan in "
+                    f"force still meets this estimate's ball (within {miss * 1e3:.1f} mm); "
+                    "kept to the end"), values)
             with self._lock:
                 self._lost = target
                 self.stats["refused"] += 1
@@ -412,10 +445,18 @@ class CatchSupervisor:
             newest = self._newest
         if newest is not None and newest.sequence != est.sequence:
             # A newer estimate came in while solving: keep the plan if it still catches the
-            # ball that estimate predicts, else plan again from it right away.
-            miss = self._miss(sol, start_ns, newest)
+            # ball that estimate predicts, else plan again from it right away. "Catches"
+            # allows for that estimate's own uncertainty at the catch time; and a first
+            # plan for a ball is published while within the identity gate, because the
+            # updates that follow refine it in a few milliseconds each.
+            miss, sigma = self._miss(sol, start_ns, newest)
             values["newest_miss_m"] = miss
-            if not miss <= cfg.max_intercept_error_m:
+            tolerance = cfg.max_intercept_error_m + cfg.gate_sigmas * sigma
+            with self._lock:
+                first = self._in_force is None or self._in_force.target != target
+            if first:
+                tolerance = max(tolerance, cfg.gate_m)
+            if not miss <= tolerance:
                 self._count("replanned")
                 values["status"] = "replan"
                 return Outcome("replan", "DEBUG", "replan", (
@@ -439,12 +480,17 @@ class CatchSupervisor:
             f"{MAX_PLAN_ATTEMPTS} attempts; nothing sent (raise latency_margin_s or "
             "latency_budget_s)"), values)
 
-    def _miss(self, sol: Solution, start_ns: int, est: BallEstimate) -> float:
-        """Distance (m) from the plan's catch point to where ``est`` puts the ball then."""
+    def _miss(self, sol: Solution, start_ns: int, est: BallEstimate) -> tuple[float, float]:
+        """Return the plan's miss (m) of where ``est`` puts the ball at the catch, and its sigma.
+
+        The standard deviation (m) of that prediction comes from ``est``'s covariance.
+        """
         catch_ns = start_ns + int(round(sol.tf_s * 1e9))
-        ball = est.release.position_at((catch_ns - est.stamp_ns) * 1e-9,
-                                       self.settings.gravity_m_s2)
-        return float(np.linalg.norm(self.planner.model.end_effector(sol.q[-1]) - ball))
+        ahead_s = (catch_ns - est.stamp_ns) * 1e-9
+        ball = est.release.position_at(ahead_s, self.settings.gravity_m_s2)
+        sigma = math.hypot(est.position_sigma_m or 0.0,
+                           ahead_s * (est.velocity_sigma_m_s or 0.0))
+        return float(np.linalg.norm(self.planner.model.end_effector(sol.q[-1]) - ball)), sigma
 
     def _checked(self, est, target, sol, start_ns, source, mode, values) -> Outcome:
         """Braking, the command schedule and the limits; then the plan is in force."""

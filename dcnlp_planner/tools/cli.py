@@ -141,6 +141,17 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--soak", type=finite_float, default=600.0, help="seconds")
     stress.add_argument("--json", action="store_true")
 
+    track = sub.add_parser("track", help="catch tracked balls: a simulated tracker streams "
+                           "estimates to a planner_node process")
+    track.add_argument("--throws", type=positive_int_or_one, default=3)
+    track.add_argument("--rate", type=finite_float, default=100.0, help="estimates per s")
+    track.add_argument("--noise", type=finite_float, default=0.002,
+                       help="position noise, m (standard deviation)")
+    track.add_argument("--latency", type=finite_float, default=0.01,
+                       help="tracker latency, s")
+    track.add_argument("--seed", type=int, default=0)
+    track.add_argument("--json", action="store_true")
+
     samples = sub.add_parser("record-samples", help="record the sample bags with the node")
     samples.add_argument("--out", default="bags", help="directory of the bags (default bags)")
 
@@ -263,6 +274,18 @@ def cmd_stress(args: argparse.Namespace) -> int:
     return stress.main(args)
 
 
+def cmd_track(args: argparse.Namespace) -> int:
+    if not (0 < args.rate <= 2000):
+        print("dcnlp track: error: --rate must be in (0, 2000] estimates per second",
+              file=sys.stderr)
+        return 2
+    if args.noise < 0 or args.latency < 0:
+        print("dcnlp track: error: --noise and --latency must not be negative", file=sys.stderr)
+        return 2
+    from dcnlp_planner.tools import track
+    return track.main(args)
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from dcnlp_planner.bag.replay import main as replay_main
     return replay_main(["info", args.bag] + (["--json"] if args.json else []))
@@ -274,7 +297,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep, "bench": cmd_bench,
-            "record-samples": cmd_record_samples, "stress": cmd_stress, "info": cmd_info,
+            "record-samples": cmd_record_samples, "stress": cmd_stress, "track": cmd_track,
+            "info": cmd_info,
             "replay": cmd_replay}
 
 

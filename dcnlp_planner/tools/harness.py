@@ -96,10 +96,22 @@ class NodeProcess:
             where.append((time.monotonic(), msg) if msg is not None else time.monotonic())
 
     def release(self, position, velocity=(0.0, 0.0, 0.0), frame: str = "base_link",
-                stamp_ns: int | None = None) -> float:
-        """Publish one ball release, stamped now unless given; return the send time."""
+                stamp_ns: int | None = None, target_id: str = "", sigma_m: float = 0.0,
+                sigma_m_s: float = 0.0) -> float:
+        """Publish one ball estimate, stamped now unless given; return the send time.
+
+        ``target_id`` goes to ``child_frame_id``; ``sigma_m`` (m) and ``sigma_m_s`` (m/s)
+        to the position and linear-velocity variances of the pose and twist covariances.
+        """
         msg = Odometry()
         msg.header.frame_id = frame
+        msg.child_frame_id = target_id
+        for sigma, cov_of in ((sigma_m, msg.pose), (sigma_m_s, msg.twist)):
+            if sigma > 0:
+                cov = [0.0] * 36
+                for i in range(3):
+                    cov[7 * i] = sigma ** 2
+                cov_of.covariance = cov
         ns = self.node.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
         msg.header.stamp = Time(sec=int(ns // 10 ** 9), nanosec=int(ns % 10 ** 9))
         p, v = msg.pose.pose.position, msg.twist.twist.linear
@@ -110,17 +122,26 @@ class NodeProcess:
         return sent
 
     def final_statuses(self) -> dict[int, tuple[float, str, int]]:
-        """Last diagnostic of each request: id -> (arrival, status word, level)."""
+        """Last diagnostic of each request: id -> (arrival, status word, level).
+
+        Estimates a plan's step skipped for a newer one (its ``absorbed`` range) count as
+        "superseded" unless a diagnostic of their own says otherwise.
+        """
         out: dict[int, tuple[float, str, int]] = {}
+        absorbed: dict[int, tuple[float, str, int]] = {}
         with self.lock:
             for t, d in self.diagnostics:
                 values = {kv.key: kv.value for kv in d.status[0].values}
                 if "request_id" in values:
                     level = d.status[0].level
-                    out[int(values["request_id"])] = (t, values.get("status", "?"),
-                                                      int.from_bytes(level, "little")
-                                                      if isinstance(level, bytes) else int(level))
-        return out
+                    level = (int.from_bytes(level, "little") if isinstance(level, bytes)
+                             else int(level))
+                    out[int(values["request_id"])] = (t, values.get("status", "?"), level)
+                    if "absorbed" in values:
+                        first, last = (int(v) for v in values["absorbed"].split("-"))
+                        for i in range(first, last + 1):
+                            absorbed.setdefault(i, (t, "superseded", level))
+        return {**absorbed, **out}
 
     def wait(self, predicate, timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s

@@ -1,0 +1,185 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""Catch a tracked ball over DDS: ``dcnlp track``.
+
+A tracker is simulated beside an installed ``planner_node`` process: for each throw it
+publishes estimates of the ball's state on ``target_release`` from the release on, at
+``rate_hz``, each stamped at its sample time, with Gaussian position noise (``noise_m``,
+standard deviation; velocity noise 10 x that per second, as a tracker's filter gives, not
+raw differences) and published ``latency_s`` after its stamp, with the throw's id in
+``child_frame_id`` and both standard deviations in the covariances. The driver then measures:
+
+* plan updates per second during the flight (trajectories received);
+* update latency: an estimate's publication to the arrival of the diagnostic of the plan
+  made from it (the diagnostic follows its trajectory on the same thread);
+* the miss of the plan in force at the catch against the TRUE ball (not the last estimate):
+  the distance from the plan's end-effector position at its catch time to where the noise-
+  free ball is then.
+
+The throws (documented, seeded, :func:`throws`): the paper's drop from (1, 0.5, 0) m, then
+lobs that come down inside the reach.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.problem import TargetRelease
+
+
+#: Velocity noise (m/s) per metre of position noise: a tracker's filter, not raw differences.
+VELOCITY_NOISE_PER_S = 10.0
+
+
+def throws(count: int, seed: int) -> list[TargetRelease]:
+    """Return the paper's drop first, then seeded lobs that come down inside the reach.
+
+    Each lob leaves from 1.3-1.9 m out (within 0.8 rad of the x axis), 0.3 m below to 0.3 m
+    above the shoulder, at 2-3.2 m/s upward and up to 0.8 m/s toward the arm: it is in the
+    air for up to 1 s inside the reach (0.4-1 s for the seeded ones), as a ball tossed to a
+    catcher.
+    """
+    rng = np.random.default_rng(seed)
+    out = [TargetRelease((1.0, 0.5, 0.0))]
+    while len(out) < count:
+        angle, dist = rng.uniform(-0.8, 0.8), rng.uniform(1.3, 1.9)
+        speed, up = rng.uniform(0.0, 0.8), rng.uniform(2.0, 3.2)
+        out.append(TargetRelease(
+            (dist * math.cos(angle), dist * math.sin(angle), rng.uniform(-0.3, 0.3)),
+            (-speed * math.cos(angle), -speed * math.sin(angle), up)))
+    return out
+
+
+def _traj_catch(traj, tf_s: float, model: ArmModel) -> tuple[float, np.ndarray]:
+    """Absolute catch time (s) and end-effector point of a received JointTrajectory."""
+    times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                      for p in traj.points])
+    k = int(np.argmin(np.abs(times - tf_s)))
+    start = traj.header.stamp.sec + 1e-9 * traj.header.stamp.nanosec
+    return start + times[k], model.end_effector(traj.points[k].positions)
+
+
+def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
+        latency_s: float = 0.01, seed: int = 0, ros_args=(), progress=print) -> dict:
+    """Throw ``throw_count`` balls at a planner_node process; return the figures."""
+    from dcnlp_planner.tools.harness import NodeProcess, percentiles
+    model = ArmModel()
+    rng = np.random.default_rng(seed + 1)
+    velocity_noise = VELOCITY_NOISE_PER_S * noise_m
+    results, latencies, rates = [], [], []
+    sent_total = 0
+    with NodeProcess(["-p", "start_from:=home", *ros_args]) as node:
+        for i, ball in enumerate(throws(throw_count, seed)):
+            target = f"throw{i}"
+            first_seq = sent_total
+            before_traj = len(node.trajectories)
+            sends: list[tuple[int, float]] = []
+            t0_ns = node.node.get_clock().now().nanoseconds + int(0.05 * 1e9)
+            period = 1.0 / rate_hz
+            k = 0
+            while True:
+                stamp_ns = t0_ns + int(round(k * period * 1e9))
+                due = stamp_ns * 1e-9 + latency_s
+                wait = due - node.node.get_clock().now().nanoseconds * 1e-9
+                if wait > 0:
+                    time.sleep(wait)
+                t = (stamp_ns - t0_ns) * 1e-9
+                seen = ball.advanced(t)
+                if seen.position_m[2] < -3.2:
+                    break  # below anything the arm reaches
+                pos = np.add(seen.position_m, rng.normal(0.0, noise_m, 3))
+                vel = np.add(seen.velocity_m_s, rng.normal(0.0, velocity_noise, 3))
+                sent = node.release(tuple(pos), tuple(vel), stamp_ns=stamp_ns,
+                                    target_id=target, sigma_m=noise_m,
+                                    sigma_m_s=velocity_noise)
+                sends.append((stamp_ns, sent))
+                k += 1
+                if t > 2.0:
+                    break
+            time.sleep(1.0)  # the last plans and their diagnostics
+            with node.lock:
+                trajs = node.trajectories[before_traj:]
+                diags = list(node.diagnostics)
+            sent_total += len(sends)
+            result = _score(ball, t0_ns, first_seq, trajs, diags, sends, model)
+            result["throw"] = i
+            results.append(result)
+            latencies += result.pop("latencies_s")
+            if result["updates"] > 1:
+                rates.append(result["update_hz"])
+            progress(f"throw {i}: {result['plans']} plans ({result['updates']} updates, "
+                     f"{result['update_hz']:.0f} Hz), miss of the plan in force against the "
+                     f"true ball {result['miss_true_m'] * 1e3:.2f} mm"
+                     if result["plans"] else f"throw {i}: no plan ({result['why']})")
+            time.sleep(1.5)  # the arm brakes to rest before the next throw
+    lat = percentiles(latencies)
+    caught = [r for r in results if r["plans"] and r["miss_true_m"] <= 0.01]
+    return {"throws": len(results), "rate_hz": rate_hz, "noise_m": noise_m,
+            "latency_s": latency_s, "planned": sum(1 for r in results if r["plans"]),
+            "within_1cm": len(caught),
+            "miss_true_m": [r.get("miss_true_m") for r in results],
+            "update_hz": float(np.median(rates)) if rates else 0.0,
+            "update_latency_p50_s": lat["p50"], "update_latency_p99_s": lat["p99"],
+            "per_throw": results}
+
+
+def _score(ball: TargetRelease, t0_ns: int, first_seq: int, trajs, diags, sends,
+           model: ArmModel) -> dict:
+    """Figures of one throw; the node numbered its estimates ``first_seq`` on."""
+    from msg_adapters.conversions import diagnostic_values
+    plans = {}
+    refusals = []
+    for arrival, d in diags:
+        values = diagnostic_values(d)
+        seq = int(values.get("request_id", -1))
+        if not first_seq <= seq < first_seq + len(sends):
+            continue
+        text = d.status[0].message
+        if "planned" in text or "updated" in text:
+            plans.setdefault(seq, (arrival, values))
+        else:
+            refusals.append(text)
+    latencies = [arrival - sends[seq - first_seq][1] for seq, (arrival, _) in plans.items()]
+    if not trajs or not plans:
+        return {"plans": 0, "updates": 0, "update_hz": 0.0, "miss_true_m": math.inf,
+                "why": refusals[-1] if refusals else "no diagnostic", "latencies_s": latencies}
+    final_values = plans[max(plans)][1]
+    catch_s, ee = _traj_catch(trajs[-1][1], float(final_values["tf_s"]), model)
+    true_ball = ball.position_at(catch_s - t0_ns * 1e-9)
+    span = trajs[-1][0] - trajs[0][0]
+    return {"plans": len(trajs), "updates": len(trajs) - 1,
+            "update_hz": (len(trajs) - 1) / span if span > 0 else 0.0,
+            "miss_true_m": float(np.linalg.norm(ee - true_ball)),
+            "final_cost": float(final_values["cost"]), "refusals": len(refusals),
+            "latencies_s": latencies}
+
+
+def main(args) -> int:
+    res = run(args.throws, args.rate, args.noise, args.latency, args.seed,
+              progress=lambda m: print(m, flush=True) if not args.json else None)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"{res['planned']}/{res['throws']} throws planned, {res['within_1cm']} within "
+              f"1 cm of the true ball; updates at {res['update_hz']:.0f} Hz (median), latency "
+              f"p50 {res['update_latency_p50_s'] * 1e3:.1f} ms, p99 "
+              f"{res['update_latency_p99_s'] * 1e3:.1f} ms")
+    return 0

@@ -1,0 +1,125 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""The tracked catch over real DDS: a stream of estimates of one ball, re-planned.
+
+An in-process planner node and a test tracker talk over DDS. The world is slowed down
+(gravity 2.5 m/s^2, the node told so) so that the flight leaves room for several updates
+on any machine; what is checked is the loop, not speed: plans keep coming from newer
+estimates, each update splices into the trajectory in force continuously, and the plan in
+force at the catch meets the true (noise-free) ball.
+"""
+
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from ros_harness import fresh_domain_id, Listener, release_msg, Spinner
+
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.problem import TargetRelease
+from dcnlp_planner.ros.node import PlannerNode
+from msg_adapters.conversions import diagnostic_values, ns_to_time, time_to_ns
+
+G = 2.5
+BALL = TargetRelease((1.0, 0.5, 0.3))
+RATE_HZ = 50.0
+
+
+def _positions_at(traj, t_abs_s):
+    """Joint angles of a received trajectory at absolute time ``t_abs_s`` (linear)."""
+    start = time_to_ns(traj.header.stamp) * 1e-9
+    times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                      for p in traj.points]) + start
+    q = np.array([p.positions for p in traj.points])
+    return np.array([np.interp(t_abs_s, times, q[:, j]) for j in range(3)])
+
+
+@pytest.fixture(scope="module")
+def tracked():
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=fresh_domain_id())
+    node = PlannerNode(context=context, parameter_overrides=[
+        Parameter("segments", value=60), Parameter("gravity_m_s2", value=G),
+        Parameter("start_from", value="home"), Parameter("max_intercept_error_m", value=0.02),
+        Parameter("latency_budget_s", value=0.2), Parameter("tf_max_s", value=3.0)])
+    listener = Listener(context)
+    spinner = Spinner(context, node, listener.node)
+    time.sleep(1.0)
+    rng = np.random.default_rng(3)
+    release_ns = node.get_clock().now().nanoseconds + int(0.6e9)  # announced ahead
+    sent = 0
+    try:
+        k = 0
+        while True:
+            stamp = release_ns + int(k * 1e9 / RATE_HZ)
+            t = k / RATE_HZ
+            if t > 2.2:
+                break
+            if k > 0:  # the stream: estimates from the release on, in real time
+                while node.get_clock().now().nanoseconds < stamp:
+                    time.sleep(0.001)
+            seen = BALL.advanced(t, G)
+            msg = release_msg(ns_to_time(stamp),
+                              tuple(np.add(seen.position_m, rng.normal(0, 0.001, 3))),
+                              tuple(np.add(seen.velocity_m_s, rng.normal(0, 0.005, 3))))
+            msg.child_frame_id = "ball"
+            listener.release_pub.publish(msg)
+            sent += 1
+            k += 1
+        time.sleep(1.0)
+        with listener.lock:
+            yield node, list(listener.trajectories), list(listener.diagnostics), sent, \
+                release_ns
+    finally:
+        node.shutdown()
+        spinner.stop()
+
+
+def test_the_stream_is_planned_once_and_then_updated(tracked):
+    node, trajs, diags, sent, _ = tracked
+    assert node.stats["received"] == sent and node.stats["rejected"] == 0
+    modes = [diagnostic_values(d).get("mode") for _, d in diags
+             if "planned" in d.status[0].message or "updated" in d.status[0].message]
+    assert modes[0] == "full" and modes.count("full") == 1, modes
+    assert modes.count("update") >= 2, modes
+    assert len(trajs) == len(modes)
+    # Each update comes from a newer estimate and starts later.
+    stamps = [time_to_ns(t.header.stamp) for _, t in trajs]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+
+
+def test_every_update_splices_continuously_into_the_trajectory_in_force(tracked):
+    _, trajs, _, _, _ = tracked
+    for (_, old), (_, new) in zip(trajs, trajs[1:]):
+        t_s = time_to_ns(new.header.stamp) * 1e-9
+        assert np.allclose(new.points[0].positions, _positions_at(old, t_s), atol=2e-3)
+
+
+def test_the_plan_in_force_at_the_catch_meets_the_true_ball(tracked):
+    node, trajs, diags, _, release_ns = tracked
+    final = [diagnostic_values(d) for _, d in diags
+             if "planned" in d.status[0].message or "updated" in d.status[0].message][-1]
+    traj = trajs[-1][1]
+    tf = float(final["tf_s"])
+    times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                      for p in traj.points])
+    k = int(np.argmin(np.abs(times - tf)))
+    catch_s = time_to_ns(traj.header.stamp) * 1e-9 + times[k]
+    truth = BALL.position_at(catch_s - release_ns * 1e-9, G)
+    miss = np.linalg.norm(ArmModel().end_effector(traj.points[k].positions) - truth)
+    assert miss < 0.01, miss
