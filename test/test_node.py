@@ -23,13 +23,14 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
 from ros_harness import ahead, fresh_domain_id, Listener, PAPER, release_msg, Spinner
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.ros.node import PlannerNode
 from dcnlp_planner.core.problem import TargetRelease
-from msg_adapters.conversions import time_to_ns
+from msg_adapters.conversions import diagnostic_values, ns_to_time, time_to_ns
 
 # Released 12 m above the paper's point: in reach from 1.43 s to 1.69 s after release, so
 # a plan may start up to ~1.4 s late: room for the latency of a loaded test machine.
@@ -151,6 +152,13 @@ def _marker(mid, position, diameter, mtype=Marker.SPHERE, action=Marker.ADD, sca
     return m
 
 
+def _with_covariance(msg, value):
+    cov = [0.0] * 36
+    cov[7] = value
+    msg.pose.covariance = cov
+    return msg
+
+
 BAD_RELEASES = [
     ("wrong frame", release_msg(Time(), HIGH, frame="world"), "frame"),
     ("NaN position", release_msg(Time(), (math.nan, 0.5, 12.0)), "NaN"),
@@ -160,6 +168,8 @@ BAD_RELEASES = [
     ("already fallen", release_msg(Time(), (1.0, 0.5, -5.0)), "reach"),
     ("stamped long ago", release_msg(Time(sec=1), HIGH), "reach"),
     ("stamped far in the future", release_msg(Time(sec=2 ** 31 - 1), HIGH), "in the future"),
+    ("NaN covariance", _with_covariance(release_msg(Time(), HIGH), math.nan),
+     "pose.covariance holds a NaN"),
 ]
 
 
@@ -395,3 +405,97 @@ def test_torque_and_velocity_limits_are_enforced_on_every_command(ros):
         assert np.abs(rates).max() > 10.0  # the limit is active, not trivially kept
     finally:
         node.set_parameters([Parameter("velocity_limit_rad_s", value=0.0)])
+
+
+def _joint_state(names, position, velocity, stamp):
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name, msg.position, msg.velocity = list(names), list(position), list(velocity)
+    return msg
+
+
+def test_bad_joint_states_get_an_error_and_nothing_is_sent(ros):
+    node, listener = ros
+    _wait_idle(listener, node)
+    listener.clear()
+    pub = listener.node.create_publisher(JointState, "joint_states", 10)
+    stamp = listener.node.get_clock().now().to_msg()
+    try:
+        assert listener.wait_for(lambda lst: pub.get_subscription_count() > 0, 10)
+        node._throttled.clear()
+        pub.publish(_joint_state(["joint1", "elbow", "joint3"], [0.0] * 3, [0.0] * 3, stamp))
+        assert listener.wait_for(lambda lst: any(
+            "joint_states ignored" in d.status[0].message and "lacks joint" in d.status[0].message
+            for _, d in lst.diagnostics), 5)
+        node._throttled.clear()
+        pub.publish(_joint_state(["joint1", "joint2", "joint3"], [0.0, math.nan, 0.0],
+                                 [0.0] * 3, stamp))
+        assert listener.wait_for(lambda lst: any(
+            "NaN or infinite" in d.status[0].message for _, d in lst.diagnostics), 5)
+        time.sleep(0.2)
+        assert not listener.trajectories and not listener.efforts
+        assert node.supervisor._joints is None  # nothing bad was taken as the arm's state
+    finally:
+        listener.node.destroy_publisher(pub)
+
+
+def test_estimates_going_back_in_time_are_ignored_with_a_warning(ros):
+    node, listener = ros
+    _wait_idle(listener, node)
+    listener.clear()
+    later = ahead(node, 1.5)
+    earlier = ahead(node, 1.0)
+    for stamp in (later, earlier):
+        msg = release_msg(stamp, PAPER)
+        msg.child_frame_id = "backwards"
+        listener.release_pub.publish(msg)
+    assert listener.wait_for(lambda lst: any(
+        d.status[0].level == DiagnosticStatus.WARN and "going backwards" in d.status[0].message
+        for _, d in lst.diagnostics), 10)
+    assert listener.wait_for(lambda lst: lst.trajectories, 20)
+    # The plan is the newer estimate's: it starts at that estimate's (later) release.
+    assert time_to_ns(listener.trajectories[-1][1].header.stamp) == time_to_ns(later)
+
+
+def test_a_tracker_flooding_at_1khz_is_planned_from_its_newest_estimates(ros):
+    """1000 estimates of one ball in one second: each is accounted for, the node goes on."""
+    node, listener = ros
+    _wait_idle(listener, node)
+    listener.clear()
+    first = node._next_id
+    rejected = node.stats["rejected"]
+    release_ns = node.get_clock().now().nanoseconds + int(1.5e9)
+    began = time.monotonic()
+    for k in range(1000):
+        msg = release_msg(ns_to_time(release_ns + k * 1_000_000),
+                          TargetRelease(PAPER).position_at(k * 1e-3))
+        msg.twist.twist.linear.z = -9.81 * k * 1e-3
+        msg.child_frame_id = "flood"
+        listener.release_pub.publish(msg)
+        while time.monotonic() < began + (k + 1) * 1e-3:
+            pass
+    last = first + 999
+    assert listener.wait_for(lambda lst: node._next_id == last + 1, 20)
+
+    def accounted(lst):
+        seen = set()
+        for _, d in lst.diagnostics:
+            values = diagnostic_values(d)
+            if "request_id" in values:
+                seen.add(int(values["request_id"]))
+            if "absorbed" in values:
+                a, b = (int(v) for v in values["absorbed"].split("-"))
+                seen.update(range(a, b + 1))
+        return seen
+    sup = node.supervisor
+
+    def settled(lst):
+        # Every estimate is reported, absorbed by a reported one, or counted as dropped
+        # (the ball was past its last splice time when the worker reached it).
+        return sup.stats["dropped"] + len(accounted(lst) & set(range(first, last + 1))) == 1000
+    assert listener.wait_for(settled, 60), (sup.stats, len(accounted(listener)))
+    assert node.stats["rejected"] == rejected and listener.trajectories
+    got = accounted(listener) & set(range(first, last + 1))
+    top = max(got)
+    assert set(range(first, top + 1)) <= got  # no gap up to the newest reported
+    assert top - first + 1 + sup.stats["dropped"] >= 1000

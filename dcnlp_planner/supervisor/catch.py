@@ -177,7 +177,8 @@ class CatchSupervisor:
         self._joints: JointMeasurement | None = None
         self._times = {"full": deque(maxlen=20), "update": deque(maxlen=20)}
         self.stats = {"estimates": 0, "targets": 0, "refined": 0, "published": 0,
-                      "updates": 0, "full": 0, "replanned": 0, "skipped": 0, "refused": 0}
+                      "updates": 0, "full": 0, "replanned": 0, "skipped": 0, "refused": 0,
+                      "dropped": 0}
 
     # -- inputs ------------------------------------------------------------------------------
 
@@ -294,6 +295,11 @@ class CatchSupervisor:
                 self.stats["skipped"] += max(0, est.sequence - self._planned - 1)
             self._planned, self._retry = est.sequence, False
             if target == self._lost:
+                # A ball that was lost or is past its last splice: its estimates (this one
+                # and those it superseded since the last report) are counted, not planned.
+                if 0 <= self._unreported <= est.sequence:
+                    self.stats["dropped"] += est.sequence - self._unreported + 1
+                    self._unreported = est.sequence + 1
                 return None
             in_force, joints = self._in_force, self._joints
         values: dict = {"request_id": est.sequence, "target": target,
