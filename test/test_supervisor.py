@@ -268,3 +268,19 @@ def test_every_estimate_is_accounted_for_by_its_own_outcome_or_a_later_ones_rang
     after = sup.step()
     assert after.values["request_id"] == 6 and after.values["absorbed"] == "5-5"
     assert sup.step() is None
+
+
+def test_refusals_walk_a_slow_budget_back_instead_of_freezing_it(planner, clock):
+    sup = _supervisor(planner, clock, latency_budget_s=0.0, max_latency_budget_s=0.5,
+                      latency_margin_s=0.0)
+    for _ in range(5):
+        sup.record_solve_time("full", 0.1)
+    sup.record_solve_time("full", 2.0)  # one stalled solve
+    sup.record_solve_time("full", 2.0)
+    assert sup.latency_budget_s("full") == 0.5
+    falling = TargetRelease((1.0, 0.5, -2.9))  # out of reach unless planned at once
+    for seq in range(3):
+        sup.on_estimate(_estimate(seq, clock.now_ns, falling.advanced(0.2 * seq)))
+        out = sup.step()
+        assert out.status == "rejected"
+    assert sup.latency_budget_s("full") == pytest.approx(0.15)

@@ -39,8 +39,9 @@ The loop (:meth:`CatchSupervisor.step`, called by a worker whenever there is wor
 The latency budget
     By default it tracks what solves take now: 1.5 x the 75th percentile of the last 20
     solves of the same kind (full or update), plus ``latency_margin_s``, clamped to
-    ``[min_latency_budget_s, max_latency_budget_s]``. Refusals add no samples, but the cap
-    keeps them from freezing it; ``latency_budget_s`` > 0 fixes it instead.
+    ``[min_latency_budget_s, max_latency_budget_s]``. A refusal for reach removes the slowest
+    sample, so a run of refusals walks the budget back instead of freezing it (the latch-up
+    of a budget that only grows); ``latency_budget_s`` > 0 fixes it instead.
 """
 
 from __future__ import annotations
@@ -400,7 +401,14 @@ class CatchSupervisor:
             sol = self.planner.solve(request)
         except UnreachableTargetError:
             values["status"] = "rejected"
-            self._count("refused")
+            with self._lock:
+                self.stats["refused"] += 1
+                # Nothing is learned from a refusal, so forget the slowest sample: a run of
+                # refusals walks the budget back toward typical solves instead of freezing
+                # it at a slow one's.
+                samples = self._times["full"]
+                if len(samples) > 1:
+                    samples.remove(max(samples))
             return Outcome("refuse", "ERROR", "rejected", (
                 f"release {est.sequence} rejected: the ball is out of the arm's reach by the "
                 f"time a plan can start ({values['start_delay_s']:.3f} s after its estimate), "
