@@ -27,6 +27,7 @@
     max_latency_budget_s: 0.5        # bound of the tracked budget: it cannot latch up
     gate_m: 0.05                     # an id-less estimate this near the ball's prediction refines it
     gate_sigmas: 3.0                 # ... widened by this many sigmas of pose.covariance
+    fusion_window_s: 0.5             # fuse one ball's estimates this far back; 0 = plan each as sent
     joint_state_max_age_s: 0.05      # fresher joint_states correct a plan's start state
     hold_mode: gravity               # last effort command: gravity compensation | zero
     braking.enabled: true            # end the trajectory at rest (stock JTC accepts it)

@@ -284,3 +284,26 @@ def test_refusals_walk_a_slow_budget_back_instead_of_freezing_it(planner, clock)
         out = sup.step()
         assert out.status == "rejected"
     assert sup.latency_budget_s("full") == pytest.approx(0.15)
+
+
+def test_fusing_a_balls_estimates_sharpens_its_prediction():
+    from dcnlp_planner.supervisor.catch import fuse
+    rng = np.random.default_rng(11)
+    ball = TargetRelease((1.2, 0.3, 0.1), (-0.4, 0.1, 2.5))
+    history = []
+    for k in range(40):  # 0.4 s at 100 Hz, 2 mm and 0.05 m/s of noise
+        seen = ball.advanced(k * 0.01)
+        noisy = TargetRelease(tuple(np.add(seen.position_m, rng.normal(0, 0.002, 3))),
+                              tuple(np.add(seen.velocity_m_s, rng.normal(0, 0.05, 3))))
+        history.append(BallEstimate(k, T0 + k * 10_000_000, noisy, "b", 0.002, 0.05))
+    fused = fuse(history, 0.5, 9.81)
+    truth = ball.advanced(0.39)
+    raw = history[-1].release
+    err = np.linalg.norm(np.subtract(fused.release.position_m, truth.position_m))
+    err_raw = np.linalg.norm(np.subtract(raw.position_m, truth.position_m))
+    verr = np.linalg.norm(np.subtract(fused.release.velocity_m_s, truth.velocity_m_s))
+    verr_raw = np.linalg.norm(np.subtract(raw.velocity_m_s, truth.velocity_m_s))
+    assert err < err_raw / 2 and verr < verr_raw / 3
+    assert fused.position_sigma_m < 0.002 and fused.velocity_sigma_m_s < 0.05
+    assert fuse(history, 0.0, 9.81) is history[-1]      # off
+    assert fuse(history[:2], 0.5, 9.81) is history[1]   # too few to fit

@@ -130,6 +130,10 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("max_latency_budget_s", 0.5, desc(
             "upper bound of the tracked latency budget (s)",
             floating_point_range=_float_range(0.001, 5.0))),
+        ("fusion_window_s", 0.5, desc(
+            "estimates of one ball this far back are fused (weighted ballistic fit) into the "
+            "one planned from (s); 0 for a tracker that filters already",
+            floating_point_range=_float_range(0.0, 10.0))),
         ("joint_state_max_age_s", 0.05, desc(
             "plans start from joint_states measured at most this long ago (s); older, from "
             "the plan in force", floating_point_range=_float_range(0.0, 10.0))),
@@ -200,6 +204,7 @@ def supervisor_settings(values: Mapping[str, object], obstacles) -> SupervisorSe
         latency_margin_s=values["latency_margin_s"],
         max_latency_budget_s=values["max_latency_budget_s"],
         joint_state_max_age_s=values["joint_state_max_age_s"],
+        fusion_window_s=values["fusion_window_s"],
         max_intercept_error_m=values["max_intercept_error_m"],
         start_from=values["start_from"], home_position=tuple(values["home_position"]),
         hold_mode=values["hold_mode"], braking_enabled=values["braking.enabled"],

@@ -18,7 +18,9 @@ Pure Python over the core; the clock is passed in (``clock_ns() -> int``, ns on 
 time base as the estimates' stamps), so every decision can be driven deterministically.
 
 Targets, not requests
-    An estimate refines the current target when it carries the same non-empty tracker id
+    The newest estimate of a ball is planned from after fusing the ball's estimates of the
+    last ``fusion_window_s`` (a weighted ballistic fit, :func:`fuse`). An estimate refines
+    the current target when it carries the same non-empty tracker id
     (``target_id``, the Odometry's ``child_frame_id``), or, without an id, when its position
     lies within the gate of the current target's prediction at its stamp: ``gate_m`` plus
     ``gate_sigmas`` standard deviations of both estimates' position uncertainty (from
@@ -112,6 +114,8 @@ class SupervisorSettings:
     max_future_s: float = 10.0
     #: No update is spliced in closer than this to the plan in force's catch.
     min_update_lead_s: float = 0.03
+    #: Estimates of one ball this far back (s) are fused into the one planned from; 0: none.
+    fusion_window_s: float = 0.5
     start_from: str = "last_plan"
     home_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     hold_mode: str = "gravity"
@@ -177,6 +181,7 @@ class CatchSupervisor:
         self._in_force: Plan | None = None
         self._joints: JointMeasurement | None = None
         self._times = {"full": deque(maxlen=20), "update": deque(maxlen=20)}
+        self._history: deque[BallEstimate] = deque(maxlen=500)  # raw estimates of the ball
         self.stats = {"estimates": 0, "targets": 0, "refined": 0, "published": 0,
                       "updates": 0, "full": 0, "replanned": 0, "skipped": 0, "refused": 0,
                       "dropped": 0}
@@ -213,7 +218,9 @@ class CatchSupervisor:
                 self._target += 1
                 self.stats["targets"] += 1
                 self._attempts = 0
-            self._newest = est
+                self._history.clear()
+            self._history.append(est)
+            self._newest = fuse(self._history, cfg.fusion_window_s, cfg.gravity_m_s2)
         return None
 
     def _same_target(self, old: BallEstimate, new: BallEstimate) -> bool:
@@ -551,3 +558,35 @@ class CatchSupervisor:
 def with_obstacles(settings: SupervisorSettings, obstacles) -> SupervisorSettings:
     """Return ``settings`` with another obstacle set (the node's markers change)."""
     return replace(settings, obstacles=tuple(obstacles))
+
+
+def fuse(history, window_s: float, gravity_m_s2: float) -> BallEstimate:
+    """Return the newest estimate of ``history`` refined by a fit of the ball's flight.
+
+    A ballistic path ``p(t) = p0 + v0 t + g t^2 / 2`` (gravity known) is fitted, by least
+    squares weighted with each estimate's position variance, to the positions of the
+    estimates within ``window_s`` of the newest; position, velocity and their standard
+    deviations at the newest stamp come from the fit. Fewer than 3 estimates, a span under
+    20 ms, or ``window_s`` 0 leave the newest estimate as it is. Trackers that already
+    filter (their estimates are correlated) should set the window to 0.
+    """
+    newest = history[-1]
+    if window_s <= 0:
+        return newest
+    used = [e for e in history if (newest.stamp_ns - e.stamp_ns) * 1e-9 <= window_s]
+    if len(used) < 3 or (newest.stamp_ns - used[0].stamp_ns) * 1e-9 < 0.02:
+        return newest
+    t = np.array([(e.stamp_ns - newest.stamp_ns) * 1e-9 for e in used])
+    sigma = np.array([e.position_sigma_m or 1.0 for e in used])
+    p = np.array([e.release.position_m for e in used], dtype=float)
+    p[:, 2] += 0.5 * gravity_m_s2 * t ** 2  # what remains is linear in t
+    a = np.stack([np.ones_like(t), t], axis=1) / sigma[:, None]
+    solution, *_ = np.linalg.lstsq(a, p / sigma[:, None], rcond=None)
+    position, velocity = solution[0], solution[1]
+    known = all(e.position_sigma_m is not None for e in used)
+    pos_sigma = vel_sigma = None
+    if known:
+        cov = np.linalg.inv(a.T @ a)
+        pos_sigma, vel_sigma = float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
+    return replace(newest, release=TargetRelease(tuple(position), tuple(velocity)),
+                   position_sigma_m=pos_sigma, velocity_sigma_m_s=vel_sigma)
