@@ -59,24 +59,20 @@ def test_every_concern_has_its_folder():
     assert loose == {"__init__.py", "__main__.py", "errors.py"}, loose
 
 
-@pytest.mark.parametrize("path", _modules(PKG / "core"), ids=lambda p: p.name)
-def test_core_imports_no_ros_and_nothing_outside_the_core(path):
+#: Pure folders and what of the package each may import (besides errors): no ROS at all.
+PURE = {"core": ("dcnlp_planner.core",),
+        "supervisor": ("dcnlp_planner.core", "dcnlp_planner.supervisor")}
+
+
+@pytest.mark.parametrize("path", [p for folder in PURE for p in _modules(PKG / folder)],
+                         ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_pure_folders_import_no_ros_and_only_what_they_build_on(path):
+    allowed = PURE[path.parent.name]
     for name in _imports(path):
         top = name.split(".")[0]
         assert top not in ROS_PACKAGES and top != "msg_adapters", (path.name, name)
         if top == "dcnlp_planner":
-            assert name == "dcnlp_planner.errors" or name.startswith("dcnlp_planner.core"), \
-                (path.name, name)
-
-
-@pytest.mark.parametrize("path", _modules(PKG / "supervisor"), ids=lambda p: p.name)
-def test_supervisor_is_pure_python_over_the_core(path):
-    for name in _imports(path):
-        top = name.split(".")[0]
-        assert top not in ROS_PACKAGES and top != "msg_adapters", (path.name, name)
-        if top == "dcnlp_planner":
-            assert name == "dcnlp_planner.errors" or name.startswith(
-                ("dcnlp_planner.core", "dcnlp_planner.supervisor")), (path.name, name)
+            assert name == "dcnlp_planner.errors" or name.startswith(allowed), (path.name, name)
 
 
 @pytest.mark.parametrize("path", _modules(ROOT / "msg_adapters"), ids=lambda p: p.name)

@@ -50,13 +50,16 @@ def _positions_at(traj, t_abs_s):
 
 
 @pytest.fixture(scope="module")
-def tracked():
+def tracked(tmp_path_factory):
+    bag_dir = tmp_path_factory.mktemp("bags")
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=fresh_domain_id())
     node = PlannerNode(context=context, parameter_overrides=[
         Parameter("segments", value=60), Parameter("gravity_m_s2", value=G),
         Parameter("start_from", value="home"), Parameter("max_intercept_error_m", value=0.02),
-        Parameter("latency_budget_s", value=0.2), Parameter("tf_max_s", value=3.0)])
+        Parameter("latency_budget_s", value=0.2), Parameter("tf_max_s", value=3.0),
+        Parameter("record", value=True), Parameter("bag_dir", value=str(bag_dir)),
+        Parameter("bag_name", value="tracked")])
     listener = Listener(context)
     spinner = Spinner(context, node, listener.node)
     time.sleep(1.0)
@@ -83,15 +86,16 @@ def tracked():
             k += 1
         time.sleep(1.0)
         with listener.lock:
-            yield node, list(listener.trajectories), list(listener.diagnostics), sent, \
-                release_ns
+            trajs, diags = list(listener.trajectories), list(listener.diagnostics)
+        node.shutdown()  # finalizes the bag
+        yield node, trajs, diags, sent, release_ns, bag_dir / "tracked"
     finally:
         node.shutdown()
         spinner.stop()
 
 
 def test_the_stream_is_planned_once_and_then_updated(tracked):
-    node, trajs, diags, sent, _ = tracked
+    node, trajs, diags, sent, _, _ = tracked
     assert node.stats["received"] == sent and node.stats["rejected"] == 0
     modes = [diagnostic_values(d).get("mode") for _, d in diags
              if "planned" in d.status[0].message or "updated" in d.status[0].message]
@@ -104,14 +108,14 @@ def test_the_stream_is_planned_once_and_then_updated(tracked):
 
 
 def test_every_update_splices_continuously_into_the_trajectory_in_force(tracked):
-    _, trajs, _, _, _ = tracked
+    _, trajs, _, _, _, _ = tracked
     for (_, old), (_, new) in zip(trajs, trajs[1:]):
         t_s = time_to_ns(new.header.stamp) * 1e-9
         assert np.allclose(new.points[0].positions, _positions_at(old, t_s), atol=2e-3)
 
 
 def test_the_plan_in_force_at_the_catch_meets_the_true_ball(tracked):
-    node, trajs, diags, _, release_ns = tracked
+    node, trajs, diags, _, release_ns, _ = tracked
     final = [diagnostic_values(d) for _, d in diags
              if "planned" in d.status[0].message or "updated" in d.status[0].message][-1]
     traj = trajs[-1][1]
@@ -123,3 +127,22 @@ def test_the_plan_in_force_at_the_catch_meets_the_true_ball(tracked):
     truth = BALL.position_at(catch_s - release_ns * 1e-9, G)
     miss = np.linalg.norm(ArmModel().end_effector(traj.points[k].positions) - truth)
     assert miss < 0.01, miss
+
+
+def test_the_recorded_stream_replays_every_plan_update_exactly(tracked, capsys):
+    """The bag holds the estimates and every plan; each replays from its recorded start."""
+    import json
+    from dcnlp_planner.bag.replay import main as replay_main
+    from dcnlp_planner.bag.rosbag2 import read_bag
+    _, trajs, _, sent, _, bag = tracked
+    contents = read_bag(bag)
+    counts = {t: 0 for t in contents.topics}
+    for m in contents.messages:
+        counts[m.topic] += 1
+    assert counts["/target_release"] == sent
+    assert counts["/joint_trajectory"] == counts["/dcnlp_planner/plan_start"] == len(trajs)
+    capsys.readouterr()
+    assert replay_main([str(bag), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["requests"]
+    assert len(rows) == len(trajs)
+    assert all(r["ok"] and r["start"] == "recorded" and r["max_dq_rad"] == 0.0 for r in rows)

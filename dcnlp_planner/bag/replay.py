@@ -43,7 +43,7 @@ import numpy as np
 
 from dcnlp_planner.bag.rosbag2 import bag_summary, read_bag, recover_bag, require_valid_schemas
 from dcnlp_planner.errors import BagError, DcnlpError
-from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, TargetRelease
 
 #: What counts as the same plan: joint angles (rad), torques (N m), t_f (s), relative J.
 TOLERANCES = {"q_rad": 1e-3, "tau_nm": 1e-2, "tf_s": 1e-4, "cost_rel": 1e-4}
@@ -156,6 +156,9 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
                 raise BagError(f"a diagnostic names request {rid}, but the bag holds "
                                f"{len(releases)} releases before it: the bag is damaged")
             release, _ = conv.release_from_odometry(releases[rid], base_frame)
+            if "ball" in values:  # the (fused) ball state the plan was made from
+                ball = json.loads(values["ball"])
+                release = TargetRelease(tuple(ball[:3]), tuple(ball[3:]))
             delay = float(values["start_delay_s"])
             start_state = tuple(json.loads(values["start_state"]))
             used = (conv.spheres_from_json(values["obstacles"]) if "obstacles" in values

@@ -447,7 +447,10 @@ class CatchSupervisor:
             "start_ns": start_ns, "release_ns": est.stamp_ns,
             "start_delay_s": (start_ns - est.stamp_ns) * 1e-9,
             # Full precision (JSON floats round-trip): the replay repeats this very solve.
-            "start_state": json.dumps([float(v) for v in sol.request.start_state])})
+            "start_state": json.dumps([float(v) for v in sol.request.start_state]),
+            # The ball as planned from (fused), at the estimate's stamp: position, velocity.
+            "ball": json.dumps([*map(float, est.release.position_m),
+                                *map(float, est.release.velocity_m_s)])})
         if not sol.succeeded:
             self._count("refused")
             return Outcome("refuse", "ERROR", sol.status,
