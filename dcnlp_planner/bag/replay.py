@@ -160,6 +160,9 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
                 ball = json.loads(values["ball"])
                 release = TargetRelease(tuple(ball[:3]), tuple(ball[3:]))
             delay = float(values["start_delay_s"])
+            if "start_ns" in values and "release_ns" in values:
+                # Exact: the diagnostic's seconds carry 9 significant digits only.
+                delay = (int(values["start_ns"]) - int(values["release_ns"])) * 1e-9
             start_state = tuple(json.loads(values["start_state"]))
             used = (conv.spheres_from_json(values["obstacles"]) if "obstacles" in values
                     else obstacles_at_traj)
@@ -167,7 +170,8 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
                                        start_state, g)
             if last_start is not None:
                 sol = planner.solve_from_start(request, last_start,
-                                               warm=values.get("start") == "warm")
+                                               warm=values.get("start") == "warm",
+                                               update=values.get("mode") == "update")
             else:
                 sol = planner.solve(request)
             row = _compare(rid, values, last_traj, sol)

@@ -145,6 +145,9 @@ class PlannerConfig:
     max_iter: int = 500
     #: Iteration cap of a warm-started solve before it falls back to the cold guess.
     warm_max_iter: int = 40
+    #: Iteration cap of an update spliced into a plan in force (it converges in about 4
+    #: from the shifted plan; one that does not is better replaced by a full solve soon).
+    update_max_iter: int = 12
     max_cpu_time_s: float = 10.0
     ipopt_options: tuple[tuple[str, object], ...] = field(default_factory=tuple)
     #: How the NLP's derivatives are evaluated: "compiled" (stage-wise C, cached on disk;
@@ -162,7 +165,7 @@ class PlannerConfig:
             _require_number("torque_limit_nm", self.torque_limit_nm)
         if self.velocity_limit_rad_s is not None:
             _require_number("velocity_limit_rad_s", self.velocity_limit_rad_s)
-        for name in ("segments", "max_obstacles", "max_iter", "warm_max_iter"):
+        for name in ("segments", "max_obstacles", "max_iter", "warm_max_iter", "update_max_iter"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigurationError(f"{name} must be an integer, got {value!r}")
@@ -205,9 +208,10 @@ class PlannerConfig:
             raise ConfigurationError(f"tol must be in (0, 1), got {self.tol!r}")
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ConfigurationError(f"max_iter must be a positive integer, got {self.max_iter!r}")
-        if not isinstance(self.warm_max_iter, int) or self.warm_max_iter < 1:
-            raise ConfigurationError(
-                f"warm_max_iter must be a positive integer, got {self.warm_max_iter!r}")
+        for name in ("warm_max_iter", "update_max_iter"):
+            if getattr(self, name) < 1:
+                raise ConfigurationError(
+                    f"{name} must be a positive integer, got {getattr(self, name)!r}")
         if not (math.isfinite(self.max_cpu_time_s) and self.max_cpu_time_s > 0):
             raise ConfigurationError(
                 f"max_cpu_time_s must be positive, got {self.max_cpu_time_s!r}")

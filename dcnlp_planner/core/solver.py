@@ -137,7 +137,7 @@ class Solution:
         }
 
 
-def _ipopt_options(config: PlannerConfig, warm: bool) -> dict:
+def _ipopt_options(config: PlannerConfig, warm: bool, max_iter: int | None = None) -> dict:
     opts = {
         "ipopt.print_level": 0,
         "ipopt.sb": "yes",
@@ -161,6 +161,8 @@ def _ipopt_options(config: PlannerConfig, warm: bool) -> dict:
             # back to the cold guess instead (InterceptPlanner.solve does).
             "ipopt.max_iter": min(config.max_iter, config.warm_max_iter),
         })
+    if max_iter is not None:
+        opts["ipopt.max_iter"] = min(opts["ipopt.max_iter"], max_iter)
     for key, value in config.ipopt_options:
         opts[key if key.startswith("ipopt.") else "ipopt." + key] = value
     return opts
@@ -210,6 +212,9 @@ class InterceptPlanner:
                                       {**_ipopt_options(cfg, False), **nlp.solver_options})
         self._solver_warm = ca.nlpsol("dcnlp_warm", "ipopt", nlp.nlp,
                                       {**_ipopt_options(cfg, True), **nlp.solver_options})
+        self._solver_update = ca.nlpsol(
+            "dcnlp_update", "ipopt", nlp.nlp,
+            {**_ipopt_options(cfg, True, cfg.update_max_iter), **nlp.solver_options})
         self.nlp_solver = "ipopt"
         self._gap = nlp.gap_closing() if cfg.nlp_solver == "fatrop" else None
         if self._gap is not None:
@@ -287,12 +292,13 @@ class InterceptPlanner:
         return self.solve_from_start(request, primal, warm=False)
 
     def solve_from_start(self, request: InterceptRequest, start: WarmStart, *,
-                         warm: bool) -> Solution:
+                         warm: bool, update: bool = False) -> Solution:
         """Solve from exactly ``start`` with the warm (or cold) solver options, no fallback.
 
         Given a plan's ``initial`` and ``warm_started``, this repeats its solve step for
         step: the offline replay uses it so that its verdict does not depend on which warm
-        start a busy node happened to have.
+        start a busy node happened to have. ``update``: the warm options with the iteration
+        cap of an update spliced into a plan in force (``update_max_iter``).
         """
         bounds = validate_request(self.model, self.config, request)
         if start.w.shape != (self.nlp.n_w,) or start.lam_g.shape != (self.nlp.n_g,):
@@ -300,13 +306,14 @@ class InterceptPlanner:
                 f"a start of {start.w.size} variables and {start.lam_g.size} constraints does "
                 f"not fit this NLP ({self.nlp.n_w} and {self.nlp.n_g}): it was recorded with "
                 "another structure (segments, scheme, collision or max_obstacles)")
-        return self._solve_from(request, bounds, start, warm)
+        return self._solve_from(request, bounds, start, warm, update)
 
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
-                    start: WarmStart, warm_started: bool) -> Solution:
+                    start: WarmStart, warm_started: bool, update: bool = False) -> Solution:
         # Without multipliers a warm start is primal only: IPOPT's default barrier start.
         dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
-        solver = self._solver_warm if dual else self._solver_cold
+        solver = ((self._solver_update if update else self._solver_warm) if dual
+                  else self._solver_cold)
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(tf_bounds, self.config.torque_limit_nm,
                                    self.config.velocity_limit_rad_s)

@@ -174,7 +174,7 @@ class PlannerNode(Node):
             spliced = replace(later, release=later.release.advanced(dt),
                               start_state=tuple(state_at(again, dt)))
             update = self.planner.solve_from_start(
-                spliced, shifted_guess(self.planner.nlp, again, dt), warm=True)
+                spliced, shifted_guess(self.planner.nlp, again, dt), warm=True, update=True)
             self.supervisor.record_solve_time("update", time.perf_counter() - began)
             note = f", update {update.status} in {update.solve_time_s * 1e3:.0f} ms"
         self.planner.reset()

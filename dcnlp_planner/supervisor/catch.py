@@ -371,7 +371,7 @@ class CatchSupervisor:
         try:
             request = self._request(est, start_ns, state)
             guess = shifted_guess(self.planner.nlp, in_force.solution, dt)
-            sol = self.planner.solve_from_start(request, guess, warm=True)
+            sol = self.planner.solve_from_start(request, guess, warm=True, update=True)
         except UnreachableTargetError as err:
             values.update(status="lost", mode="update", start_delay_s=dt)
             miss, sigma = self._miss(in_force.solution, in_force.start_ns, est)
