@@ -30,7 +30,7 @@ $(VENV)/.stamp-package: $(VENV)/.stamp-deps $(SOURCES)
 demo: venv
 	$(BIN)/dcnlp -v solve --out $(OUT)/case0 --plot $(OUT)/case0
 	$(BIN)/dcnlp sweep --out $(OUT)/sweep --plot $(OUT)/sweep
-	$(BIN)/dcnlp sweep --paper --out $(OUT)/sweep_paper --plot $(OUT)/sweep_paper
+	$(BIN)/dcnlp sweep --paper --accept-inaccurate --out $(OUT)/sweep_paper --plot $(OUT)/sweep_paper
 	$(BIN)/dcnlp record-samples --out $(OUT)/bags
 	$(BIN)/replay info $(OUT)/bags/sweep
 	$(BIN)/replay $(OUT)/bags/sweep

@@ -61,7 +61,7 @@ def test_costates_of_euler_converge_to_hermite_simpson():
                       ("euler", 100), ("euler", 200)]:
         sol = InterceptPlanner(PlannerConfig(scheme=scheme, segments=n, max_obstacles=0)).solve(
             paper_request(0.0))
-        assert sol.succeeded and sol.costates.shape == (n, 6)
+        assert sol.converged and sol.costates.shape == (n, 6)
         runs[scheme, n] = _costates_on_grid(sol, grid)
     ref = runs["hermite-simpson", 100]
     scale = np.abs(ref).max()

@@ -43,10 +43,13 @@ def test_solve_json_contract():
 
 
 def test_solve_human_summary():
-    proc = run("solve", "--segments", "30", "--paper")
+    proc = run("solve", "--segments", "30")
     assert proc.returncode == 0, proc.stderr
-    assert "status: solved" in proc.stdout and "euler" in proc.stdout
+    assert "status: solved" in proc.stdout and "hermite-simpson" in proc.stdout
     assert "open-loop intercept error" in proc.stdout
+    paper = run("solve", "--segments", "30", "--paper")
+    assert paper.returncode == 1 and "status: inaccurate" in paper.stdout
+    assert "euler" in paper.stdout
 
 
 @pytest.mark.parametrize("args, words", [
@@ -82,3 +85,38 @@ def test_sweep_json_reproduces_table2_structure():
     assert costs[4] > costs[3] and costs[10] > 2 * costs[0]
     assert {"radius", "cost", "tf", "status", "paper_cost", "paper_tf"} <= cases[0].keys()
     assert "[11/11]" in proc.stderr  # progress on stderr
+
+
+def test_a_plan_that_misses_when_executed_is_inaccurate_with_exit_1():
+    """At n = 8 IPOPT converges on Case 0, but the plan misses the ball by metres."""
+    proc = run("solve", "--segments", "8", "--json")
+    assert proc.returncode == 1, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["status"] == "inaccurate" and doc["intercept_error_m"] > 0.01
+    assert "would miss the ball" in doc["message"]
+
+
+def test_the_papers_formulation_sweeps_inaccurate_and_exits_0_only_when_accepted():
+    plain = run("sweep", "--paper", "--json")
+    assert plain.returncode == 1
+    statuses = {c["status"] for c in json.loads(plain.stdout)["cases"]}
+    assert statuses == {"inaccurate"}, statuses
+    assert "would miss the ball when executed" in plain.stderr
+    assert run("sweep", "--paper", "--accept-inaccurate", "--json").returncode == 0
+
+
+def test_track_summary_says_n_a_when_no_throw_was_planned():
+    from dcnlp_planner.tools.track import summary
+    line = summary({"throws": 2, "planned": 0, "within_1cm": 0, "update_hz": 0.0,
+                    "update_latency_p50_s": None, "update_latency_p99_s": None})
+    assert line.startswith("0/2 throws planned") and "p50 n/a, p99 n/a" in line
+    line = summary({"throws": 2, "planned": 2, "within_1cm": 1, "update_hz": 9.6,
+                    "update_latency_p50_s": 0.1234, "update_latency_p99_s": 0.3})
+    assert "10 Hz" in line and "p50 123.4 ms" in line
+
+
+@pytest.mark.parametrize("args, words", [(["--rate", "0"], "--rate"),
+                                         (["--noise", "-1"], "must not be negative")])
+def test_track_refuses_bad_options(args, words):
+    proc = run("track", *args)
+    assert proc.returncode == 2 and words in proc.stderr

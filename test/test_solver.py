@@ -67,7 +67,9 @@ def test_case0_hermite_simpson_catches_the_ball(hs, case0):
 
 def test_case0_paper_formulation_reproduces_notes_and_misses_by_centimetres(paper_planner):
     sol = paper_planner.solve(paper_request(0.0), warm=False)
-    assert sol.status == "solved"
+    # IPOPT converges, but the plan misses when executed: "inaccurate", never "solved".
+    assert sol.status == "inaccurate" and sol.converged and not sol.succeeded
+    assert "would miss the ball" in sol.message and "more segments" in sol.message
     assert sol.cost == pytest.approx(29.54, abs=0.01)
     assert sol.tf_s == pytest.approx(0.6099, abs=1e-3)
     assert np.allclose(np.degrees(sol.q[-1]), [0.0, 86.4, 37.9], atol=0.1)
@@ -82,7 +84,9 @@ def test_transcriptions_converge_to_one_answer():
                       ("hermite-simpson", 100)]:
         planner = InterceptPlanner(PlannerConfig(scheme=scheme, segments=n, max_obstacles=0))
         sol = planner.solve(paper_request(0.0))
-        assert sol.succeeded, (scheme, n, sol.status)
+        assert sol.converged, (scheme, n, sol.status)
+        # Euler's plans miss the ball when executed (by centimetres): never "solved".
+        assert sol.succeeded == (scheme != "euler"), (scheme, n, sol.status)
         costs[scheme, n] = sol
     ref = costs["hermite-simpson", 100]
     # Held torques are a coarser control at n = 50, so J differs slightly even though the
@@ -134,7 +138,7 @@ def test_points_model_lets_a_link_cut_through(paper_planner, hs):
     sphere = Sphere(tuple((j2 + j3) / 2), 0.15)
     request = InterceptRequest(TargetRelease((1.0, 0.5, 0.0)), (sphere,))
     sol = paper_planner.solve(request)
-    assert sol.succeeded
+    assert sol.converged  # Euler's plans miss when executed (see above): not "solved"
     assert sol.cost == pytest.approx(nominal.cost, rel=1e-6)  # the points never get close
     links = [arm_clearances(paper_planner.model, q, (sphere,), "links")[0] for q in sol.q]
     assert min(links) < -0.1

@@ -30,7 +30,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, Sphere, TargetRelease
-from dcnlp_planner.core.solver import InterceptPlanner, Solution
+from dcnlp_planner.core.solver import InterceptPlanner, rank, Solution
 
 PAPER_RELEASE_M = (1.0, 0.5, 0.0)
 PAPER_VELOCITY_M_S = (0.0, 0.0, 0.0)
@@ -104,13 +104,17 @@ def run_sweep(config: PlannerConfig, radii: Sequence[float] = SWEEP_RADII_M,
         candidates = [planner.solve(request, warm=False)]
         if previous is not None:
             candidates.append(planner.solve(request, warm=False, initial=previous.warm_start))
-        solved = [c for c in candidates if c.succeeded]
+        # Solved plans first; a formulation that never meets the ball when executed (the
+        # paper's own explicit Euler) still gets its least-energy converged plan, labelled
+        # "inaccurate", so that its Table 2 can be compared with the paper's.
+        solved = ([c for c in candidates if c.succeeded]
+                  or [c for c in candidates if c.converged])
         sol = min(solved, key=lambda c: c.cost) if solved else candidates[-1]
         sol = replace(sol, solve_time_s=sum(c.solve_time_s for c in candidates))
         j, tf = paper.get(round(radius, 3), (float("nan"), float("nan")))
         case = SweepCase(i, float(radius), sol, j, tf)
         out.append(case)
-        if sol.succeeded:
+        if sol.converged:
             previous = sol
         if progress is not None:
             progress(i + 1, len(radii), case)
@@ -118,12 +122,13 @@ def run_sweep(config: PlannerConfig, radii: Sequence[float] = SWEEP_RADII_M,
     # whose neighbour at the next larger radius found a cheaper plan is re-solved from there.
     for i in range(len(out) - 2, -1, -1):
         bigger, case = out[i + 1].solution, out[i]
-        if not (bigger.succeeded and (not case.solution.succeeded
-                                      or bigger.cost < case.solution.cost - 1e-9)):
+        if not (bigger.converged and (rank(bigger) < rank(case.solution) or (
+                rank(bigger) == rank(case.solution)
+                and bigger.cost < case.solution.cost - 1e-9))):
             continue
         again = planner.solve(case.solution.request, warm=False, initial=bigger.warm_start)
-        if again.succeeded and (not case.solution.succeeded
-                                or again.cost < case.solution.cost):
+        if again.converged and (rank(again) < rank(case.solution) or (
+                rank(again) == rank(case.solution) and again.cost < case.solution.cost)):
             total = case.solution.solve_time_s + again.solve_time_s
             out[i] = replace(case, solution=replace(again, solve_time_s=total))
     return out

@@ -145,6 +145,10 @@ class PlannerConfig:
     max_iter: int = 500
     #: Iteration cap of a warm-started solve before it falls back to the cold guess.
     warm_max_iter: int = 40
+    #: A converged plan whose open-loop check misses the ball by more than this (m) is
+    #: "inaccurate", not "solved": one tolerance for the CLI, sweep, multistart, bench and
+    #: the node (its parameter of the same name).
+    max_intercept_error_m: float = 0.01
     #: Iteration cap of an update spliced into a plan in force (it converges in about 4
     #: from the shifted plan; one that does not is better replaced by a full solve soon).
     update_max_iter: int = 12
@@ -159,7 +163,8 @@ class PlannerConfig:
     nlp_solver: str = "ipopt"
 
     def __post_init__(self) -> None:
-        for name in ("clearance_m", "tf_min_s", "tf_max_s", "tol", "max_cpu_time_s"):
+        for name in ("clearance_m", "tf_min_s", "tf_max_s", "tol", "max_cpu_time_s",
+                     "max_intercept_error_m"):
             _require_number(name, getattr(self, name))
         if self.torque_limit_nm is not None:
             _require_number("torque_limit_nm", self.torque_limit_nm)
@@ -212,6 +217,9 @@ class PlannerConfig:
             if getattr(self, name) < 1:
                 raise ConfigurationError(
                     f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not self.max_intercept_error_m > 0:
+            raise ConfigurationError("max_intercept_error_m must be a positive distance (m), "
+                                     f"got {self.max_intercept_error_m!r}")
         if not (math.isfinite(self.max_cpu_time_s) and self.max_cpu_time_s > 0):
             raise ConfigurationError(
                 f"max_cpu_time_s must be positive, got {self.max_cpu_time_s!r}")

@@ -101,7 +101,13 @@ class Solution:
 
     @property
     def succeeded(self) -> bool:
+        """Solved: IPOPT converged *and* the open-loop check meets the ball."""
         return self.status == "solved"
+
+    @property
+    def converged(self) -> bool:
+        """The NLP converged, whether or not the plan meets the ball when executed."""
+        return self.status in ("solved", "inaccurate")
 
     def to_dict(self) -> dict:
         """Return the public JSON contract of ``solve --json`` (names are kept stable)."""
@@ -135,6 +141,11 @@ class Solution:
             "obstacle_multipliers": self.obstacle_multipliers.tolist(),
             "dcost_dradius": [float(v) for v in self.dcost_dradius],
         }
+
+
+def rank(sol: Solution) -> int:
+    """0 for a solved plan, 1 for one that converged but misses, 2 for any other."""
+    return 0 if sol.succeeded else 1 if sol.converged else 2
 
 
 def _ipopt_options(config: PlannerConfig, warm: bool, max_iter: int | None = None) -> dict:
@@ -274,8 +285,12 @@ class InterceptPlanner:
             LOG.info("warm start ended %s; retrying cold", sol.status)
             cold = self._solve_from(request, tf_bounds, self.cold_guess(request, tf_bounds),
                                     False)
-            sol = replace(cold, solve_time_s=cold.solve_time_s + sol.solve_time_s,
-                          fallback_used=True)
+            # The better of the two: solved before inaccurate before failed, then lower J.
+            if (rank(cold), cold.cost) <= (rank(sol), sol.cost):
+                sol = replace(cold, solve_time_s=cold.solve_time_s + sol.solve_time_s,
+                              fallback_used=True)
+            else:
+                sol = replace(sol, solve_time_s=cold.solve_time_s + sol.solve_time_s)
         return sol
 
     def _is_close(self, start: WarmStart, request: InterceptRequest,
@@ -400,7 +415,16 @@ class InterceptPlanner:
             for j, o in enumerate(request.obstacles))
         iterations = int(stats.get("iter_count", 0))
         point = WarmStart(w, lam_w, lam_g, p, tuple(tf_bounds))
-        if status == "solved":
+        if status == "solved" and self.simulator is not None and not (
+                error <= cfg.max_intercept_error_m):
+            # The NLP converged, but the dynamics do not do what its trajectory says: a
+            # plan that misses when executed is not "solved", whatever IPOPT reports.
+            status = "inaccurate"
+            message = (f"IPOPT converged (J = {float(result['f']):.4g}), but the plan would "
+                       f"miss the ball by {error:.3g} m when executed (open-loop check; more "
+                       f"than max_intercept_error_m = {cfg.max_intercept_error_m:g} m): the "
+                       "transcription does not resolve this motion; use more segments")
+        elif status == "solved":
             self._last = point
             message = (f"intercept at t_f = {tf:.4f} s with J = {float(result['f']):.4f} "
                        f"after {iterations} iterations")

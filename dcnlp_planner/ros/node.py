@@ -330,7 +330,8 @@ class PlannerNode(Node):
         self.planner.config = replace(
             self.planner.config, clearance_m=params["clearance_m"], tf_min_s=params["tf_min_s"],
             tf_max_s=params["tf_max_s"], torque_limit_nm=limit if limit > 0 else None,
-            velocity_limit_rad_s=rate_limit if rate_limit > 0 else None)
+            velocity_limit_rad_s=rate_limit if rate_limit > 0 else None,
+            max_intercept_error_m=params["max_intercept_error_m"])
         self.supervisor.settings = self._settings(params)
         before = self.supervisor.stats["skipped"]
         outcome = self.supervisor.step()

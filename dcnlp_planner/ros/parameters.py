@@ -192,7 +192,8 @@ def planner_config(values: Mapping[str, object]) -> PlannerConfig:
         velocity_limit_rad_s=rate_limit if rate_limit > 0 else None,
         tol=values["solver.tol"], max_iter=values["solver.max_iter"],
         max_cpu_time_s=values["solver.max_cpu_time_s"],
-        derivatives=values["solver.derivatives"], nlp_solver=values["solver.nlp_solver"])
+        derivatives=values["solver.derivatives"], nlp_solver=values["solver.nlp_solver"],
+        max_intercept_error_m=values["max_intercept_error_m"])
 
 
 def supervisor_settings(values: Mapping[str, object], obstacles) -> SupervisorSettings:

@@ -127,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--center", nargs=3, type=finite_float, metavar=("X", "Y", "Z"),
                        default=list(OBSTACLE_CENTER_M), help="obstacle centre, m")
     _add_formulation_options(sweep)
+    sweep.add_argument("--accept-inaccurate", action="store_true",
+                       help="exit 0 also when cases converged but miss the ball when executed "
+                            "(status inaccurate): for reproducing the paper's own formulation")
     sweep.add_argument("--out", metavar="DIR", help="also write sweep.json into DIR")
     sweep.add_argument("--plot", metavar="DIR", help="write figures of the sweep into DIR")
     info = sub.add_parser("info", help="topics, types, counts and duration of a bag")
@@ -254,7 +257,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         from dcnlp_planner.tools import plots
         for path in plots.plot_sweep(cases, args.plot, config):
             LOG.info("wrote %s", path)
-    return 0 if all(c.solution.succeeded for c in cases) else 1
+    inaccurate = [c for c in cases if c.solution.status == "inaccurate"]
+    if inaccurate:
+        worst = max(c.solution.intercept_error_m for c in inaccurate)
+        print(f"dcnlp sweep: {len(inaccurate)} of {len(cases)} plans converged but would miss "
+              f"the ball when executed (up to {worst:.3g} m in the open-loop check): status "
+              "inaccurate", file=sys.stderr)
+    if all(c.solution.succeeded for c in cases):
+        return 0
+    return 0 if args.accept_inaccurate and all(c.solution.converged for c in cases) else 1
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

@@ -125,7 +125,7 @@ def plot_sweep(cases: Sequence, out_dir, config) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     tag = f"{config.scheme}, n = {config.segments}, {config.collision} collision model"
     radii = np.array([c.radius_m for c in cases])
-    ok = [c for c in cases if c.solution.succeeded]
+    ok = [c for c in cases if c.solution.converged]
     paths = []
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     axes[0].plot(radii, [c.solution.cost for c in cases], "o-", label="ours")

@@ -175,11 +175,14 @@ def _score(ball: TargetRelease, t0_ns: int, first_seq: int, trajs, diags, sends,
 def main(args) -> int:
     res = run(args.throws, args.rate, args.noise, args.latency, args.seed,
               progress=lambda m: print(m, flush=True) if not args.json else None)
-    if args.json:
-        print(json.dumps(res))
-    else:
-        print(f"{res['planned']}/{res['throws']} throws planned, {res['within_1cm']} within "
-              f"1 cm of the true ball; updates at {res['update_hz']:.0f} Hz (median), latency "
-              f"p50 {res['update_latency_p50_s'] * 1e3:.1f} ms, p99 "
-              f"{res['update_latency_p99_s'] * 1e3:.1f} ms")
+    print(json.dumps(res) if args.json else summary(res))
     return 0
+
+
+def summary(res: dict) -> str:
+    """One line of figures; "n/a" where no throw got a plan to measure."""
+    def ms(value):
+        return "n/a" if value is None else f"{value * 1e3:.1f} ms"
+    return (f"{res['planned']}/{res['throws']} throws planned, {res['within_1cm']} within "
+            f"1 cm of the true ball; updates at {res['update_hz']:.0f} Hz (median), latency "
+            f"p50 {ms(res['update_latency_p50_s'])}, p99 {ms(res['update_latency_p99_s'])}")
