@@ -94,6 +94,8 @@ def test_a_plan_that_misses_when_executed_is_inaccurate_with_exit_1():
     doc = json.loads(proc.stdout)
     assert doc["status"] == "inaccurate" and doc["intercept_error_m"] > 0.01
     assert "would miss the ball" in doc["message"]
+    accepted = run("solve", "--segments", "8", "--json", "--accept-inaccurate")
+    assert accepted.returncode == 0 and json.loads(accepted.stdout)["status"] == "inaccurate"
 
 
 def test_the_papers_formulation_sweeps_inaccurate_and_exits_0_only_when_accepted():

@@ -67,6 +67,9 @@ positive_int_or_one = int_at_least(1, "")
 
 
 def _add_formulation_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--accept-inaccurate", action="store_true",
+                   help="exit 0 also for plans that converged but miss the ball when executed "
+                        "(status inaccurate): for reproducing the paper's own formulation")
     p.add_argument("--scheme", choices=SCHEMES, default=None,
                    help="transcription (default hermite-simpson)")
     p.add_argument("--collision", choices=COLLISION_MODELS, default=None,
@@ -127,9 +130,6 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--center", nargs=3, type=finite_float, metavar=("X", "Y", "Z"),
                        default=list(OBSTACLE_CENTER_M), help="obstacle centre, m")
     _add_formulation_options(sweep)
-    sweep.add_argument("--accept-inaccurate", action="store_true",
-                       help="exit 0 also when cases converged but miss the ball when executed "
-                            "(status inaccurate): for reproducing the paper's own formulation")
     sweep.add_argument("--out", metavar="DIR", help="also write sweep.json into DIR")
     sweep.add_argument("--plot", metavar="DIR", help="write figures of the sweep into DIR")
     info = sub.add_parser("info", help="topics, types, counts and duration of a bag")
@@ -224,7 +224,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         from dcnlp_planner.tools import plots
         for path in plots.plot_solution(sol, planner.model, args.plot):
             LOG.info("wrote %s", path)
-    return 0 if sol.succeeded else 1
+    return 0 if sol.succeeded or (args.accept_inaccurate and sol.converged) else 1
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
