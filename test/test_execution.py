@@ -112,13 +112,16 @@ def test_limits_are_checked_on_braking_and_hold_commands(plan):
     assert "rad/s" in limit_violation(schedule, sol, None, fastest * 0.9, brake)
 
 
-def test_states_at_equals_state_at_everywhere_braking_included():
+def test_states_at_meets_every_node_and_is_continuous_between():
     from dcnlp_planner.core.execution import states_at
     planner = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=0))
     sol = planner.solve(paper_request(0.0), warm=False)
     brake = braking_phase(planner.model, sol.q[-1], sol.qd[-1], 0.3, 8, 9.81)
-    times = np.concatenate([np.linspace(-0.1, sol.tf_s + 0.5, 157), sol.t_s])
-    for b in (None, brake):
-        many = states_at(sol, times, b)
-        one = np.array([state_at(sol, t, b) for t in times])
-        assert np.allclose(many, one, atol=1e-12, rtol=0)
+    at_nodes = states_at(sol, sol.t_s, brake)
+    assert np.allclose(at_nodes[:, 0::2], sol.q, atol=1e-12)
+    assert np.allclose(at_nodes[:-1, 1::2], sol.qd[:-1], atol=1e-12)
+    braking_nodes = states_at(sol, sol.tf_s + brake.t_s[1:-1], brake)
+    assert np.allclose(braking_nodes[:, 0::2], brake.q[1:-1], atol=1e-12)
+    fine = states_at(sol, np.linspace(0.0, sol.tf_s, 3001), brake)
+    assert np.abs(np.diff(fine[:, 0::2], axis=0)).max() < 0.01  # no jump anywhere
+    assert np.allclose(states_at(sol, [sol.tf_s + 5.0], brake)[0, 1::2], 0.0)

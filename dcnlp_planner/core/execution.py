@@ -116,32 +116,15 @@ def state_at(sol, t_s: float, braking: BrakingPhase | None = None) -> np.ndarray
     Past the end of the plan (and its braking phase) the arm is taken to stay where it ended,
     at rest if it braked.
     """
-    segments = [(sol.t_s, sol.q, sol.qd)]
-    if braking is not None:
-        segments.append((sol.tf_s + braking.t_s, braking.q, braking.qd))
-    t_end, q_end, qd_end = segments[-1][0][-1], segments[-1][1][-1], segments[-1][2][-1]
-    out = np.empty(6)
-    if t_s >= t_end:
-        out[0::2], out[1::2] = q_end, (0.0 * qd_end if braking is not None else qd_end)
-        return out
-    t_s = max(0.0, t_s)
-    for times, q, qd in segments:
-        if t_s <= times[-1]:
-            k = int(min(np.searchsorted(times, t_s, side="right") - 1, len(times) - 2))
-            h = times[k + 1] - times[k]
-            s = (t_s - times[k]) / h
-            h00, h10 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s
-            h01, h11 = -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
-            out[0::2] = h00 * q[k] + h10 * h * qd[k] + h01 * q[k + 1] + h11 * h * qd[k + 1]
-            d00, d10 = (6 * s ** 2 - 6 * s) / h, 3 * s ** 2 - 4 * s + 1
-            d01, d11 = (-6 * s ** 2 + 6 * s) / h, 3 * s ** 2 - 2 * s
-            out[1::2] = d00 * q[k] + d10 * qd[k] + d01 * q[k + 1] + d11 * qd[k + 1]
-            return out
-    raise AssertionError("unreachable: t_s lies before t_end")
+    return states_at(sol, [t_s], braking)[0]
 
 
 def states_at(sol, times_s, braking: BrakingPhase | None = None) -> np.ndarray:
-    """:func:`state_at` at many times at once: (len(times_s), 6), paper order."""
+    """:func:`state_at` at many times at once: (len(times_s), 6), paper order.
+
+    Before the start the arm is at the plan's first node; from the end on, at its last,
+    at rest if it braked.
+    """
     times_s = np.atleast_1d(np.asarray(times_s, dtype=float))
     out = np.empty((times_s.size, 6))
     t_all = [sol.t_s]

@@ -455,13 +455,6 @@ class CatchSupervisor:
             self._count("refused")
             return Outcome("refuse", "ERROR", sol.status,
                            f"release {est.sequence} failed: {sol.message}", values)
-        if not sol.intercept_error_m <= cfg.max_intercept_error_m:
-            self._count("refused")
-            values["status"] = "inaccurate"
-            return Outcome("refuse", "ERROR", "inaccurate", (
-                f"release {est.sequence}: the plan would miss the ball by "
-                f"{sol.intercept_error_m:.3g} m when executed (more than max_intercept_error_m "
-                f"= {cfg.max_intercept_error_m} m); nothing sent"), values)
         late_ms = (self.clock_ns() - start_ns) * 1e-6
         if late_ms > 0:
             return self._late(est, mode, late_ms, attempts, values)
@@ -556,11 +549,6 @@ class CatchSupervisor:
             f"release {est.sequence} {what}{note}: catch at t_f = {sol.tf_s:.3f} s, "
             f"J = {sol.cost:.2f}, solved in {sol.solve_time_s * 1e3:.0f} ms, open-loop miss "
             f"{sol.intercept_error_m * 1e3:.3f} mm"), values, plan)
-
-
-def with_obstacles(settings: SupervisorSettings, obstacles) -> SupervisorSettings:
-    """Return ``settings`` with another obstacle set (the node's markers change)."""
-    return replace(settings, obstacles=tuple(obstacles))
 
 
 def fuse(history, window_s: float, gravity_m_s2: float) -> BallEstimate:
