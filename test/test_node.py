@@ -29,6 +29,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.ros.node import PlannerNode
+from dcnlp_planner.supervisor.catch import absorbed_ids
 from dcnlp_planner.core.problem import TargetRelease
 from msg_adapters.conversions import diagnostic_values, ns_to_time, time_to_ns
 
@@ -483,9 +484,7 @@ def test_a_tracker_flooding_at_1khz_is_planned_from_its_newest_estimates(ros):
             values = diagnostic_values(d)
             if "request_id" in values:
                 seen.add(int(values["request_id"]))
-            if "absorbed" in values:
-                a, b = (int(v) for v in values["absorbed"].split("-"))
-                seen.update(range(a, b + 1))
+            seen.update(absorbed_ids(values))
         return seen
     sup = node.supervisor
 

@@ -25,8 +25,9 @@ import pytest
 from dcnlp_planner.core.execution import state_at
 from dcnlp_planner.core.problem import PlannerConfig, TargetRelease
 from dcnlp_planner.core.solver import InterceptPlanner
-from dcnlp_planner.supervisor.catch import (BallEstimate, CatchSupervisor, JointMeasurement,
-                                            MAX_PLAN_ATTEMPTS, SupervisorSettings)
+from dcnlp_planner.supervisor.catch import (absorbed_ids, BallEstimate, CatchSupervisor,
+                                            JointMeasurement, MAX_PLAN_ATTEMPTS,
+                                            SupervisorSettings)
 
 PAPER = TargetRelease((1.0, 0.5, 0.0))
 T0 = 1_000_000_000_000  # ns: the fake clock's epoch
@@ -258,6 +259,7 @@ def test_every_estimate_is_accounted_for_by_its_own_outcome_or_a_later_ones_rang
         sup.on_estimate(_estimate(seq, T0 + seq * 1_000_000, target_id="ball"))
     out = sup.step()
     assert out.values["request_id"] == 4 and out.values["absorbed"] == "0-3"
+    assert list(absorbed_ids(out.values)) == [0, 1, 2, 3] and not absorbed_ids({})
     # A plan made obsolete by a newer estimate is not reported itself: the next one says so.
     clock.advance(0.05)
     sup.on_estimate(_estimate(5, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "ball"))

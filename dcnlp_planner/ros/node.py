@@ -326,12 +326,9 @@ class PlannerNode(Node):
         """Bring the planner and supervisor up to the parameters, plan once, act on it."""
         with self._lock:
             params = self._parameters_as_dict()
-        limit, rate_limit = params["torque_limit_nm"], params["velocity_limit_rad_s"]
-        self.planner.config = replace(
-            self.planner.config, clearance_m=params["clearance_m"], tf_min_s=params["tf_min_s"],
-            tf_max_s=params["tf_max_s"], torque_limit_nm=limit if limit > 0 else None,
-            velocity_limit_rad_s=rate_limit if rate_limit > 0 else None,
-            max_intercept_error_m=params["max_intercept_error_m"])
+        # The parameters that shape the NLP are read-only, so this changes only the
+        # per-request values (clearance, t_f window, limits, tolerance).
+        self.planner.config = parameters.planner_config(params)
         self.supervisor.settings = self._settings(params)
         before = self.supervisor.stats["skipped"]
         outcome = self.supervisor.step()

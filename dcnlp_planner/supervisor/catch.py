@@ -269,11 +269,6 @@ class CatchSupervisor:
         with self._lock:
             self._times[kind].append(float(seconds))
 
-    def forget_plan(self) -> None:
-        """Drop the plan in force (the node's stream has ended or was stopped)."""
-        with self._lock:
-            self._in_force = None
-
     # -- the loop ------------------------------------------------------------------------------
 
     def step(self) -> Outcome | None:
@@ -549,6 +544,15 @@ class CatchSupervisor:
             f"release {est.sequence} {what}{note}: catch at t_f = {sol.tf_s:.3f} s, "
             f"J = {sol.cost:.2f}, solved in {sol.solve_time_s * 1e3:.0f} ms, open-loop miss "
             f"{sol.intercept_error_m * 1e3:.3f} mm"), values, plan)
+
+
+def absorbed_ids(values) -> range:
+    """Estimate numbers named by a diagnostic's ``absorbed`` value ("a-b"); empty if none."""
+    text = values.get("absorbed")
+    if not text:
+        return range(0)
+    first, last = (int(v) for v in text.split("-"))
+    return range(first, last + 1)
 
 
 def fuse(history, window_s: float, gravity_m_s2: float) -> BallEstimate:

@@ -41,6 +41,7 @@ from visualization_msgs.msg import MarkerArray
 from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.ros.node import LATCHED
 from dcnlp_planner.ros.spinning import BackgroundSpinner
+from dcnlp_planner.supervisor.catch import absorbed_ids
 
 DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -137,10 +138,8 @@ class NodeProcess:
                     level = (int.from_bytes(level, "little") if isinstance(level, bytes)
                              else int(level))
                     out[int(values["request_id"])] = (t, values.get("status", "?"), level)
-                    if "absorbed" in values:
-                        first, last = (int(v) for v in values["absorbed"].split("-"))
-                        for i in range(first, last + 1):
-                            absorbed.setdefault(i, (t, "superseded", level))
+                    for i in absorbed_ids(values):
+                        absorbed.setdefault(i, (t, "superseded", level))
         return {**absorbed, **out}
 
     def wait(self, predicate, timeout_s: float) -> bool:
