@@ -175,7 +175,8 @@ class InterceptNlp:
             return ca.SX.zeros(6)
         scheme.segment(probe, ca.SX.sym("a", 6), [ca.SX.sym("b", 6)] * n_int,
                        ca.SX.sym("c", 6), ca.SX.sym("h"))
-        n_acc = len(calls) if cfg.dynamics == "implicit" else 0
+        explicit = cfg.dynamics == "explicit" or scheme.forward_dynamics_only
+        n_acc = 0 if explicit else len(calls)
         self.interior_fractions = scheme.interior_fractions
         self.acceleration_fractions = tuple(calls) if n_acc else ()
 
@@ -188,7 +189,7 @@ class InterceptNlp:
         id_residuals: list = []
 
         def f(x, fraction):
-            if cfg.dynamics == "explicit":
+            if explicit:
                 return model.forward_dynamics(x, u, g)
             a = accels[len(id_residuals)]
             id_residuals.append(model.inverse_dynamics(x[0::2], x[1::2], a, g) - u)

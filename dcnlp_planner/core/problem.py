@@ -31,8 +31,9 @@ from dcnlp_planner.errors import (ConfigurationError, InvalidInputError, Obstacl
                                   UnreachableTargetError)
 from dcnlp_planner.core.model import STANDARD_GRAVITY_M_S2, ArmModel
 
-SCHEMES = ("hermite-simpson", "trapezoidal", "euler")
+SCHEMES = ("hermite-simpson", "trapezoidal", "euler", "rk4")
 DYNAMICS_FORMS = ("implicit", "explicit")
+UPDATE_SOLVERS = ("rti", "ipopt")
 COLLISION_MODELS = ("links", "points")
 DERIVATIVE_MODES = ("compiled", "sx")
 NLP_SOLVERS = ("fatrop", "ipopt")
@@ -161,6 +162,12 @@ class PlannerConfig:
     #: the gap-closing form, IPOPT as its fallback). fatrop halves Case 0 but needs more
     #: iterations, and can end in another local minimum, when obstacles are active.
     nlp_solver: str = "ipopt"
+    #: How an update spliced into a plan in force is solved: "ipopt" or "rti" (a lever:
+    #: real-time iterations, exact-Hessian SQP steps with HPIPM and IPOPT as their fallback,
+    #: only with the rk4 scheme; over a tracked stream it was no faster, README, Speed).
+    update_solver: str = "ipopt"
+    #: At most this many SQP steps per "rti" update.
+    rti_max_iter: int = 5
 
     def __post_init__(self) -> None:
         for name in ("clearance_m", "tf_min_s", "tf_max_s", "tol", "max_cpu_time_s",
@@ -170,7 +177,11 @@ class PlannerConfig:
             _require_number("torque_limit_nm", self.torque_limit_nm)
         if self.velocity_limit_rad_s is not None:
             _require_number("velocity_limit_rad_s", self.velocity_limit_rad_s)
-        for name in ("segments", "max_obstacles", "max_iter", "warm_max_iter", "update_max_iter"):
+        if self.update_solver not in UPDATE_SOLVERS:
+            raise ConfigurationError(f"update_solver must be one of {UPDATE_SOLVERS}, got "
+                                     f"{self.update_solver!r}")
+        for name in ("segments", "max_obstacles", "max_iter", "warm_max_iter", "update_max_iter",
+                     "rti_max_iter"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigurationError(f"{name} must be an integer, got {value!r}")
@@ -213,7 +224,7 @@ class PlannerConfig:
             raise ConfigurationError(f"tol must be in (0, 1), got {self.tol!r}")
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ConfigurationError(f"max_iter must be a positive integer, got {self.max_iter!r}")
-        for name in ("warm_max_iter", "update_max_iter"):
+        for name in ("warm_max_iter", "update_max_iter", "rti_max_iter"):
             if getattr(self, name) < 1:
                 raise ConfigurationError(
                     f"{name} must be a positive integer, got {getattr(self, name)!r}")

@@ -35,10 +35,18 @@ from dcnlp_planner.core.guess import cold_guess
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
 from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, validate_request
+from dcnlp_planner.core.rti import RealTimeIterations
 from dcnlp_planner.core.verification import min_clearance_along, OpenLoopSimulator
 from dcnlp_planner.errors import ConfigurationError
 
 LOG = logging.getLogger(__name__)
+
+#: Largest constraint violation of a "solved" plan (rad, rad/s, m^2 or m by row).
+_FEASIBILITY_TOL = 1e-6
+#: Real-time iterations stop once a step is this small (rad, rad/s, N m, s; and the point
+#: feasible). Measured: their steps then shrink only by about 0.8 per iteration (the
+#: clipped Hessian), in the torques, while J is already within 0.01 % of IPOPT's.
+_RTI_STEP_TOL = 1e-2
 
 _STATUS_WORDS = {
     "Solve_Succeeded": "solved",
@@ -209,6 +217,7 @@ class InterceptPlanner:
         self.scheme = self.nlp.scheme
         self._build()
         self.simulator = OpenLoopSimulator(self.model, self.config.segments) if verify else None
+        self._build_rti()
         self.build_time_s = time.perf_counter() - started
         LOG.info("built %s/%s NLP with n=%d in %.2f s", self.config.scheme,
                  self.config.collision, self.config.segments, self.build_time_s)
@@ -236,6 +245,25 @@ class InterceptPlanner:
                                           {**gap.options, **_fatrop_options(cfg, False)})
             self._fatrop_warm = ca.nlpsol("dcnlp_fatrop_warm", "fatrop", gap.nlp,
                                           {**gap.options, **_fatrop_options(cfg, True)})
+
+    def _build_rti(self) -> None:
+        """Real-time iterations for updates, where the structure allows (else None)."""
+        cfg = self.config
+        self._rti: RealTimeIterations | None = None
+        # An update's latency is the arm's delay: CVODES took 22 ms of it at n = 50, this
+        # fixed-step check 1.3 ms, and they agree to 1e-8 (test_verification.py).
+        self._update_check = (OpenLoopSimulator(self.model, cfg.segments, method="rk4")
+                              if self.verify else None)
+        if cfg.update_solver != "rti" or cfg.scheme != "rk4":
+            return
+        gap = self.nlp.gap_closing() if self._gap is None else self._gap
+        if gap is not None:
+            self._rti = RealTimeIterations(self.nlp, gap)
+
+    @property
+    def update_solver(self) -> str:
+        """What solves updates: "rti" or "ipopt" (see ``PlannerConfig.update_solver``)."""
+        return "rti" if self._rti is not None else "ipopt"
 
     # -- layout ----------------------------------------------------------------------------
 
@@ -334,11 +362,26 @@ class InterceptPlanner:
                                    self.config.velocity_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
         spent = 0.0
-        if self._gap is not None:
+        # Updates are checked by the fast fixed-step integration (see _build_rti).
+        check = self._update_check if update else None
+        if update and dual and self._rti is not None:
+            result, report = self._rti.run(start, p, lbw, ubw, self.config.rti_max_iter,
+                                           _RTI_STEP_TOL, _FEASIBILITY_TOL)
+            ok = report.qp_ok and report.violation <= _FEASIBILITY_TOL
+            stats = {"return_status": "Solve_Succeeded" if ok else "RTI_Not_Feasible",
+                     "iter_count": report.iterations, "solver": "rti"}
+            sol = self._finish(request, result, stats, report.solve_time_s, warm_started, p,
+                               lbw, ubw, tf_bounds, start, check)
+            if sol.succeeded:
+                return sol
+            spent = report.solve_time_s
+            LOG.info("real-time iterations ended %s (QP %s, violation %.2g); updating with "
+                     "IPOPT", sol.status, "ok" if report.qp_ok else "failed", report.violation)
+        elif self._gap is not None:
             result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started)
             if stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded":
                 return self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
-                                    tf_bounds, start)
+                                    tf_bounds, start, check)
             LOG.info("fatrop ended %s after %d iterations; solving with IPOPT",
                      stats["return_status"], stats["iter_count"])
         began = time.perf_counter()
@@ -347,7 +390,7 @@ class InterceptPlanner:
         elapsed = time.perf_counter() - began + spent
         stats = dict(solver.stats(), solver="ipopt")
         return self._finish(request, result, stats, elapsed, warm_started, p, lbw, ubw,
-                            tf_bounds, start)
+                            tf_bounds, start, check)
 
     def _run_fatrop(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
                     warm: bool) -> tuple[dict, dict, float]:
@@ -384,8 +427,10 @@ class InterceptPlanner:
         return result, stats, elapsed
 
     def _finish(self, request, result, stats, elapsed, warm_started, p, lbw, ubw,
-                tf_bounds, start: WarmStart) -> Solution:
+                tf_bounds, start: WarmStart, simulator: OpenLoopSimulator | None = None
+                ) -> Solution:
         cfg = self.config
+        simulator = simulator if simulator is not None else self.simulator
         w = np.asarray(result["x"]).ravel()
         lam_w = np.asarray(result["lam_x"]).ravel()
         lam_g = np.asarray(result["lam_g"]).ravel()
@@ -395,15 +440,15 @@ class InterceptPlanner:
                               np.max(lbw - w), np.max(w - ubw)))
         return_status = stats.get("return_status", "unknown")
         status = _STATUS_WORDS.get(return_status, "failed")
-        if status == "solved" and violation > 1e-6:
+        if status == "solved" and violation > _FEASIBILITY_TOL:
             status = "failed"
         t = np.linspace(0.0, tf, cfg.segments + 1)
         ball = request.release.position_at(tf, request.gravity_m_s2)
         ee = self.model.end_effector(states[-1, 0::2])
         planned_miss = float(np.linalg.norm(ee - ball))
         error, clearances = math.nan, tuple(math.inf for _ in request.obstacles)
-        if self.simulator is not None and np.all(np.isfinite(w)):
-            sim = self.simulator.simulate(request.start_state, torques, tf, request.gravity_m_s2)
+        if simulator is not None and np.all(np.isfinite(w)):
+            sim = simulator.simulate(request.start_state, torques, tf, request.gravity_m_s2)
             error = float(np.linalg.norm(self.model.end_effector(sim.final_state[0::2]) - ball))
             clearances = tuple(float(c) for c in min_clearance_along(
                 self.model, sim.states, request.obstacles, cfg.collision))
@@ -414,14 +459,16 @@ class InterceptPlanner:
             2.0 * (o.radius_m + cfg.clearance_m) * float(obstacle_mult[:, j].sum())
             for j, o in enumerate(request.obstacles))
         iterations = int(stats.get("iter_count", 0))
+        solver_name = {"ipopt": "IPOPT", "fatrop": "fatrop", "rti": "the real-time iteration"
+                       }.get(stats.get("solver", "ipopt"), "the solver")
         point = WarmStart(w, lam_w, lam_g, p, tuple(tf_bounds))
-        if status == "solved" and self.simulator is not None and not (
+        if status == "solved" and simulator is not None and not (
                 error <= cfg.max_intercept_error_m):
             # The NLP converged, but the dynamics do not do what its trajectory says: a
             # plan that misses when executed is not "solved", whatever IPOPT reports.
             status = "inaccurate"
-            message = (f"IPOPT converged (J = {float(result['f']):.4g}), but the plan would "
-                       f"miss the ball by {error:.3g} m when executed (open-loop check; more "
+            message = (f"{solver_name} converged (J = {float(result['f']):.4g}), but the plan "
+                       f"would miss the ball by {error:.3g} m when executed (open-loop check; more "
                        f"than max_intercept_error_m = {cfg.max_intercept_error_m:g} m): the "
                        "transcription does not resolve this motion; use more segments")
         elif status == "solved":
@@ -429,7 +476,7 @@ class InterceptPlanner:
             message = (f"intercept at t_f = {tf:.4f} s with J = {float(result['f']):.4f} "
                        f"after {iterations} iterations")
         else:
-            message = f"IPOPT returned {return_status}; the plan is not usable"
+            message = f"{solver_name} returned {return_status}; the plan is not usable"
         return Solution(
             status=status, message=message, scheme=cfg.scheme, collision=cfg.collision,
             segments=cfg.segments, tf_s=tf, cost=float(result["f"]), t_s=t,

@@ -17,19 +17,25 @@
 The planned torques are applied as a zero-order hold to the arm's ODE and integrated with
 CVODES at tight tolerances; the end effector's miss distance from the ball at ``t_f`` is the
 *open-loop intercept error* a user would see if the plan were executed perfectly.
+Real-time updates use a fixed-step RK4 at 16 times the rk4 scheme's step instead
+(``method="rk4"``), tested against CVODES.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+import logging
 
 import casadi as ca
 import numpy as np
 
+from dcnlp_planner.core.compiled import compile_functions
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import Sphere, arm_clearances
+from dcnlp_planner.errors import ConfigurationError
 
 _SIM_TOL = 1e-12
+LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -47,18 +53,38 @@ class OpenLoopResult:
 class OpenLoopSimulator:
     """Integrates the held-torque plan; built once per (model, segments, samples)."""
 
-    def __init__(self, model: ArmModel, segments: int, samples_per_segment: int = 4) -> None:
+    def __init__(self, model: ArmModel, segments: int, samples_per_segment: int = 4,
+                 method: str = "cvodes") -> None:
         self.model = model
         self.segments = segments
         self.samples = samples_per_segment
+        self.method = method
         x = ca.SX.sym("x", 6)
         p = ca.SX.sym("p", 5)  # torque (3), segment duration h (s), gravity (m/s^2)
         ode = p[3] * model.forward_dynamics(x, p[:3], p[4])
         grid = [(i + 1) / samples_per_segment for i in range(samples_per_segment)]
-        integ = ca.integrator("segment", "cvodes", {"x": x, "p": p, "ode": ode}, 0.0, grid,
-                              {"abstol": _SIM_TOL, "reltol": _SIM_TOL, "max_num_steps": 100000})
-        xs = integ(x0=x, p=p)["xf"]
+        if method == "cvodes":
+            integ = ca.integrator("segment", "cvodes", {"x": x, "p": p, "ode": ode}, 0.0, grid,
+                                  {"abstol": _SIM_TOL, "reltol": _SIM_TOL,
+                                   "max_num_steps": 100000})
+            xs = integ(x0=x, p=p)["xf"]
+        elif method == "rk4":
+            # A fixed-step check for real-time updates, where CVODES (about 20 ms at n = 50)
+            # would cost more than the update: RK4_SUBSTEPS steps per sample, 32 a segment
+            # against the rk4 scheme's 2, so its own error is 1/65536 of the plan's.
+            xs = _rk4_samples(ca.Function("ode", [x, p], [ode]), x, p, samples_per_segment)
+        else:
+            raise ConfigurationError(f"open-loop check method must be 'cvodes' or 'rk4', got "
+                                     f"{method!r}")
         seg = ca.Function("seg", [x, p], [xs[:, -1], xs])
+        if method == "rk4":
+            # Compiled, the check takes a tenth of its time in CasADi's virtual machine.
+            name = f"dcnlp_check_rk4_{samples_per_segment}"
+            try:
+                seg = compile_functions(name, [ca.Function(name, [x, p], seg.call([x, p]))]
+                                        )[0][name]
+            except ConfigurationError as err:
+                LOG.warning("%s; the open-loop check runs in CasADi's virtual machine", err)
         self._run = seg.mapaccum("plan", segments)
 
     def simulate(self, x0, tau: np.ndarray, tf_s: float, gravity_m_s2: float) -> OpenLoopResult:
@@ -71,6 +97,25 @@ class OpenLoopSimulator:
         dense = np.asarray(dense).T
         t = np.concatenate([[0.0], np.arange(1, dense.shape[0] + 1) * h / self.samples])
         return OpenLoopResult(t, np.vstack([np.asarray(x0, dtype=float)[None, :], dense]))
+
+
+#: RK4 steps per sample of the fixed-step open-loop check.
+RK4_SUBSTEPS = 8
+
+
+def _rk4_samples(ode: ca.Function, x, p, samples: int):
+    """States at the ``samples`` sample points of one segment (unit time, scaled ODE)."""
+    dt = 1.0 / (samples * RK4_SUBSTEPS)
+    out = []
+    for _ in range(samples):
+        for _ in range(RK4_SUBSTEPS):
+            k1 = ode(x, p)
+            k2 = ode(x + 0.5 * dt * k1, p)
+            k3 = ode(x + 0.5 * dt * k2, p)
+            k4 = ode(x + dt * k3, p)
+            x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        out.append(x)
+    return ca.horzcat(*out)
 
 
 def min_clearance_along(model: ArmModel, states: np.ndarray, spheres: tuple[Sphere, ...],
