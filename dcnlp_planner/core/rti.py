@@ -179,7 +179,8 @@ class RealTimeIterations:
         """Take SQP steps from ``start`` until converged or ``max_iterations`` were taken.
 
         Converged: the last step is at most ``step_tol`` and the point feasible to
-        ``feasibility_tol``. Returns the planner-layout result (``x``, ``f``, ``lam_x``, ``lam_g``) and a report.
+        ``feasibility_tol``. Returns the planner-layout result (``x``, ``f``, ``lam_x``,
+        ``lam_g``) and a report.
         """
         began = time.perf_counter()
         lbx, ubx = self.bounds(lbw, ubw)

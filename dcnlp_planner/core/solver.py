@@ -468,8 +468,8 @@ class InterceptPlanner:
             # plan that misses when executed is not "solved", whatever IPOPT reports.
             status = "inaccurate"
             message = (f"{solver_name} converged (J = {float(result['f']):.4g}), but the plan "
-                       f"would miss the ball by {error:.3g} m when executed (open-loop check; more "
-                       f"than max_intercept_error_m = {cfg.max_intercept_error_m:g} m): the "
+                       f"would miss the ball by {error:.3g} m when executed (open-loop check; "
+                       f"more than max_intercept_error_m = {cfg.max_intercept_error_m:g} m): the "
                        "transcription does not resolve this motion; use more segments")
         elif status == "solved":
             self._last = point
