@@ -37,6 +37,8 @@ import time
 import casadi as ca
 import numpy as np
 
+from dcnlp_planner.core.execution import state_at
+from dcnlp_planner.core.guess import shifted_guess
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.paper import paper_request, run_sweep
 from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, TargetRelease,
@@ -160,6 +162,43 @@ def _build_in_new_process() -> tuple[float, bool]:
     return float(seconds), bool(cached)
 
 
+def update_stream(planner: InterceptPlanner, count: int, seed: int = 3) -> dict:
+    """Splice ``count`` updates into a plan of Case 0, one per 10 ms of a tracked fall.
+
+    Each update plans from the state the plan in force commands at the splice, for the ball
+    estimate then (2 mm and 1 cm/s noise, seeded), from the shifted plan, as the catch
+    supervisor does. Returns the update times (s) with the open-loop check included, the
+    solver each came from, and the largest relative J gap to IPOPT converged from the same
+    start.
+    """
+    rng = np.random.default_rng(seed)
+    true = TargetRelease((1.0, 0.5, 0.0))
+    sol = planner.solve(InterceptRequest(true), warm=False)
+    planned_at, times, solvers, gaps = 0.0, [], [], []
+    for i in range(1, count + 1):
+        now = 0.01 * i
+        splice = now - planned_at
+        if splice >= sol.tf_s - 0.05:
+            break
+        ball = true.advanced(now)
+        ball = TargetRelease(tuple(np.add(ball.position_m, rng.normal(0, 0.002, 3))),
+                             tuple(np.add(ball.velocity_m_s, rng.normal(0, 0.01, 3))))
+        req = InterceptRequest(ball, (), tuple(state_at(sol, splice)))
+        guess = shifted_guess(planner.nlp, sol, splice)
+        t = time.perf_counter()
+        new = planner.solve_from_start(req, guess, warm=True, update=True)
+        times.append(time.perf_counter() - t)
+        solvers.append(new.nlp_solver)
+        ref = planner.solve_from_start(req, guess, warm=True)
+        if new.succeeded and ref.succeeded:
+            gaps.append(abs(new.cost - ref.cost) / ref.cost)
+            sol, planned_at = new, now
+    p50, p99, _ = _median_p99(times)
+    return {"s": p50, "s_p99": p99, "count": len(times),
+            "share": {name: solvers.count(name) / len(solvers) for name in set(solvers)},
+            "cost_gap_max": max(gaps, default=None)}
+
+
 def run(quick: bool = False, progress=print) -> dict:
     out: dict = {"cpu": cpu_name(), "date": time.strftime("%Y-%m-%d"),
                  "python": platform.python_version(), "casadi": ca.__version__,
@@ -255,6 +294,32 @@ def run(quick: bool = False, progress=print) -> dict:
     out["fatrop_warm_intercept_error_m"] = fat_warms[-1].intercept_error_m
     del fat
 
+    progress("updates spliced into a plan, n = 50 (the node's size): HS + IPOPT, rk4 + "
+             "IPOPT, rk4 + real-time iterations ...")
+    count = 10 if quick else 40
+    for key, cfg in (("update", PlannerConfig(segments=50, max_obstacles=1)),
+                     ("update_rk4", PlannerConfig(segments=50, scheme="rk4", max_obstacles=1)),
+                     ("rti", PlannerConfig(segments=50, scheme="rk4", max_obstacles=1,
+                                           update_solver="rti"))):
+        stream = update_stream(InterceptPlanner(cfg, model), count)
+        out[f"{key}_s"], out[f"{key}_s_p99"] = stream["s"], stream["s_p99"]
+        out[f"{key}_share"], out[f"{key}_cost_gap_max"] = stream["share"], stream["cost_gap_max"]
+    rk4 = InterceptPlanner(PlannerConfig(segments=50, scheme="rk4", max_obstacles=1), model)
+    rk4_colds = [rk4.solve(case0, warm=False) for _ in range(3 if quick else 10)]
+    out["rk4_cold_s"] = statistics.median(s.solve_time_s for s in rk4_colds)
+    out["rk4_cold_cost"] = rk4_colds[0].cost
+    out["rk4_cold_intercept_error_m"] = rk4_colds[0].intercept_error_m
+    checks = {}
+    for method in ("cvodes", "rk4"):
+        sim = OpenLoopSimulator(model, 50, method=method)
+        sol = rk4_colds[0]
+        t = time.perf_counter()
+        for _ in range(10):
+            sim.simulate(sol.request.start_state, sol.tau, sol.tf_s, 9.81)
+        checks[method] = (time.perf_counter() - t) / 10
+    out["check_cvodes_s"], out["check_rk4_s"] = checks["cvodes"], checks["rk4"]
+    del rk4
+
     progress("ours, Table 2 sweep end to end ...")
     t = time.perf_counter()
     cases = run_sweep(planner.config, planner=planner)
@@ -279,6 +344,12 @@ def run(quick: bool = False, progress=print) -> dict:
 
 TARGETS = (("cold_s", 0.030), ("warm_s", 0.003), ("sweep_s", 0.3), ("node_p99_s", 0.020),
            ("node_rss_mb", 300.0), ("startup_s", 10.0), ("startup_cached_s", 2.0))
+
+
+def _gap(res: dict, key: str) -> str:
+    gap, share = res.get(f"{key}_cost_gap_max"), res.get(f"{key}_share") or {}
+    used = ", ".join(f"{name} {frac:.0%}" for name, frac in sorted(share.items()))
+    return f"J within {gap:.3%} of IPOPT's; {used}" if gap is not None else used
 
 
 def table(res: dict) -> str:
@@ -311,6 +382,17 @@ def table(res: dict) -> str:
          f"J = {res['warm_cost']:.4f}, miss {res['warm_intercept_error_m'] * 1e3:.4f} mm",
          f"{res['speedup_warm']:.1f}x"),
         ("ours warm, next Rs of the sweep (median)", fmt("warm_next_rs_s"), "", ""),
+        ("update spliced every 10 ms, n = 50, HS + IPOPT (node default) p50 / p99",
+         f"{fmt('update_s')} / {fmt('update_s_p99')}", _gap(res, "update"), ""),
+        ("lever: the same with the rk4 scheme", f"{fmt('update_rk4_s')} / "
+         f"{fmt('update_rk4_s_p99')}", _gap(res, "update_rk4"), ""),
+        ("lever: rk4 + real-time iterations (HPIPM), IPOPT fallback",
+         f"{fmt('rti_s')} / {fmt('rti_s_p99')}", _gap(res, "rti"), ""),
+        ("lever: rk4 cold, n = 50", fmt("rk4_cold_s"),
+         f"J = {res['rk4_cold_cost']:.4f}, miss {res['rk4_cold_intercept_error_m'] * 1e3:.4f} mm",
+         ""),
+        ("open-loop check, n = 50: CVODES / fixed-step RK4 (updates)",
+         f"{fmt('check_cvodes_s')} / {fmt('check_rk4_s')}", "", ""),
         ("Table 2 sweep, 11 cases", fmt("sweep_s"), f"all solved: {res['sweep_all_solved']}",
          ""),
         ("node release -> trajectory p50 / p99",
