@@ -101,8 +101,30 @@ def test_real_time_iterations_fall_back_to_ipopt_when_not_feasible(rk4):
     assert upd.max_constraint_violation <= 1e-6
 
 
+@pytest.mark.parametrize("radius, moved", [(0.0, (0.01, -0.01, 0.005)),
+                                           (0.5, (-0.02, 0.01, 0.0))])
+def test_fatrop_updates_reach_ipopts_answer(hs50, radius, moved):
+    # The default update solver: fatrop on the Hermite-Simpson gap-closing form.
+    assert hs50.update_solver == "fatrop"
+    req, guess, upd = _update(hs50, radius, moved)
+    ref = hs50.solve_from_start(req, guess, warm=True)  # IPOPT
+    assert upd.status == ref.status == "solved"
+    assert upd.nlp_solver == "fatrop" and ref.nlp_solver == "ipopt"
+    assert upd.cost == pytest.approx(ref.cost, rel=1e-4)
+    assert upd.tf_s == pytest.approx(ref.tf_s, abs=1e-4)
+    assert np.max(np.abs(upd.q - ref.q)) < 1e-3
+    assert upd.intercept_error_m < 1e-3
+
+
+def test_update_solver_falls_back_where_a_scheme_has_no_gap_form():
+    explicit = InterceptPlanner(PlannerConfig(segments=20, scheme="trapezoidal",
+                                              dynamics="explicit"))
+    assert explicit.update_solver == "ipopt"
+    assert InterceptPlanner(PlannerConfig(segments=20, update_solver="ipopt")
+                            ).update_solver == "ipopt"
+
+
 def test_rti_needs_small_stages(hs50):
-    assert hs50.update_solver == "ipopt"
     with pytest.raises(ConfigurationError, match="rk4"):
         RealTimeIterations(hs50.nlp, None)
     with pytest.raises(ConfigurationError, match="update_solver"):

@@ -33,7 +33,7 @@ from dcnlp_planner.core.model import STANDARD_GRAVITY_M_S2, ArmModel
 
 SCHEMES = ("hermite-simpson", "trapezoidal", "euler", "rk4")
 DYNAMICS_FORMS = ("implicit", "explicit")
-UPDATE_SOLVERS = ("rti", "ipopt")
+UPDATE_SOLVERS = ("fatrop", "ipopt", "rti")
 COLLISION_MODELS = ("links", "points")
 DERIVATIVE_MODES = ("compiled", "sx")
 NLP_SOLVERS = ("fatrop", "ipopt")
@@ -162,10 +162,12 @@ class PlannerConfig:
     #: the gap-closing form, IPOPT as its fallback). fatrop halves Case 0 but needs more
     #: iterations, and can end in another local minimum, when obstacles are active.
     nlp_solver: str = "ipopt"
-    #: How an update spliced into a plan in force is solved: "ipopt" or "rti" (a lever:
-    #: real-time iterations, exact-Hessian SQP steps with HPIPM and IPOPT as their fallback,
-    #: only with the rk4 scheme; over a tracked stream it was no faster, README, Speed).
-    update_solver: str = "ipopt"
+    #: How an update spliced into a plan in force is solved (IPOPT is every one's fallback):
+    #: "fatrop" (its stage-wise Riccati on the gap-closing form: 14 ms against IPOPT's 25 at
+    #: n = 50, the same J), "ipopt", or "rti" (a lever: exact-Hessian SQP steps with HPIPM,
+    #: rk4 scheme only; slower over a tracked stream, README, Speed). Schemes without a
+    #: gap-closing form (explicit dynamics with trapezoidal or Hermite-Simpson) use IPOPT.
+    update_solver: str = "fatrop"
     #: At most this many SQP steps per "rti" update.
     rti_max_iter: int = 5
 

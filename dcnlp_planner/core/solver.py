@@ -187,7 +187,7 @@ def _ipopt_options(config: PlannerConfig, warm: bool, max_iter: int | None = Non
     return opts
 
 
-def _fatrop_options(config: PlannerConfig, warm: bool) -> dict:
+def _fatrop_options(config: PlannerConfig, warm: bool, max_iter: int | None = None) -> dict:
     # A larger first barrier than fatrop's 0.1: measured on the Table 2 cases and 36 random
     # requests, it needs fewer iterations and, with 4 slots at Rs = 0.8, it no longer ends in
     # a minimum 3x above IPOPT's.
@@ -196,6 +196,8 @@ def _fatrop_options(config: PlannerConfig, warm: bool) -> dict:
         # As for IPOPT: start near the previous optimum with a small barrier.
         opts.update({"mu_init": 1e-6, "bound_push": 1e-9, "bound_frac": 1e-9,
                      "max_iter": min(config.max_iter, config.warm_max_iter)})
+    if max_iter is not None:
+        opts["max_iter"] = min(opts["max_iter"], max_iter)
     return {"print_time": False, "fatrop": opts}
 
 
@@ -236,34 +238,42 @@ class InterceptPlanner:
             "dcnlp_update", "ipopt", nlp.nlp,
             {**_ipopt_options(cfg, True, cfg.update_max_iter), **nlp.solver_options})
         self.nlp_solver = "ipopt"
-        self._gap = nlp.gap_closing() if cfg.nlp_solver == "fatrop" else None
-        if self._gap is not None:
-            gap = self._gap
+        wants_gap = cfg.nlp_solver == "fatrop" or cfg.update_solver in ("fatrop", "rti")
+        self._gap = nlp.gap_closing() if wants_gap else None
+        self._fatrop_all = cfg.nlp_solver == "fatrop" and self._gap is not None
+        self._fatrop_update = None
+        if self._gap is None:
+            return
+        gap = self._gap
+        self.derivatives_cached = self.derivatives_cached and gap.cached
+        if self._fatrop_all:
             self.nlp_solver = "fatrop"
-            self.derivatives_cached = self.derivatives_cached and gap.cached
             self._fatrop_cold = ca.nlpsol("dcnlp_fatrop_cold", "fatrop", gap.nlp,
                                           {**gap.options, **_fatrop_options(cfg, False)})
             self._fatrop_warm = ca.nlpsol("dcnlp_fatrop_warm", "fatrop", gap.nlp,
                                           {**gap.options, **_fatrop_options(cfg, True)})
+        if self._fatrop_all or cfg.update_solver == "fatrop":
+            self._fatrop_update = ca.nlpsol(
+                "dcnlp_fatrop_update", "fatrop", gap.nlp,
+                {**gap.options, **_fatrop_options(cfg, True, cfg.update_max_iter)})
 
     def _build_rti(self) -> None:
         """Real-time iterations for updates, where the structure allows (else None)."""
         cfg = self.config
         self._rti: RealTimeIterations | None = None
         # An update's latency is the arm's delay: CVODES took 22 ms of it at n = 50, this
-        # fixed-step check 1.3 ms, and they agree to 1e-8 (test_verification.py).
+        # fixed-step check 1.3 ms, and they agree to 1e-8 (test_realtime.py).
         self._update_check = (OpenLoopSimulator(self.model, cfg.segments, method="rk4")
                               if self.verify else None)
-        if cfg.update_solver != "rti" or cfg.scheme != "rk4":
-            return
-        gap = self.nlp.gap_closing() if self._gap is None else self._gap
-        if gap is not None:
-            self._rti = RealTimeIterations(self.nlp, gap)
+        if cfg.update_solver == "rti" and cfg.scheme == "rk4" and self._gap is not None:
+            self._rti = RealTimeIterations(self.nlp, self._gap)
 
     @property
     def update_solver(self) -> str:
-        """What solves updates: "rti" or "ipopt" (see ``PlannerConfig.update_solver``)."""
-        return "rti" if self._rti is not None else "ipopt"
+        """What solves updates: "fatrop", "rti" or "ipopt" (``PlannerConfig.update_solver``)."""
+        if self._rti is not None:
+            return "rti"
+        return "fatrop" if self._fatrop_update is not None else "ipopt"
 
     # -- layout ----------------------------------------------------------------------------
 
@@ -377,8 +387,9 @@ class InterceptPlanner:
             spent = report.solve_time_s
             LOG.info("real-time iterations ended %s (QP %s, violation %.2g); updating with "
                      "IPOPT", sol.status, "ok" if report.qp_ok else "failed", report.violation)
-        elif self._gap is not None:
-            result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started)
+        elif self._fatrop_all or (update and dual and self._fatrop_update is not None):
+            result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started,
+                                                    update and dual)
             if stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded":
                 return self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
                                     tf_bounds, start, check)
@@ -393,13 +404,14 @@ class InterceptPlanner:
                             tf_bounds, start, check)
 
     def _run_fatrop(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
-                    warm: bool) -> tuple[dict, dict, float]:
+                    warm: bool, update: bool = False) -> tuple[dict, dict, float]:
         """Solve the gap-closing form; the result comes back in the planner's layout."""
         gap = self._gap
         lbx, ubx = lbw[gap.to_gap], ubw[gap.to_gap]
         # t_f is bounded on its first copy only: the gap rows tie the others to it.
         lbx[gap.tf_columns[1:]], ubx[gap.tf_columns[1:]] = -np.inf, np.inf
-        solver = self._fatrop_warm if warm else self._fatrop_cold
+        solver = (self._fatrop_update if update else
+                  self._fatrop_warm if warm else self._fatrop_cold)
         began, cpu = time.perf_counter(), time.process_time()
         out = solver(x0=w0[gap.to_gap], p=p, lbx=lbx, ubx=ubx, lbg=gap.lbg, ubg=gap.ubg)
         elapsed, cpu = time.perf_counter() - began, time.process_time() - cpu
@@ -417,8 +429,8 @@ class InterceptPlanner:
             success, status = False, "Maximum_CpuTime_Exceeded"
         elif success:
             status = "Solve_Succeeded"
-        elif iterations >= (min(self.config.max_iter, self.config.warm_max_iter) if warm
-                            else self.config.max_iter):
+        elif iterations >= _fatrop_options(self.config, warm, self.config.update_max_iter
+                                           if update else None)["fatrop"]["max_iter"]:
             status = "Maximum_Iterations_Exceeded"
         else:
             status = f"fatrop_return_{raw.get('return_status', 'unknown')}"
