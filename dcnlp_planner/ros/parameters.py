@@ -30,7 +30,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 
 from dcnlp_planner.core.execution import HOLD_MODES
 from dcnlp_planner.core.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS,
-                                        PlannerConfig, SCHEMES)
+                                        PlannerConfig, SCHEMES, UPDATE_SOLVERS)
 from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.supervisor.catch import SupervisorSettings
 from msg_adapters import conversions as conv
@@ -39,7 +39,7 @@ START_MODES = ("last_plan", "home")
 #: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
 STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
               "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
-              "solver.nlp_solver", "record", "bag_dir", "bag_name")
+              "solver.nlp_solver", "solver.update_solver", "record", "bag_dir", "bag_name")
 
 
 def _float_range(lo: float, hi: float) -> list[FloatingPointRange]:
@@ -91,6 +91,9 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("solver.nlp_solver", "ipopt", desc(
             f"NLP solver: {', '.join(NLP_SOLVERS)} (fatrop falls back to IPOPT on failure)",
             True)),
+        ("solver.update_solver", "fatrop", desc(
+            f"solver of updates spliced into a plan in force: {', '.join(UPDATE_SOLVERS)} "
+            "(each falls back to IPOPT; rti needs scheme rk4)", True)),
         ("latency_margin_s", 0.02, desc(
             "added to the expected solve time before a plan starts (s)",
             floating_point_range=_float_range(0.0, 5.0))),
@@ -156,6 +159,8 @@ def problem(values: Mapping[str, object]) -> str | None:
         return f"solver.derivatives must be one of {DERIVATIVE_MODES}"
     if values.get("solver.nlp_solver") not in NLP_SOLVERS:
         return f"solver.nlp_solver must be one of {NLP_SOLVERS}"
+    if values.get("solver.update_solver") not in UPDATE_SOLVERS:
+        return f"solver.update_solver must be one of {UPDATE_SOLVERS}"
     if values.get("start_from") not in START_MODES:
         return f"start_from must be one of {START_MODES}"
     home = list(values.get("home_position") or [])
@@ -193,6 +198,7 @@ def planner_config(values: Mapping[str, object]) -> PlannerConfig:
         tol=values["solver.tol"], max_iter=values["solver.max_iter"],
         max_cpu_time_s=values["solver.max_cpu_time_s"],
         derivatives=values["solver.derivatives"], nlp_solver=values["solver.nlp_solver"],
+        update_solver=values["solver.update_solver"],
         max_intercept_error_m=values["max_intercept_error_m"])
 
 
