@@ -47,8 +47,8 @@ def test_table_reports_every_figure():
            "node_rss_mb": 400.0, "startup_s": 3.0, "startup_cached_s": 3.0,
            "speedup_cold": 50.0, "speedup_warm": 200.0,
            "update_s": 0.02, "update_s_p99": 0.03, "update_share": {"ipopt": 1.0},
-           "update_cost_gap_max": 1e-6, "update_rk4_s": 0.03, "update_rk4_s_p99": 0.04,
-           "update_rk4_share": {"ipopt": 1.0}, "update_rk4_cost_gap_max": None,
+           "update_cost_gap_max": 1e-6, "update_ipopt_s": 0.03, "update_ipopt_s_p99": 0.04,
+           "update_ipopt_share": {"ipopt": 1.0}, "update_ipopt_cost_gap_max": None,
            "rti_s": 0.05, "rti_s_p99": 0.1, "rti_share": {"rti": 0.75, "ipopt": 0.25},
            "rti_cost_gap_max": 2e-5, "rk4_cold_s": 0.12, "rk4_cold_cost": 31.07,
            "rk4_cold_intercept_error_m": 4e-6, "check_cvodes_s": 0.022, "check_rk4_s": 0.0013}

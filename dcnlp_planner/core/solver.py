@@ -219,7 +219,6 @@ class InterceptPlanner:
         self.scheme = self.nlp.scheme
         self._build()
         self.simulator = OpenLoopSimulator(self.model, self.config.segments) if verify else None
-        self._build_rti()
         self.build_time_s = time.perf_counter() - started
         LOG.info("built %s/%s NLP with n=%d in %.2f s", self.config.scheme,
                  self.config.collision, self.config.segments, self.build_time_s)
@@ -238,39 +237,51 @@ class InterceptPlanner:
             "dcnlp_update", "ipopt", nlp.nlp,
             {**_ipopt_options(cfg, True, cfg.update_max_iter), **nlp.solver_options})
         self.nlp_solver = "ipopt"
-        wants_gap = cfg.nlp_solver == "fatrop" or cfg.update_solver in ("fatrop", "rti")
-        self._gap = nlp.gap_closing() if wants_gap else None
-        self._fatrop_all = cfg.nlp_solver == "fatrop" and self._gap is not None
-        self._fatrop_update = None
-        if self._gap is None:
-            return
-        gap = self._gap
-        self.derivatives_cached = self.derivatives_cached and gap.cached
+        self._gap = nlp.gap_closing() if cfg.nlp_solver == "fatrop" else None
+        self._fatrop_all = self._gap is not None
         if self._fatrop_all:
+            gap = self._gap
             self.nlp_solver = "fatrop"
+            self.derivatives_cached = self.derivatives_cached and gap.cached
             self._fatrop_cold = ca.nlpsol("dcnlp_fatrop_cold", "fatrop", gap.nlp,
                                           {**gap.options, **_fatrop_options(cfg, False)})
             self._fatrop_warm = ca.nlpsol("dcnlp_fatrop_warm", "fatrop", gap.nlp,
                                           {**gap.options, **_fatrop_options(cfg, True)})
-        if self._fatrop_all or cfg.update_solver == "fatrop":
-            self._fatrop_update = ca.nlpsol(
-                "dcnlp_fatrop_update", "fatrop", gap.nlp,
-                {**gap.options, **_fatrop_options(cfg, True, cfg.update_max_iter)})
-
-    def _build_rti(self) -> None:
-        """Real-time iterations for updates, where the structure allows (else None)."""
-        cfg = self.config
-        self._rti: RealTimeIterations | None = None
         # An update's latency is the arm's delay: CVODES took 22 ms of it at n = 50, this
-        # fixed-step check 1.3 ms, and they agree to 1e-8 (test_realtime.py).
+        # fixed-step check under 2 ms, and they agree to 1e-8 (test_realtime.py).
         self._update_check = (OpenLoopSimulator(self.model, cfg.segments, method="rk4")
                               if self.verify else None)
-        if cfg.update_solver == "rti" and cfg.scheme == "rk4" and self._gap is not None:
+        self._updates_built = False
+        self._fatrop_update = None
+        self._rti: RealTimeIterations | None = None
+
+    def _build_updates(self) -> None:
+        """Build the update solver on first use.
+
+        Lazily, because its gap-closing library takes 12-14 s to compile on an empty cache
+        and a CLI solve or a sweep never updates; the node's warm-up makes one at start-up.
+        """
+        if self._updates_built:
+            return
+        self._updates_built = True
+        cfg = self.config
+        if cfg.update_solver == "ipopt" or (cfg.update_solver == "rti" and cfg.scheme != "rk4"):
+            return
+        if self._gap is None:
+            self._gap = self.nlp.gap_closing()
+        if self._gap is None:
+            return
+        if cfg.update_solver == "rti":
             self._rti = RealTimeIterations(self.nlp, self._gap)
+        else:
+            self._fatrop_update = ca.nlpsol(
+                "dcnlp_fatrop_update", "fatrop", self._gap.nlp,
+                {**self._gap.options, **_fatrop_options(cfg, True, cfg.update_max_iter)})
 
     @property
     def update_solver(self) -> str:
         """What solves updates: "fatrop", "rti" or "ipopt" (``PlannerConfig.update_solver``)."""
+        self._build_updates()
         if self._rti is not None:
             return "rti"
         return "fatrop" if self._fatrop_update is not None else "ipopt"
@@ -372,8 +383,10 @@ class InterceptPlanner:
                                    self.config.velocity_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
         spent = 0.0
-        # Updates are checked by the fast fixed-step integration (see _build_rti).
+        # Updates are checked by the fast fixed-step integration (see _build).
         check = self._update_check if update else None
+        if update and dual:
+            self._build_updates()
         if update and dual and self._rti is not None:
             result, report = self._rti.run(start, p, lbw, ubw, self.config.rti_max_iter,
                                            _RTI_STEP_TOL, _FEASIBILITY_TOL)
@@ -387,9 +400,10 @@ class InterceptPlanner:
             spent = report.solve_time_s
             LOG.info("real-time iterations ended %s (QP %s, violation %.2g); updating with "
                      "IPOPT", sol.status, "ok" if report.qp_ok else "failed", report.violation)
-        elif self._fatrop_all or (update and dual and self._fatrop_update is not None):
-            result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started,
-                                                    update and dual)
+        elif (update and dual and self._fatrop_update is not None) or self._fatrop_all:
+            result, stats, spent = self._run_fatrop(
+                w0, p, lbw, ubw, warm_started,
+                update and dual and self._fatrop_update is not None)
             if stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded":
                 return self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
                                     tf_bounds, start, check)

@@ -72,19 +72,12 @@ class OpenLoopSimulator:
             # A fixed-step check for real-time updates, where CVODES (about 20 ms at n = 50)
             # would cost more than the update: RK4_SUBSTEPS steps per sample, 32 a segment
             # against the rk4 scheme's 2, so its own error is 1/65536 of the plan's.
-            xs = _rk4_samples(ca.Function("ode", [x, p], [ode]), x, p, samples_per_segment)
+            seg = _rk4_segment(_rk4_step(ode, x, p), samples_per_segment)
         else:
             raise ConfigurationError(f"open-loop check method must be 'cvodes' or 'rk4', got "
                                      f"{method!r}")
-        seg = ca.Function("seg", [x, p], [xs[:, -1], xs])
-        if method == "rk4":
-            # Compiled, the check takes a tenth of its time in CasADi's virtual machine.
-            name = f"dcnlp_check_rk4_{samples_per_segment}"
-            try:
-                seg = compile_functions(name, [ca.Function(name, [x, p], seg.call([x, p]))]
-                                        )[0][name]
-            except ConfigurationError as err:
-                LOG.warning("%s; the open-loop check runs in CasADi's virtual machine", err)
+        if method == "cvodes":
+            seg = ca.Function("seg", [x, p], [xs[:, -1], xs])
         self._run = seg.mapaccum("plan", segments)
 
     def simulate(self, x0, tau: np.ndarray, tf_s: float, gravity_m_s2: float) -> OpenLoopResult:
@@ -103,19 +96,36 @@ class OpenLoopSimulator:
 RK4_SUBSTEPS = 8
 
 
-def _rk4_samples(ode: ca.Function, x, p, samples: int):
-    """States at the ``samples`` sample points of one segment (unit time, scaled ODE)."""
+def _rk4_step(ode, x, p) -> ca.Function:
+    """One RK4 step of ``1 / (samples x RK4_SUBSTEPS)`` of a segment, compiled if possible.
+
+    Only the step is compiled (0.5 s with gcc; the whole unrolled segment took 14 s) and
+    called in a loop: the check then takes 1.3-1.8 ms at n = 50.
+    """
+    dt = ca.SX.sym("dt")
+    k1 = ode
+    k2 = ca.substitute(ode, x, x + 0.5 * dt * k1)
+    k3 = ca.substitute(ode, x, x + 0.5 * dt * k2)
+    k4 = ca.substitute(ode, x, x + dt * k3)
+    step = ca.Function("dcnlp_check_rk4_step", [x, p, dt],
+                       [x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)])
+    try:
+        return compile_functions(step.name(), [step])[0][step.name()]
+    except ConfigurationError as err:
+        LOG.warning("%s; the open-loop check runs in CasADi's virtual machine", err)
+        return step
+
+
+def _rk4_segment(step: ca.Function, samples: int) -> ca.Function:
+    """``(x, p) -> (x at the end, states at the samples)`` of one segment (unit time)."""
+    x, p = ca.MX.sym("x", 6), ca.MX.sym("p", 5)
     dt = 1.0 / (samples * RK4_SUBSTEPS)
-    out = []
+    out, state = [], x
     for _ in range(samples):
         for _ in range(RK4_SUBSTEPS):
-            k1 = ode(x, p)
-            k2 = ode(x + 0.5 * dt * k1, p)
-            k3 = ode(x + 0.5 * dt * k2, p)
-            k4 = ode(x + dt * k3, p)
-            x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        out.append(x)
-    return ca.horzcat(*out)
+            state = step(state, p, dt)
+        out.append(state)
+    return ca.Function("seg", [x, p], [state, ca.horzcat(*out)])
 
 
 def min_clearance_along(model: ArmModel, states: np.ndarray, spheres: tuple[Sphere, ...],

@@ -436,6 +436,7 @@ class CatchSupervisor:
         values.update({
             "status": sol.status, "mode": mode, "start_source": source,
             "solve_time_s": sol.solve_time_s, "iterations": sol.iterations, "cost": sol.cost,
+            "nlp_solver": sol.nlp_solver,
             "tf_s": sol.tf_s, "intercept_error_m": sol.intercept_error_m,
             "min_clearance_m": sol.min_clearance_m, "warm_started": sol.warm_started,
             "start": "warm" if sol.warm_started else "cold", "attempts": attempts,

@@ -294,11 +294,12 @@ def run(quick: bool = False, progress=print) -> dict:
     out["fatrop_warm_intercept_error_m"] = fat_warms[-1].intercept_error_m
     del fat
 
-    progress("updates spliced into a plan, n = 50 (the node's size): HS + IPOPT, rk4 + "
+    progress("updates spliced into a plan, n = 50 (the node's size): fatrop (the default), "
              "IPOPT, rk4 + real-time iterations ...")
     count = 10 if quick else 40
     for key, cfg in (("update", PlannerConfig(segments=50, max_obstacles=1)),
-                     ("update_rk4", PlannerConfig(segments=50, scheme="rk4", max_obstacles=1)),
+                     ("update_ipopt", PlannerConfig(segments=50, max_obstacles=1,
+                                                    update_solver="ipopt")),
                      ("rti", PlannerConfig(segments=50, scheme="rk4", max_obstacles=1,
                                            update_solver="rti"))):
         stream = update_stream(InterceptPlanner(cfg, model), count)
@@ -382,10 +383,10 @@ def table(res: dict) -> str:
          f"J = {res['warm_cost']:.4f}, miss {res['warm_intercept_error_m'] * 1e3:.4f} mm",
          f"{res['speedup_warm']:.1f}x"),
         ("ours warm, next Rs of the sweep (median)", fmt("warm_next_rs_s"), "", ""),
-        ("update spliced every 10 ms, n = 50, HS + IPOPT (node default) p50 / p99",
+        ("update spliced every 10 ms, n = 50, fatrop (node default) p50 / p99",
          f"{fmt('update_s')} / {fmt('update_s_p99')}", _gap(res, "update"), ""),
-        ("lever: the same with the rk4 scheme", f"{fmt('update_rk4_s')} / "
-         f"{fmt('update_rk4_s_p99')}", _gap(res, "update_rk4"), ""),
+        ("the same updates with IPOPT (the previous default)", f"{fmt('update_ipopt_s')} / "
+         f"{fmt('update_ipopt_s_p99')}", _gap(res, "update_ipopt"), ""),
         ("lever: rk4 + real-time iterations (HPIPM), IPOPT fallback",
          f"{fmt('rti_s')} / {fmt('rti_s_p99')}", _gap(res, "rti"), ""),
         ("lever: rk4 cold, n = 50", fmt("rk4_cold_s"),
