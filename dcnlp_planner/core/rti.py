@@ -126,8 +126,8 @@ class RealTimeIterations:
         gap, rows = self.gap, self._rows
         w = np.asarray(start.w, dtype=float)[gap.to_gap]
         lam = np.zeros(gap.lbg.size)
-        known = rows.std >= 0
-        lam[known] = np.asarray(start.lam_g, dtype=float)[rows.std[known]]
+        known = rows >= 0
+        lam[known] = np.asarray(start.lam_g, dtype=float)[rows[known]]
         return w, lam
 
     def to_standard(self, w: np.ndarray, lam: np.ndarray, p: np.ndarray) -> WarmStart:
@@ -205,13 +205,8 @@ class RealTimeIterations:
         return result, report
 
 
-@dataclass(frozen=True)
-class _GapRows:
-    std: np.ndarray                 # planner row of each gap row (-1: a copy of t_f)
-
-
-def _gap_rows(nlp: InterceptNlp, gap: GapClosingNlp) -> _GapRows:
-    """Row correspondence of the two layouts (orders in their module docstrings)."""
+def _gap_rows(nlp: InterceptNlp, gap: GapClosingNlp) -> np.ndarray:
+    """Planner row of each gap-closing row, -1 for a copy of t_f (orders: module docs)."""
     n = nlp.config.segments
     n_coll = nlp.n_eq - 6
     std = []
@@ -233,4 +228,4 @@ def _gap_rows(nlp: InterceptNlp, gap: GapClosingNlp) -> _GapRows:
     if std_arr.size != gap.lbg.size:
         raise ConfigurationError(f"gap-closing rows ({gap.lbg.size}) do not match the "
                                  f"planner's ({std_arr.size}): the two layouts diverged")
-    return _GapRows(std_arr)
+    return std_arr

@@ -385,9 +385,10 @@ class InterceptPlanner:
         spent = 0.0
         # Updates are checked by the fast fixed-step integration (see _build).
         check = self._update_check if update else None
-        if update and dual:
+        splicing = update and dual
+        if splicing:
             self._build_updates()
-        if update and dual and self._rti is not None:
+        if splicing and self._rti is not None:
             result, report = self._rti.run(start, p, lbw, ubw, self.config.rti_max_iter,
                                            _RTI_STEP_TOL, _FEASIBILITY_TOL)
             ok = report.qp_ok and report.violation <= _FEASIBILITY_TOL
@@ -400,10 +401,9 @@ class InterceptPlanner:
             spent = report.solve_time_s
             LOG.info("real-time iterations ended %s (QP %s, violation %.2g); updating with "
                      "IPOPT", sol.status, "ok" if report.qp_ok else "failed", report.violation)
-        elif (update and dual and self._fatrop_update is not None) or self._fatrop_all:
+        elif (splicing and self._fatrop_update is not None) or self._fatrop_all:
             result, stats, spent = self._run_fatrop(
-                w0, p, lbw, ubw, warm_started,
-                update and dual and self._fatrop_update is not None)
+                w0, p, lbw, ubw, warm_started, splicing and self._fatrop_update is not None)
             if stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded":
                 return self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
                                     tf_bounds, start, check)
