@@ -40,6 +40,7 @@ def test_every_structural_parameter_is_declared_read_only():
     ({"collision": "mesh"}, "collision must be one of"),
     ({"solver.derivatives": "jit"}, "solver.derivatives must be one of"),
     ({"solver.nlp_solver": "snopt"}, "solver.nlp_solver must be one of"),
+    ({"solver.update_solver": "acados"}, "solver.update_solver must be one of"),
     ({"start_from": "nowhere"}, "start_from must be one of"),
     ({"home_position": [0.0, float("nan"), 0.0]}, "home_position"),
     ({"home_position": [0.0, 0.0]}, "home_position"),
