@@ -16,7 +16,7 @@
     solver.max_cpu_time_s: 2.0       # (start-up)
     solver.derivatives: compiled     # (start-up) compiled C cached on disk, or sx
     solver.nlp_solver: ipopt         # (start-up) ipopt | fatrop (falls back to ipopt)
-    solver.update_solver: fatrop     # (start-up) updates: fatrop | ipopt | rti (rk4 only)
+    solver.update_solver: fatrop     # (start-up) updates: fatrop (falls back to ipopt) | ipopt
     clearance_m: 0.02                # margin kept from every sphere
     tf_min_s: 0.05
     tf_max_s: 2.0

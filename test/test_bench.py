@@ -46,24 +46,21 @@ def test_table_reports_every_figure():
            "sweep_s": 10.0, "sweep_all_solved": True, "node_p50_s": 0.3, "node_p99_s": None,
            "node_rss_mb": 400.0, "startup_s": 3.0, "startup_cached_s": 3.0,
            "speedup_cold": 50.0, "speedup_warm": 200.0,
-           "update_s": 0.02, "update_s_p99": 0.03, "update_share": {"ipopt": 1.0},
+           "update_s": 0.02, "update_s_p99": 0.03, "update_share": {"fatrop": 1.0},
            "update_cost_gap_max": 1e-6, "update_ipopt_s": 0.03, "update_ipopt_s_p99": 0.04,
            "update_ipopt_share": {"ipopt": 1.0}, "update_ipopt_cost_gap_max": None,
-           "rti_s": 0.05, "rti_s_p99": 0.1, "rti_share": {"rti": 0.75, "ipopt": 0.25},
-           "rti_cost_gap_max": 2e-5, "rk4_cold_s": 0.12, "rk4_cold_cost": 31.07,
-           "rk4_cold_intercept_error_m": 4e-6, "check_cvodes_s": 0.022, "check_rk4_s": 0.0013}
+           "check_cvodes_s": 0.022, "check_rk4_s": 0.0013}
     text = table(res)
-    assert "ipopt 25%, rti 75%" in text and "J within 0.002% of IPOPT's" in text
+    assert "J within 0.000% of IPOPT's; fatrop 100%" in text and "ipopt 100%" in text
     assert "22.0 ms / 1.3 ms" in text
     assert "50.0x" in text and "200.0x" in text and "n/a" in text and "400.00 MB" in text
     assert "25.0x" in text  # the SX-derivative variant against the same baseline
 
 
 def test_update_stream_reports_what_each_update_used():
-    planner = InterceptPlanner(PlannerConfig(segments=50, scheme="rk4", max_obstacles=1,
-                                             update_solver="rti"))
+    planner = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1))
     res = update_stream(planner, 4)
     assert res["count"] == 4
-    assert set(res["share"]) <= {"rti", "ipopt"} and sum(res["share"].values()) == 1.0
+    assert res["share"] == {"fatrop": 1.0}
     assert res["cost_gap_max"] is not None and res["cost_gap_max"] < 1e-3
     assert 0 < res["s"] <= res["s_p99"]

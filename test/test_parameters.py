@@ -36,7 +36,7 @@ def test_every_structural_parameter_is_declared_read_only():
 
 
 @pytest.mark.parametrize("change, reason", [
-    ({"scheme": "rk5"}, "scheme must be one of"),
+    ({"scheme": "rk4"}, "scheme must be one of"),
     ({"collision": "mesh"}, "collision must be one of"),
     ({"solver.derivatives": "jit"}, "solver.derivatives must be one of"),
     ({"solver.nlp_solver": "snopt"}, "solver.nlp_solver must be one of"),

@@ -59,8 +59,6 @@ class GapClosingNlp:
     tf_columns: np.ndarray    # every copy of t_f in w_gap
     multipliers: ca.Function  # (w_gap, p, lam_g_gap) -> lam_g_std
     cached: bool
-    #: The compiled oracle functions by name ("nlp_jac_g", "nlp_hess_l", ...).
-    functions: dict
 
 
 def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: int,
@@ -260,4 +258,4 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
                              *lam_std, lam_g[int(row_start[n]):])
     multipliers = ca.Function("to_standard_multipliers", [w, pm, lam_g], [lam_std_vec])
     return GapClosingNlp(compiled["nlp"], options, lbg, ubg, to_gap, from_gap, tf_columns,
-                         multipliers, cached, compiled)
+                         multipliers, cached)

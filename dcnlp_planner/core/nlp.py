@@ -175,7 +175,7 @@ class InterceptNlp:
             return ca.SX.zeros(6)
         scheme.segment(probe, ca.SX.sym("a", 6), [ca.SX.sym("b", 6)] * n_int,
                        ca.SX.sym("c", 6), ca.SX.sym("h"))
-        explicit = cfg.dynamics == "explicit" or scheme.forward_dynamics_only
+        explicit = cfg.dynamics == "explicit"
         n_acc = 0 if explicit else len(calls)
         self.interior_fractions = scheme.interior_fractions
         self.acceleration_fractions = tuple(calls) if n_acc else ()

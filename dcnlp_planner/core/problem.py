@@ -31,9 +31,9 @@ from dcnlp_planner.errors import (ConfigurationError, InvalidInputError, Obstacl
                                   UnreachableTargetError)
 from dcnlp_planner.core.model import STANDARD_GRAVITY_M_S2, ArmModel
 
-SCHEMES = ("hermite-simpson", "trapezoidal", "euler", "rk4")
+SCHEMES = ("hermite-simpson", "trapezoidal", "euler")
 DYNAMICS_FORMS = ("implicit", "explicit")
-UPDATE_SOLVERS = ("fatrop", "ipopt", "rti")
+UPDATE_SOLVERS = ("fatrop", "ipopt")
 COLLISION_MODELS = ("links", "points")
 DERIVATIVE_MODES = ("compiled", "sx")
 NLP_SOLVERS = ("fatrop", "ipopt")
@@ -162,14 +162,11 @@ class PlannerConfig:
     #: the gap-closing form, IPOPT as its fallback). fatrop halves Case 0 but needs more
     #: iterations, and can end in another local minimum, when obstacles are active.
     nlp_solver: str = "ipopt"
-    #: How an update spliced into a plan in force is solved (IPOPT is every one's fallback):
-    #: "fatrop" (its stage-wise Riccati on the gap-closing form: 14 ms against IPOPT's 25 at
-    #: n = 50, the same J), "ipopt", or "rti" (a lever: exact-Hessian SQP steps with HPIPM,
-    #: rk4 scheme only; slower over a tracked stream, README, Speed). Schemes without a
+    #: How an update spliced into a plan in force is solved: "fatrop" (its stage-wise
+    #: Riccati recursion on the gap-closing form, IPOPT its fallback: 14.5 ms against
+    #: IPOPT's 19.7 at n = 50, the same J; README, Speed) or "ipopt". Schemes without a
     #: gap-closing form (explicit dynamics with trapezoidal or Hermite-Simpson) use IPOPT.
     update_solver: str = "fatrop"
-    #: At most this many SQP steps per "rti" update.
-    rti_max_iter: int = 5
 
     def __post_init__(self) -> None:
         for name in ("clearance_m", "tf_min_s", "tf_max_s", "tol", "max_cpu_time_s",
@@ -182,8 +179,7 @@ class PlannerConfig:
         if self.update_solver not in UPDATE_SOLVERS:
             raise ConfigurationError(f"update_solver must be one of {UPDATE_SOLVERS}, got "
                                      f"{self.update_solver!r}")
-        for name in ("segments", "max_obstacles", "max_iter", "warm_max_iter", "update_max_iter",
-                     "rti_max_iter"):
+        for name in ("segments", "max_obstacles", "max_iter", "warm_max_iter", "update_max_iter"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigurationError(f"{name} must be an integer, got {value!r}")
@@ -226,7 +222,7 @@ class PlannerConfig:
             raise ConfigurationError(f"tol must be in (0, 1), got {self.tol!r}")
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ConfigurationError(f"max_iter must be a positive integer, got {self.max_iter!r}")
-        for name in ("warm_max_iter", "update_max_iter", "rti_max_iter"):
+        for name in ("warm_max_iter", "update_max_iter"):
             if getattr(self, name) < 1:
                 raise ConfigurationError(
                     f"{name} must be a positive integer, got {getattr(self, name)!r}")

@@ -35,7 +35,6 @@ from dcnlp_planner.core.guess import cold_guess
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
 from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, validate_request
-from dcnlp_planner.core.rti import RealTimeIterations
 from dcnlp_planner.core.verification import min_clearance_along, OpenLoopSimulator
 from dcnlp_planner.errors import ConfigurationError
 
@@ -43,10 +42,6 @@ LOG = logging.getLogger(__name__)
 
 #: Largest constraint violation of a "solved" plan (rad, rad/s, m^2 or m by row).
 _FEASIBILITY_TOL = 1e-6
-#: Real-time iterations stop once a step is this small (rad, rad/s, N m, s; and the point
-#: feasible). Measured: their steps then shrink only by about 0.8 per iteration (the
-#: clipped Hessian), in the torques, while J is already within 0.01 % of IPOPT's.
-_RTI_STEP_TOL = 1e-2
 
 _STATUS_WORDS = {
     "Solve_Succeeded": "solved",
@@ -253,7 +248,6 @@ class InterceptPlanner:
                               if self.verify else None)
         self._updates_built = False
         self._fatrop_update = None
-        self._rti: RealTimeIterations | None = None
 
     def _build_updates(self) -> None:
         """Build the update solver on first use.
@@ -265,25 +259,19 @@ class InterceptPlanner:
             return
         self._updates_built = True
         cfg = self.config
-        if cfg.update_solver == "ipopt" or (cfg.update_solver == "rti" and cfg.scheme != "rk4"):
+        if cfg.update_solver != "fatrop":
             return
         if self._gap is None:
             self._gap = self.nlp.gap_closing()
-        if self._gap is None:
-            return
-        if cfg.update_solver == "rti":
-            self._rti = RealTimeIterations(self.nlp, self._gap)
-        else:
+        if self._gap is not None:
             self._fatrop_update = ca.nlpsol(
                 "dcnlp_fatrop_update", "fatrop", self._gap.nlp,
                 {**self._gap.options, **_fatrop_options(cfg, True, cfg.update_max_iter)})
 
     @property
     def update_solver(self) -> str:
-        """What solves updates: "fatrop", "rti" or "ipopt" (``PlannerConfig.update_solver``)."""
+        """What solves updates: "fatrop" or "ipopt" (``PlannerConfig.update_solver``)."""
         self._build_updates()
-        if self._rti is not None:
-            return "rti"
         return "fatrop" if self._fatrop_update is not None else "ipopt"
 
     # -- layout ----------------------------------------------------------------------------
@@ -388,20 +376,7 @@ class InterceptPlanner:
         splicing = update and dual
         if splicing:
             self._build_updates()
-        if splicing and self._rti is not None:
-            result, report = self._rti.run(start, p, lbw, ubw, self.config.rti_max_iter,
-                                           _RTI_STEP_TOL, _FEASIBILITY_TOL)
-            ok = report.qp_ok and report.violation <= _FEASIBILITY_TOL
-            stats = {"return_status": "Solve_Succeeded" if ok else "RTI_Not_Feasible",
-                     "iter_count": report.iterations, "solver": "rti"}
-            sol = self._finish(request, result, stats, report.solve_time_s, warm_started, p,
-                               lbw, ubw, tf_bounds, start, check)
-            if sol.succeeded:
-                return sol
-            spent = report.solve_time_s
-            LOG.info("real-time iterations ended %s (QP %s, violation %.2g); updating with "
-                     "IPOPT", sol.status, "ok" if report.qp_ok else "failed", report.violation)
-        elif (splicing and self._fatrop_update is not None) or self._fatrop_all:
+        if (splicing and self._fatrop_update is not None) or self._fatrop_all:
             result, stats, spent = self._run_fatrop(
                 w0, p, lbw, ubw, warm_started, splicing and self._fatrop_update is not None)
             if stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded":
@@ -485,8 +460,7 @@ class InterceptPlanner:
             2.0 * (o.radius_m + cfg.clearance_m) * float(obstacle_mult[:, j].sum())
             for j, o in enumerate(request.obstacles))
         iterations = int(stats.get("iter_count", 0))
-        solver_name = {"ipopt": "IPOPT", "fatrop": "fatrop", "rti": "the real-time iteration"
-                       }.get(stats.get("solver", "ipopt"), "the solver")
+        solver_name = "fatrop" if stats.get("solver") == "fatrop" else "IPOPT"
         point = WarmStart(w, lam_w, lam_g, p, tuple(tf_bounds))
         if status == "solved" and simulator is not None and not (
                 error <= cfg.max_intercept_error_m):

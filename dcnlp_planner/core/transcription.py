@@ -45,8 +45,6 @@ class Transcription(ABC):
     order: int = 0
     #: Fractions of the segment at which interior states are decision variables.
     interior_fractions: tuple[float, ...] = ()
-    #: True when the scheme needs the forward dynamics whatever ``PlannerConfig.dynamics``.
-    forward_dynamics_only: bool = False
 
     @abstractmethod
     def segment(self, f: StateDerivative, x_k, interior: list, x_next, h) -> list:
@@ -87,35 +85,8 @@ class HermiteSimpson(Transcription):
                 x_next - x_k - h / 6.0 * (f_k + 4.0 * f_mid + f_next)]
 
 
-class RungeKutta4(Transcription):
-    """Multiple shooting: the held torque's segment integrated by classical RK4 substeps.
-
-    The residual is ``x[k+1] - Phi(x[k])``, so a stage has 6 states and 3 torques and
-    nothing else, the gap-closing form is the residual itself, and the plan's open-loop
-    miss is only the integrator's error. It always uses the explicit forward dynamics:
-    implicit accelerations would add variables for every RK4 stage and gain nothing.
-    """
-
-    name = "rk4"
-    order = 4
-    #: RK4 steps per segment; two keep the open-loop miss under 0.1 mm at n = 50 (NOTES).
-    substeps = 2
-    forward_dynamics_only = True
-
-    def segment(self, f, x_k, interior, x_next, h):
-        x, dt = x_k, h / self.substeps
-        for i in range(self.substeps):
-            s0 = i / self.substeps
-            k1 = f(x, s0)
-            k2 = f(x + 0.5 * dt * k1, s0 + 0.5 / self.substeps)
-            k3 = f(x + 0.5 * dt * k2, s0 + 0.5 / self.substeps)
-            k4 = f(x + dt * k3, s0 + 1.0 / self.substeps)
-            x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return [x_next - x]
-
-
 TRANSCRIPTIONS: dict[str, type[Transcription]] = {
-    cls.name: cls for cls in (HermiteSimpson, Trapezoidal, ExplicitEuler, RungeKutta4)}
+    cls.name: cls for cls in (HermiteSimpson, Trapezoidal, ExplicitEuler)}
 
 
 def make_transcription(name: str) -> Transcription:

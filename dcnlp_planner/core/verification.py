@@ -17,8 +17,8 @@
 The planned torques are applied as a zero-order hold to the arm's ODE and integrated with
 CVODES at tight tolerances; the end effector's miss distance from the ball at ``t_f`` is the
 *open-loop intercept error* a user would see if the plan were executed perfectly.
-Real-time updates use a fixed-step RK4 at 16 times the rk4 scheme's step instead
-(``method="rk4"``), tested against CVODES.
+Updates spliced into a plan in force use a fixed-step RK4 instead (``method="rk4"``),
+tested against CVODES.
 """
 
 from __future__ import annotations
@@ -69,9 +69,9 @@ class OpenLoopSimulator:
                                    "max_num_steps": 100000})
             xs = integ(x0=x, p=p)["xf"]
         elif method == "rk4":
-            # A fixed-step check for real-time updates, where CVODES (about 20 ms at n = 50)
-            # would cost more than the update: RK4_SUBSTEPS steps per sample, 32 a segment
-            # against the rk4 scheme's 2, so its own error is 1/65536 of the plan's.
+            # A fixed-step check for updates, where CVODES (about 20 ms at n = 50) would cost
+            # more than the update: RK4_SUBSTEPS steps per sample, 32 a segment, within
+            # 1e-8 of CVODES on the Table 2 motions (test_realtime.py).
             seg = _rk4_segment(_rk4_step(ode, x, p), samples_per_segment)
         else:
             raise ConfigurationError(f"open-loop check method must be 'cvodes' or 'rk4', got "

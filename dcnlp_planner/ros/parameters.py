@@ -93,7 +93,7 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
             True)),
         ("solver.update_solver", "fatrop", desc(
             f"solver of updates spliced into a plan in force: {', '.join(UPDATE_SOLVERS)} "
-            "(each falls back to IPOPT; rti needs scheme rk4)", True)),
+            "(fatrop falls back to IPOPT)", True)),
         ("latency_margin_s", 0.02, desc(
             "added to the expected solve time before a plan starts (s)",
             floating_point_range=_float_range(0.0, 5.0))),

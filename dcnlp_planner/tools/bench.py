@@ -296,31 +296,23 @@ def run(quick: bool = False, progress=print) -> dict:
     del fat
 
     progress("updates spliced into a plan, n = 50 (the node's size): fatrop (the default), "
-             "IPOPT, rk4 + real-time iterations ...")
+             "IPOPT ...")
     count = 10 if quick else 40
     for key, cfg in (("update", PlannerConfig(segments=50, max_obstacles=1)),
                      ("update_ipopt", PlannerConfig(segments=50, max_obstacles=1,
-                                                    update_solver="ipopt")),
-                     ("rti", PlannerConfig(segments=50, scheme="rk4", max_obstacles=1,
-                                           update_solver="rti"))):
+                                                    update_solver="ipopt"))):
         stream = update_stream(InterceptPlanner(cfg, model), count)
         out[f"{key}_s"], out[f"{key}_s_p99"] = stream["s"], stream["s_p99"]
         out[f"{key}_share"], out[f"{key}_cost_gap_max"] = stream["share"], stream["cost_gap_max"]
-    rk4 = InterceptPlanner(PlannerConfig(segments=50, scheme="rk4", max_obstacles=1), model)
-    rk4_colds = [rk4.solve(case0, warm=False) for _ in range(3 if quick else 10)]
-    out["rk4_cold_s"] = statistics.median(s.solve_time_s for s in rk4_colds)
-    out["rk4_cold_cost"] = rk4_colds[0].cost
-    out["rk4_cold_intercept_error_m"] = rk4_colds[0].intercept_error_m
     checks = {}
+    sol = colds[0]
     for method in ("cvodes", "rk4"):
-        sim = OpenLoopSimulator(model, 50, method=method)
-        sol = rk4_colds[0]
+        sim = OpenLoopSimulator(model, sol.segments, method=method)
         t = time.perf_counter()
         for _ in range(10):
             sim.simulate(sol.request.start_state, sol.tau, sol.tf_s, 9.81)
         checks[method] = (time.perf_counter() - t) / 10
     out["check_cvodes_s"], out["check_rk4_s"] = checks["cvodes"], checks["rk4"]
-    del rk4
 
     progress("ours, Table 2 sweep end to end ...")
     t = time.perf_counter()
@@ -388,12 +380,7 @@ def table(res: dict) -> str:
          f"{fmt('update_s')} / {fmt('update_s_p99')}", _gap(res, "update"), ""),
         ("the same updates with IPOPT (the previous default)", f"{fmt('update_ipopt_s')} / "
          f"{fmt('update_ipopt_s_p99')}", _gap(res, "update_ipopt"), ""),
-        ("lever: rk4 + real-time iterations (HPIPM), IPOPT fallback",
-         f"{fmt('rti_s')} / {fmt('rti_s_p99')}", _gap(res, "rti"), ""),
-        ("lever: rk4 cold, n = 50", fmt("rk4_cold_s"),
-         f"J = {res['rk4_cold_cost']:.4f}, miss {res['rk4_cold_intercept_error_m'] * 1e3:.4f} mm",
-         ""),
-        ("open-loop check, n = 50: CVODES / fixed-step RK4 (updates)",
+        ("open-loop check, n = 100: CVODES / fixed-step RK4 (updates)",
          f"{fmt('check_cvodes_s')} / {fmt('check_rk4_s')}", "", ""),
         ("Table 2 sweep, 11 cases", fmt("sweep_s"), f"all solved: {res['sweep_all_solved']}",
          ""),
