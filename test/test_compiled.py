@@ -75,14 +75,13 @@ def test_second_build_loads_the_cached_library(tmp_path, monkeypatch):
     config = PlannerConfig(segments=12, max_obstacles=1)
     first = InterceptPlanner(config)
     assert first.derivatives == "compiled" and not first.derivatives_cached
-    # The NLP's library, and the fixed-step open-loop check's (one per arm, any structure).
-    libraries = sorted(tmp_path.glob("*.so"))
-    assert [p.name.split("_")[1] for p in libraries] == ["12", "check"]
+    libraries = list(tmp_path.glob("*.so"))
+    assert len(libraries) == 1
     second = InterceptPlanner(config)
-    assert second.derivatives_cached and sorted(tmp_path.glob("*.so")) == libraries
-    # Another structure is another library; the check's is shared.
+    assert second.derivatives_cached and list(tmp_path.glob("*.so")) == libraries
+    # Another structure is another library.
     InterceptPlanner(PlannerConfig(segments=13, max_obstacles=1))
-    assert len(list(tmp_path.glob("*.so"))) == 3
+    assert len(list(tmp_path.glob("*.so"))) == 2
 
 
 def test_without_a_working_compiler_it_falls_back_to_sx(tmp_path, monkeypatch, caplog):

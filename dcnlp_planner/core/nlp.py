@@ -175,8 +175,7 @@ class InterceptNlp:
             return ca.SX.zeros(6)
         scheme.segment(probe, ca.SX.sym("a", 6), [ca.SX.sym("b", 6)] * n_int,
                        ca.SX.sym("c", 6), ca.SX.sym("h"))
-        explicit = cfg.dynamics == "explicit"
-        n_acc = 0 if explicit else len(calls)
+        n_acc = len(calls) if cfg.dynamics == "implicit" else 0
         self.interior_fractions = scheme.interior_fractions
         self.acceleration_fractions = tuple(calls) if n_acc else ()
 
@@ -189,7 +188,7 @@ class InterceptNlp:
         id_residuals: list = []
 
         def f(x, fraction):
-            if explicit:
+            if cfg.dynamics == "explicit":
                 return model.forward_dynamics(x, u, g)
             a = accels[len(id_residuals)]
             id_residuals.append(model.inverse_dynamics(x[0::2], x[1::2], a, g) - u)

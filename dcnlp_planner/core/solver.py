@@ -242,10 +242,7 @@ class InterceptPlanner:
                                           {**gap.options, **_fatrop_options(cfg, False)})
             self._fatrop_warm = ca.nlpsol("dcnlp_fatrop_warm", "fatrop", gap.nlp,
                                           {**gap.options, **_fatrop_options(cfg, True)})
-        # An update's latency is the arm's delay: CVODES took 22 ms of it at n = 50, this
-        # fixed-step check under 2 ms, and they agree to 1e-8 (test_realtime.py).
-        self._update_check = (OpenLoopSimulator(self.model, cfg.segments, method="rk4")
-                              if self.verify else None)
+        self._update_check: OpenLoopSimulator | None = None
         self._updates_built = False
         self._fatrop_update = None
 
@@ -259,6 +256,10 @@ class InterceptPlanner:
             return
         self._updates_built = True
         cfg = self.config
+        # An update's latency is the arm's delay: CVODES took 22 ms of it at n = 50, this
+        # fixed-step check about 1 ms, and they agree to 1e-8 (test_realtime.py).
+        if self.verify:
+            self._update_check = OpenLoopSimulator(self.model, cfg.segments, method="rk4")
         if cfg.update_solver != "fatrop":
             return
         if self._gap is None:
@@ -371,14 +372,14 @@ class InterceptPlanner:
                                    self.config.velocity_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
         spent = 0.0
-        # Updates are checked by the fast fixed-step integration (see _build).
-        check = self._update_check if update else None
-        splicing = update and dual
-        if splicing:
+        if update:
             self._build_updates()
-        if (splicing and self._fatrop_update is not None) or self._fatrop_all:
-            result, stats, spent = self._run_fatrop(
-                w0, p, lbw, ubw, warm_started, splicing and self._fatrop_update is not None)
+        # Updates are checked by the fast fixed-step integration (see _build_updates).
+        check = self._update_check if update else None
+        fatrop_update = update and dual and self._fatrop_update is not None
+        if fatrop_update or self._fatrop_all:
+            result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started,
+                                                    fatrop_update)
             if stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded":
                 return self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
                                     tf_bounds, start, check)
