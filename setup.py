@@ -25,7 +25,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=[PACKAGE, "msg_adapters", *(f"{PACKAGE}.{sub}" for sub in (
-        "core", "supervisor", "ros", "bag", "tools"))],
+        "core", "supervisor", "sim", "ros", "bag", "tools"))],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -40,7 +40,8 @@ setup(
     ],
     # On a Jazzy install rclpy and the messages come from ROS itself; the PyPI wheels
     # below are what a plain virtual environment needs instead.
-    install_requires=["setuptools", "numpy", "casadi>=3.6", "mcap>=1.1", "PyYAML"],
+    install_requires=["setuptools", "numpy", "casadi>=3.6", "mcap>=1.1", "PyYAML",
+                      "mujoco>=3.1"],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
         "plots": ["matplotlib"],
@@ -57,6 +58,7 @@ setup(
             "dcnlp = dcnlp_planner.tools.cli:main",
             "planner_node = dcnlp_planner.ros.node:main",
             "replay = dcnlp_planner.bag.replay:main",
+            "sim_cell = dcnlp_planner.ros.sim_cell:main",
         ],
     },
 )

@@ -28,6 +28,7 @@ from typing import Mapping, Sequence
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
+from nav_msgs.msg import Odometry
 import numpy as np
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -126,6 +127,43 @@ def estimate_from_odometry(msg, base_frame: str, sequence: int, now_ns: int) -> 
         target_id=str(msg.child_frame_id),
         position_sigma_m=None if pos_var is None else math.sqrt(pos_var),
         velocity_sigma_m_s=None if vel_var is None else math.sqrt(vel_var))
+
+
+def ball_estimate_odometry(position_m: Sequence[float], velocity_m_s: Sequence[float],
+                           stamp_ns: int, frame_id: str = "base_link", target_id: str = "",
+                           sigma_m: float = 0.0, sigma_m_s: float = 0.0) -> Odometry:
+    """A tracker's estimate as the planner reads it on ``target_release``.
+
+    ``target_id`` goes to ``child_frame_id``; ``sigma_m`` (m) and ``sigma_m_s`` (m/s) to the
+    position and linear-velocity variances of the pose and twist covariances (left all
+    zero, "unknown", when 0).
+    """
+    msg = Odometry()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = ns_to_time(stamp_ns)
+    msg.child_frame_id = target_id
+    for sigma, cov_of in ((sigma_m, msg.pose), (sigma_m_s, msg.twist)):
+        if sigma > 0:
+            cov = [0.0] * 36
+            for i in range(3):
+                cov[7 * i] = float(sigma) ** 2
+            cov_of.covariance = cov
+    p, v = msg.pose.pose.position, msg.twist.twist.linear
+    p.x, p.y, p.z = (float(c) for c in position_m)
+    v.x, v.y, v.z = (float(c) for c in velocity_m_s)
+    msg.pose.pose.orientation.w = 1.0
+    return msg
+
+
+def joint_state_message(joint_names: Sequence[str], stamp_ns: int, q, qd, effort) -> JointState:
+    """Measured joint positions (rad), rates (rad/s) and efforts (N m) as a JointState."""
+    msg = JointState()
+    msg.header.stamp = ns_to_time(stamp_ns)
+    msg.name = list(joint_names)
+    msg.position = [float(v) for v in q]
+    msg.velocity = [float(v) for v in qd]
+    msg.effort = [float(v) for v in effort]
+    return msg
 
 
 def joint_measurement(msg: JointState, joint_names: Sequence[str]) -> JointMeasurement:
@@ -341,11 +379,11 @@ LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
 
 
 def diagnostic(level: str, message: str, values: Mapping[str, object], stamp_ns: int,
-               hardware_id: str = "") -> DiagnosticArray:
+               hardware_id: str = "", name: str = DIAGNOSTIC_NAME) -> DiagnosticArray:
     """One status (OK, WARN or ERROR) for one request, with its figures as key/values."""
     status = DiagnosticStatus()
     status.level = LEVELS[level]
-    status.name = DIAGNOSTIC_NAME
+    status.name = name
     status.message = message
     status.hardware_id = hardware_id
     status.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()]

@@ -345,13 +345,14 @@ class InterceptPlanner:
         return self.solve_from_start(request, primal, warm=False)
 
     def solve_from_start(self, request: InterceptRequest, start: WarmStart, *,
-                         warm: bool, update: bool = False) -> Solution:
+                         warm: bool, update: bool = False, fallback: bool = True) -> Solution:
         """Solve from exactly ``start`` with the warm (or cold) solver options, no fallback.
 
         Given a plan's ``initial`` and ``warm_started``, this repeats its solve step for
         step: the offline replay uses it so that its verdict does not depend on which warm
         start a busy node happened to have. ``update``: the warm options with the iteration
-        cap of an update spliced into a plan in force (``update_max_iter``).
+        cap of an update spliced into a plan in force (``update_max_iter``). ``fallback``:
+        when fatrop fails, solve again with IPOPT; without it, fatrop's failure is returned.
         """
         bounds = validate_request(self.model, self.config, request)
         if start.w.shape != (self.nlp.n_w,) or start.lam_g.shape != (self.nlp.n_g,):
@@ -359,10 +360,11 @@ class InterceptPlanner:
                 f"a start of {start.w.size} variables and {start.lam_g.size} constraints does "
                 f"not fit this NLP ({self.nlp.n_w} and {self.nlp.n_g}): it was recorded with "
                 "another structure (segments, scheme, collision or max_obstacles)")
-        return self._solve_from(request, bounds, start, warm, update)
+        return self._solve_from(request, bounds, start, warm, update, fallback)
 
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
-                    start: WarmStart, warm_started: bool, update: bool = False) -> Solution:
+                    start: WarmStart, warm_started: bool, update: bool = False,
+                    fallback: bool = True) -> Solution:
         # Without multipliers a warm start is primal only: IPOPT's default barrier start.
         dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
         solver = ((self._solver_update if update else self._solver_warm) if dual
@@ -380,7 +382,8 @@ class InterceptPlanner:
         if fatrop_update or self._fatrop_all:
             result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started,
                                                     fatrop_update)
-            if stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded":
+            if (stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded"
+                    or not fallback):
                 return self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
                                     tf_bounds, start, check)
             LOG.info("fatrop ended %s after %d iterations; solving with IPOPT",

@@ -45,7 +45,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -59,6 +59,7 @@ from dcnlp_planner.core.problem import PlannerConfig
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.errors import DcnlpError, InvalidInputError
 from dcnlp_planner.ros import parameters
+from dcnlp_planner.ros.spinning import light_executor
 from dcnlp_planner.ros.streamer import TorqueStreamer
 from dcnlp_planner.supervisor.catch import CatchSupervisor, Outcome, Plan, SupervisorSettings
 from msg_adapters import conversions as conv
@@ -169,12 +170,16 @@ class PlannerNode(Node):
         self.supervisor.record_solve_time("full", again.solve_time_s)
         note = ""
         if again.succeeded:
-            began = time.perf_counter()
             dt = 0.05
             spliced = replace(later, release=later.release.advanced(dt),
                               start_state=tuple(state_at(again, dt)))
-            update = self.planner.solve_from_start(
-                spliced, shifted_guess(self.planner.nlp, again, dt), warm=True, update=True)
+            guess = shifted_guess(self.planner.nlp, again, dt)
+            # The first update loads (or compiles) the update solver: not a sample either.
+            # Counted, it put the update budget at its 0.5 s bound, so no update could
+            # splice in before the catch and a ball was caught, or missed, by one plan.
+            self.planner.solve_from_start(spliced, guess, warm=True, update=True)
+            began = time.perf_counter()
+            update = self.planner.solve_from_start(spliced, guess, warm=True, update=True)
             self.supervisor.record_solve_time("update", time.perf_counter() - began)
             note = f", update {update.status} in {update.solve_time_s * 1e3:.0f} ms"
         self.planner.reset()
@@ -403,7 +408,7 @@ def main(args=None) -> None:
     node = None
     try:
         node = PlannerNode()
-        executor = SingleThreadedExecutor()
+        executor = light_executor()
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.05)

@@ -70,6 +70,8 @@ LOG = logging.getLogger(__name__)
 
 #: Full solves of one estimate that may miss their start time before it is refused.
 MAX_PLAN_ATTEMPTS = 3
+#: Failed updates in a row after which a tracked ball gets a full solve.
+MAX_UPDATE_FAILURES = 3
 
 
 @dataclass(frozen=True)
@@ -175,6 +177,7 @@ class CatchSupervisor:
         self._newest: BallEstimate | None = None
         self._planned = -1          # sequence of the newest estimate a step has taken
         self._attempts = 0          # late full solves of the current estimate
+        self._update_failures = 0   # failed updates in a row
         self._retry = False         # plan the newest estimate again (its plan was late)
         self._lost = 0              # a target lost or past its catch: estimates dropped
         self._unreported = -1       # first estimate sequence no outcome has accounted for
@@ -260,7 +263,10 @@ class CatchSupervisor:
             return cfg.latency_budget_s
         with self._lock:
             samples = list(self._times[kind]) or list(self._times["full"])
-        expected = 1.5 * float(np.percentile(samples, 75)) if samples else 0.5
+        # A full solve that misses its start costs a second full solve: its budget covers
+        # the slow tail (p90); an update that misses costs one estimate's time (p75).
+        quantile = 90 if kind == "full" else 75
+        expected = 1.5 * float(np.percentile(samples, quantile)) if samples else 0.5
         return float(np.clip(expected + cfg.latency_margin_s, cfg.min_latency_budget_s,
                              cfg.max_latency_budget_s))
 
@@ -306,14 +312,39 @@ class CatchSupervisor:
                 return None
             in_force, joints = self._in_force, self._joints
         values: dict = {"request_id": est.sequence, "target": target,
-                        "target_id": est.target_id}
+                        "target_id": est.target_id, "estimate_stamp_ns": est.stamp_ns}
         tracking = in_force is not None and in_force.target == target
         if tracking:
             outcome = self._update(est, target, in_force, joints, values)
             if outcome is not None:
                 return outcome
             values.setdefault("fallback_reason", "the update did not converge")
+            kept = self._keep_after_failed_update(est, in_force, values)
+            if kept is not None:
+                return kept
         return self._full(est, target, in_force, joints, values, tracking)
+
+    def _keep_after_failed_update(self, est, in_force: Plan, values) -> Outcome | None:
+        """Keep the plan in force through a failed update while it still meets the ball.
+
+        A full solve in its place starts a full solve's budget later (0.2-0.5 s measured in
+        the simulated cell), which costs the catch more often than the update's miss does;
+        the next estimate tries an update again. After MAX_UPDATE_FAILURES in a row the
+        full solve goes ahead.
+        """
+        cfg = self.settings
+        with self._lock:
+            self._update_failures += 1
+            failures = self._update_failures
+        if failures > MAX_UPDATE_FAILURES:
+            return None
+        miss, sigma = self._miss(in_force.solution, in_force.start_ns, est)
+        if not miss <= cfg.max_intercept_error_m + cfg.gate_sigmas * sigma:
+            return None
+        values.update(status="kept", mode="update", newest_miss_m=miss)
+        return Outcome("keep", "WARN", "kept", (
+            f"estimate {est.sequence}: {values['fallback_reason']}; the plan in force still "
+            f"meets this estimate's ball (within {miss * 1e3:.1f} mm) and is kept"), values)
 
     def _splice(self, kind: str, est: BallEstimate) -> int:
         return max(self.clock_ns() + int(self.latency_budget_s(kind) * 1e9), est.stamp_ns)
@@ -350,7 +381,9 @@ class CatchSupervisor:
         """Splice into the plan in force; None when a full solve should be tried instead."""
         cfg = self.settings
         began = time.perf_counter()
-        start_ns = self._splice("update", est)
+        # A plan that has not started yet (a full solve's budget is longer than an
+        # update's) is replaced from its own start: the arm waits at its first state.
+        start_ns = max(self._splice("update", est), in_force.start_ns)
         dt = (start_ns - in_force.start_ns) * 1e-9
         # An update needs its own t_f >= tf_min_s: closer to the catch, keep the plan.
         lead = max(cfg.min_update_lead_s, self.planner.config.tf_min_s + 0.01)
@@ -366,7 +399,11 @@ class CatchSupervisor:
         try:
             request = self._request(est, start_ns, state)
             guess = shifted_guess(self.planner.nlp, in_force.solution, dt)
-            sol = self.planner.solve_from_start(request, guess, warm=True, update=True)
+            # No IPOPT fallback inside the update: measured in the simulated cell, when
+            # fatrop failed an update, IPOPT's capped retry failed too and took 230-320 ms,
+            # a dozen estimates' time. The next estimate's update is the better retry.
+            sol = self.planner.solve_from_start(request, guess, warm=True, update=True,
+                                                fallback=False)
         except UnreachableTargetError as err:
             values.update(status="lost", mode="update", start_delay_s=dt)
             miss, sigma = self._miss(in_force.solution, in_force.start_ns, est)
@@ -388,7 +425,12 @@ class CatchSupervisor:
             values["fallback_reason"] = str(err)
             return None
         self.record_solve_time("update", time.perf_counter() - began)
+        with self._lock:
+            self._update_failures = 0 if sol.succeeded else self._update_failures
         if not sol.succeeded:
+            values["fallback_reason"] = (
+                f"the update ended {sol.status} after {sol.iterations} iterations "
+                f"({sol.nlp_solver}, {sol.solve_time_s * 1e3:.0f} ms)")
             return None
         return self._finish(est, target, sol, start_ns, source, "update", values)
 

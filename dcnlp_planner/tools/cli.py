@@ -155,6 +155,27 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--seed", type=int, default=0)
     track.add_argument("--json", action="store_true")
 
+    catch = sub.add_parser(
+        "catch-bench", help="score catches in the simulated MuJoCo cell over DDS")
+    catch.add_argument("--throws", type=positive_int_or_one, default=None,
+                       help="balls to throw (default 20; --quick: 5, at most 10)")
+    catch.add_argument("--rate", type=finite_float, default=100.0, help="estimates per s")
+    catch.add_argument("--noise", type=finite_float, default=0.002,
+                       help="tracker position noise, m (standard deviation)")
+    catch.add_argument("--latency", type=finite_float, default=0.01, help="tracker latency, s")
+    catch.add_argument("--seed", type=int, default=0)
+    catch.add_argument("--distribution", default="mixed",
+                       help="throw distribution: mixed (default), lobs or paper")
+    catch.add_argument("--catch-radius", type=finite_float, default=0.02,
+                       help="caught within this distance of the ball, m (default 0.02)")
+    catch.add_argument("--planner-param", action="append", default=[], metavar="NAME:=VALUE",
+                       help="a planner_node parameter, as after -p (repeatable), e.g. "
+                            "segments:=30")
+    catch.add_argument("--quick", action="store_true", help="at most 10 throws (5 by default)")
+    catch.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    catch.add_argument("--plot", metavar="DIR", default=None,
+                       help="draw one throw: ball, end effector and each plan update")
+
     samples = sub.add_parser("record-samples", help="record the sample bags with the node")
     samples.add_argument("--out", default="bags", help="directory of the bags (default bags)")
 
@@ -297,6 +318,28 @@ def cmd_track(args: argparse.Namespace) -> int:
     return track.main(args)
 
 
+def cmd_catch_bench(args: argparse.Namespace) -> int:
+    from dcnlp_planner.sim.cell import CellSettings
+    from dcnlp_planner.sim.throws import DISTRIBUTIONS
+    if args.distribution not in DISTRIBUTIONS:
+        print(f"dcnlp catch-bench: error: unknown throw distribution {args.distribution!r}; "
+              f"use one of {', '.join(DISTRIBUTIONS)}", file=sys.stderr)
+        return 2
+    if args.seed < 0:
+        print("dcnlp catch-bench: error: --seed must not be negative", file=sys.stderr)
+        return 2
+    bad = [p for p in args.planner_param if ":=" not in p or p.startswith(":=")]
+    if bad:
+        print(f"dcnlp catch-bench: error: --planner-param {bad[0]!r} is not NAME:=VALUE",
+              file=sys.stderr)
+        return 2
+    # The cell's own checks, before a planner process is started for nothing.
+    CellSettings(tracker_rate_hz=args.rate, noise_m=args.noise, latency_s=args.latency,
+                 catch_radius_m=args.catch_radius)
+    from dcnlp_planner.tools import catch_bench
+    return catch_bench.main(args)
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from dcnlp_planner.bag.replay import main as replay_main
     return replay_main(["info", args.bag] + (["--json"] if args.json else []))
@@ -309,7 +352,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep, "bench": cmd_bench,
             "record-samples": cmd_record_samples, "stress": cmd_stress, "track": cmd_track,
-            "info": cmd_info,
+            "catch-bench": cmd_catch_bench, "info": cmd_info,
             "replay": cmd_replay}
 
 

@@ -29,7 +29,6 @@ import threading
 import time
 from typing import Sequence
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 import rclpy
@@ -42,6 +41,7 @@ from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.ros.node import LATCHED
 from dcnlp_planner.ros.spinning import BackgroundSpinner
 from dcnlp_planner.supervisor.catch import absorbed_ids
+from msg_adapters.conversions import ball_estimate_odometry
 
 DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -104,20 +104,9 @@ class NodeProcess:
         ``target_id`` goes to ``child_frame_id``; ``sigma_m`` (m) and ``sigma_m_s`` (m/s)
         to the position and linear-velocity variances of the pose and twist covariances.
         """
-        msg = Odometry()
-        msg.header.frame_id = frame
-        msg.child_frame_id = target_id
-        for sigma, cov_of in ((sigma_m, msg.pose), (sigma_m_s, msg.twist)):
-            if sigma > 0:
-                cov = [0.0] * 36
-                for i in range(3):
-                    cov[7 * i] = sigma ** 2
-                cov_of.covariance = cov
         ns = self.node.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
-        msg.header.stamp = Time(sec=int(ns // 10 ** 9), nanosec=int(ns % 10 ** 9))
-        p, v = msg.pose.pose.position, msg.twist.twist.linear
-        p.x, p.y, p.z = (float(c) for c in position)
-        v.x, v.y, v.z = (float(c) for c in velocity)
+        msg = ball_estimate_odometry(position, velocity, ns, frame, target_id, sigma_m,
+                                     sigma_m_s)
         sent = time.monotonic()
         self.releases.publish(msg)
         return sent

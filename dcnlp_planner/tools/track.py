@@ -43,29 +43,16 @@ import numpy as np
 
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import TargetRelease
-
-
-#: Velocity noise (m/s) per metre of position noise: a tracker's filter, not raw differences.
-VELOCITY_NOISE_PER_S = 10.0
+from dcnlp_planner.sim.cell import VELOCITY_NOISE_PER_S
+from dcnlp_planner.sim.throws import lobs
 
 
 def throws(count: int, seed: int) -> list[TargetRelease]:
-    """Return the paper's drop first, then seeded lobs that come down inside the reach.
+    """Return the paper's drop first, then seeded lobs (:func:`dcnlp_planner.sim.throws.lobs`).
 
-    Each lob leaves from 1.3-1.9 m out (within 0.8 rad of the x axis), 0.3 m below to 0.3 m
-    above the shoulder, at 2-3.2 m/s upward and up to 0.8 m/s toward the arm: it is in the
-    air for up to 1 s inside the reach (0.4-1 s for the seeded ones), as a ball tossed to a
-    catcher.
+    Each lob is in the air for 0.4-1 s inside the reach, as a ball tossed to a catcher.
     """
-    rng = np.random.default_rng(seed)
-    out = [TargetRelease((1.0, 0.5, 0.0))]
-    while len(out) < count:
-        angle, dist = rng.uniform(-0.8, 0.8), rng.uniform(1.3, 1.9)
-        speed, up = rng.uniform(0.0, 0.8), rng.uniform(2.0, 3.2)
-        out.append(TargetRelease(
-            (dist * math.cos(angle), dist * math.sin(angle), rng.uniform(-0.3, 0.3)),
-            (-speed * math.cos(angle), -speed * math.sin(angle), up)))
-    return out
+    return [TargetRelease((1.0, 0.5, 0.0)), *lobs(count - 1, seed)]
 
 
 def _traj_catch(traj, tf_s: float, model: ArmModel) -> tuple[float, np.ndarray]:

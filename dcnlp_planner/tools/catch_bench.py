@@ -1,0 +1,227 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""Score the planner in the simulated cell over DDS: ``dcnlp catch-bench``.
+
+It starts the installed ``planner_node`` as a process of its own on a private ROS domain
+(localhost discovery), and runs the ``sim_cell`` node in this process: MuJoCo executes the
+torque stream the planner sends, the simulated tracker streams estimates of each throw, and
+the planner re-plans from them and from the cell's ``joint_states``. It prints:
+
+* the catch rate over the catchable throws, and the closest approach of each (``miss_m``);
+* plan updates per second during a flight (trajectories received, median over throws);
+* update latency: an estimate's publication by the cell to the arrival of the diagnostic
+  of the plan made from it (which the planner publishes right after the trajectory).
+
+``--quick`` throws at most 10 balls (5 by default).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+
+import numpy as np
+
+LOG = logging.getLogger(__name__)
+QUICK_THROWS = 5
+
+
+def _cell_parameters(args, summary_path: str) -> list:
+    from rclpy.parameter import Parameter
+    values = {"throws": args.throws, "distribution": args.distribution, "seed": args.seed,
+              "tracker.rate_hz": float(args.rate), "tracker.noise_m": float(args.noise),
+              "tracker.latency_s": float(args.latency), "summary_path": summary_path,
+              "catch_radius_m": float(args.catch_radius), "start_delay_s": 0.5}
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+class _Published:
+    """Wraps the cell's estimate publisher to note when each estimate went out."""
+
+    def __init__(self, publisher) -> None:
+        self._publisher = publisher
+        self.sent: dict[int, float] = {}
+
+    def publish(self, msg) -> None:
+        stamp = msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+        self.sent[stamp] = time.monotonic()
+        self._publisher.publish(msg)
+
+    def __getattr__(self, name):
+        return getattr(self._publisher, name)
+
+
+def run(args, progress=print) -> dict:
+    """Throw ``args.throws`` balls at a planner_node process; return the figures."""
+    import tempfile
+
+    from dcnlp_planner.ros.sim_cell import SimCellNode
+    from dcnlp_planner.ros.spinning import BackgroundSpinner
+    from dcnlp_planner.tools.harness import NodeProcess, percentiles
+    from msg_adapters.conversions import diagnostic_values
+
+    with tempfile.TemporaryDirectory() as tmp:
+        summary_path = os.path.join(tmp, "summary.json")
+        ros_args = [arg for param in args.planner_param for arg in ("-p", param)]
+        with NodeProcess(ros_args) as planner:
+            cell = SimCellNode(context=planner.context, keep_paths=bool(args.plot),
+                               parameter_overrides=_cell_parameters(args, summary_path))
+            cell.pub_est = _Published(cell.pub_est)
+            spinner = BackgroundSpinner(planner.context, [cell])
+            started = time.monotonic()
+            reported = 0
+            try:
+                while not cell.done.wait(0.2):
+                    run_ = cell.run
+                    if run_ is not None and len(run_.results) > reported:
+                        for r in run_.results[reported:]:
+                            progress(_line(r))
+                        reported = len(run_.results)
+                    if time.monotonic() - started > 60 + 6 * args.throws:
+                        raise TimeoutError("the cell did not finish its throws in time")
+                for r in cell.run.results[reported:]:
+                    progress(_line(r))
+                time.sleep(0.3)
+                paths = cell.run.paths
+            finally:
+                cell.shutdown()
+                spinner.stop(shutdown_context=False)
+            with open(summary_path) as f:
+                summary = json.load(f)
+            with planner.lock:
+                trajs = list(planner.trajectories)
+                diags = list(planner.diagnostics)
+    latencies = []
+    for arrival, d in diags:
+        values = diagnostic_values(d)
+        text = d.status[0].message
+        stamp = values.get("estimate_stamp_ns")
+        if stamp is None or not ("planned" in text or "updated" in text):
+            continue
+        sent = cell.pub_est.sent.get(int(stamp))
+        if sent is not None:
+            latencies.append(arrival - sent)
+    rates = _update_rates(summary["per_throw"], trajs, cell)
+    lat = percentiles(latencies)
+    summary.update({
+        "update_hz": float(np.median(rates)) if rates else 0.0,
+        "update_latency_p50_s": lat["p50"], "update_latency_p99_s": lat["p99"],
+        "plans": len(trajs)})
+    if args.plot:
+        _plot(args.plot, summary, trajs, paths, cell)
+    return summary
+
+
+def _update_rates(per_throw, trajs, cell) -> list[float]:
+    """Trajectories per second over each throw's flight (release to its catch or end)."""
+    t0_ns = cell.t0_ns
+    out = []
+    for r in per_throw:
+        begin = t0_ns + r["release_s"] * 1e9
+        end = begin + (r["catch_s"] if r["catch_s"] is not None else r["closest_s"]) * 1e9
+        stamps = [(t.header.stamp.sec * 10 ** 9 + t.header.stamp.nanosec) for _, t in trajs]
+        n = sum(1 for s in stamps if begin <= s <= end)
+        span = (end - begin) * 1e-9
+        if n > 1 and span > 0:
+            out.append((n - 1) / span)
+    return out
+
+
+def _line(r) -> str:
+    label = "catchable" if r.catchable else "out of reach"
+    verdict = (f"caught {r.catch_s:.3f} s after release" if r.caught
+               else f"missed, closest {r.miss_m * 1e3:.1f} mm")
+    return f"throw {r.throw} ({r.kind}, {label}): {verdict}, {r.commands} torque commands"
+
+
+def _plot(folder: str, summary, trajs, paths, cell) -> None:
+    """One throw (the first catchable): ball, end effector, and each plan over time."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dcnlp_planner.core.model import ArmModel
+    os.makedirs(folder, exist_ok=True)
+    pick = next((r for r in summary["per_throw"] if r["catchable"]), None)
+    if pick is None or not paths:
+        return
+    path = next(p["path"] for p in paths if p["throw"] == pick["throw"])
+    model = ArmModel()
+    t = path[:, 0]
+    ball, ee = path[:, 1:4], path[:, 4:7]
+    release_ns = cell.t0_ns + pick["release_s"] * 1e9
+    fig = plt.figure(figsize=(12, 5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax.plot(*ball.T, color="tab:orange", label="ball (true)")
+    ax.plot(*ee.T, color="tab:blue", lw=2, label="end effector (MuJoCo)")
+    ax2 = fig.add_subplot(1, 2, 2)
+    ax2.semilogy(t, np.linalg.norm(ee - ball, axis=1), color="tab:blue",
+                 label="end effector to ball")
+    ax2.axhline(summary["catch_radius_m"], color="k", ls=":", label="catch radius")
+    plans = 0
+    for _, traj in trajs:
+        start = traj.header.stamp.sec * 10 ** 9 + traj.header.stamp.nanosec
+        rel = (start - release_ns) * 1e-9
+        if not 0 <= rel <= t[-1]:
+            continue
+        plans += 1
+        pts = np.array([model.end_effector(p.positions) for p in traj.points])
+        ax.plot(*pts.T, color="tab:green", lw=0.6, alpha=0.5,
+                label="plans" if plans == 1 else None)
+        ax2.axvline(rel, color="tab:green", lw=0.5, alpha=0.4)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax2.set_xlabel("time from release (s); green: a plan update starts")
+    ax2.set_ylabel("distance (m)")
+    ax2.legend(fontsize=8)
+    verdict = "caught" if pick["caught"] else "missed"
+    fig.suptitle(f"throw {pick['throw']}: {verdict}, closest {pick['miss_m'] * 1e3:.1f} mm, "
+                 f"{plans} plans; tracker {summary['tracker_rate_hz']:g} Hz, "
+                 f"{summary['noise_m'] * 1e3:g} mm, {summary['latency_s'] * 1e3:g} ms")
+    fig.tight_layout()
+    fig.savefig(os.path.join(folder, "catch_throw.png"), dpi=110)
+    plt.close(fig)
+
+
+def summary_line(res: dict) -> str:
+    def ms(value):
+        return "n/a" if value is None else f"{value * 1e3:.0f} ms"
+    rate = "n/a" if res["catch_rate"] is None else f"{res['catch_rate'] * 100:.0f} %"
+    miss = ("n/a" if res["miss_m_p50"] is None else
+            f"{res['miss_m_p50'] * 1e3:.1f} mm median, {res['miss_m_max'] * 1e3:.1f} mm max")
+    return (f"caught {res['caught']} of {res['catchable']} catchable throws ({rate}; "
+            f"{res['throws']} thrown); closest approach {miss}; updates at "
+            f"{res['update_hz']:.0f} Hz, latency p50 {ms(res['update_latency_p50_s'])}, "
+            f"p99 {ms(res['update_latency_p99_s'])}")
+
+
+def main(args) -> int:
+    if args.quick:
+        args.throws = min(args.throws or QUICK_THROWS, 10)
+    elif args.throws is None:
+        args.throws = 20
+    res = run(args, progress=(lambda m: print(m, flush=True)) if not args.json else LOG.info)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(summary_line(res))
+        if args.plot:
+            print(f"figure: {os.path.join(args.plot, 'catch_throw.png')}")
+    return 0
