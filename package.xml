@@ -26,13 +26,17 @@
   <!-- The launch file. -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
-  <!-- Python libraries. numpy and yaml have system keys; casadi and mcap are not packaged
+  <!-- Python libraries. numpy and yaml have system keys; casadi, mcap and mujoco are not packaged
        for Ubuntu, so they are pip keys, defined in rosdep.yaml beside this file (the README
        says how to register it with rosdep). -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-casadi-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- The simulated cell (sim_cell, dcnlp catch-bench): MuJoCo, also a pip key. -->
+  <exec_depend>python3-mujoco-pip</exec_depend>
+  <!-- Draws the arm from joint_states with urdf/dcnlp_arm.urdf (launch/sim_cell.launch.py). -->
+  <exec_depend>robot_state_publisher</exec_depend>
   <!-- Figures of the dcnlp tools (solve and sweep with their plot option). -->
   <exec_depend>python3-matplotlib</exec_depend>
 

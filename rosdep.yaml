@@ -16,3 +16,10 @@ python3-mcap-pip:
   ubuntu:
     pip:
       packages: [mcap]
+python3-mujoco-pip:
+  debian:
+    pip:
+      packages: [mujoco]
+  ubuntu:
+    pip:
+      packages: [mujoco]

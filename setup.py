@@ -32,6 +32,7 @@ setup(
         (os.path.join("share", PACKAGE, "config"), glob("config/*.yaml")),
         (os.path.join("share", PACKAGE, "launch"), glob("launch/*.launch.py")),
         ("share/" + PACKAGE, ["rosdep.yaml"]),
+        (os.path.join("share", PACKAGE, "urdf"), glob("urdf/*.urdf")),
         # The sample recordings, so `ros2 run dcnlp_planner replay info` has something to
         # read on an installed package: share/dcnlp_planner/bags/<bag>/.
         *((os.path.join("share", PACKAGE, bag.rstrip("/")), sorted(glob(os.path.join(bag, "*"))))

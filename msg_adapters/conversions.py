@@ -132,7 +132,7 @@ def estimate_from_odometry(msg, base_frame: str, sequence: int, now_ns: int) -> 
 def ball_estimate_odometry(position_m: Sequence[float], velocity_m_s: Sequence[float],
                            stamp_ns: int, frame_id: str = "base_link", target_id: str = "",
                            sigma_m: float = 0.0, sigma_m_s: float = 0.0) -> Odometry:
-    """A tracker's estimate as the planner reads it on ``target_release``.
+    """Build a tracker's estimate as the planner reads it on ``target_release``.
 
     ``target_id`` goes to ``child_frame_id``; ``sigma_m`` (m) and ``sigma_m_s`` (m/s) to the
     position and linear-velocity variances of the pose and twist covariances (left all

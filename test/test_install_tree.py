@@ -35,15 +35,18 @@ def test_setup_py_install_layout(tmp_path):
     for leftover in glob.glob(os.path.join(ROOT, "*.egg-info")):
         subprocess.run(["rm", "-rf", leftover])
     assert proc.returncode == 0, proc.stderr
-    for exe in ("planner_node", "dcnlp"):
+    for exe in ("planner_node", "dcnlp", "replay", "sim_cell"):
         path = prefix / "lib" / "dcnlp_planner" / exe
         assert path.is_file() and os.access(path, os.X_OK), exe
     assert (prefix / "share" / "ament_index" / "resource_index" / "packages"
             / "dcnlp_planner").is_file()
     assert (prefix / "share" / "dcnlp_planner" / "package.xml").is_file()
     assert (prefix / "share" / "dcnlp_planner" / "config" / "planner.yaml").is_file()
-    assert (prefix / "share" / "dcnlp_planner" / "launch" / "planner.launch.py").is_file()
     share = prefix / "share" / "dcnlp_planner"
+    for launch in ("planner.launch.py", "sim_cell.launch.py"):
+        assert (share / "launch" / launch).is_file(), launch
+    assert (share / "urdf" / "dcnlp_arm.urdf").read_text() == (
+        pathlib.Path(ROOT) / "urdf" / "dcnlp_arm.urdf").read_text()
     for bag in ("case0", "sweep"):
         assert (share / "bags" / bag / "metadata.yaml").is_file(), bag
         assert (share / "bags" / bag / f"{bag}_0.mcap").is_file(), bag
@@ -58,7 +61,7 @@ def test_setup_py_install_layout(tmp_path):
                          text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout)["status"] == "solved"
-    for sub in ("core", "ros", "bag", "tools"):
+    for sub in ("core", "supervisor", "sim", "ros", "bag", "tools"):
         assert (pathlib.Path(site[0]) / "dcnlp_planner" / sub / "__init__.py").is_file(), sub
     # The installed replay reads the installed sample bag (AMENT_PREFIX_PATH as a sourced
     # install sets it: this prefix first, then the one holding the message packages).

@@ -54,14 +54,15 @@ def _modules(folder: Path) -> list[Path]:
 
 def test_every_concern_has_its_folder():
     assert {p.name for p in PKG.iterdir() if (p / "__init__.py").is_file()} == {
-        "core", "supervisor", "ros", "bag", "tools"}
+        "core", "supervisor", "sim", "ros", "bag", "tools"}
     loose = {p.name for p in PKG.glob("*.py")}
     assert loose == {"__init__.py", "__main__.py", "errors.py"}, loose
 
 
 #: Pure folders and what of the package each may import (besides errors): no ROS at all.
 PURE = {"core": ("dcnlp_planner.core",),
-        "supervisor": ("dcnlp_planner.core", "dcnlp_planner.supervisor")}
+        "supervisor": ("dcnlp_planner.core", "dcnlp_planner.supervisor"),
+        "sim": ("dcnlp_planner.core", "dcnlp_planner.sim")}
 
 
 @pytest.mark.parametrize("path", [p for folder in PURE for p in _modules(PKG / folder)],

@@ -25,7 +25,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 #: Python import name -> package.xml key, for what is not a ROS package of the same name.
 PYTHON_KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "casadi": "python3-casadi-pip",
-               "mcap": "python3-mcap-pip", "matplotlib": "python3-matplotlib"}
+               "mcap": "python3-mcap-pip", "matplotlib": "python3-matplotlib",
+               "mujoco": "python3-mujoco-pip"}
 #: Imported by the code but shipped by this package or Python itself.
 NOT_DEPENDENCIES = {"dcnlp_planner", "msg_adapters", "__future__", "setuptools"}
 
@@ -50,15 +51,27 @@ def _third_party_imports() -> set[str]:
     return {n for n in names if n not in stdlib and n not in NOT_DEPENDENCIES}
 
 
+def _launched_packages() -> set[str]:
+    """Packages whose executables the launch files start (``Node(package=...)``)."""
+    names = set()
+    for path in (ROOT / "launch").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.keyword) and node.arg == "package" and isinstance(
+                    node.value, ast.Constant):
+                names.add(node.value.value)
+    return names - {"dcnlp_planner"}
+
+
 def test_every_import_is_declared_in_package_xml():
     declared = _declared()
     missing = sorted(PYTHON_KEYS.get(n, n) for n in _third_party_imports()
                      if PYTHON_KEYS.get(n, n) not in declared)
-    assert not missing, f"imported but not in package.xml: {missing}"
+    missing += sorted(_launched_packages() - declared)
+    assert not missing, f"imported or launched but not in package.xml: {missing}"
 
 
 def test_package_xml_declares_nothing_unused():
-    used = {PYTHON_KEYS.get(n, n) for n in _third_party_imports()}
+    used = {PYTHON_KEYS.get(n, n) for n in _third_party_imports()} | _launched_packages()
     assert _declared() - used == set()
 
 

@@ -160,7 +160,13 @@ class SimCellNode(Node):
             self._diag("ERROR", f"effort command ignored: {why}", {"values": len(msg.data)})
 
     def _diag(self, level: str, message: str, values: dict) -> None:
-        (self.get_logger().error if level == "ERROR" else self.get_logger().info)(message)
+        # One call site per severity: rclpy refuses a site whose severity changes.
+        if level == "ERROR":
+            self.get_logger().error(message)
+        elif level == "WARN":
+            self.get_logger().warning(message)
+        else:
+            self.get_logger().info(message)
         self.pub_diag.publish(conv.diagnostic(level, message, values,
                                               self.get_clock().now().nanoseconds,
                                               name=DIAGNOSTIC_NAME))
@@ -251,7 +257,7 @@ class SimCellNode(Node):
 
 
 def summarize(results: list[ThrowResult], settings: CellSettings, params: dict) -> dict:
-    """The run's figures: catch rate over the catchable throws, the misses, each throw."""
+    """Sum up a run: catch rate over the catchable throws, the misses, each throw."""
     import numpy as np
     catchable = [r for r in results if r.catchable]
     caught = [r for r in catchable if r.caught]

@@ -36,7 +36,7 @@ LOG = logging.getLogger(__name__)
 
 
 def light_executor(context: Context | None = None) -> Executor:
-    """The executor a node that takes sensor streams should spin in.
+    """Return the executor a node that takes sensor streams should spin in.
 
     rclpy's EventsExecutor (``rclpy.experimental``, in Jazzy's rclpy since 7.1) dispatches
     a message for about a third of the CPU the SingleThreadedExecutor spends: measured with

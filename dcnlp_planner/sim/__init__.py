@@ -13,7 +13,6 @@
 # limitations under the License.
 
 
-
 """The simulated cell: the arm in MuJoCo, thrown balls, a tracker, and the catch score.
 
 numpy and MuJoCo, no rclpy (test/test_layout.py enforces it): the ``sim_cell`` node in

@@ -219,7 +219,7 @@ class CellRun:
         self._last_command_s: float | None = None
         self._silence_reported = False
         self.ignored: list[str] = []
-        self._next_js_s = start_s
+        self._next_js_s = start_s + 1.0 / self.settings.joint_state_rate_hz
         self._flight = self._plan_flight(0, start_s) if self.throws else None
         self.sim.hold(self.sim.reset(self.settings.home_position))
 

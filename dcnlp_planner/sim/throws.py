@@ -27,8 +27,9 @@ Distributions (:data:`DISTRIBUTIONS`):
 A throw is *catchable* when the ball stays inside the reach, by :data:`REACH_MARGIN_M` at
 least, for :data:`WINDOW_S` without a break, from :data:`REACTION_S` after its release on: the
 arm needs that long to see the ball, plan and get there, and a window of a few milliseconds
-(a ball that only grazes the reach, or flies into the hole around the base axis) is no catch. The label is geometry only; it does not ask the
-planner, so the catch rate is measured against a definition the planner cannot bend.
+(a ball that only grazes the reach, or flies into the hole around the base axis) is no
+catch. The label is geometry only; it does not ask the planner, so the catch rate is
+measured against a definition the planner cannot bend.
 """
 
 from __future__ import annotations

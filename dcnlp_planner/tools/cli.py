@@ -176,6 +176,10 @@ def build_parser() -> argparse.ArgumentParser:
     catch.add_argument("--plot", metavar="DIR", default=None,
                        help="draw one throw: ball, end effector and each plan update")
 
+    desc = sub.add_parser("urdf", help="write the arm's URDF (or MuJoCo MJCF) from its parameters")
+    desc.add_argument("--out", default="-", help="file to write (default: stdout)")
+    desc.add_argument("--mjcf", action="store_true", help="MuJoCo's MJCF instead of URDF")
+
     samples = sub.add_parser("record-samples", help="record the sample bags with the node")
     samples.add_argument("--out", default="bags", help="directory of the bags (default bags)")
 
@@ -340,6 +344,21 @@ def cmd_catch_bench(args: argparse.Namespace) -> int:
     return catch_bench.main(args)
 
 
+def cmd_urdf(args: argparse.Namespace) -> int:
+    from dcnlp_planner.sim.descriptions import mjcf, urdf
+    text = mjcf() if args.mjcf else urdf()
+    if args.out == "-":
+        sys.stdout.write(text)
+        return 0
+    try:
+        with open(args.out, "w") as f:
+            f.write(text)
+    except OSError as err:
+        print(f"dcnlp urdf: error: cannot write {args.out}: {err.strerror}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from dcnlp_planner.bag.replay import main as replay_main
     return replay_main(["info", args.bag] + (["--json"] if args.json else []))
@@ -352,7 +371,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep, "bench": cmd_bench,
             "record-samples": cmd_record_samples, "stress": cmd_stress, "track": cmd_track,
-            "catch-bench": cmd_catch_bench, "info": cmd_info,
+            "catch-bench": cmd_catch_bench, "urdf": cmd_urdf, "info": cmd_info,
             "replay": cmd_replay}
 
 
