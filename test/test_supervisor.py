@@ -167,8 +167,25 @@ def test_fresh_joint_states_correct_the_start_and_stale_ones_do_not(planner, clo
     sup.on_estimate(_estimate(1, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "ball"))
     out = sup.step()
     assert out.plan.start_source == "joint_states"
+    # The measured state carried to the splice by MuJoCo (an engine of its own, 0.01 ms
+    # steps) under the torques the plan in force commands meanwhile.
+    from dcnlp_planner.sim.cell import ArmSimulator
+    sim = ArmSimulator(timestep_s=1e-5)
+    measured = planned + offset
+    sim.reset(measured[0::2], measured[1::2])
+    schedule, t = first.schedule, (t_meas - first.start_ns) * 1e-9
+    while t < (out.plan.start_ns - first.start_ns) * 1e-9 - 1e-9:
+        k = int(np.searchsorted(schedule.start_times_s, t + 1e-9, side="right")) - 1
+        sim.hold(schedule.torques[k])
+        sim.step()
+        t += 1e-5
+    expected = np.empty(6)
+    expected[0::2], expected[1::2] = sim.q, sim.qd
+    start = np.asarray(out.plan.solution.request.start_state)
+    assert np.allclose(start, expected, atol=2e-4), start - expected
+    # Not the plan's motion added to the offset: under held torques the offset grows.
     at_splice = state_at(first.solution, (out.plan.start_ns - first.start_ns) * 1e-9)
-    assert np.allclose(out.plan.solution.request.start_state, at_splice + offset, atol=1e-12)
+    assert np.abs(start - (at_splice + offset)).max() > 10 * np.abs(start - expected).max()
     clock.advance(0.2)  # the last measurement is now 0.21 s old
     sup.on_estimate(_estimate(2, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "ball"))
     assert sup.step().plan.start_source == "plan"

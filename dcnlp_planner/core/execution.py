@@ -27,12 +27,16 @@ gravity compensation at the final configuration, or zero.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import logging
 import math
 
 import numpy as np
 
 from dcnlp_planner.errors import ConfigurationError
+from dcnlp_planner.core.compiled import compile_functions
 from dcnlp_planner.core.model import ArmModel
+
+LOG = logging.getLogger(__name__)
 
 HOLD_MODES = ("gravity", "zero")
 
@@ -174,3 +178,74 @@ def limit_violation(schedule: CommandSchedule, sol, torque_limit_nm: float | Non
             return (f"the plan moves a joint at {worst:.3f} rad/s, more than "
                     f"velocity_limit_rad_s = {velocity_limit_rad_s:g}")
     return None
+
+
+#: Steps of one call of the state predictor (a prediction of more takes several calls).
+PREDICT_CHUNK = 128
+
+
+class StatePredictor:
+    """Carries a measured arm state forward under a schedule's held torques.
+
+    A joint-state measurement is tens of milliseconds older than the splice time of the
+    update that starts from it. Adding the plan's own motion over that interval (what the
+    supervisor did first) keeps the measured deviation constant, but this arm is unstable
+    under held torques: measured in the simulated cell, plans then started 3-77 cm from
+    where the arm really was. Integrating the dynamics under the torques actually commanded
+    (RK4, steps of at most ``max_step_s`` and never across a torque change) predicts it.
+    """
+
+    def __init__(self, model: ArmModel, max_step_s: float = 0.002) -> None:
+        import casadi as ca
+        x, tau = ca.SX.sym("x", 6), ca.SX.sym("tau", 3)
+        dt, g = ca.SX.sym("dt"), ca.SX.sym("g")
+
+        def f(state):
+            return model.forward_dynamics(state, tau, g)
+        k1 = f(x)
+        k2 = f(x + 0.5 * dt * k1)
+        k3 = f(x + 0.5 * dt * k2)
+        k4 = f(x + dt * k3)
+        step = ca.Function("dcnlp_predict_step", [x, tau, dt, g],
+                           [x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)])
+        try:
+            # Compiled, a 0.15 s prediction takes about 1 ms instead of 5 in the VM.
+            step = compile_functions(step.name(), [step])[0][step.name()]
+        except ConfigurationError as err:
+            LOG.warning("%s; state prediction runs in CasADi's virtual machine", err)
+        # All steps of a prediction in one call (dt = 0 pads a chunk): a call per step
+        # cost 50 us of Python each, 4-5 ms a prediction.
+        self._chunk = step.mapaccum("dcnlp_predict", PREDICT_CHUNK, [0], [0])
+        self.max_step_s = max_step_s
+
+    def predict(self, state, schedule: CommandSchedule, from_s: float, to_s: float,
+                gravity_m_s2: float) -> np.ndarray:
+        """Paper-ordered state at ``to_s`` from ``state`` at ``from_s`` (s after the plan's start).
+
+        Before the plan's start the arm is taken to wait where it is (the supervisor only
+        asks that of a plan that has not started, whose arm is at rest at its first state).
+        """
+        times = schedule.start_times_s
+        t = max(from_s, 0.0)
+        taus, dts = [], []
+        while to_s - t > 1e-12:
+            if t >= schedule.hold_time_s:
+                tau, change = schedule.hold, math.inf
+            else:
+                k = max(int(np.searchsorted(times, t, side="right")) - 1, 0)
+                tau = schedule.torques[k]
+                change = times[k + 1] if k + 1 < len(times) else schedule.hold_time_s
+            dt = min(self.max_step_s, change - t, to_s - t)
+            taus.append(tau)
+            dts.append(dt)
+            t = change if change - t <= dt + 1e-12 else t + dt
+        x = np.asarray(state, dtype=float)
+        for begin in range(0, len(dts), PREDICT_CHUNK):
+            tau = np.zeros((3, PREDICT_CHUNK))
+            dt = np.zeros((1, PREDICT_CHUNK))
+            part = slice(begin, begin + PREDICT_CHUNK)
+            n = len(dts[part])
+            tau[:, :n] = np.asarray(taus[part]).T
+            dt[0, :n] = dts[part]
+            x = np.asarray(self._chunk(x, tau, dt, gravity_m_s2))[:, n - 1]
+        return x

@@ -60,7 +60,8 @@ from typing import Callable
 import numpy as np
 
 from dcnlp_planner.core.execution import (braking_phase, BrakingPhase, command_schedule,
-                                          CommandSchedule, limit_violation, state_at)
+                                          CommandSchedule, limit_violation, state_at,
+                                          StatePredictor)
 from dcnlp_planner.core.guess import shifted_guess
 from dcnlp_planner.core.problem import InterceptRequest, Sphere, TargetRelease
 from dcnlp_planner.core.solver import InterceptPlanner, Solution
@@ -184,6 +185,8 @@ class CatchSupervisor:
         self._in_force: Plan | None = None
         self._joints: JointMeasurement | None = None
         self._times = {"full": deque(maxlen=20), "update": deque(maxlen=20)}
+        # Built here, not on first use: compiling it mid-flight would cost a catch.
+        self._predictor = StatePredictor(planner.model)
         self._history: deque[BallEstimate] = deque(maxlen=500)  # raw estimates of the ball
         self.stats = {"estimates": 0, "targets": 0, "refined": 0, "published": 0,
                       "updates": 0, "full": 0, "replanned": 0, "skipped": 0, "refused": 0,
@@ -365,11 +368,19 @@ class CatchSupervisor:
             def planned(t_ns: int) -> np.ndarray:
                 return state_at(in_force.solution, (t_ns - in_force.start_ns) * 1e-9,
                                 in_force.braking)
+            measured_s = (joints.stamp_ns - in_force.start_ns) * 1e-9 if fresh else 0.0
+            if fresh and measured_s >= in_force.schedule.hold_time_s:
+                # The plan in force is over: the arm is where it was measured, held there
+                # (by the hold command, or by a cell's homing between throws).
+                return np.asarray(joints.state, dtype=float), "joint_states"
             if fresh:
-                # Measured, then carried to start_ns along the plan: the plan's own motion
-                # between the measurement and the splice, added to where the arm really is.
-                return (np.asarray(joints.state) + planned(start_ns) - planned(joints.stamp_ns),
-                        "joint_states")
+                # Measured, then carried to start_ns through the arm's dynamics under the
+                # torques the plan in force commands meanwhile (StatePredictor says why).
+                return (self._predictor.predict(
+                    joints.state, in_force.schedule,
+                    (joints.stamp_ns - in_force.start_ns) * 1e-9,
+                    (start_ns - in_force.start_ns) * 1e-9, cfg.gravity_m_s2),
+                    "joint_states")
             return planned(start_ns), "plan"
         if fresh and cfg.start_from == "last_plan":
             return np.asarray(joints.state, dtype=float), "joint_states"
