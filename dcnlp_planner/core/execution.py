@@ -218,25 +218,20 @@ class StatePredictor:
         self._chunk = step.mapaccum("dcnlp_predict", PREDICT_CHUNK, [0], [0])
         self.max_step_s = max_step_s
 
-    def predict(self, state, schedule: CommandSchedule, from_s: float, to_s: float,
+    def predict(self, state, stream: TorqueStream, from_ns: int, to_ns: int,
                 gravity_m_s2: float) -> np.ndarray:
-        """Paper-ordered state at ``to_s`` from ``state`` at ``from_s`` (s after the plan's start).
-
-        Before the plan's start the arm is taken to wait where it is (the supervisor only
-        asks that of a plan that has not started, whose arm is at rest at its first state).
-        """
-        times = schedule.start_times_s
-        t = max(from_s, 0.0)
+        """Paper-ordered state at ``to_ns`` from ``state`` at ``from_ns`` under ``stream``."""
+        times = (stream.times_ns - from_ns) * 1e-9
+        end = (to_ns - from_ns) * 1e-9
+        # Before the stream's first command the arm waits where it was measured (held at
+        # rest by the command before it, or by a cell's homing).
+        t = min(max(0.0, float(times[0])), max(end, 0.0))
         taus, dts = [], []
-        while to_s - t > 1e-12:
-            if t >= schedule.hold_time_s:
-                tau, change = schedule.hold, math.inf
-            else:
-                k = max(int(np.searchsorted(times, t, side="right")) - 1, 0)
-                tau = schedule.torques[k]
-                change = times[k + 1] if k + 1 < len(times) else schedule.hold_time_s
-            dt = min(self.max_step_s, change - t, to_s - t)
-            taus.append(tau)
+        while end - t > 1e-12:
+            k = max(int(np.searchsorted(times, t + 1e-12, side="right")) - 1, 0)
+            change = times[k + 1] if k + 1 < len(times) else math.inf
+            dt = min(self.max_step_s, change - t, end - t)
+            taus.append(stream.torques[k])
             dts.append(dt)
             t = change if change - t <= dt + 1e-12 else t + dt
         x = np.asarray(state, dtype=float)
@@ -249,3 +244,34 @@ class StatePredictor:
             dt[0, :n] = dts[part]
             x = np.asarray(self._chunk(x, tau, dt, gravity_m_s2))[:, n - 1]
         return x
+
+
+@dataclass(frozen=True)
+class TorqueStream:
+    """The torques commanded over time: ``torques[k]`` from ``times_ns[k]`` on (ROS time).
+
+    A new plan replaces the stream from its own start (as the node's streamer does), so
+    this is what the arm gets across plan boundaries: a plan that has not started yet
+    leaves the one before it in force until then.
+    """
+
+    times_ns: np.ndarray
+    torques: np.ndarray
+
+    @staticmethod
+    def of(schedule: CommandSchedule, start_ns: int) -> TorqueStream:
+        times = np.append(schedule.start_times_s, schedule.hold_time_s)
+        return TorqueStream(start_ns + np.round(times * 1e9).astype(np.int64),
+                            np.vstack([schedule.torques, schedule.hold[None, :]]))
+
+    def replaced_from(self, schedule: CommandSchedule, start_ns: int,
+                      keep_after_ns: int | None = None) -> TorqueStream:
+        """This stream up to ``start_ns``, then ``schedule``'s (entries before
+        ``keep_after_ns``, except the one in force then, are dropped)."""
+        new = TorqueStream.of(schedule, start_ns)
+        keep = self.times_ns < start_ns
+        if keep_after_ns is not None:
+            first = max(int(np.searchsorted(self.times_ns, keep_after_ns, side="right")) - 1, 0)
+            keep[:first] = False
+        return TorqueStream(np.concatenate([self.times_ns[keep], new.times_ns]),
+                            np.vstack([self.torques[keep], new.torques]))

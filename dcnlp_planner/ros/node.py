@@ -33,7 +33,6 @@ publishing and recording:
 
 from __future__ import annotations
 
-from dataclasses import replace
 import json
 import os
 import signal
@@ -54,7 +53,6 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from dcnlp_planner.core.execution import state_at
 from dcnlp_planner.core.problem import PlannerConfig
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.errors import DcnlpError, InvalidInputError
@@ -152,40 +150,7 @@ class PlannerNode(Node):
         return parameters.planner_config(self._parameters_as_dict())
 
     def _warm_up(self) -> None:
-        """Solve the paper's case cold, a ball seen 0.1 s later, and one spliced update.
-
-        This primes the warm start and the supervisor's latency estimates (full solves and
-        updates) with representative times.
-        """
-        from dcnlp_planner.core.guess import shifted_guess
-        from dcnlp_planner.core.paper import paper_request
-        # The first solve of a process pays one-time costs (memory, the solver's set-up):
-        # it is not a sample of what the next one takes.
-        self.planner.solve(paper_request(0.0), warm=False)
-        cold = self.planner.solve(paper_request(0.0), warm=False)
-        later = paper_request(0.0)
-        later = replace(later, release=later.release.advanced(0.1))
-        again = self.planner.solve(later)
-        self.supervisor.record_solve_time("full", cold.solve_time_s)
-        self.supervisor.record_solve_time("full", again.solve_time_s)
-        note = ""
-        if again.succeeded:
-            dt = 0.05
-            spliced = replace(later, release=later.release.advanced(dt),
-                              start_state=tuple(state_at(again, dt)))
-            guess = shifted_guess(self.planner.nlp, again, dt)
-            # The first update loads (or compiles) the update solver: not a sample either.
-            # Counted, it put the update budget at its 0.5 s bound, so no update could
-            # splice in before the catch and a ball was caught, or missed, by one plan.
-            self.planner.solve_from_start(spliced, guess, warm=True, update=True)
-            began = time.perf_counter()
-            update = self.planner.solve_from_start(spliced, guess, warm=True, update=True)
-            self.supervisor.record_solve_time("update", time.perf_counter() - began)
-            note = f", update {update.status} in {update.solve_time_s * 1e3:.0f} ms"
-        self.planner.reset()
-        self.get_logger().info(
-            f"warm-up: cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
-            f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}")
+        self.get_logger().info(f"warm-up: {self.supervisor.warm_up()}")
 
     def _start_recording(self) -> None:
         """Open the bag when ``record`` is on; a failure is reported, planning goes on."""

@@ -345,4 +345,4 @@ class CellRun:
         if f.catch_s is None and dist <= self.settings.catch_radius_m:
             f.catch_s = rel
         if self.keep_paths:
-            f.path.append((rel, *ball, *ee))
+            f.path.append((rel, *ball, *ee, *self.sim.q, *self.sim.qd))

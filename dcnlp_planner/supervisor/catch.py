@@ -61,7 +61,7 @@ import numpy as np
 
 from dcnlp_planner.core.execution import (braking_phase, BrakingPhase, command_schedule,
                                           CommandSchedule, limit_violation, state_at,
-                                          StatePredictor)
+                                          StatePredictor, TorqueStream)
 from dcnlp_planner.core.guess import shifted_guess
 from dcnlp_planner.core.problem import InterceptRequest, Sphere, TargetRelease
 from dcnlp_planner.core.solver import InterceptPlanner, Solution
@@ -187,6 +187,7 @@ class CatchSupervisor:
         self._times = {"full": deque(maxlen=20), "update": deque(maxlen=20)}
         # Built here, not on first use: compiling it mid-flight would cost a catch.
         self._predictor = StatePredictor(planner.model)
+        self._stream: TorqueStream | None = None
         self._history: deque[BallEstimate] = deque(maxlen=500)  # raw estimates of the ball
         self.stats = {"estimates": 0, "targets": 0, "refined": 0, "published": 0,
                       "updates": 0, "full": 0, "replanned": 0, "skipped": 0, "refused": 0,
@@ -272,6 +273,42 @@ class CatchSupervisor:
         expected = 1.5 * float(np.percentile(samples, quantile)) if samples else 0.5
         return float(np.clip(expected + cfg.latency_margin_s, cfg.min_latency_budget_s,
                              cfg.max_latency_budget_s))
+
+    def warm_up(self) -> str:
+        """Solve the paper's case cold, a ball seen 0.1 s later, and one spliced update.
+
+        This primes the warm start and the latency estimates (full solves and updates) with
+        representative times; without it the first budget is the 0.5 s bound. Returns a
+        line saying what each took.
+        """
+        from dcnlp_planner.core.paper import paper_request
+        planner = self.planner
+        # The first solve of a process pays one-time costs (memory, the solver's set-up):
+        # it is not a sample of what the next one takes.
+        planner.solve(paper_request(0.0), warm=False)
+        cold = planner.solve(paper_request(0.0), warm=False)
+        later = paper_request(0.0)
+        later = replace(later, release=later.release.advanced(0.1))
+        again = planner.solve(later)
+        self.record_solve_time("full", cold.solve_time_s)
+        self.record_solve_time("full", again.solve_time_s)
+        note = ""
+        if again.succeeded:
+            dt = 0.05
+            spliced = replace(later, release=later.release.advanced(dt),
+                              start_state=tuple(state_at(again, dt)))
+            guess = shifted_guess(planner.nlp, again, dt)
+            # The first update loads (or compiles) the update solver: not a sample either.
+            # Counted, it put the update budget at its 0.5 s bound, so no update could
+            # splice in before the catch and a ball was caught, or missed, by one plan.
+            planner.solve_from_start(spliced, guess, warm=True, update=True)
+            began = time.perf_counter()
+            update = planner.solve_from_start(spliced, guess, warm=True, update=True)
+            self.record_solve_time("update", time.perf_counter() - began)
+            note = f", update {update.status} in {update.solve_time_s * 1e3:.0f} ms"
+        planner.reset()
+        return (f"cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
+                f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}")
 
     def record_solve_time(self, kind: str, seconds: float) -> None:
         """Add a sample to the latency estimate of ``kind`` (e.g. a warm-up solve)."""
@@ -376,11 +413,10 @@ class CatchSupervisor:
             if fresh:
                 # Measured, then carried to start_ns through the arm's dynamics under the
                 # torques the plan in force commands meanwhile (StatePredictor says why).
-                return (self._predictor.predict(
-                    joints.state, in_force.schedule,
-                    (joints.stamp_ns - in_force.start_ns) * 1e-9,
-                    (start_ns - in_force.start_ns) * 1e-9, cfg.gravity_m_s2),
-                    "joint_states")
+                with self._lock:
+                    stream = self._stream
+                return (self._predictor.predict(joints.state, stream, joints.stamp_ns,
+                                                start_ns, cfg.gravity_m_s2), "joint_states")
             return planned(start_ns), "plan"
         if fresh and cfg.start_from == "last_plan":
             return np.asarray(joints.state, dtype=float), "joint_states"
@@ -449,6 +485,10 @@ class CatchSupervisor:
         began = time.perf_counter()
         start_ns = self._splice("full", est)
         # Still the same ball: splice into the plan in force even when start_from is home.
+        # The newest measurement: a failed update before this can have made the step's
+        # one too old to use.
+        with self._lock:
+            joints = self._joints if self._joints is not None else joints
         state, source = self._start_state(start_ns, in_force, joints, update=tracking)
         values.update(mode="full", start_delay_s=(start_ns - est.stamp_ns) * 1e-9)
         try:
@@ -581,6 +621,15 @@ class CatchSupervisor:
                            values)
         plan = Plan(target, est, start_ns, sol, brake, schedule, mode, source)
         with self._lock:
+            # What the arm is commanded across plan boundaries, for the state predictor.
+            # A new ball's stream starts afresh: the last one's ended holding, and until
+            # the new plan starts the arm waits where it is measured. A second back is
+            # all a prediction reaches.
+            same_ball = self._in_force is not None and self._in_force.target == target
+            self._stream = (self._stream.replaced_from(schedule, start_ns,
+                                                       self.clock_ns() - 1_000_000_000)
+                            if same_ball and self._stream is not None
+                            else TorqueStream.of(schedule, start_ns))
             self._in_force = plan
             self._attempts = 0
             self.stats["published"] += 1
