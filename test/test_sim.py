@@ -252,3 +252,58 @@ def test_a_plan_streamed_into_mujoco_catches_the_ball():
     assert result.caught, result
     assert result.commands == len(schedule.torques) + 1
     assert result.catch_s == pytest.approx(sol.tf_s, abs=0.02)
+
+
+def test_the_catch_loop_closed_around_mujoco_catches_tracked_lobs():
+    """Supervisor, planner and the MuJoCo cell in one process (sim/loop.py), 2 mm noise.
+
+    The estimates stream at 100 Hz with 10 ms latency, the plans come from the real
+    planner and are executed by MuJoCo's 1 kHz effort controller, and the joint states it
+    publishes correct every update. Three seeded lobs: on this machine each is caught within
+    2 cm (3-6 mm); the loop's clock is the wall clock during a solve, so a loaded machine
+    may cost one throw its catch, never its approach (before the state predictor, the
+    misses were 5-70 cm).
+    """
+    from dcnlp_planner.core.problem import PlannerConfig
+    from dcnlp_planner.core.solver import InterceptPlanner
+    from dcnlp_planner.sim.loop import run_loop
+    planner = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=4))
+    chosen = [t for t in throws(4, "lobs", seed=0) if t.catchable]
+    assert len(chosen) == 3
+    cell, plans = run_loop(chosen, planner, CellSettings(noise_m=0.002), seed=0)
+    assert sum(r.caught for r in cell.results) >= 2, cell.results
+    assert max(r.miss_m for r in cell.results) < 0.1, cell.results
+    updates = [p for p in plans if p.mode == "update"]
+    assert len(updates) >= 3 * 3, "each throw is refined by updates"
+    assert all(p.start_source == "joint_states" for p in updates)
+
+
+def test_the_state_predictor_follows_mujoco_across_plan_boundaries():
+    """A measured state carried through two plans' torques, the second replacing the first."""
+    from dcnlp_planner.core.execution import command_schedule, StatePredictor, TorqueStream
+    from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
+    from dcnlp_planner.core.solver import InterceptPlanner
+    planner = InterceptPlanner(PlannerConfig(segments=30))
+    first = planner.solve(InterceptRequest(throws(1, "paper")[0].release))
+    second = planner.solve(InterceptRequest(throws(1, "lobs", seed=1)[0].release))
+    a, b = command_schedule(planner.model, first), command_schedule(planner.model, second)
+    stream = TorqueStream.of(a, 1_000_000_000).replaced_from(b, 1_150_000_000)
+    assert stream.times_ns[0] == 1_000_000_000
+    assert not np.any((stream.times_ns >= 1_150_000_000) & (stream.times_ns < 1_150_000_000))
+    x0 = np.array([0.1, 0.5, -0.2, 0.3, 0.4, -0.6])
+    # Waiting before the stream starts: the state is kept; then both plans' torques.
+    predictor = StatePredictor(planner.model)
+    np.testing.assert_array_equal(
+        predictor.predict(x0, stream, 900_000_000, 1_000_000_000, 9.81), x0)
+    predicted = predictor.predict(x0, stream, 1_050_000_000, 1_250_000_000, 9.81)
+    sim = ArmSimulator(timestep_s=1e-5)
+    sim.reset(x0[0::2], x0[1::2])
+    t_ns = 1_050_000_000
+    while t_ns < 1_250_000_000:
+        k = int(np.searchsorted(stream.times_ns, t_ns, side="right")) - 1
+        sim.hold(stream.torques[k])
+        sim.step()
+        t_ns += 10_000
+    expected = np.empty(6)
+    expected[0::2], expected[1::2] = sim.q, sim.qd
+    np.testing.assert_allclose(predicted, expected, atol=1e-4)

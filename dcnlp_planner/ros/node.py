@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 import threading
 import time
 
@@ -68,6 +69,24 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 REQUESTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+#: Niceness of the solver thread, above the node's other threads: the torque stream must
+#: go out on time, and a solve that takes a millisecond longer costs less. Measured in the
+#: simulated cell on two cores, the stream's commands went out up to 52 ms late (p99 10-14
+#: ms) while the solver had the CPU.
+SOLVER_NICENESS = 5
+#: Python's thread switch interval in the node process (s).
+GIL_SWITCH_S = 0.0005
+
+
+def _yield_cpu(niceness: int) -> None:
+    """Raise this thread's niceness (Linux schedules threads by their own; no root needed)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(),
+                       os.getpriority(os.PRIO_PROCESS, 0) + niceness)
+    except (AttributeError, OSError):  # not Linux, or not permitted: a slower stream
+        pass
 
 
 class PlannerNode(Node):
@@ -274,6 +293,7 @@ class PlannerNode(Node):
     # -- planning ----------------------------------------------------------------------------
 
     def _work(self) -> None:
+        _yield_cpu(SOLVER_NICENESS)
         while not self._stop.is_set():
             with self._wake:
                 while not self.supervisor.has_work() and not self._stop.is_set():
@@ -364,6 +384,9 @@ class PlannerNode(Node):
 
 
 def main(args=None) -> None:
+    # The torque stream's thread waits for the GIL at most this long (Python's default is
+    # 5 ms) while the worker or the executor runs Python code.
+    sys.setswitchinterval(GIL_SWITCH_S)
     # Our own SIGINT/SIGTERM handling: rclpy's would shut the context down first, and the
     # hold command that ends a running torque stream could no longer be published.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
