@@ -7,7 +7,7 @@
   ros__parameters:
     base_frame: base_link            # frame of releases, obstacles and outputs (no tf2)
     joint_names: [joint1, joint2, joint3]
-    segments: 50                     # (start-up) collocation segments n (50: re-plans 3-4x faster than 100)
+    segments: 30                     # (start-up) collocation segments n (30: the most catches in the simulated cell)
     scheme: hermite-simpson          # (start-up) hermite-simpson | trapezoidal | euler
     collision: links                 # (start-up) links | points (the paper's eq. 8)
     max_obstacles: 4                 # (start-up) sphere slots in the NLP

@@ -25,7 +25,7 @@ DEFAULTS = {name: default for name, default, _ in declarations()}
 def test_defaults_are_valid_and_make_the_default_planner_config():
     assert problem(DEFAULTS) is None
     cfg = planner_config(DEFAULTS)
-    assert (cfg.segments, cfg.scheme, cfg.collision) == (50, "hermite-simpson", "links")
+    assert (cfg.segments, cfg.scheme, cfg.collision) == (30, "hermite-simpson", "links")
     assert cfg.torque_limit_nm is None and cfg.velocity_limit_rad_s is None
     assert planner_config({**DEFAULTS, "torque_limit_nm": 50.0}).torque_limit_nm == 50.0
 

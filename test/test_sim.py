@@ -267,7 +267,7 @@ def test_the_catch_loop_closed_around_mujoco_catches_tracked_lobs():
     from dcnlp_planner.core.problem import PlannerConfig
     from dcnlp_planner.core.solver import InterceptPlanner
     from dcnlp_planner.sim.loop import run_loop
-    planner = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=4))
+    planner = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=4))
     chosen = [t for t in throws(4, "lobs", seed=0) if t.catchable]
     assert len(chosen) == 3
     cell, plans = run_loop(chosen, planner, CellSettings(noise_m=0.002), seed=0)

@@ -57,7 +57,7 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("base_frame", "base_link", desc("frame of releases, obstacles and outputs")),
         ("joint_names", ["joint1", "joint2", "joint3"],
          desc("names in JointTrajectory, joint 1 to 3")),
-        ("segments", 50, desc(
+        ("segments", 30, desc(
             "collocation segments n", True, integer_range=[IntegerRange(
                 from_value=4, to_value=400, step=1)])),
         ("scheme", "hermite-simpson", desc(f"transcription: {', '.join(SCHEMES)}", True)),

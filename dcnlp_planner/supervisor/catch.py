@@ -268,9 +268,10 @@ class CatchSupervisor:
         with self._lock:
             samples = list(self._times[kind]) or list(self._times["full"])
         # A full solve that misses its start costs a second full solve: its budget covers
-        # the slow tail (p90); an update that misses costs one estimate's time (p75).
-        quantile = 90 if kind == "full" else 75
-        expected = 1.5 * float(np.percentile(samples, quantile)) if samples else 0.5
+        # the slow tail (1.5 x p90). An update that misses costs one estimate's time, and
+        # every millisecond of its budget is time the arm runs open loop: 1.2 x p50.
+        quantile, factor = (90, 1.5) if kind == "full" else (50, 1.2)
+        expected = factor * float(np.percentile(samples, quantile)) if samples else 0.5
         return float(np.clip(expected + cfg.latency_margin_s, cfg.min_latency_budget_s,
                              cfg.max_latency_budget_s))
 

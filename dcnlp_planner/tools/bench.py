@@ -295,7 +295,7 @@ def run(quick: bool = False, progress=print) -> dict:
     out["fatrop_warm_intercept_error_m"] = fat_warms[-1].intercept_error_m
     del fat
 
-    progress("updates spliced into a plan, n = 50 (the node's size): fatrop (the default), "
+    progress("updates spliced into a plan, n = 50: fatrop (the default), "
              "IPOPT ...")
     count = 10 if quick else 40
     for key, cfg in (("update", PlannerConfig(segments=50, max_obstacles=1)),
@@ -376,7 +376,7 @@ def table(res: dict) -> str:
          f"J = {res['warm_cost']:.4f}, miss {res['warm_intercept_error_m'] * 1e3:.4f} mm",
          f"{res['speedup_warm']:.1f}x"),
         ("ours warm, next Rs of the sweep (median)", fmt("warm_next_rs_s"), "", ""),
-        ("update spliced every 10 ms, n = 50, fatrop (node default) p50 / p99",
+        ("update spliced every 10 ms, n = 50, fatrop (the update default) p50 / p99",
          f"{fmt('update_s')} / {fmt('update_s_p99')}", _gap(res, "update"), ""),
         ("the same updates with IPOPT (the previous default)", f"{fmt('update_ipopt_s')} / "
          f"{fmt('update_ipopt_s_p99')}", _gap(res, "update_ipopt"), ""),
