@@ -34,6 +34,7 @@ demo: venv
 	$(BIN)/dcnlp record-samples --out $(OUT)/bags
 	$(BIN)/replay info $(OUT)/bags/sweep
 	$(BIN)/replay $(OUT)/bags/sweep
+	$(BIN)/dcnlp catch-bench --quick --throws 3 --plot $(OUT)/catch
 	@echo "results, figures and recordings in $(OUT)/"
 
 test: venv

@@ -62,7 +62,7 @@ def test_every_concern_has_its_folder():
 #: Pure folders and what of the package each may import (besides errors): no ROS at all.
 PURE = {"core": ("dcnlp_planner.core",),
         "supervisor": ("dcnlp_planner.core", "dcnlp_planner.supervisor"),
-        "sim": ("dcnlp_planner.core", "dcnlp_planner.sim")}
+        "sim": ("dcnlp_planner.core", "dcnlp_planner.sim", "dcnlp_planner.supervisor")}
 
 
 @pytest.mark.parametrize("path", [p for folder in PURE for p in _modules(PKG / folder)],

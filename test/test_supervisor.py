@@ -239,7 +239,13 @@ def test_the_latency_budget_tracks_solves_is_bounded_and_can_be_fixed(planner, c
                       latency_margin_s=0.005)
     for _ in range(20):
         sup.record_solve_time("update", 0.004)
-    assert sup.latency_budget_s("update") == pytest.approx(1.5 * 0.004 + 0.005)
+    assert sup.latency_budget_s("update") == pytest.approx(1.2 * 0.004 + 0.005)
+    for _ in range(10):
+        sup.record_solve_time("full", 0.05)
+    for _ in range(10):
+        sup.record_solve_time("full", 0.1)
+    # Full solves cover their slow tail: 1.5 x the 90th percentile.
+    assert sup.latency_budget_s("full") == pytest.approx(1.5 * 0.1 + 0.005)
     for _ in range(20):
         sup.record_solve_time("full", 5.0)  # a stalled machine
     assert sup.latency_budget_s("full") == 0.3  # bounded: it cannot latch past the reach

@@ -266,8 +266,10 @@ class TorqueStream:
 
     def replaced_from(self, schedule: CommandSchedule, start_ns: int,
                       keep_after_ns: int | None = None) -> TorqueStream:
-        """This stream up to ``start_ns``, then ``schedule``'s (entries before
-        ``keep_after_ns``, except the one in force then, are dropped)."""
+        """Return this stream up to ``start_ns``, then ``schedule``'s.
+
+        Entries before ``keep_after_ns``, except the one in force then, are dropped.
+        """
         new = TorqueStream.of(schedule, start_ns)
         keep = self.times_ns < start_ns
         if keep_after_ns is not None:
