@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sys
 import threading
 import time
@@ -43,12 +42,9 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -58,7 +54,7 @@ from dcnlp_planner.core.problem import PlannerConfig
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.errors import DcnlpError, InvalidInputError
 from dcnlp_planner.ros import parameters
-from dcnlp_planner.ros.spinning import light_executor
+from dcnlp_planner.ros.spinning import log_at, run_node
 from dcnlp_planner.ros.streamer import TorqueStreamer
 from dcnlp_planner.supervisor.catch import CatchSupervisor, Outcome, Plan, SupervisorSettings
 from msg_adapters import conversions as conv
@@ -215,13 +211,7 @@ class PlannerNode(Node):
         msg = conv.diagnostic(level, message, values, self._now_ns(), self.get_name())
         self.pub_diag.publish(msg)
         self._record("/diagnostics", msg)
-        # One call site per severity: rclpy refuses a call site whose severity changes.
-        if level == "ERROR":
-            self.get_logger().error(message)
-        elif level == "WARN":
-            self.get_logger().warning(message)
-        else:
-            self.get_logger().info(message)
+        log_at(self.get_logger(), level, message)
 
     def _publish_effort(self, torques) -> None:
         msg = conv.effort_command(torques)
@@ -387,29 +377,7 @@ def main(args=None) -> None:
     # The torque stream's thread waits for the GIL at most this long (Python's default is
     # 5 ms) while the worker or the executor runs Python code.
     sys.setswitchinterval(GIL_SWITCH_S)
-    # Our own SIGINT/SIGTERM handling: rclpy's would shut the context down first, and the
-    # hold command that ends a running torque stream could no longer be published.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    node = None
-    try:
-        node = PlannerNode()
-        executor = light_executor()
-        executor.add_node(node)
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except DcnlpError as err:
-        print(f"planner_node: error: {err}")
-        raise SystemExit(2) from err
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PlannerNode, "planner_node", args)
 
 
 if __name__ == "__main__":

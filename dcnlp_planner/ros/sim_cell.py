@@ -39,25 +39,21 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
-import rclpy
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dcnlp_planner.errors import DcnlpError
-from dcnlp_planner.ros.spinning import light_executor
+from dcnlp_planner.ros.spinning import log_at, run_node
 from dcnlp_planner.sim.cell import CellRun, CellSettings, ThrowResult
 from dcnlp_planner.sim.throws import DISTRIBUTIONS, throws
 from msg_adapters import conversions as conv
@@ -160,13 +156,7 @@ class SimCellNode(Node):
             self._diag("ERROR", f"effort command ignored: {why}", {"values": len(msg.data)})
 
     def _diag(self, level: str, message: str, values: dict) -> None:
-        # One call site per severity: rclpy refuses a site whose severity changes.
-        if level == "ERROR":
-            self.get_logger().error(message)
-        elif level == "WARN":
-            self.get_logger().warning(message)
-        else:
-            self.get_logger().info(message)
+        log_at(self.get_logger(), level, message)
         self.pub_diag.publish(conv.diagnostic(level, message, values,
                                               self.get_clock().now().nanoseconds,
                                               name=DIAGNOSTIC_NAME))
@@ -280,27 +270,7 @@ def summary_values(summary: dict) -> dict:
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    node = None
-    try:
-        node = SimCellNode()
-        executor = light_executor()
-        executor.add_node(node)
-        while not stop.is_set() and not node.done.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except DcnlpError as err:
-        print(f"sim_cell: error: {err}")
-        raise SystemExit(2) from err
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimCellNode, "sim_cell", args, done=lambda node: node.done.is_set())
 
 
 if __name__ == "__main__":

@@ -24,13 +24,15 @@ destroyed, then the context. Every in-process user (samples, harness, tests) goe
 from __future__ import annotations
 
 import logging
+import signal
 import threading
-from typing import Iterable
+from typing import Callable, Iterable
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 LOG = logging.getLogger(__name__)
 
@@ -93,3 +95,47 @@ class BackgroundSpinner:
         if shutdown_context:
             rclpy.try_shutdown(context=self.context)
         return joined
+
+
+def log_at(logger, level: str, message: str) -> None:
+    """Log ``message`` at a diagnostic's level ("OK", "WARN" or "ERROR")."""
+    # One call site per severity: rclpy refuses a call site whose severity changes.
+    if level == "ERROR":
+        logger.error(message)
+    elif level == "WARN":
+        logger.warning(message)
+    else:
+        logger.info(message)
+
+
+def run_node(make_node: Callable[[], Node], program: str, args=None,
+             done: Callable[[Node], bool] | None = None) -> None:
+    """Run a node as a console script's main: spin until SIGINT, SIGTERM or ``done(node)``.
+
+    Our own signal handling, not rclpy's: rclpy's would shut the context down first, and a
+    node could no longer publish what it owes on the way out (the planner's hold command).
+    A :class:`DcnlpError` while building the node is printed and exits 2. The node's
+    ``shutdown()`` runs before it is destroyed.
+    """
+    from dcnlp_planner.errors import DcnlpError
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    node = None
+    try:
+        node = make_node()
+        executor = light_executor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok() and not (done is not None and done(node)):
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except DcnlpError as err:
+        print(f"{program}: error: {err}")
+        raise SystemExit(2) from err
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()

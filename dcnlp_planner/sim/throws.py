@@ -86,20 +86,22 @@ def is_catchable(release: TargetRelease, model: ArmModel,
     return bool(longest * step >= WINDOW_S)
 
 
-def _lob(rng: np.random.Generator) -> TargetRelease:
-    angle, dist = rng.uniform(-0.8, 0.8), rng.uniform(1.3, 1.9)
-    speed, up = rng.uniform(0.0, 0.8), rng.uniform(2.0, 3.2)
+def _toss(rng: np.random.Generator, distance_m: tuple[float, float],
+          toward_m_s: tuple[float, float], up_m_s: tuple[float, float]) -> TargetRelease:
+    """Toss a ball from ``distance_m`` out (within 0.8 rad of x), toward the base axis."""
+    angle, dist = rng.uniform(-0.8, 0.8), rng.uniform(*distance_m)
+    speed, up = rng.uniform(*toward_m_s), rng.uniform(*up_m_s)
     return TargetRelease(
         (dist * math.cos(angle), dist * math.sin(angle), rng.uniform(-0.3, 0.3)),
         (-speed * math.cos(angle), -speed * math.sin(angle), up))
+
+
+def _lob(rng: np.random.Generator) -> TargetRelease:
+    return _toss(rng, (1.3, 1.9), (0.0, 0.8), (2.0, 3.2))
 
 
 def _wide(rng: np.random.Generator) -> TargetRelease:
-    angle, dist = rng.uniform(-0.8, 0.8), rng.uniform(2.6, 3.2)
-    speed, up = rng.uniform(0.0, 0.3), rng.uniform(1.0, 2.5)
-    return TargetRelease(
-        (dist * math.cos(angle), dist * math.sin(angle), rng.uniform(-0.3, 0.3)),
-        (-speed * math.cos(angle), -speed * math.sin(angle), up))
+    return _toss(rng, (2.6, 3.2), (0.0, 0.3), (1.0, 2.5))
 
 
 def lobs(count: int, seed: int) -> list[TargetRelease]:
