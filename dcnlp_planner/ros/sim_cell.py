@@ -39,6 +39,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import threading
 import time
 
@@ -62,6 +63,9 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: The planner reads estimates with a deep history; so does this publisher keep them.
 ESTIMATES = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTIC_NAME = "dcnlp sim_cell: throw"
+#: Python's thread switch interval in the cell (s): an effort command is applied from when
+#: its callback runs, so waiting 5 ms (Python's default) for the GIL would delay it.
+CELL_GIL_SWITCH_S = 0.0005
 #: A physics loop that falls this far behind the wall clock (s) says so once.
 BEHIND_S = 0.02
 
@@ -270,6 +274,7 @@ def summary_values(summary: dict) -> dict:
 
 
 def main(args=None) -> None:
+    sys.setswitchinterval(CELL_GIL_SWITCH_S)
     run_node(SimCellNode, "sim_cell", args, done=lambda node: node.done.is_set())
 
 
