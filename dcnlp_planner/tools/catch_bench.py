@@ -122,6 +122,7 @@ def run(args, progress=print) -> dict:
         if sent is not None:
             latencies.append(arrival - sent)
     rates = _update_rates(summary["per_throw"], trajs, cell)
+    _planner_outcomes(summary["per_throw"], diags)
     lat = percentiles(latencies)
     summary.update({
         "update_hz": float(np.median(rates)) if rates else 0.0,
@@ -130,6 +131,22 @@ def run(args, progress=print) -> dict:
     if args.plot:
         _plot(args.plot, summary, trajs, paths, cell)
     return summary
+
+
+def _planner_outcomes(per_throw, diags) -> None:
+    """Add to each throw what the planner said of it: plans, and its last word if not a plan."""
+    from msg_adapters.conversions import diagnostic_values
+    by_target: dict[str, list] = {}
+    for _, d in diags:
+        values = diagnostic_values(d)
+        if "target_id" in values:
+            by_target.setdefault(values["target_id"], []).append(
+                (values.get("status"), d.status[0].message))
+    for r in per_throw:
+        said = by_target.get(f"throw{r['throw']}", [])
+        r["planner_plans"] = sum(1 for status, _ in said if status == "solved")
+        others = [text for status, text in said if status != "solved"]
+        r["planner_last_refusal"] = others[-1] if others else None
 
 
 def _update_rates(per_throw, trajs, cell) -> list[float]:
