@@ -332,3 +332,31 @@ def test_fusing_a_balls_estimates_sharpens_its_prediction():
     assert fused.position_sigma_m < 0.002 and fused.velocity_sigma_m_s < 0.05
     assert fuse(history, 0.0, 9.81) is history[-1]      # off
     assert fuse(history[:2], 0.5, 9.81) is history[1]   # too few to fit
+
+
+def test_a_ball_that_never_comes_within_reach_is_refused_three_times_then_counted(
+        planner, clock):
+    sup = _supervisor(planner, clock)
+    wide = TargetRelease((3.0, 0.0, 0.0), (0.0, 0.0, 1.0))  # lands 3 m out: never in reach
+    for seq in range(3):
+        clock.advance(0.01)
+        sup.on_estimate(_estimate(seq, clock.now_ns, _seen_at(wide, T0, clock.now_ns), "far"))
+        out = sup.step()
+        assert out.kind == "refuse" and out.status == "rejected"
+    assert "its later estimates are counted, not planned" in out.message
+    clock.advance(0.01)
+    sup.on_estimate(_estimate(3, clock.now_ns, _seen_at(wide, T0, clock.now_ns), "far"))
+    assert sup.step() is None and sup.stats["dropped"] >= 1
+    # A ball the arm could reach but not in time is refused every time: a faster plan
+    # (the budget walks down with each refusal) may still catch a later estimate.
+    late = _supervisor(planner, clock, latency_budget_s=1.9)
+    for seq in range(4):
+        clock.advance(0.01)
+        late.on_estimate(_estimate(seq, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "b"))
+        out = late.step()
+        assert out is not None and out.kind == "refuse", out
+    # The next ball is planned as usual.
+    clock.advance(0.01)
+    sup.on_estimate(_estimate(4, clock.now_ns, _seen_at(PAPER, clock.now_ns, clock.now_ns),
+                              "near"))
+    assert sup.step().kind == "publish"

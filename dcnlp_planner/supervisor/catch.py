@@ -63,7 +63,7 @@ from dcnlp_planner.core.execution import (braking_phase, BrakingPhase, command_s
                                           CommandSchedule, limit_violation, state_at,
                                           StatePredictor, TorqueStream)
 from dcnlp_planner.core.guess import shifted_guess
-from dcnlp_planner.core.problem import InterceptRequest, Sphere, TargetRelease
+from dcnlp_planner.core.problem import InterceptRequest, reach_window, Sphere, TargetRelease
 from dcnlp_planner.core.solver import InterceptPlanner, Solution
 from dcnlp_planner.errors import DcnlpError, UnreachableTargetError
 
@@ -73,6 +73,9 @@ LOG = logging.getLogger(__name__)
 MAX_PLAN_ATTEMPTS = 3
 #: Failed updates in a row after which a tracked ball gets a full solve.
 MAX_UPDATE_FAILURES = 3
+#: Estimates in a row of a new ball whose path never comes within reach, after which its
+#: further estimates are counted, not planned.
+MAX_NEVER_REACHABLE = 3
 
 
 @dataclass(frozen=True)
@@ -179,6 +182,7 @@ class CatchSupervisor:
         self._planned = -1          # sequence of the newest estimate a step has taken
         self._attempts = 0          # late full solves of the current estimate
         self._update_failures = 0   # failed updates in a row
+        self._never = 0             # estimates in a row whose ball never comes within reach
         self._retry = False         # plan the newest estimate again (its plan was late)
         self._lost = 0              # a target lost or past its catch: estimates dropped
         self._unreported = -1       # first estimate sequence no outcome has accounted for
@@ -225,6 +229,7 @@ class CatchSupervisor:
                 self._target += 1
                 self.stats["targets"] += 1
                 self._attempts = 0
+                self._never = 0
                 self._history.clear()
             self._history.append(est)
             self._newest = fuse(self._history, cfg.fusion_window_s, cfg.gravity_m_s2)
@@ -497,14 +502,25 @@ class CatchSupervisor:
             sol = self.planner.solve(request)
         except UnreachableTargetError:
             values["status"] = "rejected"
+            never = self._never_reachable(est)
             with self._lock:
                 self.stats["refused"] += 1
+                self._never = self._never + 1 if never else 0
+                if self._never >= MAX_NEVER_REACHABLE:
+                    # Its path misses the reach even from now: a tracker's next estimates
+                    # of it (100 a second) would each be refused with an ERROR.
+                    self._lost = target
                 # Nothing is learned from a refusal, so forget the slowest sample: a run of
                 # refusals walks the budget back toward typical solves instead of freezing
                 # it at a slow one's.
                 samples = self._times["full"]
                 if len(samples) > 1:
                     samples.remove(max(samples))
+            if self._lost == target:
+                return Outcome("refuse", "ERROR", "rejected", (
+                    f"release {est.sequence} rejected: the ball's path never comes within the "
+                    f"arm's reach ({MAX_NEVER_REACHABLE} estimates in a row); its later "
+                    "estimates are counted, not planned"), values)
             return Outcome("refuse", "ERROR", "rejected", (
                 f"release {est.sequence} rejected: the ball is out of the arm's reach by the "
                 f"time a plan can start ({values['start_delay_s']:.3f} s after its estimate), "
@@ -516,6 +532,16 @@ class CatchSupervisor:
                            f"release {est.sequence} rejected: {err}", values)
         self.record_solve_time("full", time.perf_counter() - began)
         return self._finish(est, target, sol, start_ns, source, "full", values)
+
+    def _never_reachable(self, est: BallEstimate) -> bool:
+        """Whether the ball's path from ``est``'s stamp on misses the reach altogether."""
+        cfg = self.planner.config
+        try:
+            reach_window(self.planner.model, est.release, self.settings.gravity_m_s2,
+                         cfg.tf_min_s, cfg.tf_max_s)
+        except UnreachableTargetError:
+            return True
+        return False
 
     def _count(self, key: str) -> None:
         with self._lock:
