@@ -85,7 +85,10 @@ def cell_run(tmp_path_factory):
     spinner = Spinner(context, cell, controller.node)
     try:
         end = time.monotonic() + 30
-        while not controller.estimates and time.monotonic() < end:
+        # Until both directions are matched: the cell's estimates reaching the controller
+        # does not mean the controller's commands reach the cell yet.
+        while ((not controller.estimates or controller.effort.get_subscription_count() == 0)
+               and time.monotonic() < end):
             time.sleep(0.01)
         # Mid-flight: two commands a controller must ignore, then one it must hold.
         controller.effort.publish(Float64MultiArray(data=[1.0, 2.0]))

@@ -345,7 +345,8 @@ class InterceptPlanner:
         return self.solve_from_start(request, primal, warm=False)
 
     def solve_from_start(self, request: InterceptRequest, start: WarmStart, *,
-                         warm: bool, update: bool = False, fallback: bool = True) -> Solution:
+                         warm: bool, update: bool = False, fallback: bool = True,
+                         fatrop: bool = True) -> Solution:
         """Solve from exactly ``start`` with the warm (or cold) solver options, no fallback.
 
         Given a plan's ``initial`` and ``warm_started``, this repeats its solve step for
@@ -353,6 +354,7 @@ class InterceptPlanner:
         start a busy node happened to have. ``update``: the warm options with the iteration
         cap of an update spliced into a plan in force (``update_max_iter``). ``fallback``:
         when fatrop fails, solve again with IPOPT; without it, fatrop's failure is returned.
+        ``fatrop=False``: IPOPT only, even for an update that fatrop would solve.
         """
         bounds = validate_request(self.model, self.config, request)
         if start.w.shape != (self.nlp.n_w,) or start.lam_g.shape != (self.nlp.n_g,):
@@ -360,11 +362,11 @@ class InterceptPlanner:
                 f"a start of {start.w.size} variables and {start.lam_g.size} constraints does "
                 f"not fit this NLP ({self.nlp.n_w} and {self.nlp.n_g}): it was recorded with "
                 "another structure (segments, scheme, collision or max_obstacles)")
-        return self._solve_from(request, bounds, start, warm, update, fallback)
+        return self._solve_from(request, bounds, start, warm, update, fallback, fatrop)
 
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool, update: bool = False,
-                    fallback: bool = True) -> Solution:
+                    fallback: bool = True, fatrop: bool = True) -> Solution:
         # Without multipliers a warm start is primal only: IPOPT's default barrier start.
         dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
         solver = ((self._solver_update if update else self._solver_warm) if dual
@@ -378,7 +380,7 @@ class InterceptPlanner:
             self._build_updates()
         # Updates are checked by the fast fixed-step integration (see _build_updates).
         check = self._update_check if update else None
-        fatrop_update = update and dual and self._fatrop_update is not None
+        fatrop_update = update and dual and fatrop and self._fatrop_update is not None
         if fatrop_update or self._fatrop_all:
             result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started,
                                                     fatrop_update)

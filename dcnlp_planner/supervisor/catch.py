@@ -71,6 +71,8 @@ LOG = logging.getLogger(__name__)
 
 #: Full solves of one estimate that may miss their start time before it is refused.
 MAX_PLAN_ATTEMPTS = 3
+#: Time (s) to the splice above which IPOPT retries an update fatrop failed.
+IPOPT_RETRY_MIN_S = 0.15
 #: Failed updates in a row after which a tracked ball gets a full solve.
 MAX_UPDATE_FAILURES = 3
 #: Estimates in a row of a new ball whose path never comes within reach, after which its
@@ -452,11 +454,17 @@ class CatchSupervisor:
         try:
             request = self._request(est, start_ns, state)
             guess = shifted_guess(self.planner.nlp, in_force.solution, dt)
-            # No IPOPT fallback inside the update: measured in the simulated cell, when
-            # fatrop failed an update, IPOPT's capped retry failed too and took 230-320 ms,
-            # a dozen estimates' time. The next estimate's update is the better retry.
+            # IPOPT retries a failed fatrop update only when the splice is far enough
+            # away: measured in the simulated cell, the capped retry took 230-320 ms and
+            # failed too, a dozen estimates' time, where the next estimate's update is the
+            # better retry; a plan announced ahead has the time.
             sol = self.planner.solve_from_start(request, guess, warm=True, update=True,
                                                 fallback=False)
+            if (not sol.succeeded and sol.nlp_solver == "fatrop"
+                    and (start_ns - self.clock_ns()) * 1e-9 > IPOPT_RETRY_MIN_S):
+                retry = self.planner.solve_from_start(request, guess, warm=True, update=True,
+                                                      fatrop=False)
+                sol = replace(retry, solve_time_s=retry.solve_time_s + sol.solve_time_s)
         except UnreachableTargetError as err:
             values.update(status="lost", mode="update", start_delay_s=dt)
             miss, sigma = self._miss(in_force.solution, in_force.start_ns, est)
