@@ -27,16 +27,13 @@ gravity compensation at the final configuration, or zero.
 from __future__ import annotations
 
 from dataclasses import dataclass
-import logging
 import math
 
 import numpy as np
 
 from dcnlp_planner.errors import ConfigurationError
-from dcnlp_planner.core.compiled import compile_functions
 from dcnlp_planner.core.model import ArmModel
-
-LOG = logging.getLogger(__name__)
+from dcnlp_planner.core.verification import held_torque_step
 
 HOLD_MODES = ("gravity", "zero")
 
@@ -196,26 +193,10 @@ class StatePredictor:
     """
 
     def __init__(self, model: ArmModel, max_step_s: float = 0.002) -> None:
-        import casadi as ca
-        x, tau = ca.SX.sym("x", 6), ca.SX.sym("tau", 3)
-        dt, g = ca.SX.sym("dt"), ca.SX.sym("g")
-
-        def f(state):
-            return model.forward_dynamics(state, tau, g)
-        k1 = f(x)
-        k2 = f(x + 0.5 * dt * k1)
-        k3 = f(x + 0.5 * dt * k2)
-        k4 = f(x + dt * k3)
-        step = ca.Function("dcnlp_predict_step", [x, tau, dt, g],
-                           [x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)])
-        try:
-            # Compiled, a 0.15 s prediction takes about 1 ms instead of 5 in the VM.
-            step = compile_functions(step.name(), [step])[0][step.name()]
-        except ConfigurationError as err:
-            LOG.warning("%s; state prediction runs in CasADi's virtual machine", err)
         # All steps of a prediction in one call (dt = 0 pads a chunk): a call per step
         # cost 50 us of Python each, 4-5 ms a prediction.
-        self._chunk = step.mapaccum("dcnlp_predict", PREDICT_CHUNK, [0], [0])
+        self._chunk = held_torque_step(model).mapaccum("dcnlp_predict", PREDICT_CHUNK,
+                                                       [0], [0])
         self.max_step_s = max_step_s
 
     def predict(self, state, stream: TorqueStream, from_ns: int, to_ns: int,
@@ -236,13 +217,15 @@ class StatePredictor:
             t = change if change - t <= dt + 1e-12 else t + dt
         x = np.asarray(state, dtype=float)
         for begin in range(0, len(dts), PREDICT_CHUNK):
-            tau = np.zeros((3, PREDICT_CHUNK))
+            # Held-torque parameters (torque, h = 1 s, gravity) of each step.
+            p = np.zeros((5, PREDICT_CHUNK))
+            p[3], p[4] = 1.0, gravity_m_s2
             dt = np.zeros((1, PREDICT_CHUNK))
             part = slice(begin, begin + PREDICT_CHUNK)
             n = len(dts[part])
-            tau[:, :n] = np.asarray(taus[part]).T
+            p[:3, :n] = np.asarray(taus[part]).T
             dt[0, :n] = dts[part]
-            x = np.asarray(self._chunk(x, tau, dt, gravity_m_s2))[:, n - 1]
+            x = np.asarray(self._chunk(x, p, dt))[:, n - 1]
         return x
 
 

@@ -59,9 +59,7 @@ class OpenLoopSimulator:
         self.segments = segments
         self.samples = samples_per_segment
         self.method = method
-        x = ca.SX.sym("x", 6)
-        p = ca.SX.sym("p", 5)  # torque (3), segment duration h (s), gravity (m/s^2)
-        ode = p[3] * model.forward_dynamics(x, p[:3], p[4])
+        x, p, ode = _held_torque_ode(model)
         grid = [(i + 1) / samples_per_segment for i in range(samples_per_segment)]
         if method == "cvodes":
             integ = ca.integrator("segment", "cvodes", {"x": x, "p": p, "ode": ode}, 0.0, grid,
@@ -73,7 +71,7 @@ class OpenLoopSimulator:
             # A fixed-step check for updates, where CVODES (about 20 ms at n = 50) would cost
             # more than the update: RK4_SUBSTEPS steps per sample, 32 a segment, within
             # 1e-8 of CVODES on the Table 2 motions (test_realtime.py).
-            seg = _rk4_segment(_rk4_step(ode, x, p), samples_per_segment)
+            seg = _rk4_segment(held_torque_step(model), samples_per_segment)
         else:
             raise ConfigurationError(f"open-loop check method must be 'cvodes' or 'rk4', got "
                                      f"{method!r}")
@@ -95,12 +93,24 @@ class OpenLoopSimulator:
 RK4_SUBSTEPS = 8
 
 
-def _rk4_step(ode, x, p) -> ca.Function:
-    """One RK4 step of ``1 / (samples x RK4_SUBSTEPS)`` of a segment, compiled if possible.
+def _held_torque_ode(model: ArmModel):
+    """``(x, p, xdot)``: the arm under torque ``p[:3]`` held for ``h = p[3]`` s, in unit time.
+
+    ``p[4]`` is gravity (m/s^2). With ``h = 1`` the time is seconds.
+    """
+    x = ca.SX.sym("x", 6)
+    p = ca.SX.sym("p", 5)  # torque (3), segment duration h (s), gravity (m/s^2)
+    return x, p, p[3] * model.forward_dynamics(x, p[:3], p[4])
+
+
+def held_torque_step(model: ArmModel) -> ca.Function:
+    """``(x, p, dt) -> x``: one RK4 step of the held-torque ODE, compiled if possible.
 
     Only the step is compiled (0.5 s with gcc; the whole unrolled segment took 14 s) and
-    called in a loop: the check then takes 0.7-1.3 ms at n = 50.
+    called in a loop: the open-loop check then takes 0.7-1.3 ms at n = 50. The state
+    predictor of the supervisor steps the same function (``h = 1``, ``dt`` in seconds).
     """
+    x, p, ode = _held_torque_ode(model)
     dt = ca.SX.sym("dt")
     k1 = ode
     k2 = ca.substitute(ode, x, x + 0.5 * dt * k1)
@@ -111,7 +121,8 @@ def _rk4_step(ode, x, p) -> ca.Function:
     try:
         return compile_functions(step.name(), [step])[0][step.name()]
     except ConfigurationError as err:
-        LOG.warning("%s; the open-loop check runs in CasADi's virtual machine", err)
+        LOG.warning("%s; the open-loop check and the state prediction run in CasADi's "
+                    "virtual machine", err)
         return step
 
 

@@ -22,6 +22,8 @@ from typing import Callable
 
 import numpy as np
 
+from dcnlp_planner.core.execution import TorqueStream
+
 
 class TorqueStreamer:
     """Send timed effort commands from a thread of its own.
@@ -42,9 +44,9 @@ class TorqueStreamer:
         self._thread.start()
 
     def start(self, schedule, start_ns: int) -> None:
-        events = [(start_ns + int(round(t * 1e9)), tau)
-                  for t, tau in zip(schedule.start_times_s, schedule.torques)]
-        events.append((start_ns + int(round(schedule.hold_time_s * 1e9)), schedule.hold))
+        # The supervisor's state predictor models this very stream: one definition of it.
+        stream = TorqueStream.of(schedule, start_ns)
+        events = list(zip(stream.times_ns.tolist(), stream.torques))
         with self._cv:
             self._events = [e for e in self._events if e[0] < start_ns] + events
             self._hold = schedule.hold

@@ -32,6 +32,7 @@ from typing import Callable
 
 import numpy as np
 
+from dcnlp_planner.core.execution import TorqueStream
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.sim.cell import CellRun, CellSettings
 from dcnlp_planner.sim.throws import Throw
@@ -59,13 +60,13 @@ def run_loop(throws: list[Throw], planner: InterceptPlanner,
 
     sup = CatchSupervisor(planner, now_ns, sup_settings)
     sup.warm_up()
-    pending: list[tuple[float, np.ndarray]] = []
+    pending: list[tuple[int, np.ndarray]] = []  # (ns, torque), as the streamer sends them
     plans, sequence = [], 0
     while not cell.done:
         now_s = now_ns() * 1e-9
-        while pending and pending[0][0] <= now_s:
-            t, tau = pending.pop(0)
-            cell.command(tau, t + transport_s)
+        while pending and pending[0][0] * 1e-9 <= now_s:
+            t_ns, tau = pending.pop(0)
+            cell.command(tau, t_ns * 1e-9 + transport_s)
         out = cell.advance(now_s)
         for est in out["estimates"]:
             sup.on_estimate(BallEstimate(sequence, int(round(est.stamp_s * 1e9)),
@@ -88,11 +89,9 @@ def run_loop(throws: list[Throw], planner: InterceptPlanner,
         if outcome is not None and outcome.kind == "publish":
             plan = outcome.plan
             plans.append(plan)
-            start_s = plan.start_ns * 1e-9
-            pending = [(t, tau) for t, tau in pending if t < start_s]
-            sched = plan.schedule
-            pending += [(start_s + t, tau) for t, tau in zip(sched.start_times_s, sched.torques)]
-            pending.append((start_s + sched.hold_time_s, sched.hold))
+            stream = TorqueStream.of(plan.schedule, plan.start_ns)
+            pending = [(t, tau) for t, tau in pending if t < plan.start_ns]
+            pending += list(zip(stream.times_ns.tolist(), stream.torques))
     return cell, plans
 
 
