@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import threading
 import time
 
@@ -54,7 +53,7 @@ from dcnlp_planner.core.problem import PlannerConfig
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.errors import DcnlpError, InvalidInputError
 from dcnlp_planner.ros import parameters
-from dcnlp_planner.ros.spinning import log_at, run_node
+from dcnlp_planner.ros.spinning import log_at, run_node, shorten_gil_switch
 from dcnlp_planner.ros.streamer import TorqueStreamer
 from dcnlp_planner.supervisor.catch import CatchSupervisor, Outcome, Plan, SupervisorSettings
 from msg_adapters import conversions as conv
@@ -72,8 +71,6 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 #: simulated cell on two cores, the stream's commands went out up to 52 ms late (p99 10-14
 #: ms) while the solver had the CPU.
 SOLVER_NICENESS = 5
-#: Python's thread switch interval in the node process (s).
-GIL_SWITCH_S = 0.0005
 
 
 def _yield_cpu(niceness: int) -> None:
@@ -90,6 +87,9 @@ class PlannerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("dcnlp_planner", **kwargs)
+        # In a process of its own or in someone else's: the torque stream must not wait
+        # 5 ms for the GIL.
+        shorten_gil_switch()
         self._lock = threading.Lock()
         self._declare_parameters()
         self._recorder = None
@@ -374,9 +374,6 @@ class PlannerNode(Node):
 
 
 def main(args=None) -> None:
-    # The torque stream's thread waits for the GIL at most this long (Python's default is
-    # 5 ms) while the worker or the executor runs Python code.
-    sys.setswitchinterval(GIL_SWITCH_S)
     run_node(PlannerNode, "planner_node", args)
 
 

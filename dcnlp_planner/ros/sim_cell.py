@@ -39,7 +39,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 import threading
 import time
 
@@ -54,7 +53,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dcnlp_planner.errors import DcnlpError
-from dcnlp_planner.ros.spinning import log_at, run_node
+from dcnlp_planner.ros.spinning import log_at, run_node, shorten_gil_switch
 from dcnlp_planner.sim.cell import CellRun, CellSettings, ThrowResult
 from dcnlp_planner.sim.throws import DISTRIBUTIONS, throws
 from msg_adapters import conversions as conv
@@ -63,9 +62,6 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: The planner reads estimates with a deep history; so does this publisher keep them.
 ESTIMATES = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTIC_NAME = "dcnlp sim_cell: throw"
-#: Python's thread switch interval in the cell (s): an effort command is applied from when
-#: its callback runs, so waiting 5 ms (Python's default) for the GIL would delay it.
-CELL_GIL_SWITCH_S = 0.0005
 #: A physics loop that falls this far behind the wall clock (s) says so once.
 BEHIND_S = 0.02
 
@@ -100,6 +96,9 @@ class SimCellNode(Node):
 
     def __init__(self, keep_paths: bool = False, **kwargs) -> None:
         super().__init__("dcnlp_sim_cell", **kwargs)
+        # An effort command is applied from when its callback runs: it must not wait 5 ms
+        # for the GIL behind the physics thread.
+        shorten_gil_switch()
         self._keep_paths = keep_paths
         for name, default, text in _declarations():
             try:
@@ -274,7 +273,6 @@ def summary_values(summary: dict) -> dict:
 
 
 def main(args=None) -> None:
-    sys.setswitchinterval(CELL_GIL_SWITCH_S)
     run_node(SimCellNode, "sim_cell", args, done=lambda node: node.done.is_set())
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 import threading
 from typing import Callable, Iterable
 
@@ -95,6 +96,22 @@ class BackgroundSpinner:
         if shutdown_context:
             rclpy.try_shutdown(context=self.context)
         return joined
+
+
+#: Python's thread switch interval (s) a node with timed threads of its own needs: the
+#: default 5 ms is how long a thread waits for the GIL while another runs Python code.
+GIL_SWITCH_S = 0.0005
+
+
+def shorten_gil_switch(seconds: float = GIL_SWITCH_S) -> None:
+    """Lower the process's thread switch interval to ``seconds`` (never raise it).
+
+    A node's own threads (the planner's torque stream, the cell's physics and controller)
+    are late by up to the interval whenever another thread of the process runs Python.
+    Measured in-process (test_track's stream): with 5 ms the node received 50 Hz
+    estimates at 10-20 Hz and made 0-7 updates; with 0.5 ms 10-15 updates every run.
+    """
+    sys.setswitchinterval(min(sys.getswitchinterval(), seconds))
 
 
 def log_at(logger, level: str, message: str) -> None:

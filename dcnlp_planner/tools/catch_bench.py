@@ -33,7 +33,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import sys
 import time
 
 import numpy as np
@@ -71,7 +70,7 @@ def run(args, progress=print) -> dict:
     """Throw ``args.throws`` balls at a planner_node process; return the figures."""
     import tempfile
 
-    from dcnlp_planner.ros.sim_cell import CELL_GIL_SWITCH_S, SimCellNode
+    from dcnlp_planner.ros.sim_cell import SimCellNode
     from dcnlp_planner.ros.spinning import BackgroundSpinner, light_executor
     from dcnlp_planner.tools.harness import NodeProcess, percentiles
     from msg_adapters.conversions import diagnostic_values
@@ -83,9 +82,8 @@ def run(args, progress=print) -> dict:
             cell = SimCellNode(context=planner.context, keep_paths=bool(args.plot),
                                parameter_overrides=_cell_parameters(args, summary_path))
             cell.pub_est = _Published(cell.pub_est)
-            # The cell's controller takes a command when its callback runs: a free GIL and
-            # a light executor keep that close to the command's arrival.
-            sys.setswitchinterval(CELL_GIL_SWITCH_S)
+            # The cell's controller takes a command when its callback runs: the light
+            # executor keeps that close to the command's arrival.
             spinner = BackgroundSpinner(planner.context, [cell],
                                         executor=light_executor(planner.context))
             started = time.monotonic()
