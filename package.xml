@@ -35,6 +35,8 @@
   <exec_depend>python3-mcap-pip</exec_depend>
   <!-- The simulated cell (sim_cell, dcnlp catch-bench): MuJoCo, also a pip key. -->
   <exec_depend>python3-mujoco-pip</exec_depend>
+  <!-- dcnlp map: Dask runs the grid on a LocalCluster or an existing cluster. -->
+  <exec_depend>python3-dask-distributed-pip</exec_depend>
   <!-- Draws the arm from joint_states with urdf/dcnlp_arm.urdf (launch/sim_cell.launch.py). -->
   <exec_depend>robot_state_publisher</exec_depend>
   <!-- Figures of the dcnlp tools (solve and sweep with their plot option). -->

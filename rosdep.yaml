@@ -23,3 +23,10 @@ python3-mujoco-pip:
   ubuntu:
     pip:
       packages: [mujoco]
+python3-dask-distributed-pip:
+  debian:
+    pip:
+      packages: [dask, distributed]
+  ubuntu:
+    pip:
+      packages: [dask, distributed]

@@ -42,7 +42,7 @@ setup(
     # On a Jazzy install rclpy and the messages come from ROS itself; the PyPI wheels
     # below are what a plain virtual environment needs instead.
     install_requires=["setuptools", "numpy", "casadi>=3.6", "mcap>=1.1", "PyYAML",
-                      "mujoco>=3.1"],
+                      "mujoco>=3.1", "dask[distributed]>=2024.1"],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
         "plots": ["matplotlib"],

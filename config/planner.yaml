@@ -35,5 +35,6 @@
     braking.duration_s: 0.4
     braking.segments: 20
     # static_obstacles: [0.761, -1.058, -1.486, 0.4]   # flat [x, y, z, r, ...], none by default
+    solution_library: ""             # (start-up) map file of `dcnlp map --segments 30 --max-obstacles 4`; "" = none
     record: false
     bag_dir: bags/recordings

@@ -46,3 +46,7 @@ class SolverError(DcnlpError):
 
 class BagError(DcnlpError):
     """A recording could not be written, read or replayed."""
+
+
+class MapFileError(DcnlpError):
+    """A catchability map (solution library) file is missing, damaged or does not fit."""

@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: Python import name -> package.xml key, for what is not a ROS package of the same name.
 PYTHON_KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "casadi": "python3-casadi-pip",
                "mcap": "python3-mcap-pip", "matplotlib": "python3-matplotlib",
-               "mujoco": "python3-mujoco-pip"}
+               "mujoco": "python3-mujoco-pip", "distributed": "python3-dask-distributed-pip"}
 #: Imported by the code but shipped by this package or Python itself.
 NOT_DEPENDENCIES = {"dcnlp_planner", "msg_adapters", "__future__", "setuptools"}
 

@@ -33,6 +33,8 @@ This module knows nothing of solvers' options or warm-start policy: that is
 from __future__ import annotations
 
 from dataclasses import dataclass
+import hashlib
+import json
 import logging
 import math
 
@@ -50,6 +52,9 @@ LOG = logging.getLogger(__name__)
 
 # Where unused obstacle slots sit (m): far from anything the arm can reach.
 PARKED_CENTER = (0.0, 0.0, 1.0e3)
+#: Version of the layout of ``w``, ``g`` and ``p`` documented above. Raise it whenever that
+#: layout changes: stored primal-dual points (catchability maps) carry it in their key.
+LAYOUT_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -203,6 +208,22 @@ class InterceptNlp:
         return ca.Function("stage", [x_k, u, z, x_next, h, g, obs],
                            [eq, ca.vertcat(*ineq) if ineq else ca.SX(0, 1)],
                            ["x_k", "u_k", "z_k", "x_next", "h", "g", "obstacles"], ["eq", "ineq"])
+
+    @property
+    def structure_hash(self) -> str:
+        """Key of this NLP's layout: a stored ``w``/``lam_g`` fits only an NLP of equal key.
+
+        It covers what selects the derivative cache's library (the structure key and the
+        arm's parameters, which fix the code) but not the compiler and CasADi version, which
+        change the binary and not the layout.
+        """
+        arm = self.model.params
+        doc = {"layout": LAYOUT_VERSION, "structure": list(self.config.structure_key),
+               "link_lengths_m": list(arm.link_lengths_m),
+               "link_masses_kg": list(arm.link_masses_kg),
+               "inertia_convention": arm.inertia_convention,
+               "n_w": self.n_w, "n_g": self.n_g, "n_p": self.n_p}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:24]
 
     def library_name(self, prefix: str) -> str:
         """C-identifier name of this structure's compiled library."""

@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from dcnlp_planner.core.guess import cold_guess
+from dcnlp_planner.core.library import SolutionLibrary
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
 from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, validate_request
@@ -59,6 +60,14 @@ _STATUS_WORDS = {
 #: seen 0.15 s later takes 235 iterations primal-dual, 18 primal-only and 21 cold.
 _CLOSE_PARAMETERS = 0.05
 _CLOSE_TF_S = 0.02
+#: A plan from the library's nearest row whose J exceeds this many times the J of the
+#: cheapest row near it is solved again from that row, and the better plan kept. Measured
+#: on the default map (dcnlp map-check, 100 probes): tossed balls change their catch basin
+#: between grid points, and the nearest row's basin was then 1.1-10x dearer.
+LIBRARY_RETRY_FACTOR = 2.0
+#: Whether a library start keeps the mapped point's multipliers (IPOPT's warm options) or
+#: only its primal point (the cold options from it).
+LIBRARY_DUALS = True
 
 
 @dataclass(frozen=True)
@@ -101,6 +110,9 @@ class Solution:
     #: The point the (final) solve started from. With ``warm_started`` it is all that
     #: :meth:`InterceptPlanner.solve_from_start` needs to reproduce this plan exactly.
     initial: WarmStart | None = None
+    #: Where the (final) solve started: "library" (the nearest mapped solution), "warm" (the
+    #: last solution, or a start the caller gave) or "cold" (the cold guess).
+    start: str = "cold"
 
     @property
     def succeeded(self) -> bool:
@@ -137,6 +149,7 @@ class Solution:
             "solve_time_s": self.solve_time_s,
             "iterations": self.iterations,
             "warm_started": self.warm_started,
+            "start": self.start,
             "fallback_used": self.fallback_used,
             "nlp_solver": self.nlp_solver,
             "costates_layout": "segments x 6: multiplier of segment k's defect, paper state order",
@@ -209,6 +222,9 @@ class InterceptPlanner:
         self.model = model if model is not None else ArmModel()
         self.verify = verify
         self._last: WarmStart | None = None
+        #: Warm starts for cold requests (:class:`~dcnlp_planner.core.library.SolutionLibrary`
+        #: of a map made for this NLP), or None.
+        self.library: SolutionLibrary | None = None
         started = time.perf_counter()
         self.nlp = InterceptNlp(self.config, self.model)
         self.scheme = self.nlp.scheme
@@ -299,28 +315,45 @@ class InterceptPlanner:
         self._last = None
 
     def solve(self, request: InterceptRequest, *, warm: bool = True,
-              initial: WarmStart | None = None, fallback: bool = True) -> Solution:
+              initial: WarmStart | None = None, fallback: bool = True,
+              library: bool = True) -> Solution:
         """Plan an interception for ``request``.
 
         Starts from ``initial`` if given, else from the last successful solution when
-        ``warm`` (and one exists), else from :meth:`cold_guess`. A warm start far from the
-        new optimum can stall IPOPT's small initial barrier; with ``fallback`` such a failure
-        is retried once from the cold guess (``Solution.fallback_used`` says so). Invalid
-        requests raise the package's errors; numerical failures come back as a Solution whose
-        ``status`` says so.
+        ``warm`` (and one exists) and the request is close to it, else (with ``library``)
+        from the nearest solution of :attr:`library`, else from :meth:`cold_guess`.
+        ``Solution.start`` says which. A warm start far from the new optimum can stall
+        IPOPT's small initial barrier; with ``fallback`` such a failure is retried once from
+        the cold guess (``Solution.fallback_used`` says so). Invalid requests raise the
+        package's errors; numerical failures come back as a Solution whose ``status`` says so.
         """
         tf_bounds = validate_request(self.model, self.config, request)
         warm_started = initial is not None or (warm and self._last is not None)
         start = initial if initial is not None else (
-            self._last if warm_started else self.cold_guess(request, tf_bounds))
+            self._last if warm_started else None)
         if initial is None and warm_started and not self._is_close(start, request, tf_bounds):
             # Measured: from another ball's optimum IPOPT needs 17-93 iterations, from the
             # cold guess built for this ball 20-34. Predictable latency wins.
-            warm_started = False
+            warm_started, start = False, None
+        kind = "warm" if warm_started else "cold"
+        match = None
+        if start is None and library and self.library is not None:
+            match = self.library.lookup(request)
+            if match is not None:
+                start, warm_started, kind = self._library_start(match.start), True, "library"
+        if start is None:
             start = self.cold_guess(request, tf_bounds)
-        sol = self._solve_from(request, tf_bounds, start, warm_started)
+        sol = replace(self._solve_from(request, tf_bounds, start, warm_started), start=kind)
+        if match is not None and match.alternative is not None and not (
+                sol.succeeded and sol.cost <= LIBRARY_RETRY_FACTOR * match.alternative_cost):
+            other = self._solve_from(request, tf_bounds, self._library_start(match.alternative),
+                                     True)
+            spent = sol.solve_time_s + other.solve_time_s
+            if (rank(other), other.cost) < (rank(sol), sol.cost):
+                sol = replace(other, start=kind)
+            sol = replace(sol, solve_time_s=spent)
         if fallback and warm_started and not sol.succeeded:
-            LOG.info("warm start ended %s; retrying cold", sol.status)
+            LOG.info("%s start ended %s; retrying cold", kind, sol.status)
             cold = self._solve_from(request, tf_bounds, self.cold_guess(request, tf_bounds),
                                     False)
             # The better of the two: solved before inaccurate before failed, then lower J.
@@ -330,6 +363,12 @@ class InterceptPlanner:
             else:
                 sol = replace(sol, solve_time_s=cold.solve_time_s + sol.solve_time_s)
         return sol
+
+    def _library_start(self, point: WarmStart) -> WarmStart:
+        """Return the start a library match gives: its primal point, with multipliers or not."""
+        if LIBRARY_DUALS:
+            return point
+        return self.nlp.zero_multipliers(point.w)
 
     def _is_close(self, start: WarmStart, request: InterceptRequest,
                   tf_bounds: tuple[float, float]) -> bool:
@@ -362,7 +401,8 @@ class InterceptPlanner:
                 f"a start of {start.w.size} variables and {start.lam_g.size} constraints does "
                 f"not fit this NLP ({self.nlp.n_w} and {self.nlp.n_g}): it was recorded with "
                 "another structure (segments, scheme, collision or max_obstacles)")
-        return self._solve_from(request, bounds, start, warm, update, fallback, fatrop)
+        return replace(self._solve_from(request, bounds, start, warm, update, fallback, fatrop),
+                       start="warm" if warm else "cold")
 
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool, update: bool = False,

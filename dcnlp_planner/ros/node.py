@@ -50,8 +50,9 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from dcnlp_planner.core.problem import PlannerConfig
+from dcnlp_planner.core.library import SolutionLibrary
 from dcnlp_planner.core.solver import InterceptPlanner
-from dcnlp_planner.errors import DcnlpError, InvalidInputError
+from dcnlp_planner.errors import DcnlpError, InvalidInputError, MapFileError
 from dcnlp_planner.ros import parameters
 from dcnlp_planner.ros.spinning import log_at, run_node, shorten_gil_switch
 from dcnlp_planner.ros.streamer import TorqueStreamer
@@ -100,6 +101,7 @@ class PlannerNode(Node):
         self.get_logger().info(
             f"built the {cfg.scheme}/{cfg.collision} NLP (n = {cfg.segments}, up to "
             f"{cfg.max_obstacles} obstacles) in {time.perf_counter() - started:.2f} s")
+        self._load_library()
         self.supervisor = CatchSupervisor(self.planner, self._now_ns)
         self._warm_up()
         self._start_recording()
@@ -163,6 +165,21 @@ class PlannerNode(Node):
 
     def _planner_config(self) -> PlannerConfig:
         return parameters.planner_config(self._parameters_as_dict())
+
+    def _load_library(self) -> None:
+        """Attach ``solution_library``; an unusable file is a WARN, and planning goes on."""
+        path = self._param("solution_library")
+        if not path:
+            return
+        try:
+            library = SolutionLibrary.load(path, self.planner.nlp)
+        except MapFileError as err:
+            self.get_logger().warning(f"solution_library not used: {err}; new balls start "
+                                      "from the cold guess")
+            return
+        self.planner.library = library
+        self.get_logger().info(f"solution_library {path}: {len(library)} mapped catches; "
+                               "diagnostics say start: library when a plan started from one")
 
     def _warm_up(self) -> None:
         self.get_logger().info(f"warm-up: {self.supervisor.warm_up()}")

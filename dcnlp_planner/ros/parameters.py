@@ -39,7 +39,8 @@ START_MODES = ("last_plan", "home")
 #: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
 STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
               "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
-              "solver.nlp_solver", "solver.update_solver", "record", "bag_dir", "bag_name")
+              "solver.nlp_solver", "solver.update_solver", "solution_library", "record",
+              "bag_dir", "bag_name")
 
 
 def _float_range(lo: float, hi: float) -> list[FloatingPointRange]:
@@ -140,6 +141,9 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("joint_state_max_age_s", 0.05, desc(
             "plans start from joint_states measured at most this long ago (s); older, from "
             "the plan in force", floating_point_range=_float_range(0.0, 10.0))),
+        ("solution_library", "", desc(
+            "a map file of 'dcnlp map' made for this NLP (--segments and --max-obstacles as "
+            "here): a new ball starts from its nearest mapped solution; empty: none", True)),
         ("record", False, desc(
             "record every run to an MCAP bag (rosbag2 layout)", True)),
         ("bag_dir", "bags/recordings", desc(

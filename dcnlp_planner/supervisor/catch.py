@@ -567,7 +567,7 @@ class CatchSupervisor:
             "nlp_solver": sol.nlp_solver,
             "tf_s": sol.tf_s, "intercept_error_m": sol.intercept_error_m,
             "min_clearance_m": sol.min_clearance_m, "warm_started": sol.warm_started,
-            "start": "warm" if sol.warm_started else "cold", "attempts": attempts,
+            "start": sol.start, "attempts": attempts,
             "start_ns": start_ns, "release_ns": est.stamp_ns,
             "start_delay_s": (start_ns - est.stamp_ns) * 1e-9,
             # Full precision (JSON floats round-trip): the replay repeats this very solve.

@@ -25,6 +25,7 @@ import logging
 import math
 import sys
 import time
+from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
@@ -125,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--seed", type=int, default=0, help="seed of the --starts guesses")
     solve.add_argument("--out", metavar="DIR", help="also write solution.json into DIR")
     solve.add_argument("--plot", metavar="DIR", help="write figures of the plan into DIR")
+    solve.add_argument("--library", metavar="FILE",
+                       help="a map file ('dcnlp map'): start from its nearest solution when "
+                            "one is near (the output's 'start' says: library, warm or cold)")
 
     sweep = sub.add_parser("sweep", help="reproduce Table 2 (Rs = 0 to 1.0 m)")
     sweep.add_argument("--center", nargs=3, type=finite_float, metavar=("X", "Y", "Z"),
@@ -183,6 +187,37 @@ def build_parser() -> argparse.ArgumentParser:
     samples = sub.add_parser("record-samples", help="record the sample bags with the node")
     samples.add_argument("--out", default="bags", help="directory of the bags (default bags)")
 
+    cmap = sub.add_parser("map", help="map where, when and at what cost the arm catches "
+                                      "(on Dask; resumes an interrupted map)")
+    cmap.add_argument("--out", required=True, metavar="FILE", help="the map file (.npz)")
+    cmap.add_argument("--quick", action="store_true",
+                      help="the small grid: 96 points, under a minute")
+    cmap.add_argument("--workers", type=int_at_least(0, "workers"), default=None, metavar="N",
+                      help="LocalCluster worker processes (default: one per core; 0 solves "
+                           "serially in this process)")
+    cmap.add_argument("--scheduler", metavar="ADDR",
+                      help="an existing Dask scheduler, tcp://HOST:PORT (its workers need "
+                           "dcnlp_planner installed)")
+    cmap.add_argument("--plot", metavar="DIR", help="draw slices of the map into DIR")
+    cmap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    cmap.add_argument("--segments", type=positive_int, default=None,
+                      help="n of the NLP (default 100, as 'dcnlp solve'; the node's default "
+                           "is 30, so map with --segments 30 for its solution_library)")
+    cmap.add_argument("--max-obstacles", type=int_at_least(1, "obstacle slots"), default=None,
+                      metavar="K", help="obstacle slots of the NLP (default: the obstacles "
+                                        "given, at least 1; the node's default is 4)")
+    cmap.add_argument("--obstacle", nargs=4, type=finite_float, action="append", default=[],
+                      metavar=("X", "Y", "Z", "R"), help="sphere obstacle, m (repeatable)")
+    cmap.add_argument("--start", nargs=6, type=finite_float, default=None, metavar="S",
+                      help="the arm's start state th1 w1 th2 w2 th3 w3 (rad, rad/s)")
+
+    mcheck = sub.add_parser("map-check", help="probe a map off its grid: does it agree with "
+                                              "direct solves, and how fast is its library")
+    mcheck.add_argument("file", help="a map file")
+    mcheck.add_argument("--probes", type=positive_int_or_one, default=100, help="default 100")
+    mcheck.add_argument("--seed", type=int, default=0, help="seed of the probes")
+    mcheck.add_argument("--json", action="store_true", help="print one JSON object")
+
     bench = sub.add_parser("bench", help="benchmark against a textbook baseline")
     bench.add_argument("--quick", action="store_true", help="a reduced run (< 1 min)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
@@ -221,7 +256,23 @@ def cmd_solve(args: argparse.Namespace) -> int:
     request = InterceptRequest(TargetRelease(tuple(args.release), tuple(args.velocity)),
                                obstacles, tuple(args.start))
     config = _config_from(args, max_obstacles=max(1, len(obstacles)))
+    library = None
+    if args.library:
+        from dcnlp_planner.core.library import read_map, SolutionLibrary
+        data = read_map(args.library)
+        # The map fixes the obstacle slots of its NLP: adopt them when they hold this
+        # request's obstacles, so that the library fits.
+        slots = data.description.get("planner", {}).get("max_obstacles")
+        if isinstance(slots, int) and slots >= len(obstacles):
+            config = replace(config, max_obstacles=slots)
     planner = InterceptPlanner(config)
+    if args.library:
+        library = SolutionLibrary(read_map(args.library, planner.nlp))
+        why = library.applies_to(request)
+        if why:
+            LOG.warning("the library %s does not apply (%s): solving without it",
+                        args.library, why)
+        planner.library = library
     minima = None
     if args.starts > 1:
         from dcnlp_planner.tools.multistart import COST_RTOL, multistart, Q_TOL_RAD, TF_TOL_S
@@ -298,6 +349,74 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return bench.main(args)
 
 
+def cmd_map(args: argparse.Namespace) -> int:
+    import os
+    from dcnlp_planner.tools import mapping
+    obstacles = tuple(Sphere(tuple(o[:3]), o[3]) for o in args.obstacle)
+    spec = mapping.spec_from(args.quick, args.segments, obstacles, args.start,
+                             args.max_obstacles)
+    workers = (os.cpu_count() or 1) if args.workers is None else args.workers
+    if not args.verbose:
+        # Dask logs every worker's start and stop at INFO, and sets its level on import.
+        import distributed  # noqa: F401
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+    print(f"dcnlp map: {spec.grid.size} grid points ({'quick' if args.quick else 'default'} "
+          f"grid) on " + (args.scheduler or (f"{workers} local workers" if workers
+                                             else "this process")), file=sys.stderr)
+    progress = mapping.Progress(spec.grid.size)
+    try:
+        run = mapping.compute_map(spec, args.out, workers=workers, scheduler=args.scheduler,
+                                  progress=progress.advance)
+    except KeyboardInterrupt:
+        print(f"dcnlp map: interrupted; the finished batches are kept in {args.out}.partial: "
+              "run the same command again to resume", file=sys.stderr)
+        return 130
+    doc = run.to_dict()
+    if args.plot:
+        from dcnlp_planner.core.library import read_map
+        from dcnlp_planner.tools import plots
+        paths = plots.plot_map(read_map(args.out), args.plot)
+        doc["plots"] = [str(p) for p in paths]
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(f"{run.points} points, {run.catchable} catchable "
+              + ", ".join(f"{k} {v}" for k, v in run.statuses.items() if k != "catchable" and v)
+              + f"; {run.seconds:.1f} s ({run.points_per_s:.2f} points/s on {run.engine}"
+              + (f", {run.resumed} resumed" if run.resumed else "") + f") -> {run.file}")
+    return 0
+
+
+def cmd_map_check(args: argparse.Namespace) -> int:
+    from dcnlp_planner.tools.map_check import check_map
+
+    def progress(done: int, total: int) -> None:
+        if done % 10 == 0 or done == total:
+            print(f"[{done}/{total}] probes", file=sys.stderr)
+    doc = check_map(args.file, args.probes, args.seed, progress)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    a, lib = doc["agreement"], doc["library"]
+    print(f"agreement with direct solves: {a['decided'] - a['disagreements']} of "
+          f"{a['decided']} decided probes ({a['rate']:.1%}); {a['boundary']} in boundary cells")
+    for c in a["cases"]:
+        print(f"  disagrees at {np.round(c['position_m'], 3).tolist()} m, v = "
+              f"{c['velocity_m_s']} m/s: map {c['map']}, direct {c['direct']} "
+              f"({c.get('direct_status')})")
+
+    def med(d):
+        return f"{d['median'] * 1e3:.0f} ms" if d.get("count") else "n/a"
+    print(f"library on {lib['catchable_probes']} catchable probes "
+          f"({lib['started_from_library']} started from it, {lib['fallbacks']} fell back cold): "
+          f"J no worse on {lib['j_no_worse_rate']:.1%} ({lib['j_better']} better, "
+          f"{lib['j_worse']} worse)")
+    print(f"median solve: library {med(lib['library_s'])}, cold {med(lib['cold_s'])}, warm "
+          f"re-plan {med(lib['warm_replan_s'])}; library / re-plan = "
+          f"{lib['library_over_replan']:.2f}")
+    return 0
+
+
 def cmd_record_samples(args: argparse.Namespace) -> int:
     from dcnlp_planner.tools.samples import record_samples
     for path in record_samples(args.out, progress=lambda m: print(m, file=sys.stderr)):
@@ -372,6 +491,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep, "bench": cmd_bench,
             "record-samples": cmd_record_samples, "stress": cmd_stress, "track": cmd_track,
             "catch-bench": cmd_catch_bench, "urdf": cmd_urdf, "info": cmd_info,
+            "map": cmd_map, "map-check": cmd_map_check,
             "replay": cmd_replay}
 
 

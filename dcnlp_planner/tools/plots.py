@@ -191,3 +191,82 @@ def plot_sweep(cases: Sequence, out_dir, config) -> list[Path]:
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     return paths
+
+
+#: Marker and colour of each reason a map point is not catchable.
+_NOT_CATCHABLE_STYLE = {"out_of_reach": ("x", "0.55"), "too_late": ("+", "tab:purple"),
+                        "infeasible": ("s", "tab:red"), "inaccurate": ("D", "tab:orange")}
+
+
+def plot_map(data, out_dir) -> list[Path]:
+    """One figure per release velocity: x-y slices at each release height, J where catchable.
+
+    Each panel also draws the arm's reach envelope at that height (the annulus between the
+    base-axis hole of radius L1 and the outer sphere, both about the base axis).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    grid = data.description["grid"]
+    planner = data.description["planner"]
+    lengths = data.description["arm"]["link_lengths_m"]
+    xs, ys, zs = (np.asarray(grid[k]) for k in ("x_m", "y_m", "z_m"))
+    velocities = grid["velocities_m_s"]
+    shape = (len(velocities), zs.size, ys.size, xs.size)
+    rows = data.rows
+    cost = rows["cost"].reshape(shape)
+    status = rows["status"].reshape(shape)
+    finite = rows["cost"][data.catchable]
+    vmin = max(float(finite.min()), 1e-2) if finite.size else 1.0
+    vmax = max(float(finite.max()), vmin * 10) if finite.size else 10.0
+    norm = matplotlib.colors.LogNorm(vmin=vmin, vmax=vmax)
+    step = (xs[1] - xs[0]) if xs.size > 1 else 0.2
+    steps = (ys[1] - ys[0]) if ys.size > 1 else 0.2
+    extent = (xs[0] - step / 2, xs[-1] + step / 2, ys[0] - steps / 2, ys[-1] + steps / 2)
+    angle = np.linspace(0, 2 * np.pi, 200)
+    paths = []
+    for v_index, velocity in enumerate(velocities):
+        fig, axes = plt.subplots(1, zs.size, figsize=(3.3 * zs.size + 1.5, 4.2), squeeze=False,
+                                 layout="constrained")
+        image = None
+        for z_index, z in enumerate(zs):
+            ax = axes[0, z_index]
+            image = ax.imshow(np.ma.masked_invalid(cost[v_index, z_index]), origin="lower",
+                              extent=extent, cmap="viridis", norm=norm, aspect="equal")
+            for reason, (marker, color) in _NOT_CATCHABLE_STYLE.items():
+                yi, xi = np.nonzero(status[v_index, z_index] == reason)
+                if yi.size:
+                    ax.scatter(xs[xi], ys[yi], marker=marker, c=color, s=14, lw=0.8,
+                               label=reason.replace("_", " "))
+            l1, reach = lengths[0], lengths[1] + lengths[2]
+            outer = np.sqrt(max(l1 ** 2 + reach ** 2 - z ** 2, 0.0)) if abs(z) <= reach else 0
+            for radius, style in ((l1, ":"), (outer, "--")):
+                if radius > 0:
+                    ax.plot(radius * np.cos(angle), radius * np.sin(angle), "k" + style, lw=0.8)
+            ax.plot(0, 0, "k^", ms=5)
+            ax.set_xlim(min(extent[0], -0.3), max(extent[1], outer + 0.05))
+            ax.set_ylim(extent[2], extent[3])
+            ax.set_title(f"released at z = {z:+.1f} m", fontsize=9)
+            ax.set_xlabel("x (m)")
+            if z_index == 0:
+                ax.set_ylabel("y (m)")
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        for ax in axes[0, 1:]:
+            for h, lab in zip(*ax.get_legend_handles_labels()):
+                if lab not in labels:
+                    handles.append(h)
+                    labels.append(lab)
+        if handles:
+            fig.legend(handles, labels, loc="outside lower center", ncol=len(handles),
+                       fontsize=8)
+        fig.colorbar(image, ax=axes[0, :].tolist(), label="J (N^2 m^2 s), catchable",
+                     shrink=0.85)
+        v = ", ".join(f"{c:+.1f}" for c in velocity)
+        fig.suptitle(f"Catchability map, release velocity ({v}) m/s; n = {planner['segments']}, "
+                     f"{planner['scheme']}; dashed: reach at that height, dotted: base-axis "
+                     "hole", fontsize=9)
+        name = "map_v" + "_".join(f"{c:+.1f}".replace("+", "p").replace("-", "m")
+                                  for c in velocity) + ".png"
+        paths.append(out / name)
+        fig.savefig(paths[-1], dpi=100)
+        plt.close(fig)
+    return paths

@@ -1,0 +1,299 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Catchability maps: serial and Dask equality, resume, the library's warm start, bad files."""
+
+import json
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+
+from dcnlp_planner.core.library import read_map, SolutionLibrary
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, TargetRelease
+from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.errors import MapFileError
+from dcnlp_planner.tools.mapping import compute_map, MapGrid, MapSpec
+
+#: The node's NLP (n = 30, 4 obstacle slots), so the node test below can use the same map.
+CONFIG = PlannerConfig(segments=30, max_obstacles=4, max_cpu_time_s=4.0)
+#: Two x lines of three points; (0.3, 0.4) lies over the hole around the base axis.
+TINY = MapSpec(grid=MapGrid(x_m=(0.3, 1.0, 1.2), y_m=(0.4, 0.6), z_m=(0.0,)), config=CONFIG)
+#: Everything but the wall time is a result of the grid alone.
+TIMED = {"solve_time_s"}
+
+
+def run(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "dcnlp_planner", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def serial_map(tmp_path_factory):
+    path = tmp_path_factory.mktemp("map") / "tiny.npz"
+    run_ = compute_map(TINY, path, workers=0)
+    return path, run_
+
+
+def _assert_same_rows(a, b):
+    ra, rb = read_map(a).rows, read_map(b).rows
+    for key in ra:
+        if key in TIMED:
+            continue
+        if ra[key].dtype.kind == "f":
+            assert np.array_equal(ra[key], rb[key], equal_nan=True), key
+        else:
+            assert np.array_equal(ra[key], rb[key]), key
+
+
+def test_serial_map_labels_and_stores_each_point(serial_map):
+    path, run_ = serial_map
+    assert run_.points == 6 and run_.engine == "serial" and run_.resumed == 0
+    data = read_map(path)
+    status = data.rows["status"]
+    # Independent of the solver: the point over the base-axis hole never enters the reach.
+    assert status[0] == "out_of_reach" and status[3] == "out_of_reach"
+    assert np.all(status[[1, 2, 4, 5]] == "catchable")
+    assert run_.catchable == 4 == int(data.catchable.sum())
+    # Each stored point is a plan: the end effector of its final state is on the ball.
+    planner = InterceptPlanner(CONFIG)
+    for i in np.flatnonzero(data.catchable):
+        states, torques, tf = planner.nlp.unpack(data.rows["w"][i])
+        assert tf == pytest.approx(data.rows["tf_s"][i])
+        ball = TargetRelease(tuple(data.rows["release_position_m"][i])).position_at(tf)
+        assert np.allclose(planner.model.end_effector(states[-1, 0::2]), ball, atol=1e-6)
+        assert np.allclose(data.rows["catch_point_m"][i], ball)
+        assert data.rows["peak_torque_nm"][i] == pytest.approx(np.abs(torques).max())
+    # The file is plain NumPy: readable without this package.
+    with np.load(path) as npz:
+        assert str(npz["format"]) == "dcnlp-map" and npz["w"].shape[0] == 6
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_dask_local_cluster_gives_the_serial_map(serial_map, tmp_path, workers):
+    path, _ = serial_map
+    out = tmp_path / f"dask{workers}.npz"
+    run_ = compute_map(TINY, out, workers=workers)
+    assert run_.engine == f"dask LocalCluster({workers})" and run_.points == 6
+    _assert_same_rows(path, out)
+
+
+def test_an_interrupted_map_resumes_where_it_stopped(serial_map, tmp_path):
+    path, _ = serial_map
+    out = tmp_path / "resumed.npz"
+
+    def stop(number):
+        raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        compute_map(TINY, out, workers=0, on_batch=stop)
+    parts = sorted(p.name for p in (tmp_path / "resumed.npz.partial").iterdir())
+    assert parts == ["batch_000000.npz", "manifest.json"] and not out.exists()
+    # Another grid may not pick up these parts.
+    other = MapSpec(grid=MapGrid(x_m=(1.0,), y_m=(0.4,), z_m=(0.0,)), config=CONFIG)
+    with pytest.raises(MapFileError, match="unfinished map of another grid"):
+        compute_map(other, out, workers=0)
+    run_ = compute_map(TINY, out, workers=0)
+    assert run_.resumed == 3 and run_.solved_now == 3
+    assert not (tmp_path / "resumed.npz.partial").exists()
+    _assert_same_rows(path, out)
+
+
+def test_library_warm_starts_a_cold_request_near_a_mapped_one(serial_map):
+    path, _ = serial_map
+    planner = InterceptPlanner(CONFIG)
+    request = InterceptRequest(TargetRelease((1.05, 0.45, 0.02)))
+    cold = planner.solve(request, warm=False)
+    planner.library = SolutionLibrary.load(path, planner.nlp)
+    planner.reset()
+    sol = planner.solve(request, warm=False)
+    assert cold.succeeded and sol.succeeded
+    assert sol.start == "library" and cold.start == "cold"
+    assert sol.to_dict()["start"] == "library"
+    assert sol.cost == pytest.approx(cold.cost, rel=1e-6)
+    assert sol.iterations < cold.iterations
+    # The nearest row is the grid point (1.0, 0.4, 0.0).
+    match = planner.library.lookup(request)
+    assert np.allclose(planner.library.data.rows["release_position_m"][match.index],
+                       (1.0, 0.4, 0.0))
+    # Nothing near, another start state or an obstacle the map did not have: cold.
+    far = InterceptRequest(TargetRelease((1.9, -0.9, 0.3)))
+    assert planner.library.lookup(far) is None
+    moved = InterceptRequest(request.release, start_state=(0.3, 0, 0, 0, 0, 0))
+    assert "start state" in planner.library.applies_to(moved)
+    assert planner.solve(moved, warm=False).start == "cold"
+
+
+def test_solve_cli_reports_its_start(serial_map):
+    path, _ = serial_map
+    proc = run("solve", "--json", "--segments", "30", "--release", "1.05", "0.45", "0.02",
+               "--library", str(path))
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["start"] == "library"
+    plain = run("solve", "--json", "--segments", "30")
+    assert json.loads(plain.stdout)["start"] == "cold"
+
+
+def _rewrite(src, dst, **changes):
+    with np.load(src) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    for key, value in changes.items():
+        value = value(arrays[key].copy()) if callable(value) else value
+        arrays[key] = value
+    np.savez_compressed(dst, **arrays)
+
+
+def _nan_in_catchable_w(w):
+    w[1, 5] = np.nan
+    return w
+
+
+@pytest.mark.parametrize("damage, words", [
+    ("missing", "does not exist"),
+    ("truncated", "not a readable map file"),
+    ("version", "format version 99"),
+    ("nan", "w of catchable grid point 1 is not finite"),
+    ("structure", "another NLP structure"),
+])
+def test_bad_map_files_get_one_line_errors(serial_map, tmp_path, damage, words):
+    path, _ = serial_map
+    bad = tmp_path / f"{damage}.npz"
+    segments = "30"
+    if damage == "truncated":
+        bad.write_bytes(path.read_bytes()[:4000])
+    elif damage == "version":
+        _rewrite(path, bad, format_version=np.array(99))
+    elif damage == "nan":
+        _rewrite(path, bad, w=_nan_in_catchable_w)
+    elif damage == "structure":
+        bad.write_bytes(path.read_bytes())
+        segments = "20"
+    with pytest.raises(MapFileError, match=words):
+        read_map(bad, InterceptPlanner(CONFIG).nlp if damage != "structure" else
+                 InterceptPlanner(PlannerConfig(segments=20, max_obstacles=4)).nlp)
+    proc = run("solve", "--segments", segments, "--library", str(bad))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_a_zip_that_is_not_a_map_is_refused(tmp_path):
+    bad = tmp_path / "other.npz"
+    with zipfile.ZipFile(bad, "w") as z:
+        z.writestr("x.npy", b"not numpy")
+    with pytest.raises(MapFileError):
+        read_map(bad)
+
+
+def test_a_scheduler_that_does_not_answer_is_one_line(tmp_path):
+    proc = run("map", "--quick", "--out", str(tmp_path / "m.npz"), "--scheduler",
+               "tcp://127.0.0.1:9", timeout=120)
+    assert proc.returncode == 2
+    errors = [line for line in proc.stderr.splitlines() if "error" in line]
+    assert len(errors) == 1 and "cannot reach the Dask scheduler" in errors[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_map_check_probes_agree_with_direct_solves(serial_map):
+    from dcnlp_planner.tools.map_check import check_map
+    path, _ = serial_map
+    doc = check_map(str(path), probes=4, seed=1)
+    assert doc["probes"] == 4 and len(doc["rows"]) == 4
+    for row in doc["rows"]:
+        assert row["map"] in ("catchable", "not", "boundary")
+        assert row["direct"] in ("catchable", "not")
+        if row["map"] != "boundary":
+            assert (row["map"] == "catchable") == (row["direct"] == "catchable"), row
+        if row["direct"] == "catchable":
+            assert row["library_start"] in ("library", "cold")
+
+
+def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map, tmp_path):
+    import time
+
+    import rclpy
+    from rcl_interfaces.msg import Log
+    from rclpy.parameter import Parameter
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from ros_harness import ahead, fresh_domain_id, Listener, release_msg, Spinner
+
+    from dcnlp_planner.ros.node import PlannerNode
+
+    path, _ = serial_map
+    broken = tmp_path / "broken.npz"
+    broken.write_bytes(b"PK\x03\x04 not a map")
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=fresh_domain_id())
+    nodes, spinner = [], None
+    try:
+        logs = []
+        watcher = rclpy.create_node("log_watcher", context=context)
+        rosout = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        watcher.create_subscription(Log, "/rosout", logs.append, rosout)
+        common = [Parameter("start_from", value="home"), Parameter("latency_margin_s", value=0.3),
+                  Parameter("max_intercept_error_m", value=0.05),
+                  Parameter("braking.segments", value=10)]
+        node = PlannerNode(context=context, parameter_overrides=[
+            *common, Parameter("solution_library", value=str(path))])
+        nodes.append(node)
+        assert node.planner.library is not None and len(node.planner.library) == 4
+        bad = PlannerNode(context=context, namespace="bad", parameter_overrides=[
+            *common, Parameter("solution_library", value=str(broken))])
+        nodes.append(bad)
+        assert bad.planner.library is None
+        listener = Listener(context)
+        spinner = Spinner(context, node, bad, listener.node, watcher)
+        time.sleep(1.0)  # discovery
+        # Not the warm-up's ball: the planner's last solution is not near it, the map is.
+        listener.release_pub.publish(release_msg(ahead(node), (1.15, 0.55, 0.0)))
+        assert listener.wait_for(lambda lst: any(
+            v.get("status") == "solved" for d in lst.diag_by_request().values()
+            for _, _, v in d), 20)
+        (values,) = [v for d in listener.diag_by_request().values() for _, _, v in d
+                     if v.get("status") == "solved"][:1]
+        assert values["start"] == "library"
+        assert listener.wait_for(lambda lst: lst.trajectories, 5)
+        end = time.monotonic() + 5
+        while time.monotonic() < end and not any(
+                "solution_library not used" in m.msg for m in logs):
+            time.sleep(0.05)
+        (warning,) = [m for m in logs if "solution_library not used" in m.msg]
+        assert warning.level == Log.WARN and "not a readable map file" in warning.msg
+    finally:
+        for n in nodes:
+            n.shutdown()
+        if spinner is not None:
+            spinner.stop()
+        else:
+            rclpy.shutdown(context=context)
+
+
+def test_map_cli_quick_json_contract_and_plots(tmp_path):
+    out, plots = tmp_path / "quick.npz", tmp_path / "plots"
+    proc = run("map", "--quick", "--out", str(out), "--json", "--plot", str(plots),
+               "--workers", "2")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert {"points", "catchable", "seconds", "points_per_s", "file"} <= doc.keys()
+    assert doc["points"] == 96 <= 100 and doc["file"] == str(out)
+    assert 0 < doc["catchable"] < doc["points"] and doc["points_per_s"] > 0
+    assert doc["engine"] == "dask LocalCluster(2)"
+    # The progress bar, and no Dask chatter.
+    assert "96/96 points" in proc.stderr and "points/s" in proc.stderr
+    assert "distributed" not in proc.stderr
+    assert sorted(p.name for p in plots.iterdir()) == [
+        "map_vp0.0_p0.0_p0.0.png", "map_vp0.0_p0.0_p2.0.png"]
+    assert read_map(out).points == 96
