@@ -35,6 +35,7 @@ demo: venv
 	$(BIN)/replay info $(OUT)/bags/sweep
 	$(BIN)/replay $(OUT)/bags/sweep
 	$(BIN)/dcnlp catch-bench --quick --throws 3 --plot $(OUT)/catch
+	$(BIN)/dcnlp map --quick --out $(OUT)/map/quick_map.npz --plot $(OUT)/map
 	@echo "results, figures and recordings in $(OUT)/"
 
 test: venv

@@ -29,7 +29,7 @@ from dcnlp_planner.errors import MapFileError
 from dcnlp_planner.tools.mapping import compute_map, MapGrid, MapSpec
 
 #: The node's NLP (n = 30, 4 obstacle slots), so the node test below can use the same map.
-CONFIG = PlannerConfig(segments=30, max_obstacles=4, max_cpu_time_s=4.0)
+CONFIG = PlannerConfig(segments=30, max_obstacles=4, max_cpu_time_s=60.0)
 #: Two x lines of three points; (0.3, 0.4) lies over the hole around the base axis.
 TINY = MapSpec(grid=MapGrid(x_m=(0.3, 1.0, 1.2), y_m=(0.4, 0.6), z_m=(0.0,)), config=CONFIG)
 #: Everything but the wall time is a result of the grid alone.

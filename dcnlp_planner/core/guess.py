@@ -33,12 +33,14 @@ from dcnlp_planner.errors import ConfigurationError
 
 def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[float, float],
                tf_fraction: float = 0.95, elbow: int | None = None,
-               bump_rad=None) -> WarmStart:
+               bump_rad=None, far_branch: bool = False) -> WarmStart:
     """Guess smoothly: cubic joint motion from the start to an IK solution at the ball.
 
     ``tf_fraction`` places the guessed t_f inside the reach window; ``elbow`` chooses the
     IK branch (None: the one nearer the start configuration); ``bump_rad`` (3) adds
     ``bump sin(pi t / t_f)`` to the joint angles, for diverse multistart guesses.
+    ``far_branch``: joint 1 turns to the other of its two solutions, the one farther from
+    the start (the arm reaches the ball from the other side of the base axis).
     """
     bump = np.zeros(3) if bump_rad is None else np.asarray(bump_rad, dtype=float)
     n = nlp.config.segments
@@ -47,9 +49,14 @@ def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[fl
     x0 = np.asarray(request.start_state)
     q0, qd0 = x0[0::2], x0[1::2]
     ball = request.release.position_at(tf, request.gravity_m_s2)
+    hint = float(q0[0])
+    if far_branch:
+        # The two joint-1 solutions lie symmetric about the ball's azimuth.
+        near = nlp.model.inverse_kinematics(ball, theta1_hint=hint)[0]
+        hint = 2.0 * math.atan2(float(ball[1]), float(ball[0])) - near
     options = []
     for e in ((1, -1) if elbow is None else (elbow,)):
-        qf = nlp.model.inverse_kinematics(ball, theta1_hint=float(q0[0]), elbow=e)
+        qf = nlp.model.inverse_kinematics(ball, theta1_hint=hint, elbow=e)
         options.append(q0 + (qf - q0 + math.pi) % (2 * math.pi) - math.pi)
     qf = min(options, key=lambda v: float(np.linalg.norm(v - q0)))
 

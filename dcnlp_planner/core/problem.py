@@ -327,4 +327,32 @@ def validate_request(model: ArmModel, config: PlannerConfig,
             raise ObstacleConflictError(
                 "every reachable intercept point lies inside an obstacle: the ball falls "
                 "through an obstacle while in reach; move or shrink the obstacles")
+        if not _some_catch_posture_is_clear(model, config, request, ball[free]):
+            raise ObstacleConflictError(
+                f"no collision-free catch: at every instant the ball is in reach "
+                f"({lo:.2f}-{hi:.2f} s) each of the arm's four catch postures (two for joint "
+                f"1, two for the elbow) comes within {config.clearance_m:g} m of a sphere; "
+                "move or shrink the obstacles")
     return lo, hi
+
+
+def _some_catch_posture_is_clear(model: ArmModel, config: PlannerConfig,
+                                 request: InterceptRequest, points: np.ndarray) -> bool:
+    """Whether the arm can hold the end effector at one of ``points`` clear of every sphere.
+
+    A necessary condition of any catch (the arm must be somewhere at t_f): it refuses in
+    milliseconds spheres that wall the catch off, which a solver would search for seconds.
+    """
+    for point in points:
+        try:
+            near = model.inverse_kinematics(point)[0]
+        except UnreachableTargetError:
+            continue
+        far = 2.0 * math.atan2(float(point[1]), float(point[0])) - near
+        for hint in (near, far):
+            for elbow in (1, -1):
+                q = model.inverse_kinematics(point, theta1_hint=hint, elbow=elbow)
+                clear = arm_clearances(model, q, request.obstacles, config.collision)
+                if np.all(clear >= config.clearance_m):
+                    return True
+    return False

@@ -259,6 +259,7 @@ class InterceptPlanner:
             self._fatrop_warm = ca.nlpsol("dcnlp_fatrop_warm", "fatrop", gap.nlp,
                                           {**gap.options, **_fatrop_options(cfg, True)})
         self._update_check: OpenLoopSimulator | None = None
+        self._capped: dict = {}
         self._updates_built = False
         self._fatrop_update = None
 
@@ -299,9 +300,10 @@ class InterceptPlanner:
 
     def cold_guess(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                    tf_fraction: float = 0.95, elbow: int | None = None,
-                   bump_rad=None) -> WarmStart:
+                   bump_rad=None, far_branch: bool = False) -> WarmStart:
         """See :func:`dcnlp_planner.core.guess.cold_guess`."""
-        return cold_guess(self.nlp, request, tf_bounds, tf_fraction, elbow, bump_rad)
+        return cold_guess(self.nlp, request, tf_bounds, tf_fraction, elbow, bump_rad,
+                          far_branch)
 
     # -- solving ---------------------------------------------------------------------------
 
@@ -383,6 +385,23 @@ class InterceptPlanner:
         primal = self.nlp.zero_multipliers(guess.w)
         return self.solve_from_start(request, primal, warm=False)
 
+    def solve_capped(self, request: InterceptRequest, guess: WarmStart,
+                     max_iter: int) -> Solution:
+        """Solve from ``guess``'s primal point with the cold options and ``max_iter`` at most.
+
+        The global strategy's candidates use it: one that has not converged within the cap
+        is not the cheap basin, and is given up rather than run to the full limit.
+        """
+        bounds = validate_request(self.model, self.config, request)
+        solver = self._capped.get(max_iter)
+        if solver is None:
+            solver = ca.nlpsol(f"dcnlp_capped_{max_iter}", "ipopt", self.nlp.nlp,
+                               {**_ipopt_options(self.config, False, max_iter),
+                                **self.nlp.solver_options})
+            self._capped[max_iter] = solver
+        return self._solve_from(request, bounds, self.nlp.zero_multipliers(guess.w), False,
+                                solver=solver)
+
     def solve_from_start(self, request: InterceptRequest, start: WarmStart, *,
                          warm: bool, update: bool = False, fallback: bool = True,
                          fatrop: bool = True) -> Solution:
@@ -406,11 +425,16 @@ class InterceptPlanner:
 
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool, update: bool = False,
-                    fallback: bool = True, fatrop: bool = True) -> Solution:
+                    fallback: bool = True, fatrop: bool = True, solver=None) -> Solution:
         # Without multipliers a warm start is primal only: IPOPT's default barrier start.
         dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
-        solver = ((self._solver_update if update else self._solver_warm) if dual
-                  else self._solver_cold)
+        # A capped solver given is IPOPT's, by design (solve_capped).
+        capped = solver is not None
+        if not capped:
+            solver = ((self._solver_update if update else self._solver_warm) if dual
+                      else self._solver_cold)
+        else:
+            fatrop = False
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(tf_bounds, self.config.torque_limit_nm,
                                    self.config.velocity_limit_rad_s)
@@ -421,7 +445,7 @@ class InterceptPlanner:
         # Updates are checked by the fast fixed-step integration (see _build_updates).
         check = self._update_check if update else None
         fatrop_update = update and dual and fatrop and self._fatrop_update is not None
-        if fatrop_update or self._fatrop_all:
+        if fatrop_update or (self._fatrop_all and not capped):
             result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started,
                                                     fatrop_update)
             if (stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded"

@@ -126,6 +126,11 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--seed", type=int, default=0, help="seed of the --starts guesses")
     solve.add_argument("--out", metavar="DIR", help="also write solution.json into DIR")
     solve.add_argument("--plot", metavar="DIR", help="write figures of the plan into DIR")
+    solve.add_argument("--strategy", choices=("global", "single"), default="global",
+                       help="with obstacles: global (default: each catch posture, free "
+                            "plan then obstacles, keep the best) or single (one cold solve)")
+    solve.add_argument("--budget", type=finite_float, default=None, metavar="S",
+                       help="time budget of the global strategy, s (default 4)")
     solve.add_argument("--library", metavar="FILE",
                        help="a map file ('dcnlp map'): start from its nearest solution when "
                             "one is near (the output's 'start' says: library, warm or cold)")
@@ -210,6 +215,13 @@ def build_parser() -> argparse.ArgumentParser:
                       metavar=("X", "Y", "Z", "R"), help="sphere obstacle, m (repeatable)")
     cmap.add_argument("--start", nargs=6, type=finite_float, default=None, metavar="S",
                       help="the arm's start state th1 w1 th2 w2 th3 w3 (rad, rad/s)")
+    cmap.add_argument("--velocity", nargs=3, type=finite_float, action="append", default=None,
+                      metavar=("VX", "VY", "VZ"),
+                      help="a release velocity, m/s (repeatable; replaces the grid's set)")
+    for axis in ("x", "y", "z"):
+        cmap.add_argument(f"--{axis}", nargs=3, type=finite_float, default=None,
+                          metavar=("START", "STOP", "COUNT"),
+                          help=f"release {axis} values, m: COUNT evenly from START to STOP")
 
     mcheck = sub.add_parser("map-check", help="probe a map off its grid: does it agree with "
                                               "direct solves, and how fast is its library")
@@ -217,6 +229,23 @@ def build_parser() -> argparse.ArgumentParser:
     mcheck.add_argument("--probes", type=positive_int_or_one, default=100, help="default 100")
     mcheck.add_argument("--seed", type=int, default=0, help="seed of the probes")
     mcheck.add_argument("--json", action="store_true", help="print one JSON object")
+
+    quality = sub.add_parser("quality-bench", help="generated obstacle scenarios: the default "
+                                                   "solve against a brute-force reference")
+    quality.add_argument("--scenarios", type=positive_int_or_one, default=20,
+                         help="how many (default 20, alternating one and two spheres)")
+    quality.add_argument("--seed", type=int, default=0, help="seed of the scenarios")
+    quality.add_argument("--starts", type=int_at_least(1, "starts"), default=32,
+                         help="multistart guesses of the reference (default 32)")
+    quality.add_argument("--jobs", type=positive_int_or_one, default=2,
+                         help="worker processes of the reference (default 2)")
+    quality.add_argument("--segments", type=positive_int, default=100, help="n (default 100)")
+    quality.add_argument("--clearance", type=finite_float, default=0.02,
+                         help="margin kept from every sphere, m (default 0.02, the node's)")
+    quality.add_argument("--budget", type=finite_float, default=None, metavar="S",
+                         help="time budget of the global strategy, s (default 4)")
+    quality.add_argument("--json", action="store_true", help="print one JSON object")
+    quality.add_argument("--out", metavar="DIR", help="also write quality.json into DIR")
 
     bench = sub.add_parser("bench", help="benchmark against a textbook baseline")
     bench.add_argument("--quick", action="store_true", help="a reduced run (< 1 min)")
@@ -265,6 +294,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
         slots = data.description.get("planner", {}).get("max_obstacles")
         if isinstance(slots, int) and slots >= len(obstacles):
             config = replace(config, max_obstacles=slots)
+    # Refused before the NLP is built: a request no plan can serve (unreachable, walled
+    # off by its spheres) gets its one-line error in milliseconds, not after a compile.
+    from dcnlp_planner.core.model import ArmModel
+    from dcnlp_planner.core.problem import validate_request
+    validate_request(ArmModel(), config, request)
     planner = InterceptPlanner(config)
     if args.library:
         library = SolutionLibrary(read_map(args.library, planner.nlp))
@@ -273,23 +307,39 @@ def cmd_solve(args: argparse.Namespace) -> int:
             LOG.warning("the library %s does not apply (%s): solving without it",
                         args.library, why)
         planner.library = library
-    minima = None
+    from dcnlp_planner.core import strategy
+    minima, result = None, None
+    if args.budget is not None and args.budget < 0:
+        print("dcnlp solve: error: --budget must not be negative", file=sys.stderr)
+        return 2
     if args.starts > 1:
-        from dcnlp_planner.tools.multistart import COST_RTOL, multistart, Q_TOL_RAD, TF_TOL_S
+        from dcnlp_planner.tools.multistart import multistart
         sol, minima, _ = multistart(planner, request, args.starts, args.seed, args.jobs)
+    elif obstacles and args.strategy == "global":
+        result = strategy.solve_global(planner, request, strategy.DEFAULT_BUDGET_S
+                                       if args.budget is None else args.budget)
+        sol, minima = result.best, list(result.minima)
     else:
         sol = planner.solve(request)
     doc = sol.to_dict()
+    doc["strategy"] = result.to_dict() if result is not None else {
+        "name": "multistart" if args.starts > 1 else "single"}
     if minima is not None:
         doc["local_minima"] = [m.to_dict() for m in minima]
-        doc["local_minima_tolerance"] = {"cost_rtol": COST_RTOL, "tf_s": TF_TOL_S,
-                                         "final_q_rad": Q_TOL_RAD}
+        doc["local_minima_tolerance"] = {"cost_rtol": strategy.COST_RTOL,
+                                         "tf_s": strategy.TF_TOL_S,
+                                         "final_q_rad": strategy.Q_TOL_RAD}
     if args.json:
         print(json.dumps(doc))
     else:
         print(_summary(sol))
+        if result is not None:
+            print(f"global strategy: {len(result.candidates)} candidates in "
+                  f"{result.seconds:.2f} s (budget {result.budget_s:g} s)")
         if minima is not None:
-            print(f"{len(minima)} distinct local minima from {args.starts} starts:")
+            where = (f"{args.starts} starts" if result is None
+                     else f"{len(result.candidates)} candidates")
+            print(f"{len(minima)} distinct local minima from {where}:")
             for m in minima:
                 qf = np.degrees(m.final_q)
                 print(f"  J = {m.cost:10.4f}  t_f = {m.tf_s:.4f} s  final angles "
@@ -353,8 +403,18 @@ def cmd_map(args: argparse.Namespace) -> int:
     import os
     from dcnlp_planner.tools import mapping
     obstacles = tuple(Sphere(tuple(o[:3]), o[3]) for o in args.obstacle)
+    axes = {}
+    for axis in ("x", "y", "z"):
+        values = getattr(args, axis)
+        if values is not None:
+            count = values[2]
+            if count != int(count) or not 1 <= count <= 1000:
+                print(f"dcnlp map: error: --{axis} COUNT must be an integer in [1, 1000], got "
+                      f"{count:g}", file=sys.stderr)
+                return 2
+            axes[axis] = (values[0], values[1], int(count))
     spec = mapping.spec_from(args.quick, args.segments, obstacles, args.start,
-                             args.max_obstacles)
+                             args.max_obstacles, velocities=args.velocity, axes=axes)
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers
     if not args.verbose:
         # Dask logs every worker's start and stop at INFO, and sets its level on import.
@@ -414,6 +474,45 @@ def cmd_map_check(args: argparse.Namespace) -> int:
     print(f"median solve: library {med(lib['library_s'])}, cold {med(lib['cold_s'])}, warm "
           f"re-plan {med(lib['warm_replan_s'])}; library / re-plan = "
           f"{lib['library_over_replan']:.2f}")
+    return 0
+
+
+def cmd_quality_bench(args: argparse.Namespace) -> int:
+    from dcnlp_planner.core import strategy
+    from dcnlp_planner.core.solver import InterceptPlanner
+    from dcnlp_planner.tools.scenarios import run_bench
+    if args.seed < 0 or not 0 <= args.clearance <= 1:
+        print("dcnlp quality-bench: error: --seed must not be negative and --clearance must be "
+              "in [0, 1] m", file=sys.stderr)
+        return 2
+    planner = InterceptPlanner(PlannerConfig(segments=args.segments, max_obstacles=2,
+                                             clearance_m=args.clearance))
+    budget = strategy.DEFAULT_BUDGET_S if args.budget is None else args.budget
+
+    def progress(done: int, total: int, row: dict) -> None:
+        d, r = row["default"], row["reference"]
+        print(f"[{done}/{total}] {row['name']}: default {d['status']} J = {d['cost']:.2f} in "
+              f"{d['seconds']:.2f} s; reference J = {r['cost']:.2f} ({r['seconds']:.0f} s); "
+              f"single J = {row['single']['cost']:.4g}", file=sys.stderr)
+    doc = run_bench(planner, args.scenarios, args.seed, args.starts, args.jobs, budget,
+                    progress)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(f"{'class':>5} {'n':>3} {'default within 5 %':>19} {'J / ref p50':>11} "
+              f"{'p90':>7} {'time p50':>9} {'p90':>6}   single within 5 %")
+        for kind, e in doc["table"].items():
+            d, sg = e["default"], e["single"]
+            print(f"{kind:>5} {e['scenarios']:>3} {d['reached']:>10} ({d['rate']:>5.0%}) "
+                  f"{d['ratio'].get('median', math.inf):>11.3f} "
+                  f"{d['ratio'].get('p90', math.inf):>7.3f} "
+                  f"{d['seconds'].get('median', math.nan):>8.2f}s "
+                  f"{d['seconds'].get('p90', math.nan):>5.2f}s   {sg['reached']} "
+                  f"({sg['rate']:.0%})")
+        print(f"obstacle-free cold solve: median {doc['free_cold_median_s'] * 1e3:.0f} ms; "
+              f"default with obstacles / that = {doc['default_over_free']:.1f}")
+    if args.out:
+        _write_json(args.out, "quality.json", doc)
     return 0
 
 
@@ -491,7 +590,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 COMMANDS = {"solve": cmd_solve, "sweep": cmd_sweep, "bench": cmd_bench,
             "record-samples": cmd_record_samples, "stress": cmd_stress, "track": cmd_track,
             "catch-bench": cmd_catch_bench, "urdf": cmd_urdf, "info": cmd_info,
-            "map": cmd_map, "map-check": cmd_map_check,
+            "map": cmd_map, "map-check": cmd_map_check, "quality-bench": cmd_quality_bench,
             "replay": cmd_replay}
 
 

@@ -47,8 +47,8 @@ import numpy as np
 from dcnlp_planner.core.library import FORMAT_VERSION, STATUSES, write_map
 from dcnlp_planner.core.model import ArmModel, ArmParameters, STANDARD_GRAVITY_M_S2
 from dcnlp_planner.core.solver import InterceptPlanner, rank
-from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, reach_window, Sphere,
-                                        TargetRelease)
+from dcnlp_planner.core.problem import (arm_clearances, InterceptRequest, PlannerConfig,
+                                        reach_window, Sphere, TargetRelease)
 from dcnlp_planner.errors import (ConfigurationError, MapFileError, ObstacleConflictError,
                                   UnreachableTargetError)
 
@@ -133,9 +133,10 @@ QUICK_GRID = MapGrid(x_m=_axis(0.6, 1.8, 4), y_m=_axis(-0.6, 0.6, 4), z_m=_axis(
                      velocities_m_s=THROW_VELOCITIES_M_S[:2])
 
 #: The planner a map is computed with: the CLI's ``solve`` structure (n = 100, one obstacle
-#: slot), and a CPU cap per solve so that a point the solver cannot do does not stall a
-#: worker (catchable points take 0.05-2 s).
-MAP_CONFIG = PlannerConfig(max_obstacles=1, max_cpu_time_s=4.0)
+#: slot). Its solves stop on their iteration cap (500), not on CPU time: a CPU-time cap made
+#: one of 1,980 points "infeasible" on a loaded machine and "catchable" on an idle one
+#: (4.4 s against 4.8 s), and a map must not depend on the load. 60 s is a safety net only.
+MAP_CONFIG = PlannerConfig(max_obstacles=1, max_cpu_time_s=60.0)
 
 
 @dataclass(frozen=True)
@@ -356,6 +357,22 @@ def _client(workers: int, scheduler: str | None):
     return Client(cluster), cluster
 
 
+def _check_start(planner: InterceptPlanner, spec: MapSpec) -> None:
+    """Refuse at once a map whose every point would be refused for its obstacles."""
+    grid = spec.grid
+    clear = arm_clearances(planner.model, np.asarray(grid.start_state)[0::2], grid.obstacles,
+                           spec.config.collision)
+    bad = np.flatnonzero(clear < spec.config.clearance_m)
+    if bad.size:
+        o = grid.obstacles[bad[0]]
+        raise ObstacleConflictError(
+            f"obstacle {bad[0]} (centre {o.center_m} m, radius {o.radius_m:g} m) contains the "
+            "arm's start configuration: no grid point could be caught; move or shrink it")
+    if len(grid.obstacles) > spec.config.max_obstacles:
+        raise ConfigurationError(f"{len(grid.obstacles)} obstacles exceed the "
+                                 f"{spec.config.max_obstacles} slots of the map's NLP")
+
+
 def compute_map(spec: MapSpec, out: str | Path, *, workers: int = 0,
                 scheduler: str | None = None,
                 progress: Callable[[int], None] | None = None,
@@ -375,6 +392,7 @@ def compute_map(spec: MapSpec, out: str | Path, *, workers: int = 0,
     try:
         # Built here first, so the workers find its compiled derivatives in the cache.
         planner = _planner(spec.config, spec.arm)
+        _check_start(planner, spec)
         structure = planner.nlp.structure_hash
         batches = spec.grid.batches()
         parts = _open_parts(out, spec, structure)
@@ -427,10 +445,19 @@ def compute_map(spec: MapSpec, out: str | Path, *, workers: int = 0,
 
 def spec_from(quick: bool, segments: int | None = None,
               obstacles: Sequence[Sphere] = (), start_state: Sequence[float] | None = None,
-              max_obstacles: int | None = None) -> MapSpec:
-    """Return the spec of ``dcnlp map``'s options."""
+              max_obstacles: int | None = None,
+              velocities: Sequence[Sequence[float]] | None = None,
+              axes: dict | None = None) -> MapSpec:
+    """Return the spec of ``dcnlp map``'s options.
+
+    ``axes`` maps "x", "y", "z" to (start, stop, count) and replaces that axis of the grid;
+    ``velocities`` replaces its set of release velocities.
+    """
     grid = QUICK_GRID if quick else DEFAULT_GRID
-    grid = replace(grid, obstacles=tuple(obstacles),
+    changes = {f"{k}_m": _axis(*v) for k, v in (axes or {}).items()}
+    if velocities:
+        changes["velocities_m_s"] = tuple(tuple(float(c) for c in v) for v in velocities)
+    grid = replace(grid, obstacles=tuple(obstacles), **changes,
                    start_state=tuple(start_state) if start_state is not None else grid.start_state)
     config = MAP_CONFIG
     if segments is not None:

@@ -15,42 +15,21 @@
 """Multistart: many diverse cold guesses, the best plan, and the distinct local minima.
 
 Guesses are deterministic for a seed: guess 0 is the planner's own cold guess; guess i > 0
-alternates the IK elbow branch, draws the guessed t_f inside the reach window and adds a
-random ``bump sin(pi t / t_f)`` (rad) to each joint. Each guess is solved independently, so
-``jobs > 1`` (worker processes) gives exactly the serial results.
+alternates the IK elbow branch and, every second pair, joint 1's branch, draws the guessed
+t_f inside the reach window and adds a random ``bump sin(pi t / t_f)`` (rad) to each
+joint. Each guess is solved independently, so ``jobs > 1`` (worker processes) gives exactly
+the serial results.
 """
 
 from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 
 import numpy as np
 
 from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, validate_request
 from dcnlp_planner.core.solver import InterceptPlanner, Solution
-
-#: Two solutions are one local minimum when J agrees to this relative amount, t_f to
-#: TF_TOL_S and every final joint angle to Q_TOL_RAD.
-COST_RTOL = 1e-5
-TF_TOL_S = 1e-4
-Q_TOL_RAD = 1e-3
-
-
-@dataclass(frozen=True)
-class LocalMinimum:
-    """One distinct local minimum: its J, t_f (s), final angles (rad) and how often found."""
-
-    cost: float
-    tf_s: float
-    final_q: tuple[float, float, float]
-    found: int
-    first_start: int
-
-    def to_dict(self) -> dict:
-        return {"cost": self.cost, "tf": self.tf_s,
-                "final_q_deg": [float(np.degrees(v)) for v in self.final_q],
-                "found": self.found, "first_start": self.first_start}
+from dcnlp_planner.core.strategy import distinct_minima, LocalMinimum
 
 
 def guess_parameters(starts: int, seed: int) -> list[dict]:
@@ -59,7 +38,8 @@ def guess_parameters(starts: int, seed: int) -> list[dict]:
     out = [{}]
     for i in range(1, starts):
         out.append({"elbow": 1 if i % 2 else -1, "tf_fraction": float(rng.uniform(0.3, 0.99)),
-                    "bump_rad": rng.normal(0.0, 0.6, size=3).tolist()})
+                    "bump_rad": rng.normal(0.0, 0.6, size=3).tolist(),
+                    "far_branch": bool((i // 2) % 2)})
     return out
 
 
@@ -98,18 +78,7 @@ def multistart(planner: InterceptPlanner, request: InterceptRequest, starts: int
             sol = _solve_one(planner, request, r)
             rows.append((sol.status, sol.cost, sol.tf_s, tuple(sol.q[-1]),
                          sol.intercept_error_m))
-    minima: list[LocalMinimum] = []
-    for i, (status, cost, tf, qf, _) in enumerate(rows):
-        if status != "solved":
-            continue
-        for j, m in enumerate(minima):
-            if (abs(m.cost - cost) <= COST_RTOL * abs(cost) and abs(m.tf_s - tf) <= TF_TOL_S
-                    and max(abs(a - b) for a, b in zip(m.final_q, qf)) <= Q_TOL_RAD):
-                minima[j] = LocalMinimum(m.cost, m.tf_s, m.final_q, m.found + 1, m.first_start)
-                break
-        else:
-            minima.append(LocalMinimum(cost, tf, tuple(float(v) for v in qf), 1, i))
-    minima.sort(key=lambda m: m.cost)
+    minima = distinct_minima([row[:4] for row in rows])
     best_index = minima[0].first_start if minima else 0
     best = _solve_one(planner, request, recipes[best_index])
     return best, minima, rows

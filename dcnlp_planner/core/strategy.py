@@ -1,0 +1,242 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The global strategy: the least-energy catch around obstacles, without being asked.
+
+A single cold solve with an obstacle in the arm's direct path often ends in a poor basin
+(or none): measured on the issue's case, J = 1.2e6 and a 2.6 m open-loop miss, where the
+best of 32 starts is J = 127. What finds the good basin is the catch posture: joint 1 has
+two solutions for a ball (symmetric about its azimuth), and the elbow two. So, for each
+of the four postures, :func:`solve_global`
+
+1. solves the request *without* its obstacles from a cold guess ending in that posture
+   (cheap and reliable). Measured: the same plans from a coarse twin (n = 30, resampled)
+   led the next step into other, 2-10x dearer basins on two of six scenarios;
+2. solves the request with its obstacles from that plan (a one-step continuation in the
+   obstacles, primal start with IPOPT's cold options: the warm options' small barrier
+   stalls when constraints become active), cheapest free plan first;
+
+then the plain cold guess, and, only when nothing converged, a direct cold solve from each
+other posture, and, past the budget too, the planner's own cold solve to its full limits.
+It keeps the best plan (solved before inaccurate before failed, then the lower J) and the
+distinct minima it met. Each candidate
+is capped at :data:`CANDIDATE_MAX_ITER` iterations: a basin that has not converged by then
+is not the cheap one, and a failing solve would otherwise take 5 s. A capped candidate that
+is feasible and cheaper than every solved plan is let finish.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+import math
+import time
+
+import numpy as np
+
+from dcnlp_planner.core.problem import InterceptRequest, validate_request
+
+#: Iteration caps: a candidate with the obstacles at the planner's n (the good basins took
+#: 15-31 iterations on the generated scenarios; a failing candidate costs its whole cap,
+#: 8-16 ms an iteration at n = 100), an obstacle-free plan, and the finish of a promising
+#: candidate.
+CANDIDATE_MAX_ITER = 40
+DIRECT_MAX_ITER = 150
+FREE_MAX_ITER = 150
+FINISH_MAX_ITER = 100
+#: A candidate that stopped on its cap is promising when its constraints hold this well
+#: (rad, m, m^2 by row) and its J is below every solved plan's.
+PROMISING_VIOLATION = 1e-3
+#: Default time budget (s) of :func:`solve_global`: no new candidate starts after it.
+DEFAULT_BUDGET_S = 4.0
+#: Two solutions are one local minimum when J agrees to this relative amount, t_f to
+#: TF_TOL_S and every final joint angle to Q_TOL_RAD.
+COST_RTOL = 1e-5
+TF_TOL_S = 1e-4
+Q_TOL_RAD = 1e-3
+
+
+@dataclass(frozen=True)
+class LocalMinimum:
+    """One distinct local minimum: its J, t_f (s), final angles (rad) and how often found."""
+
+    cost: float
+    tf_s: float
+    final_q: tuple[float, float, float]
+    found: int
+    first_start: int
+
+    def to_dict(self) -> dict:
+        """Return the JSON form of ``local_minima`` (angles in degrees)."""
+        return {"cost": self.cost, "tf": self.tf_s,
+                "final_q_deg": [float(np.degrees(v)) for v in self.final_q],
+                "found": self.found, "first_start": self.first_start}
+
+
+def distinct_minima(rows) -> list[LocalMinimum]:
+    """Group solved ``(status, J, t_f, final q)`` rows into distinct minima, cheapest first."""
+    minima: list[LocalMinimum] = []
+    for i, (status, cost, tf, qf) in enumerate(rows):
+        if status != "solved":
+            continue
+        for j, m in enumerate(minima):
+            if (abs(m.cost - cost) <= COST_RTOL * abs(cost) and abs(m.tf_s - tf) <= TF_TOL_S
+                    and max(abs(a - b) for a, b in zip(m.final_q, qf)) <= Q_TOL_RAD):
+                minima[j] = LocalMinimum(m.cost, m.tf_s, m.final_q, m.found + 1, m.first_start)
+                break
+        else:
+            minima.append(LocalMinimum(cost, tf, tuple(float(v) for v in qf), 1, i))
+    minima.sort(key=lambda m: m.cost)
+    return minima
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """What one candidate of the strategy gave."""
+
+    name: str
+    status: str
+    cost: float
+    tf_s: float
+    seconds: float
+    iterations: int
+
+    def to_dict(self) -> dict:
+        """Return the JSON form (``strategy.candidates`` of ``solve --json``)."""
+        return {"name": self.name, "status": self.status,
+                "cost": self.cost if math.isfinite(self.cost) else None, "tf": self.tf_s,
+                "seconds": self.seconds, "iterations": self.iterations}
+
+
+@dataclass(frozen=True)
+class GlobalResult:
+    """The strategy's plan, its candidates, the distinct minima and the time it took (s)."""
+
+    best: object
+    candidates: tuple[Candidate, ...]
+    minima: tuple[LocalMinimum, ...]
+    seconds: float
+    budget_s: float
+    skipped: int
+
+    def to_dict(self) -> dict:
+        """Return the JSON form (``strategy`` of ``solve --json``)."""
+        return {"name": "global", "seconds": self.seconds, "budget_s": self.budget_s,
+                "skipped_candidates": self.skipped,
+                "candidates": [c.to_dict() for c in self.candidates]}
+
+
+#: The four catch postures: (joint-1 branch farther from the start, elbow sign or None for
+#: the nearer one).
+POSTURES = ((False, None), (True, 1), (True, -1), (False, "other"))
+
+
+def _rank(sol) -> int:
+    return 0 if sol.succeeded else 1 if sol.converged else 2
+
+
+def solve_global(planner, request: InterceptRequest,
+                 budget_s: float = DEFAULT_BUDGET_S) -> GlobalResult:
+    """Plan ``request`` with the global strategy (module docstring) within ``budget_s``.
+
+    Invalid requests raise the package's errors before any solve, as
+    :meth:`InterceptPlanner.solve` does. Every candidate with the obstacles is capped at
+    :data:`CANDIDATE_MAX_ITER` iterations (the plain cold guess :data:`DIRECT_MAX_ITER`).
+    The first candidate always runs, so there is a result even with a zero budget.
+    """
+    began = time.perf_counter()
+    bounds = validate_request(planner.model, planner.config, request)
+    free = replace(request, obstacles=())
+    free_bounds = validate_request(planner.model, planner.config, free)
+    q0 = np.asarray(request.start_state)[0::2]
+    default_elbow = _nearer_elbow(planner, request, bounds, q0)
+    postures = []
+    for far, elbow in POSTURES:
+        e = (default_elbow if elbow is None else -default_elbow if elbow == "other"
+             else elbow)
+        postures.append((far, e, f"{'far' if far else 'near'} joint 1, elbow {e:+d}"))
+    plans, candidates = [], []
+
+    def run(name, start, cap, extra_s=0.0):
+        sol = planner.solve_capped(request, start, cap)
+        plans.append(sol)
+        candidates.append(Candidate(name, sol.status, float(sol.cost), float(sol.tf_s),
+                                    float(sol.solve_time_s) + extra_s, int(sol.iterations)))
+        return sol
+
+    # Phase 1: the obstacle-free plan of each posture (distinct ones only).
+    starts = []
+    for far, elbow, label in postures:
+        guess = planner.cold_guess(free, free_bounds, elbow=elbow, far_branch=far)
+        sol = planner.solve_capped(free, guess, FREE_MAX_ITER)
+        if sol.succeeded and not any(_same(sol, other) for other, _, _ in starts):
+            starts.append((sol, label, sol.solve_time_s))
+    # Phase 2: each free plan, cheapest first, continued into the obstacles; then the plain
+    # cold guess. Phase 3, only when none of those converged: a direct cold solve from each
+    # other posture, then the planner's own cold solve to its full limits.
+    jobs = [(f"free then obstacles, {label}", start.warm_start, spent)
+            for start, label, spent in sorted(starts, key=lambda t: t[0].cost)]
+    jobs.append(("direct, default guess", planner.cold_guess(request, bounds), 0.0))
+    primary = len(jobs)
+    for far, elbow, label in postures[1:]:
+        jobs.append((f"direct, {label}", planner.cold_guess(
+            request, bounds, elbow=elbow, far_branch=far), 0.0))
+    skipped = 0
+    for k, (name, guess, spent) in enumerate(jobs):
+        fallback_only = k >= primary and any(p.succeeded for p in plans)
+        if plans and (fallback_only or time.perf_counter() - began >= budget_s):
+            skipped += 1
+            continue
+        # The plain cold guess, last, gets the longer cap: it is the single solve this
+        # strategy replaces, and on 6 of 20 generated scenarios it converged (in up to 120
+        # iterations) to the reference's J. First, it spent the budget the winning
+        # continuation of the issue's case needed.
+        run(name, guess, DIRECT_MAX_ITER if k == primary - 1 else CANDIDATE_MAX_ITER, spent)
+    # A candidate stopped by its cap but feasible and cheaper than every solved plan was on
+    # its way into a better basin: let it finish.
+    solved = min((p.cost for p in plans if p.succeeded), default=math.inf)
+    going = [p for p in plans if not p.converged and p.cost < solved
+             and p.max_constraint_violation <= PROMISING_VIOLATION]
+    if going and time.perf_counter() - began < budget_s:
+        run("continued", min(going, key=lambda p: p.cost).warm_start, FINISH_MAX_ITER)
+    if not any(p.succeeded for p in plans):
+        # Whatever the budget: the strategy must never end worse than the single solve it
+        # replaces (measured: one of 20 scenarios converged only after 150 iterations).
+        sol = planner.solve(request, warm=False, library=False)
+        plans.append(sol)
+        candidates.append(Candidate("direct, full limits", sol.status, float(sol.cost),
+                                    float(sol.tf_s), float(sol.solve_time_s),
+                                    int(sol.iterations)))
+    best = min(plans, key=lambda s: (_rank(s), s.cost))
+    minima = distinct_minima([(s.status, s.cost, s.tf_s, tuple(s.q[-1])) for s in plans])
+    seconds = time.perf_counter() - began
+    best = replace(best, solve_time_s=seconds)
+    return GlobalResult(best, tuple(candidates), tuple(minima), seconds, budget_s, skipped)
+
+
+def _same(a, b) -> bool:
+    return (abs(a.cost - b.cost) <= COST_RTOL * abs(b.cost) and abs(a.tf_s - b.tf_s) <= TF_TOL_S
+            and float(np.max(np.abs(a.q[-1] - b.q[-1]))) <= Q_TOL_RAD)
+
+
+def _nearer_elbow(planner, request, bounds, q0) -> int:
+    """Return the elbow sign of the cold guess's own posture (the one nearer the start)."""
+    tf = bounds[0] + 0.95 * (bounds[1] - bounds[0])
+    ball = request.release.position_at(tf, request.gravity_m_s2)
+    best, sign = math.inf, 1
+    for e in (1, -1):
+        qf = planner.model.inverse_kinematics(ball, theta1_hint=float(q0[0]), elbow=e)
+        d = float(np.linalg.norm((qf - q0 + math.pi) % (2 * math.pi) - math.pi))
+        if d < best:
+            best, sign = d, e
+    return sign

@@ -1,0 +1,147 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The global strategy around obstacles, the status rule, generated scenarios, refusals."""
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.problem import (arm_clearances, InterceptRequest, PlannerConfig, Sphere,
+                                        TargetRelease, validate_request)
+from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.core.strategy import solve_global
+from dcnlp_planner.errors import ObstacleConflictError
+from dcnlp_planner.tools.multistart import multistart
+from dcnlp_planner.tools.scenarios import generate
+
+#: The issue's cases: one sphere in the direct path, and two. Their brute-force references
+#: (32 starts of our multistart, and the issue's own 12-start reference) are J = 127.2 and
+#: J = 139.8 or below; a single cold solve ends at J ~ 1e6 with a 2.6 m open-loop miss.
+ONE = ("1.0", "-0.3", "-0.9", "0.35")
+TWO = (("1.0", "-0.3", "-0.9", "0.3"), ("1.6", "0.2", "-0.5", "0.25"))
+
+
+def run(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "dcnlp_planner", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("obstacles, reference", [((ONE,), 127.2), (TWO, 139.8)])
+def test_default_solve_finds_the_good_basin_around_obstacles(obstacles, reference):
+    args = [a for o in obstacles for a in ("--obstacle", *o)]
+    proc = run("solve", "--json", "--clearance", "0.02", "--release", "1.0", "0.5", "0.0",
+               *args)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["status"] == "solved" and doc["strategy"]["name"] == "global"
+    assert doc["cost"] <= 1.05 * reference
+    # Clearance is enforced at the collocation points; between them the executed arm may
+    # pass a fraction of a millimetre closer.
+    assert doc["intercept_error_m"] <= 0.01 and doc["min_clearance_m"] >= 0.02 - 1e-3
+    # The distinct minima it met are listed, cheapest first, the plan's own among them.
+    costs = [m["cost"] for m in doc["local_minima"]]
+    assert costs == sorted(costs) and costs[0] == pytest.approx(doc["cost"], rel=1e-9)
+    assert all({"cost", "tf", "final_q_deg", "found"} <= m.keys() for m in doc["local_minima"])
+    assert len(doc["strategy"]["candidates"]) >= 2
+
+
+def test_a_single_solve_that_misses_is_never_called_solved():
+    proc = run("solve", "--json", "--strategy", "single", "--clearance", "0.02", "--release",
+               "1.0", "0.5", "0.0", "--obstacle", *ONE)
+    doc = json.loads(proc.stdout)
+    # Whatever the solver reports, the open-loop check decides: a miss is not "solved".
+    if doc["status"] == "solved":
+        assert proc.returncode == 0 and doc["intercept_error_m"] <= 0.01
+    else:
+        assert proc.returncode == 1
+        assert doc["status"] in ("inaccurate", "infeasible", "max_iterations", "failed")
+    assert doc["strategy"]["name"] == "single"
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return InterceptPlanner(PlannerConfig(segments=40, max_obstacles=2, clearance_m=0.02))
+
+
+def test_scenarios_are_seeded_and_put_spheres_in_the_unobstructed_path(planner):
+    a = generate(planner, 4, seed=3)
+    b = generate(planner, 4, seed=3)
+    assert [s.to_dict() for s in a] == [s.to_dict() for s in b]
+    assert [s.kind for s in a] == ["one", "two", "one", "two"]
+    assert [len(s.request.obstacles) for s in a] == [1, 2, 1, 2]
+    for s in a:
+        bounds = validate_request(planner.model, planner.config, s.request)
+        assert bounds[0] < bounds[1]
+        free = planner.solve(InterceptRequest(s.request.release), warm=False, library=False)
+        assert free.cost == pytest.approx(s.free_cost, rel=1e-9)
+        # The obstacle-free plan collides: the spheres matter.
+        clear = [arm_clearances(planner.model, q, s.request.obstacles, "links").min()
+                 for q in free.q]
+        assert min(clear) < 0.02
+
+
+def test_strategy_reaches_a_brute_force_reference_on_generated_scenarios(planner):
+    for scenario in generate(planner, 2, seed=5):
+        planner.reset()
+        single = planner.solve(scenario.request, warm=False, library=False)
+        result = solve_global(planner, scenario.request)
+        reference, _, _ = multistart(planner, scenario.request, 12, seed=0)
+        best = result.best
+        assert best.succeeded and best.intercept_error_m <= 0.01
+        assert best.cost <= 1.05 * reference.cost
+        # Never worse than the plain cold solve it replaces.
+        if single.succeeded:
+            assert best.cost <= single.cost * (1 + 1e-6)
+        assert [m.cost for m in result.minima] == sorted(m.cost for m in result.minima)
+
+
+def test_no_collision_free_catch_is_refused_fast():
+    # Joint 1 can reach the ball's vertical line at 0 or 53 deg only, and a sphere sits on
+    # joint 2 in each: no catch posture is clear, whatever the time.
+    spheres = (Sphere((1.0, 0.0, 0.0), 0.2), Sphere((0.6, 0.8, 0.0), 0.2))
+    request = InterceptRequest(TargetRelease((1.0, 0.5, 0.0)), spheres,
+                               start_state=(3.14159, 0, 0, 0, 0, 0))
+    model, config = ArmModel(), PlannerConfig(max_obstacles=2, clearance_m=0.02)
+    began = time.perf_counter()
+    with pytest.raises(ObstacleConflictError, match="no collision-free catch"):
+        validate_request(model, config, request)
+    assert time.perf_counter() - began < 5.0  # a geometric check, not a search
+    proc = run("solve", "--start", "3.14159", "0", "0", "0", "0", "0", "--clearance", "0.02",
+               "--obstacle", "1", "0", "0", "0.2", "--obstacle", "0.6", "0.8", "0", "0.2")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no collision-free catch" in lines[0]
+
+
+def test_a_sphere_on_the_ball_path_at_every_catchable_instant_is_refused():
+    # The ball falls at x = 1, y = 0.5; the sphere's surface passes 1 cm from that line over
+    # the whole reach window, inside the 2 cm clearance.
+    spheres = tuple(Sphere((1.3, 0.5, round(float(z), 3)), 0.29)
+                    for z in np.arange(-2.1, 0.21, 0.1))
+    request = InterceptRequest(TargetRelease((1.0, 0.5, 0.0)), spheres)
+    config = PlannerConfig(max_obstacles=len(spheres), clearance_m=0.02)
+    with pytest.raises(ObstacleConflictError, match="every reachable intercept point"):
+        validate_request(ArmModel(), config, request)
+
+
+def test_overlapping_spheres_around_the_start_are_refused_in_the_cli():
+    proc = run("solve", "--obstacle", "1.0", "0.0", "0.0", "0.3", "--obstacle", "1.3", "0.0",
+               "0.0", "0.3")
+    assert proc.returncode == 2 and "start configuration" in proc.stderr
