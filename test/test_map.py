@@ -281,19 +281,25 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
             rclpy.shutdown(context=context)
 
 
-def test_map_cli_quick_json_contract_and_plots(tmp_path):
-    out, plots = tmp_path / "quick.npz", tmp_path / "plots"
-    proc = run("map", "--quick", "--out", str(out), "--json", "--plot", str(plots),
-               "--workers", "2")
+def test_map_cli_json_contract_and_plots(tmp_path):
+    from dcnlp_planner.tools.mapping import QUICK_GRID
+    # The quick grid's size is the contract (the README runs it); this run is a small one.
+    assert QUICK_GRID.size == 96 <= 100
+    out, plots = tmp_path / "small.npz", tmp_path / "plots"
+    proc = run("map", "--quick", "--x", "0.6", "1.2", "2", "--y", "0.4", "0.4", "1", "--z",
+               "0", "0", "1", "--segments", "30", "--out", str(out), "--json", "--plot",
+               str(plots), "--workers", "2")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert {"points", "catchable", "seconds", "points_per_s", "file"} <= doc.keys()
-    assert doc["points"] == 96 <= 100 and doc["file"] == str(out)
+    assert doc["points"] == 4 and doc["file"] == str(out)
     assert 0 < doc["catchable"] < doc["points"] and doc["points_per_s"] > 0
     assert doc["engine"] == "dask LocalCluster(2)"
     # The progress bar, and no Dask chatter.
-    assert "96/96 points" in proc.stderr and "points/s" in proc.stderr
+    assert "4/4 points" in proc.stderr and "points/s" in proc.stderr
     assert "distributed" not in proc.stderr
     assert sorted(p.name for p in plots.iterdir()) == [
         "map_vp0.0_p0.0_p0.0.png", "map_vp0.0_p0.0_p2.0.png"]
-    assert read_map(out).points == 96
+    assert read_map(out).points == 4
+    bad = run("map", "--out", str(tmp_path / "x.npz"), "--x", "1.2", "0.6", "2")
+    assert bad.returncode == 2 and "increasing" in bad.stderr and "Traceback" not in bad.stderr

@@ -33,7 +33,9 @@ It keeps the best plan (solved before inaccurate before failed, then the lower J
 distinct minima it met. Each candidate
 is capped at :data:`CANDIDATE_MAX_ITER` iterations: a basin that has not converged by then
 is not the cheap one, and a failing solve would otherwise take 5 s. A capped candidate that
-is feasible and cheaper than every solved plan is let finish.
+is feasible and cheaper than every solved plan is let finish. The budget bounds the
+exploration only: the plain cold guess, that finish and the full-limits fallback run past
+it, so the strategy never ends worse than the single solve.
 """
 
 from __future__ import annotations
@@ -145,14 +147,17 @@ def _rank(sol) -> int:
     return 0 if sol.succeeded else 1 if sol.converged else 2
 
 
-def solve_global(planner, request: InterceptRequest,
-                 budget_s: float = DEFAULT_BUDGET_S) -> GlobalResult:
+def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_BUDGET_S,
+                 *, strict: bool = False) -> GlobalResult:
     """Plan ``request`` with the global strategy (module docstring) within ``budget_s``.
 
     Invalid requests raise the package's errors before any solve, as
     :meth:`InterceptPlanner.solve` does. Every candidate with the obstacles is capped at
     :data:`CANDIDATE_MAX_ITER` iterations (the plain cold guess :data:`DIRECT_MAX_ITER`).
     The first candidate always runs, so there is a result even with a zero budget.
+    ``strict`` (the node, whose plan must be out before its start): nothing else starts
+    past the budget either, not even the steps that keep the result at least as good as
+    the single solve.
     """
     began = time.perf_counter()
     bounds = validate_request(planner.model, planner.config, request)
@@ -194,7 +199,10 @@ def solve_global(planner, request: InterceptRequest,
     skipped = 0
     for k, (name, guess, spent) in enumerate(jobs):
         fallback_only = k >= primary and any(p.succeeded for p in plans)
-        if plans and (fallback_only or time.perf_counter() - began >= budget_s):
+        # The plain cold guess runs whatever the budget: the strategy must never end
+        # worse than the single solve it replaces.
+        over = time.perf_counter() - began >= budget_s and (strict or k != primary - 1)
+        if plans and (fallback_only or over):
             skipped += 1
             continue
         # The plain cold guess, last, gets the longer cap: it is the single solve this
@@ -207,11 +215,15 @@ def solve_global(planner, request: InterceptRequest,
     solved = min((p.cost for p in plans if p.succeeded), default=math.inf)
     going = [p for p in plans if not p.converged and p.cost < solved
              and p.max_constraint_violation <= PROMISING_VIOLATION]
-    if going and time.perf_counter() - began < budget_s:
+    if going and not (strict and time.perf_counter() - began >= budget_s):
+        # Also past the budget: measured, such a candidate at J = 64 was 5 % from the
+        # reference when the budget ran out, and the fallback below found nothing.
         run("continued", min(going, key=lambda p: p.cost).warm_start, FINISH_MAX_ITER)
-    if not any(p.succeeded for p in plans):
-        # Whatever the budget: the strategy must never end worse than the single solve it
-        # replaces (measured: one of 20 scenarios converged only after 150 iterations).
+    if not any(p.succeeded for p in plans) and not (
+            strict and time.perf_counter() - began >= budget_s):
+        # Whatever the budget (unless strict): the strategy must never end worse than the
+        # single solve it replaces (measured: one of 20 scenarios converged only after 150
+        # iterations).
         sol = planner.solve(request, warm=False, library=False)
         plans.append(sol)
         candidates.append(Candidate("direct, full limits", sol.status, float(sol.cost),

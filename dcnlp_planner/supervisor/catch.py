@@ -560,7 +560,8 @@ class CatchSupervisor:
         available = (start_ns - self.clock_ns()) * 1e-9 - self.settings.latency_margin_s
         if request.obstacles and available >= GLOBAL_MIN_S:
             values["strategy"] = "global"
-            return solve_global(self.planner, request, available - GLOBAL_RESERVE_S).best
+            return solve_global(self.planner, request, available - GLOBAL_RESERVE_S,
+                                strict=True).best
         values["strategy"] = "fast"
         return self.planner.solve(request)
 

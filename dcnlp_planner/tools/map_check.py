@@ -43,6 +43,7 @@ from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, Sphere, 
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.errors import DcnlpError, MapFileError
 from dcnlp_planner.tools.mapping import MapGrid
+from dcnlp_planner.tools.summary import distribution
 
 LOG = logging.getLogger(__name__)
 
@@ -91,15 +92,6 @@ def _cell_label(grid: MapGrid, catchable: np.ndarray, position, v_index: int) ->
     if len(values) > 1:
         return "boundary"
     return "catchable" if values.pop() else "not"
-
-
-def _stats(values) -> dict:
-    v = np.asarray(values, dtype=float)
-    if v.size == 0:
-        return {"count": 0}
-    return {"count": int(v.size), "median": float(np.median(v)),
-            "p10": float(np.percentile(v, 10)),
-            "p90": float(np.percentile(v, 90)), "max": float(v.max())}
 
 
 def check_map(path: str, probes: int = 100, seed: int = 0, progress=None) -> dict:
@@ -180,8 +172,8 @@ def summarize(rows: list[dict], probes: int, seed: int, path: str) -> dict:
                     "fallbacks": sum(1 for r in both if r["library_fallback"]),
                     "j_no_worse_rate": 1 - len(worse) / len(both) if both else math.nan,
                     "j_better": len(better), "j_worse": len(worse),
-                    "library_s": _stats(lib_times), "cold_s": _stats(cold_times),
-                    "warm_replan_s": _stats(replans),
+                    "library_s": distribution(lib_times), "cold_s": distribution(cold_times),
+                    "warm_replan_s": distribution(replans),
                     "library_over_replan": med_lib / med_replan if replans else math.nan},
         "rows": rows,
     }

@@ -46,6 +46,7 @@ from dcnlp_planner.core.problem import (arm_clearances, InterceptRequest, Sphere
                                         validate_request)
 from dcnlp_planner.core.verification import min_clearance_along
 from dcnlp_planner.errors import InvalidInputError
+from dcnlp_planner.tools.summary import distribution
 
 #: A default solve "reaches" the reference when its J is at most this much above it.
 J_TOLERANCE = 0.05
@@ -131,15 +132,6 @@ def reference(config, scenario: Scenario, starts: int, seed: int, jobs: int):
     return best, minima, time.perf_counter() - began
 
 
-def _stats(values) -> dict:
-    v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
-    if v.size == 0:
-        return {"count": 0}
-    return {"count": int(v.size), "median": float(np.median(v)),
-            "p10": float(np.percentile(v, 10)), "p90": float(np.percentile(v, 90)),
-            "max": float(v.max())}
-
-
 def run_bench(planner, count: int, seed: int, starts: int, jobs: int, budget_s: float,
               progress=None) -> dict:
     """Generate, solve by default and by brute force, and score (``quality-bench --json``)."""
@@ -194,10 +186,10 @@ def summarize(rows: list[dict], seed: int, starts: int, budget_s: float) -> dict
                 "reached": sum(r[key]["reached"] for r in sel),
                 "rate": sum(r[key]["reached"] for r in sel) / len(sel),
                 "solved": sum(r[key]["status"] == "solved" for r in sel),
-                "ratio": _stats([r[key]["ratio"] for r in sel]),
-                "seconds": _stats([r[key]["seconds"] for r in sel]),
+                "ratio": distribution([r[key]["ratio"] for r in sel]),
+                "seconds": distribution([r[key]["seconds"] for r in sel]),
             }
-        entry["reference_seconds"] = _stats([r["reference"]["seconds"] for r in sel])
+        entry["reference_seconds"] = distribution([r["reference"]["seconds"] for r in sel])
         table[kind] = entry
     default_median = table["all"]["default"]["seconds"].get("median", math.nan) if rows else 0
     return {"seed": seed, "starts": starts, "budget_s": budget_s,
