@@ -179,10 +179,11 @@ def test_bad_map_files_get_one_line_errors(serial_map, tmp_path, damage, words):
         _rewrite(path, bad, w=_nan_in_catchable_w)
     elif damage == "structure":
         bad.write_bytes(path.read_bytes())
-        segments = "20"
+        # n = 60 with 4 slots: the node tests' structure, already compiled in the cache.
+        segments = "60"
     with pytest.raises(MapFileError, match=words):
         read_map(bad, InterceptPlanner(CONFIG).nlp if damage != "structure" else
-                 InterceptPlanner(PlannerConfig(segments=20, max_obstacles=4)).nlp)
+                 InterceptPlanner(PlannerConfig(segments=60, max_obstacles=4)).nlp)
     proc = run("solve", "--segments", segments, "--library", str(bad))
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()

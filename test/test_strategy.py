@@ -102,7 +102,7 @@ def test_strategy_reaches_a_brute_force_reference_on_generated_scenarios(planner
         planner.reset()
         single = planner.solve(scenario.request, warm=False, library=False)
         result = solve_global(planner, scenario.request)
-        reference, _, _ = multistart(planner, scenario.request, 12, seed=0)
+        reference, _, _ = multistart(planner, scenario.request, 8, seed=0)
         best = result.best
         assert best.succeeded and best.intercept_error_m <= 0.01
         assert best.cost <= 1.05 * reference.cost

@@ -136,7 +136,8 @@ class SimCellNode(Node):
         self.pub_js = self.create_publisher(JointState, "joint_states", RELIABLE)
         self.pub_est = self.create_publisher(Odometry, "target_release", ESTIMATES)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE)
-        self.create_subscription(Float64MultiArray, "effort_commands", self._on_effort, RELIABLE)
+        self.sub_effort = self.create_subscription(Float64MultiArray, "effort_commands",
+                                                   self._on_effort, RELIABLE)
         catchable = sum(t.catchable for t in self._throws)
         self.get_logger().info(
             f"{len(self._throws)} throws of '{p['distribution']}' (seed {p['seed']}), "
@@ -165,8 +166,15 @@ class SimCellNode(Node):
                                               name=DIAGNOSTIC_NAME))
 
     def _wait_for_planner(self) -> bool:
+        """Wait until a planner reads the estimates *and* its commands can reach the arm.
+
+        Discovery matches the two directions separately: measured in the test suite, a
+        throw began before the planner's effort publisher had matched this subscription,
+        and its commands (53 of them, on other runs) were lost: 0 reached the arm.
+        """
         end = time.monotonic() + float(self._params["wait_for_planner_s"])
-        while self.pub_est.get_subscription_count() == 0:
+        while (self.pub_est.get_subscription_count() == 0
+               or self.sub_effort.get_publisher_count() == 0):
             if self._stop.is_set() or time.monotonic() > end:
                 return False
             time.sleep(0.05)
