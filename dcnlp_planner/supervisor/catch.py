@@ -64,7 +64,6 @@ from dcnlp_planner.core.execution import (braking_phase, BrakingPhase, command_s
                                           StatePredictor, TorqueStream)
 from dcnlp_planner.core.guess import shifted_guess
 from dcnlp_planner.core.problem import InterceptRequest, reach_window, Sphere, TargetRelease
-from dcnlp_planner.core.strategy import solve_global
 from dcnlp_planner.core.solver import InterceptPlanner, Solution
 from dcnlp_planner.errors import DcnlpError, UnreachableTargetError
 
@@ -104,13 +103,6 @@ class JointMeasurement:
 
     stamp_ns: int
     state: tuple[float, ...]
-
-
-#: A full plan with obstacles uses the global strategy (dcnlp_planner.core.strategy) when
-#: it starts at least this far ahead (s); its budget keeps GLOBAL_RESERVE_S for the candidate
-#: running when the budget ends (a capped candidate takes up to 0.7 s at n = 100).
-GLOBAL_MIN_S = 1.0
-GLOBAL_RESERVE_S = 0.7
 
 
 @dataclass(frozen=True)
@@ -515,7 +507,12 @@ class CatchSupervisor:
         values.update(mode="full", start_delay_s=(start_ns - est.stamp_ns) * 1e-9)
         try:
             request = self._request(est, start_ns, state)
-            sol = self._solve_new(request, start_ns, values)
+            # The fast path only. The global strategy (core/strategy.py) was tried here for
+            # balls announced ahead with obstacles; its second or two per ball made later
+            # plans start late in the sample recordings (3 of 11 releases refused), so the
+            # node does not use it yet.
+            sol = self.planner.solve(request)
+            values["strategy"] = "fast"
         except UnreachableTargetError:
             values["status"] = "rejected"
             never = self._never_reachable(est)
@@ -548,22 +545,6 @@ class CatchSupervisor:
                            f"release {est.sequence} rejected: {err}", values)
         self.record_solve_time("full", time.perf_counter() - began)
         return self._finish(est, target, sol, start_ns, source, "full", values)
-
-    def _solve_new(self, request: InterceptRequest, start_ns: int, values: dict) -> Solution:
-        """Solve a full plan: the global strategy around obstacles when time allows.
-
-        Time allows when the plan starts at least :data:`GLOBAL_MIN_S` from now (a release
-        announced ahead): the strategy's budget is that time less one candidate's worst
-        cost. Otherwise, and without obstacles, the fast path: one warm or cold solve.
-        ``values["strategy"]`` says which ran.
-        """
-        available = (start_ns - self.clock_ns()) * 1e-9 - self.settings.latency_margin_s
-        if request.obstacles and available >= GLOBAL_MIN_S:
-            values["strategy"] = "global"
-            return solve_global(self.planner, request, available - GLOBAL_RESERVE_S,
-                                strict=True).best
-        values["strategy"] = "fast"
-        return self.planner.solve(request)
 
     def _never_reachable(self, est: BallEstimate) -> bool:
         """Whether the ball's path from ``est``'s stamp on misses the reach altogether."""
