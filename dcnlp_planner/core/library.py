@@ -172,19 +172,9 @@ def read_map(path: str | Path, nlp: InterceptNlp | None = None) -> MapData:
         description = json.loads(str(arrays["description"]))
     except ValueError as err:
         raise MapFileError(f"{name} has a damaged description: {err}") from err
-    if nlp is not None and structure != nlp.structure_hash:
-        made = description.get("planner", {})
-        raise MapFileError(
-            f"{name} was computed for another NLP structure (segments "
-            f"{made.get('segments')}, scheme {made.get('scheme')}, collision "
-            f"{made.get('collision')}, max_obstacles {made.get('max_obstacles')}) than this "
-            f"planner's ({nlp.config.segments}, {nlp.config.scheme}, {nlp.config.collision}, "
-            f"{nlp.config.max_obstacles}, or another arm): compute a map for it")
     rows = {k: arrays[k] for k in ROW_ARRAYS}
     count = rows["status"].shape[0] if rows["status"].ndim == 1 else -1
     sizes = {"n_w": rows["w"].shape[-1], "n_g": rows["lam_g"].shape[-1]}
-    if nlp is not None:
-        sizes = {"n_w": nlp.n_w, "n_g": nlp.n_g}
     for key, tail in ROW_ARRAYS.items():
         want = (count, *(sizes[t] if isinstance(t, str) else t for t in tail))
         if rows[key].shape != want:
@@ -216,7 +206,25 @@ def read_map(path: str | Path, nlp: InterceptNlp | None = None) -> MapData:
             or not (np.all(np.isfinite(start)) and np.all(np.isfinite(obstacles))
                     and math.isfinite(gravity))):
         raise MapFileError(f"{name}: its start state, obstacles or gravity are damaged")
-    return MapData(name, structure, description, rows, start, obstacles, gravity)
+    data = MapData(name, structure, description, rows, start, obstacles, gravity)
+    if nlp is not None:
+        check_fits(data, nlp)
+    return data
+
+
+def check_fits(data: MapData, nlp: InterceptNlp) -> None:
+    """Raise :class:`MapFileError` unless ``data`` was computed for ``nlp``'s layout."""
+    if data.structure_hash != nlp.structure_hash:
+        made = data.description.get("planner", {})
+        raise MapFileError(
+            f"{data.path} was computed for another NLP structure (segments "
+            f"{made.get('segments')}, scheme {made.get('scheme')}, collision "
+            f"{made.get('collision')}, max_obstacles {made.get('max_obstacles')}) than this "
+            f"planner's ({nlp.config.segments}, {nlp.config.scheme}, {nlp.config.collision}, "
+            f"{nlp.config.max_obstacles}, or another arm): compute a map for it")
+    if data.rows["w"].shape[1:] != (nlp.n_w,) or data.rows["lam_g"].shape[1:] != (nlp.n_g,):
+        raise MapFileError(f"{data.path}: its stored points do not have this NLP's size "
+                           f"({nlp.n_w} variables, {nlp.n_g} constraints): it is damaged")
 
 
 @dataclass(frozen=True)

@@ -285,9 +285,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
     request = InterceptRequest(TargetRelease(tuple(args.release), tuple(args.velocity)),
                                obstacles, tuple(args.start))
     config = _config_from(args, max_obstacles=max(1, len(obstacles)))
-    library = None
+    library = data = None
     if args.library:
-        from dcnlp_planner.core.library import read_map, SolutionLibrary
+        from dcnlp_planner.core.library import check_fits, read_map, SolutionLibrary
         data = read_map(args.library)
         # The map fixes the obstacle slots of its NLP: adopt them when they hold this
         # request's obstacles, so that the library fits.
@@ -301,7 +301,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     validate_request(ArmModel(), config, request)
     planner = InterceptPlanner(config)
     if args.library:
-        library = SolutionLibrary(read_map(args.library, planner.nlp))
+        check_fits(data, planner.nlp)
+        library = SolutionLibrary(data)
         why = library.applies_to(request)
         if why:
             LOG.warning("the library %s does not apply (%s): solving without it",

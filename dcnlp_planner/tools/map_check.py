@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from dcnlp_planner.core.library import read_map, SolutionLibrary
+from dcnlp_planner.core.library import check_fits, read_map, SolutionLibrary
 from dcnlp_planner.core.model import ArmModel, ArmParameters
 from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, Sphere, TargetRelease
 from dcnlp_planner.core.solver import InterceptPlanner
@@ -99,7 +99,8 @@ def check_map(path: str, probes: int = 100, seed: int = 0, progress=None) -> dic
     data = read_map(path)
     config, arm, grid = spec_of(data)
     planner = InterceptPlanner(config, ArmModel(arm))
-    library = SolutionLibrary(read_map(path, planner.nlp))
+    check_fits(data, planner.nlp)
+    library = SolutionLibrary(data)
     rng = np.random.default_rng(seed)
     lo = np.array([grid.x_m[0], grid.y_m[0], grid.z_m[0]])
     hi = np.array([grid.x_m[-1], grid.y_m[-1], grid.z_m[-1]])
