@@ -65,9 +65,6 @@ _CLOSE_TF_S = 0.02
 #: on the default map (dcnlp map-check, 100 probes): tossed balls change their catch basin
 #: between grid points, and the nearest row's basin was then 1.1-10x dearer.
 LIBRARY_RETRY_FACTOR = 2.0
-#: Whether a library start keeps the mapped point's multipliers (IPOPT's warm options) or
-#: only its primal point (the cold options from it).
-LIBRARY_DUALS = True
 
 
 @dataclass(frozen=True)
@@ -342,14 +339,15 @@ class InterceptPlanner:
         if start is None and library and self.library is not None:
             match = self.library.lookup(request)
             if match is not None:
-                start, warm_started, kind = self._library_start(match.start), True, "library"
+                # With its multipliers, under the warm options: the primal point alone with the
+                # cold options was slower (p90 2.7 s against 0.35 s, dcnlp map-check).
+                start, warm_started, kind = match.start, True, "library"
         if start is None:
             start = self.cold_guess(request, tf_bounds)
         sol = replace(self._solve_from(request, tf_bounds, start, warm_started), start=kind)
         if match is not None and match.alternative is not None and not (
                 sol.succeeded and sol.cost <= LIBRARY_RETRY_FACTOR * match.alternative_cost):
-            other = self._solve_from(request, tf_bounds, self._library_start(match.alternative),
-                                     True)
+            other = self._solve_from(request, tf_bounds, match.alternative, True)
             spent = sol.solve_time_s + other.solve_time_s
             if (rank(other), other.cost) < (rank(sol), sol.cost):
                 sol = replace(other, start=kind)
@@ -365,12 +363,6 @@ class InterceptPlanner:
             else:
                 sol = replace(sol, solve_time_s=cold.solve_time_s + sol.solve_time_s)
         return sol
-
-    def _library_start(self, point: WarmStart) -> WarmStart:
-        """Return the start a library match gives: its primal point, with multipliers or not."""
-        if LIBRARY_DUALS:
-            return point
-        return self.nlp.zero_multipliers(point.w)
 
     def _is_close(self, start: WarmStart, request: InterceptRequest,
                   tf_bounds: tuple[float, float]) -> bool:

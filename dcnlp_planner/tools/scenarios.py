@@ -122,11 +122,10 @@ def generate(planner, count: int, seed: int = 0, kinds=CLASSES) -> list[Scenario
     return out
 
 
-def reference(config, scenario: Scenario, starts: int, seed: int, jobs: int):
+def reference(planner, scenario: Scenario, starts: int, seed: int, jobs: int):
     """Brute force: the best of ``starts`` multistart guesses (see the module docstring)."""
-    from dcnlp_planner.core.solver import InterceptPlanner
     from dcnlp_planner.tools.multistart import multistart
-    planner = InterceptPlanner(config)
+    planner.reset()
     began = time.perf_counter()
     best, minima, _ = multistart(planner, scenario.request, starts, seed, jobs)
     return best, minima, time.perf_counter() - began
@@ -146,7 +145,7 @@ def run_bench(planner, count: int, seed: int, starts: int, jobs: int, budget_s: 
         single = planner.solve(sc.request, warm=False, library=False)
         planner.reset()
         result = solve_global(planner, sc.request, budget_s)
-        ref, minima, ref_s = reference(planner.config, sc, starts, seed, jobs)
+        ref, minima, ref_s = reference(planner, sc, starts, seed, jobs)
         ref_cost = min(ref.cost if ref.succeeded else math.inf,
                        result.best.cost if result.best.succeeded else math.inf)
         row = {**sc.to_dict(),
