@@ -31,6 +31,24 @@ from dcnlp_planner.core.problem import InterceptRequest
 from dcnlp_planner.errors import ConfigurationError
 
 
+def catch_posture(model, q0, ball, elbow: int | None = None,
+                  far_branch: bool = False) -> tuple[np.ndarray, int]:
+    """Joint angles (rad) with the end effector at ``ball``, each wrapped nearest ``q0``.
+
+    ``elbow`` (+1 or -1) picks the elbow's solution, None the one nearer ``q0``;
+    ``far_branch`` joint 1's solution farther from ``q0[0]``. Returns the angles and the
+    elbow sign they have.
+    """
+    hint = float(q0[0])
+    if far_branch:
+        hint = model.joint1_branches(ball, hint)[1]
+    options = []
+    for e in ((1, -1) if elbow is None else (elbow,)):
+        qf = model.inverse_kinematics(ball, theta1_hint=hint, elbow=e)
+        options.append((q0 + (qf - q0 + math.pi) % (2 * math.pi) - math.pi, e))
+    return min(options, key=lambda option: float(np.linalg.norm(option[0] - q0)))
+
+
 def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[float, float],
                tf_fraction: float = 0.95, elbow: int | None = None,
                bump_rad=None, far_branch: bool = False) -> WarmStart:
@@ -49,16 +67,7 @@ def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[fl
     x0 = np.asarray(request.start_state)
     q0, qd0 = x0[0::2], x0[1::2]
     ball = request.release.position_at(tf, request.gravity_m_s2)
-    hint = float(q0[0])
-    if far_branch:
-        # The two joint-1 solutions lie symmetric about the ball's azimuth.
-        near = nlp.model.inverse_kinematics(ball, theta1_hint=hint)[0]
-        hint = 2.0 * math.atan2(float(ball[1]), float(ball[0])) - near
-    options = []
-    for e in ((1, -1) if elbow is None else (elbow,)):
-        qf = nlp.model.inverse_kinematics(ball, theta1_hint=hint, elbow=e)
-        options.append(q0 + (qf - q0 + math.pi) % (2 * math.pi) - math.pi)
-    qf = min(options, key=lambda v: float(np.linalg.norm(v - q0)))
+    qf, _ = catch_posture(nlp.model, q0, ball, elbow, far_branch)
 
     def cubic(s):
         """Cubic Hermite from (q0, qd0) to (qf, 0): angle, rate and acceleration."""

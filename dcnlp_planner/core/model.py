@@ -336,6 +336,15 @@ class ArmModel:
         theta2 = math.atan2(b, a) - math.atan2(l3 * math.sin(theta3), l2 + l3 * math.cos(theta3))
         return np.array([theta1, _wrap(theta2), theta3])
 
+    def joint1_branches(self, point, theta1_hint: float = 0.0) -> tuple[float, float]:
+        """Joint 1's two solutions (rad) for ``point``: the nearer to ``theta1_hint``, the other.
+
+        They lie symmetric about the point's azimuth. Raises :class:`UnreachableTargetError`
+        outside the workspace.
+        """
+        near = float(self.inverse_kinematics(point, theta1_hint=theta1_hint)[0])
+        return near, 2.0 * math.atan2(float(point[1]), float(point[0])) - near
+
 
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi

@@ -345,11 +345,10 @@ def _some_catch_posture_is_clear(model: ArmModel, config: PlannerConfig,
     """
     for point in points:
         try:
-            near = model.inverse_kinematics(point)[0]
+            branches = model.joint1_branches(point)
         except UnreachableTargetError:
             continue
-        far = 2.0 * math.atan2(float(point[1]), float(point[0])) - near
-        for hint in (near, far):
+        for hint in branches:
             for elbow in (1, -1):
                 q = model.inverse_kinematics(point, theta1_hint=hint, elbow=elbow)
                 clear = arm_clearances(model, q, request.obstacles, config.collision)

@@ -46,6 +46,7 @@ import time
 
 import numpy as np
 
+from dcnlp_planner.core.guess import catch_posture
 from dcnlp_planner.core.problem import InterceptRequest, validate_request
 
 #: Iteration caps: a candidate with the obstacles at the planner's n (the good basins took
@@ -92,8 +93,7 @@ def distinct_minima(rows) -> list[LocalMinimum]:
         if status != "solved":
             continue
         for j, m in enumerate(minima):
-            if (abs(m.cost - cost) <= COST_RTOL * abs(cost) and abs(m.tf_s - tf) <= TF_TOL_S
-                    and max(abs(a - b) for a, b in zip(m.final_q, qf)) <= Q_TOL_RAD):
+            if _one_minimum(cost, tf, qf, m.cost, m.tf_s, m.final_q):
                 minima[j] = LocalMinimum(m.cost, m.tf_s, m.final_q, m.found + 1, m.first_start)
                 break
         else:
@@ -147,17 +147,14 @@ def _rank(sol) -> int:
     return 0 if sol.succeeded else 1 if sol.converged else 2
 
 
-def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_BUDGET_S,
-                 *, strict: bool = False) -> GlobalResult:
+def solve_global(planner, request: InterceptRequest,
+                 budget_s: float = DEFAULT_BUDGET_S) -> GlobalResult:
     """Plan ``request`` with the global strategy (module docstring) within ``budget_s``.
 
     Invalid requests raise the package's errors before any solve, as
     :meth:`InterceptPlanner.solve` does. Every candidate with the obstacles is capped at
     :data:`CANDIDATE_MAX_ITER` iterations (the plain cold guess :data:`DIRECT_MAX_ITER`).
     The first candidate always runs, so there is a result even with a zero budget.
-    ``strict`` (the node, whose plan must be out before its start): nothing else starts
-    past the budget either, not even the steps that keep the result at least as good as
-    the single solve.
     """
     began = time.perf_counter()
     bounds = validate_request(planner.model, planner.config, request)
@@ -201,7 +198,7 @@ def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_B
         fallback_only = k >= primary and any(p.succeeded for p in plans)
         # The plain cold guess runs whatever the budget: the strategy must never end
         # worse than the single solve it replaces.
-        over = time.perf_counter() - began >= budget_s and (strict or k != primary - 1)
+        over = time.perf_counter() - began >= budget_s and k != primary - 1
         if plans and (fallback_only or over):
             skipped += 1
             continue
@@ -215,13 +212,12 @@ def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_B
     solved = min((p.cost for p in plans if p.succeeded), default=math.inf)
     going = [p for p in plans if not p.converged and p.cost < solved
              and p.max_constraint_violation <= PROMISING_VIOLATION]
-    if going and not (strict and time.perf_counter() - began >= budget_s):
+    if going:
         # Also past the budget: measured, such a candidate at J = 64 was 5 % from the
         # reference when the budget ran out, and the fallback below found nothing.
         run("continued", min(going, key=lambda p: p.cost).warm_start, FINISH_MAX_ITER)
-    if not any(p.succeeded for p in plans) and not (
-            strict and time.perf_counter() - began >= budget_s):
-        # Whatever the budget (unless strict): the strategy must never end worse than the
+    if not any(p.succeeded for p in plans):
+        # Whatever the budget: the strategy must never end worse than the
         # single solve it replaces (measured: one of 20 scenarios converged only after 150
         # iterations).
         sol = planner.solve(request, warm=False, library=False)
@@ -237,18 +233,18 @@ def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_B
 
 
 def _same(a, b) -> bool:
-    return (abs(a.cost - b.cost) <= COST_RTOL * abs(b.cost) and abs(a.tf_s - b.tf_s) <= TF_TOL_S
-            and float(np.max(np.abs(a.q[-1] - b.q[-1]))) <= Q_TOL_RAD)
+    return _one_minimum(b.cost, b.tf_s, b.q[-1], a.cost, a.tf_s, a.q[-1])
+
+
+def _one_minimum(cost, tf_s, final_q, other_cost, other_tf_s, other_final_q) -> bool:
+    """Whether two solutions are one local minimum (COST_RTOL, TF_TOL_S, Q_TOL_RAD)."""
+    return bool(abs(other_cost - cost) <= COST_RTOL * abs(cost)
+                and abs(other_tf_s - tf_s) <= TF_TOL_S
+                and max(abs(a - b) for a, b in zip(other_final_q, final_q)) <= Q_TOL_RAD)
 
 
 def _nearer_elbow(planner, request, bounds, q0) -> int:
     """Return the elbow sign of the cold guess's own posture (the one nearer the start)."""
     tf = bounds[0] + 0.95 * (bounds[1] - bounds[0])
     ball = request.release.position_at(tf, request.gravity_m_s2)
-    best, sign = math.inf, 1
-    for e in (1, -1):
-        qf = planner.model.inverse_kinematics(ball, theta1_hint=float(q0[0]), elbow=e)
-        d = float(np.linalg.norm((qf - q0 + math.pi) % (2 * math.pi) - math.pi))
-        if d < best:
-            best, sign = d, e
-    return sign
+    return catch_posture(planner.model, q0, ball)[1]
