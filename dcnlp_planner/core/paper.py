@@ -92,10 +92,12 @@ def run_sweep(config: PlannerConfig, radii: Sequence[float] = SWEEP_RADII_M,
     """
     config = replace(config, max_obstacles=max(1, config.max_obstacles),
                      warm_max_iter=config.max_iter)
-    if planner is None or planner.config.structure_key != config.structure_key:
-        planner = InterceptPlanner(config)
-    else:
-        planner.config = replace(planner.config, warm_max_iter=planner.config.max_iter)
+    # A planner given is used only if its solvers were built with this config: its warm
+    # solver's iteration cap is fixed at build time, and a capped continuation falls back
+    # to the cold guess and its basin (the bench's sweep ended at J = 38.31 at Rs = 0.5,
+    # where the continuation reaches 34.31).
+    if planner is None or planner.config != config:
+        planner = InterceptPlanner(config, planner.model if planner is not None else None)
     paper = {round(r, 3): (j, tf) for _, r, j, tf in PAPER_TABLE2}
     out: list[SweepCase] = []
     previous = None
