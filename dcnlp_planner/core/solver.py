@@ -170,6 +170,12 @@ def _ipopt_options(config: PlannerConfig, warm: bool, max_iter: int | None = Non
         "ipopt.max_iter": config.max_iter,
         "ipopt.max_cpu_time": config.max_cpu_time_s,
         "ipopt.linear_solver": "mumps",
+        # MUMPS's scaling (IPOPT's defaults: MC64 permuting scaling and its own scaling) is
+        # recomputed at every factorisation, and our KKT systems do not need it: the same
+        # iterates and J on the Table 2 sweep (5.8 s instead of 9.6 s), 20 % off a cold
+        # Case 0 solve measured in one process (dcnlp bench's lever row).
+        "ipopt.mumps_permuting_scaling": 0,
+        "ipopt.mumps_scaling": 0,
     }
     if warm:
         # Start close to the previous optimum: keep its multipliers and a small barrier.
@@ -393,6 +399,52 @@ class InterceptPlanner:
             self._capped[max_iter] = solver
         return self._solve_from(request, bounds, self.nlp.zero_multipliers(guess.w), False,
                                 solver=solver)
+
+    def library_plan(self, request: InterceptRequest) -> Solution | None:
+        """The nearest mapped plan as it was solved for its own ball, without a solve (~1 ms).
+
+        A head start for a new ball: the arm can move along the plan of a ball near this
+        one while the plan for this one is solved, and that plan is spliced in. Its status
+        is "provisional": it catches the map row's ball, ``Solution.request``, not
+        ``request``'s; its message says how far apart the two are. None when the library
+        has nothing near (see :meth:`SolutionLibrary.lookup`).
+        """
+        match = self.library.lookup(request) if self.library is not None else None
+        if match is None:
+            return None
+        own = self.library.row_request(match.index)
+        self._build_updates()
+        start = match.start
+        p = self.parameter_vector(own)
+        lbw, ubw = self.nlp.bounds(start.tf_bounds, self.config.torque_limit_nm,
+                                   self.config.velocity_limit_rad_s)
+        result = {"x": start.w, "lam_x": start.lam_w, "lam_g": start.lam_g,
+                  "f": float(self.library.data.rows["cost"][match.index])}
+        keep = self._last  # evaluating a stored point is not a solve: no new warm start
+        sol = self._finish(own, result, {"return_status": "Solve_Succeeded", "iter_count": 0,
+                                         "solver": "library"}, 0.0, True, p, lbw, ubw,
+                           start.tf_bounds, start, self._update_check)
+        self._last = keep
+        if sol.status != "solved":
+            return None  # the row fails this arm's check now: no head start from it
+        return replace(sol, status="provisional", start="library", message=(
+            f"the mapped plan of a ball {match.distance_m:.3f} m away (library distance), "
+            f"catching it at t_f = {sol.tf_s:.4f} s with J = {sol.cost:.4f}: a head start, "
+            "not a catch of this ball"))
+
+    def solve_fixed_time(self, request: InterceptRequest, tf_s: float) -> Solution:
+        """Solve cold with the final time fixed at ``tf_s`` (s), inside the reach window.
+
+        For comparison with solvers that have no free final time (the bench's Crocoddyl
+        row): the same NLP with ``t_f``'s bounds closed on ``tf_s``.
+        """
+        lo, hi = validate_request(self.model, self.config, request)
+        if not lo <= tf_s <= hi:
+            raise ConfigurationError(f"a fixed final time of {tf_s:.4f} s is outside this "
+                                     f"ball's reach window [{lo:.4f}, {hi:.4f}] s")
+        bounds = (tf_s, tf_s)
+        return replace(self._solve_from(request, bounds, self.cold_guess(request, bounds),
+                                        False), start="cold")
 
     def solve_from_start(self, request: InterceptRequest, start: WarmStart, *,
                          warm: bool, update: bool = False, fallback: bool = True,
