@@ -40,8 +40,11 @@ def _third_party_imports() -> set[str]:
     import sys
     stdlib = set(sys.stdlib_module_names)
     names = set()
-    sources = [*(ROOT / "dcnlp_planner").rglob("*.py"), *(ROOT / "msg_adapters").rglob("*.py"),
-               *(ROOT / "launch").glob("*.py")]
+    # The bench's peer scripts run in the peers' own environments (tools/peers/__init__.py),
+    # so what they import is not a dependency of this package.
+    peers = ROOT / "dcnlp_planner" / "tools" / "peers"
+    sources = [*(p for p in (ROOT / "dcnlp_planner").rglob("*.py") if peers not in p.parents),
+               *(ROOT / "msg_adapters").rglob("*.py"), *(ROOT / "launch").glob("*.py")]
     for path in sources:
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Import):
@@ -96,3 +99,11 @@ def test_every_key_of_the_shipped_parameter_file_is_a_declared_parameter():
         "ros__parameters"]
     assert set(shipped) <= set(declared), set(shipped) - set(declared)
     assert problem({**declared, **shipped}) is None
+
+
+def test_every_subpackage_is_installed_by_setup_py():
+    """A package missing from setup.py's list works from the source tree, not installed."""
+    text = (ROOT / "setup.py").read_text()
+    for init in (ROOT / "dcnlp_planner").rglob("__init__.py"):
+        sub = ".".join(init.parent.relative_to(ROOT / "dcnlp_planner").parts)
+        assert not sub or f'"{sub}"' in text, f"setup.py does not install dcnlp_planner.{sub}"

@@ -102,8 +102,10 @@ def test_transcriptions_converge_to_one_answer():
 
 def test_explicit_and_implicit_dynamics_agree():
     req = paper_request(0.0)
-    a = InterceptPlanner(PlannerConfig(segments=20, max_obstacles=0)).solve(req)
-    explicit = PlannerConfig(segments=20, max_obstacles=0, dynamics="explicit")
+    # One parked obstacle slot, as the CLI and the node always have: without any, the
+    # explicit form's IPOPT path (MUMPS unscaled) ends in the early-fold minimum, J = 38.3.
+    a = InterceptPlanner(PlannerConfig(segments=20, max_obstacles=1)).solve(req)
+    explicit = PlannerConfig(segments=20, max_obstacles=1, dynamics="explicit")
     b = InterceptPlanner(explicit).solve(req)
     assert a.succeeded and b.succeeded
     assert a.cost == pytest.approx(b.cost, rel=1e-6)

@@ -33,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -43,8 +44,9 @@ from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.paper import paper_request, run_sweep
 from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, TargetRelease,
                                         validate_request)
-from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.core.solver import InterceptPlanner, Solution
 from dcnlp_planner.core.verification import OpenLoopSimulator
+from dcnlp_planner.tools import peer_rows
 
 LOG = logging.getLogger(__name__)
 
@@ -200,6 +202,41 @@ def update_stream(planner: InterceptPlanner, count: int, seed: int = 3) -> dict:
             "cost_gap_max": max(gaps, default=None)}
 
 
+def peer_figures(planner: InterceptPlanner, request: InterceptRequest, ours: Solution,
+                 ours_s: float, quick: bool, progress) -> dict:
+    """Drake's and Crocoddyl's rows on ``request``, each scored by our rule (peer_rows).
+
+    Drake solves the free-time problem cold from our cold guess, and again from our plan
+    (so that its time in our plan's basin is known even when its cold solve ends in
+    another minimum). Crocoddyl solves with the final time fixed at our optimum's.
+    ``ours_s``: our median cold time, the denominator of ``speedup_vs_drake*``. A peer
+    that is not installed leaves ``<peer>_error`` saying how to install it.
+    """
+    out: dict = {}
+    repeats = 1 if quick else 3
+    jobs = {"drake": peer_rows.problem_for(planner, request, repeats=repeats),
+            "drake_from_ours": peer_rows.problem_for(planner, request, repeats=repeats,
+                                                     start=ours),
+            "crocoddyl": peer_rows.problem_for(planner, request, repeats=repeats,
+                                               tf_s=ours.tf_s)}
+    for key, problem in jobs.items():
+        peer = key.split("_")[0]
+        progress(f"peer: {key.replace('_', ' ')} ...")
+        try:
+            answer = peer_rows.run_peer(peer, problem)
+        except (LookupError, RuntimeError, subprocess.TimeoutExpired) as err:
+            LOG.warning("no %s row: %s", key, err)
+            out[f"{key}_error"] = str(err)
+            continue
+        for name, value in peer_rows.score(planner, request, answer).items():
+            out[f"{key}_{name}" if name != "s" else f"{key}_s"] = value
+    if "drake_s" in out:
+        out["speedup_vs_drake"] = out["drake_s"] / ours_s
+    if "drake_from_ours_s" in out:
+        out["speedup_vs_drake_same_minimum"] = out["drake_from_ours_s"] / ours_s
+    return out
+
+
 def run(quick: bool = False, progress=print) -> dict:
     out: dict = {"cpu": cpu_name(), "date": time.strftime("%Y-%m-%d"),
                  "python": platform.python_version(), "casadi": ca.__version__,
@@ -235,11 +272,18 @@ def run(quick: bool = False, progress=print) -> dict:
     out["baseline_intercept_error_m"] = base_runs[0]["intercept_error_m"]
     out["baseline_iterations"] = base_runs[0]["iterations"]
 
-    progress("ours, cold ...")
-    colds = []
+    progress("ours, cold, and with IPOPT's MUMPS scaling (the lever, interleaved) ...")
+    scaled = InterceptPlanner(replace(planner.config, ipopt_options=(
+        ("mumps_permuting_scaling", 7), ("mumps_scaling", 77))), model)
+    colds, scaled_colds = [], []
     for _ in range(3 if quick else 10):
         planner.reset()
         colds.append(planner.solve(case0, warm=False))
+        scaled_colds.append(scaled.solve(case0, warm=False))
+    out["cold_mumps_scaling_s"] = statistics.median(s.solve_time_s for s in scaled_colds)
+    out["cold_mumps_scaling_cost"] = scaled_colds[0].cost
+    out["cold_mumps_scaling_iterations"] = scaled_colds[0].iterations
+    del scaled
     out["cold_s"], out["cold_s_p99"], out["cold_s_max"] = _median_p99(
         [s.solve_time_s for s in colds])
     out["cold_cost"] = colds[0].cost
@@ -252,6 +296,13 @@ def run(quick: bool = False, progress=print) -> dict:
     out["cold_sx_iterations"] = sx_colds[0].iterations
     out["cold_sx_intercept_error_m"] = sx_colds[0].intercept_error_m
     del planner_sx
+    progress("ours, cold with the final time fixed at the optimum (Crocoddyl's problem) ...")
+    fixed = [planner.solve_fixed_time(case0, colds[0].tf_s) for _ in range(3 if quick else 10)]
+    out["fixed_tf_s"] = statistics.median(s.solve_time_s for s in fixed)
+    out["fixed_tf_cost"] = fixed[0].cost
+    out["fixed_tf_intercept_error_m"] = fixed[0].intercept_error_m
+    out["fixed_tf_iterations"] = fixed[0].iterations
+    out.update(peer_figures(planner, case0, colds[0], out["cold_s"], quick, progress))
     active = planner.solve(paper_request(0.5), warm=False)
     out["cold_active_obstacle_s"] = active.solve_time_s
     out["cold_active_obstacle_cost"] = active.cost
@@ -332,18 +383,47 @@ def run(quick: bool = False, progress=print) -> dict:
         out.update({"node_p50_s": None, "node_p99_s": None, "node_rss_mb": None,
                     "node_error": str(err)})
     out["speedup_cold"] = out["baseline_cold_s"] / out["cold_s"]
+    if "crocoddyl_s" in out:
+        out["speedup_vs_crocoddyl"] = out["crocoddyl_s"] / out["fixed_tf_s"]
     out["speedup_warm"] = out["baseline_cold_s"] / out["warm_s"]
     return out
 
 
 TARGETS = (("cold_s", 0.030), ("warm_s", 0.003), ("sweep_s", 0.3), ("node_p99_s", 0.020),
            ("node_rss_mb", 300.0), ("startup_s", 10.0), ("startup_cached_s", 2.0))
+#: Ratios to reach at least: against the peers (issue 12).
+MIN_TARGETS = (("speedup_vs_drake", 50.0), ("speedup_vs_crocoddyl", 1.0))
 
 
 def _gap(res: dict, key: str) -> str:
     gap, share = res.get(f"{key}_cost_gap_max"), res.get(f"{key}_share") or {}
     used = ", ".join(f"{name} {frac:.0%}" for name, frac in sorted(share.items()))
     return f"J within {gap:.3%} of IPOPT's; {used}" if gap is not None else used
+
+
+def _answer(res: dict, key: str) -> str:
+    text = (f"J = {res[f'{key}_cost']:.4f}, t_f = {res[f'{key}_tf_s']:.4f} s, "
+            f"miss {res[f'{key}_intercept_error_m'] * 1e3:.4f} mm")
+    if res.get(f"{key}_iterations") is not None:
+        text += f", {res[f'{key}_iterations']} iterations"
+    return text if res.get(f"{key}_success") else text + f" ({res[f'{key}_status']})"
+
+
+def _peer_rows(res: dict, fmt) -> list[tuple[str, str, str, str]]:
+    """The peers' rows, each with our time on the same problem as the last column."""
+    rows = []
+    for key, what, ours in (
+            ("drake", "peer: Drake DirectCollocation + IPOPT, cold from our guess", "cold_s"),
+            ("drake_from_ours", "peer: Drake, started from our optimum", "cold_s"),
+            ("crocoddyl", "peer: Crocoddyl FDDP, t_f fixed at our optimum", "fixed_tf_s")):
+        if f"{key}_s" in res:
+            ratio = res[f"{key}_s"] / res[ours]
+            rows.append((what, fmt(f"{key}_s"), _answer(res, key),
+                         f"ours {ratio:.1f}x faster" if ratio >= 1
+                         else f"ours {1 / ratio:.1f}x slower"))
+        else:
+            rows.append((what, "n/a", res.get(f"{key}_error", ""), ""))
+    return rows
 
 
 def table(res: dict) -> str:
@@ -361,9 +441,16 @@ def table(res: dict) -> str:
          f"J = {res['cold_cost']:.4f}, miss {res['cold_intercept_error_m'] * 1e3:.4f} mm, "
          f"{res['cold_iterations']} iterations",
          f"{res['speedup_cold']:.1f}x"),
+        ("lever: ours cold with IPOPT's MUMPS scaling (its default; ours is off)",
+         fmt("cold_mumps_scaling_s"), f"J = {res['cold_mumps_scaling_cost']:.4f}, "
+         f"{res['cold_mumps_scaling_iterations']} iterations", ""),
+        ("ours cold, t_f fixed at the optimum (for Crocoddyl's row)", fmt("fixed_tf_s"),
+         f"J = {res['fixed_tf_cost']:.4f}, miss {res['fixed_tf_intercept_error_m'] * 1e3:.4f} "
+         f"mm, {res['fixed_tf_iterations']} iterations", ""),
         ("ours cold, derivatives in CasADi's SX VM (the previous default)", fmt("cold_sx_s"),
          f"J = {res['cold_sx_cost']:.4f}, {res['cold_sx_iterations']} iterations",
          f"{res['baseline_cold_s'] / res['cold_sx_s']:.1f}x"),
+        *_peer_rows(res, fmt),
         ("ours cold, Rs = 0.5 (active obstacle)", fmt("cold_active_obstacle_s"),
          f"J = {res['cold_active_obstacle_cost']:.4f}", ""),
         ("lever: fatrop cold, Case 0", fmt("fatrop_cold_s"),
@@ -412,4 +499,12 @@ def main(args) -> int:
             if value is not None:
                 print(f"target {key} <= {target:g}: {value:.4g} "
                       f"({'met' if value <= target else 'NOT met'})")
+        for key, target in MIN_TARGETS:
+            value = res.get(key)
+            if value is not None:
+                print(f"target {key} >= {target:g}: {value:.4g} "
+                      f"({'met' if value >= target else 'NOT met'})")
+        for peer in peer_rows.PEERS:
+            if f"{peer}_error" in res:
+                print(f"no {peer} row: {res[f'{peer}_error']}")
     return 0
