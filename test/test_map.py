@@ -14,6 +14,7 @@
 
 """Catchability maps: serial and Dask equality, resume, the library's warm start, bad files."""
 
+from dataclasses import replace
 import json
 import subprocess
 import sys
@@ -304,3 +305,70 @@ def test_map_cli_json_contract_and_plots(tmp_path):
     assert read_map(out).points == 4
     bad = run("map", "--out", str(tmp_path / "x.npz"), "--x", "1.2", "0.6", "2")
     assert bad.returncode == 2 and "increasing" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def _energy(sol, until_s: float) -> float:
+    """0.5 * integral |tau|^2 dt of ``sol``'s held torques over its first ``until_s``."""
+    h = sol.tf_s / sol.segments
+    spans = np.clip(until_s - h * np.arange(sol.segments), 0.0, h)
+    return float(0.5 * np.sum(spans * np.sum(sol.tau ** 2, axis=1)))
+
+
+def test_a_ball_stamped_now_starts_at_once_on_a_mapped_plan(serial_map):
+    """The head start: the paper's drop, not announced ahead, within 20 % of J = 31.07.
+
+    A fake clock (test_supervisor's): the full solve's budget is fixed at 60 ms, what a
+    cold solve at n = 30 and its margin take on this machine. Without the library the
+    plan starts then, and the fall meanwhile costs J; with it, the arm starts 10 ms after
+    the estimate on the nearest mapped plan, and the ball's own plan is spliced in.
+    """
+    from test_supervisor import FakeClock, T0
+
+    from dcnlp_planner.core.execution import state_at
+    from dcnlp_planner.supervisor.catch import BallEstimate, CatchSupervisor, SupervisorSettings
+
+    path, _ = serial_map
+    planner = InterceptPlanner(CONFIG)
+    paper = TargetRelease((1.0, 0.5, 0.0))
+    settings = SupervisorSettings(start_from="home", latency_budget_s=0.06)
+
+    def first_plans(library, **changes):
+        planner.reset()
+        planner.library = library
+        clock = FakeClock()
+        sup = CatchSupervisor(planner, clock, replace(settings, **changes))
+        sup.on_estimate(BallEstimate(0, T0, paper, "ball"))
+        outs = [sup.step()]
+        while sup.has_work():
+            outs.append(sup.step())
+        return [o for o in outs if o.kind == "publish"], sup
+
+    library = SolutionLibrary.load(path, planner.nlp)
+    (alone,), _ = first_plans(None)
+    assert alone.plan.mode == "full" and alone.plan.start_ns == T0 + 60_000_000
+    (head, update), sup = first_plans(library)
+    assert head.plan.mode == "head_start" and head.status == "provisional"
+    assert head.plan.start_ns == T0 + 10_000_000 and head.values["start"] == "library"
+    assert "head start" in head.message and "not a catch of this ball" in head.message
+    assert update.plan.mode == "update" and update.status == "solved"
+    assert sup.stats["head_starts"] == 1 and sup.stats["updates"] == 1
+    # Spliced in: the update starts where the head start has brought the arm.
+    dt = (update.plan.start_ns - head.plan.start_ns) * 1e-9
+    assert np.allclose(update.plan.solution.request.start_state,
+                       state_at(head.plan.solution, dt), atol=1e-9)
+    executed = _energy(head.plan.solution, dt) + update.plan.solution.cost
+    assert executed <= 1.2 * 31.07 < alone.plan.solution.cost
+    # Announced ahead, a ball has time for its full plan; off the map, there is none;
+    # and head_start off is off.
+    planner.library = library
+    clock = FakeClock()
+    sup = CatchSupervisor(planner, clock, settings)
+    sup.on_estimate(BallEstimate(0, T0 + 10 ** 9, paper, "ahead"))
+    assert sup.step().plan.mode == "full"
+    far = TargetRelease((1.6, -0.6, 0.3))
+    sup.on_estimate(BallEstimate(1, T0 + 2 * 10 ** 9, far, "far"))
+    clock.advance(2.0)
+    out = sup.step()
+    assert out.kind == "publish" and out.plan.mode == "full", out.message
+    (plain,), _ = first_plans(library, head_start=False)
+    assert plain.plan.mode == "full"

@@ -61,7 +61,7 @@ import zipfile
 import numpy as np
 
 from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
-from dcnlp_planner.core.problem import InterceptRequest
+from dcnlp_planner.core.problem import InterceptRequest, Sphere, TargetRelease
 from dcnlp_planner.errors import MapFileError
 
 FORMAT = "dcnlp-map"
@@ -315,6 +315,15 @@ class SolutionLibrary:
         return LibraryMatch(int(self._index[best]), float(d[best]), self._point(best),
                             alternative, int(self._index[cheapest]),
                             float(self._cost[cheapest]) if alternative is not None else math.inf)
+
+    def row_request(self, index: int) -> InterceptRequest:
+        """The request a map row was solved for: its ball, the map's start, spheres, gravity."""
+        data, rows = self.data, self.data.rows
+        return InterceptRequest(
+            TargetRelease(tuple(float(v) for v in rows["release_position_m"][index]),
+                          tuple(float(v) for v in rows["release_velocity_m_s"][index])),
+            tuple(Sphere(tuple(float(v) for v in o[:3]), float(o[3])) for o in data.obstacles),
+            tuple(float(v) for v in data.start_state), float(data.gravity_m_s2))
 
     def _point(self, k: int) -> WarmStart:
         row, rows = int(self._index[k]), self.data.rows

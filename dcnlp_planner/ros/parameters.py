@@ -144,6 +144,12 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("solution_library", "", desc(
             "a map file of 'dcnlp map' made for this NLP (--segments and --max-obstacles as "
             "here): a new ball starts from its nearest mapped solution; empty: none", True)),
+        ("head_start", True, desc(
+            "with a solution_library: a new ball's arm starts at once on the nearest mapped "
+            "plan (provisional), and the ball's own plan is spliced into it")),
+        ("head_start_latency_s", 0.01, desc(
+            "time from a new ball's estimate to its head start's first command (s)",
+            floating_point_range=_float_range(0.001, 1.0))),
         ("record", False, desc(
             "record every run to an MCAP bag (rosbag2 layout)", True)),
         ("bag_dir", "bags/recordings", desc(
@@ -220,4 +226,5 @@ def supervisor_settings(values: Mapping[str, object], obstacles) -> SupervisorSe
         start_from=values["start_from"], home_position=tuple(values["home_position"]),
         hold_mode=values["hold_mode"], braking_enabled=values["braking.enabled"],
         braking_duration_s=values["braking.duration_s"],
-        braking_segments=values["braking.segments"])
+        braking_segments=values["braking.segments"], head_start=values["head_start"],
+        head_start_latency_s=values["head_start_latency_s"])

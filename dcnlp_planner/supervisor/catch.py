@@ -38,9 +38,18 @@ The loop (:meth:`CatchSupervisor.step`, called by a worker whenever there is wor
     ready before ``t_s`` and still catches the newest estimate's prediction within
     ``max_intercept_error_m``; otherwise the step re-plans at once.
 
+A head start
+    With a solution library (the node's ``solution_library``) and ``head_start``, a new
+    ball is not left waiting for its full solve: the nearest mapped plan (a ball within the
+    library's distance, same start state and spheres) is published at once, to start
+    ``head_start_latency_s`` after the step, as a *provisional* plan. The same estimate is
+    then planned again at once, as an update spliced into it, and so on as for any plan in
+    force. If no update converges, the full solve starts from the provisional plan's state.
+
 The latency budget
-    By default it tracks what solves take now: 1.5 x the 75th percentile of the last 20
-    solves of the same kind (full or update), plus ``latency_margin_s``, clamped to
+    By default it tracks what solves take now: 1.5 x the 90th percentile of the last 20
+    full solves, or 1.2 x the median of the last 20 updates, plus ``latency_margin_s``,
+    clamped to
     ``[min_latency_budget_s, max_latency_budget_s]``. A refusal for reach removes the slowest
     sample, so a run of refusals walks the budget back instead of freezing it (the latch-up
     of a budget that only grows); ``latency_budget_s`` > 0 fixes it instead.
@@ -63,7 +72,8 @@ from dcnlp_planner.core.execution import (braking_phase, BrakingPhase, command_s
                                           CommandSchedule, limit_violation, state_at,
                                           StatePredictor, TorqueStream)
 from dcnlp_planner.core.guess import shifted_guess
-from dcnlp_planner.core.problem import InterceptRequest, reach_window, Sphere, TargetRelease
+from dcnlp_planner.core.problem import (InterceptRequest, reach_window, Sphere, TargetRelease,
+                                        validate_request)
 from dcnlp_planner.core.solver import InterceptPlanner, Solution
 from dcnlp_planner.errors import DcnlpError, UnreachableTargetError
 
@@ -128,6 +138,11 @@ class SupervisorSettings:
     home_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     hold_mode: str = "gravity"
     braking_enabled: bool = True
+    #: With a solution library: a new ball's arm starts at once on the nearest mapped plan,
+    #: and the ball's own plan is spliced into it (CatchSupervisor._head_start).
+    head_start: bool = True
+    #: Time (s) from a new ball's estimate to its head start's first command.
+    head_start_latency_s: float = 0.01
     braking_duration_s: float = 0.4
     braking_segments: int = 20
 
@@ -142,7 +157,8 @@ class Plan:
     solution: Solution
     braking: BrakingPhase | None
     schedule: CommandSchedule
-    #: "full" (a solve of its own) or "update" (spliced into the plan in force).
+    #: "full" (a solve of its own), "update" (spliced into the plan in force) or
+    #: "head_start" (a mapped plan of a nearby ball, provisional: an update follows).
     mode: str
     #: Where the start state came from: "plan", "joint_states" or "home".
     start_source: str
@@ -196,8 +212,8 @@ class CatchSupervisor:
         self._stream: TorqueStream | None = None
         self._history: deque[BallEstimate] = deque(maxlen=500)  # raw estimates of the ball
         self.stats = {"estimates": 0, "targets": 0, "refined": 0, "published": 0,
-                      "updates": 0, "full": 0, "replanned": 0, "skipped": 0, "refused": 0,
-                      "dropped": 0}
+                      "updates": 0, "full": 0, "head_starts": 0, "replanned": 0,
+                      "skipped": 0, "refused": 0, "dropped": 0}
 
     # -- inputs ------------------------------------------------------------------------------
 
@@ -495,7 +511,43 @@ class CatchSupervisor:
             return None
         return self._finish(est, target, sol, start_ns, source, "update", values)
 
+    def _head_start(self, est, target, in_force, joints, values) -> Outcome | None:
+        """Start a new ball's arm at once on the nearest mapped plan; None when none fits.
+
+        A full solve's budget (50-100 ms at n = 30 here) is time the ball falls while the
+        arm waits, and it costs the catch: the paper's drop planned 80 ms late takes J = 58
+        where 31 was possible. The nearest mapped plan is at hand in about a millisecond
+        and heads for a catch near this ball's. It is published as a provisional plan, and
+        this estimate is planned again at once, as an update spliced into it.
+        """
+        cfg = self.settings
+        start_ns = max(self.clock_ns() + int(cfg.head_start_latency_s * 1e9), est.stamp_ns)
+        state, source = self._start_state(start_ns, in_force, joints, update=False)
+        try:
+            request = self._request(est, start_ns, state)
+            # A ball that cannot be caught gets no head start: the full path refuses it.
+            validate_request(self.planner.model, self.planner.config, request)
+            sol = self.planner.library_plan(request)
+        except DcnlpError:
+            return None
+        if sol is None or self.clock_ns() > start_ns:
+            return None
+        self._plan_values(est, sol, start_ns, source, "head_start", 1, values)
+        outcome = self._checked(est, target, sol, start_ns, source, "head_start", values)
+        if outcome.kind != "publish":
+            return None
+        with self._lock:
+            self._retry = self._retry or self._newest is est
+        return outcome
+
     def _full(self, est, target, in_force, joints, values, tracking: bool) -> Outcome:
+        # Only a ball already in flight by the time a full plan could start needs it: one
+        # announced far enough ahead gets its full plan in time.
+        if (not tracking and self.settings.head_start and self.planner.library is not None
+                and self._splice("full", est) > est.stamp_ns):
+            started = self._head_start(est, target, in_force, joints, dict(values))
+            if started is not None:
+                return started
         began = time.perf_counter()
         start_ns = self._splice("full", est)
         # Still the same ball: splice into the plan in force even when start_from is home.
@@ -566,20 +618,7 @@ class CatchSupervisor:
         cfg = self.settings
         with self._lock:
             attempts = self._attempts = self._attempts + 1 if mode == "full" else 1
-        values.update({
-            "status": sol.status, "mode": mode, "start_source": source,
-            "solve_time_s": sol.solve_time_s, "iterations": sol.iterations, "cost": sol.cost,
-            "nlp_solver": sol.nlp_solver,
-            "tf_s": sol.tf_s, "intercept_error_m": sol.intercept_error_m,
-            "min_clearance_m": sol.min_clearance_m, "warm_started": sol.warm_started,
-            "start": sol.start, "attempts": attempts,
-            "start_ns": start_ns, "release_ns": est.stamp_ns,
-            "start_delay_s": (start_ns - est.stamp_ns) * 1e-9,
-            # Full precision (JSON floats round-trip): the replay repeats this very solve.
-            "start_state": json.dumps([float(v) for v in sol.request.start_state]),
-            # The ball as planned from (fused), at the estimate's stamp: position, velocity.
-            "ball": json.dumps([*map(float, est.release.position_m),
-                                *map(float, est.release.velocity_m_s)])})
+        self._plan_values(est, sol, start_ns, source, mode, attempts, values)
         if not sol.succeeded:
             self._count("refused")
             return Outcome("refuse", "ERROR", sol.status,
@@ -609,6 +648,25 @@ class CatchSupervisor:
                     f"estimate {est.sequence}'s plan misses estimate {newest.sequence}'s ball "
                     f"by {miss * 1e3:.1f} mm; re-planning from it"), values)
         return self._checked(est, target, sol, start_ns, source, mode, values)
+
+    @staticmethod
+    def _plan_values(est, sol: Solution, start_ns: int, source: str, mode: str,
+                     attempts: int, values: dict) -> None:
+        """Fill a plan's diagnostic values (what the replay needs to repeat it, too)."""
+        values.update({
+            "status": sol.status, "mode": mode, "start_source": source,
+            "solve_time_s": sol.solve_time_s, "iterations": sol.iterations, "cost": sol.cost,
+            "nlp_solver": sol.nlp_solver,
+            "tf_s": sol.tf_s, "intercept_error_m": sol.intercept_error_m,
+            "min_clearance_m": sol.min_clearance_m, "warm_started": sol.warm_started,
+            "start": sol.start, "attempts": attempts,
+            "start_ns": start_ns, "release_ns": est.stamp_ns,
+            "start_delay_s": (start_ns - est.stamp_ns) * 1e-9,
+            # Full precision (JSON floats round-trip): the replay repeats this very solve.
+            "start_state": json.dumps([float(v) for v in sol.request.start_state]),
+            # The ball as planned from (fused), at the estimate's stamp: position, velocity.
+            "ball": json.dumps([*map(float, est.release.position_m),
+                                *map(float, est.release.velocity_m_s)])})
 
     def _late(self, est, mode: str, late_ms: float, attempts: int, values: dict) -> Outcome:
         retry = mode == "update" or attempts < MAX_PLAN_ATTEMPTS
@@ -673,7 +731,7 @@ class CatchSupervisor:
             self._in_force = plan
             self._attempts = 0
             self.stats["published"] += 1
-            self.stats[mode if mode == "full" else "updates"] += 1
+            self.stats[{"full": "full", "update": "updates"}.get(mode, "head_starts")] += 1
         note = ""
         if values["attempts"] > 1:
             note = " (degraded: re-planned after a missed start time)"
@@ -681,6 +739,10 @@ class CatchSupervisor:
             note += " (warm start failed; solved cold)"
         if "fallback_reason" in values:
             note += f" (full solve: {values['fallback_reason']})"
+        if mode == "head_start":
+            return Outcome("publish", "OK", sol.status, (
+                f"release {est.sequence} head start: {sol.message}; this ball's own plan "
+                "follows, spliced into it"), values, plan)
         level = "WARN" if note else "OK"
         what = "planned" if mode == "full" else "updated"
         return Outcome("publish", level, sol.status, (

@@ -23,6 +23,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
 import time
 from dataclasses import replace
@@ -162,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--latency", type=finite_float, default=0.01,
                        help="tracker latency, s")
     track.add_argument("--seed", type=int, default=0)
+    track.add_argument("--library", metavar="FILE",
+                       help="the node's solution_library: a map of 'dcnlp map --segments 30 "
+                       "--max-obstacles 4' (a head start for each new ball)")
     track.add_argument("--json", action="store_true")
 
     catch = sub.add_parser(
@@ -536,6 +540,10 @@ def cmd_track(args: argparse.Namespace) -> int:
         return 2
     if args.noise < 0 or args.latency < 0:
         print("dcnlp track: error: --noise and --latency must not be negative", file=sys.stderr)
+        return 2
+    if args.library is not None and not os.path.isfile(args.library):
+        print(f"dcnlp track: error: --library {args.library}: no such file (make one with "
+              "'dcnlp map --segments 30 --max-obstacles 4 --out FILE')", file=sys.stderr)
         return 2
     from dcnlp_planner.tools import track
     return track.main(args)

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 
 import numpy as np
@@ -62,6 +63,29 @@ def _traj_catch(traj, tf_s: float, model: ArmModel) -> tuple[float, np.ndarray]:
     k = int(np.argmin(np.abs(times - tf_s)))
     start = traj.header.stamp.sec + 1e-9 * traj.header.stamp.nanosec
     return start + times[k], model.end_effector(traj.points[k].positions)
+
+
+def executed_cost(trajs, tf_s: float) -> float:
+    """J = 0.5 * integral |tau|^2 dt of what the arm is commanded until the catch.
+
+    ``trajs``: the (arrival, JointTrajectory) pairs of one ball, in order. Each plan is in
+    force from its header stamp until the next one's (the replacement semantics of
+    joint_trajectory_controller), the last until its catch at ``tf_s`` after its start;
+    each point's effort is held until the next point.
+    """
+    def stamp(t):
+        return t.sec + 1e-9 * t.nanosec
+    total = 0.0
+    for i, (_, traj) in enumerate(trajs):
+        start = stamp(traj.header.stamp)
+        end = stamp(trajs[i + 1][1].header.stamp) if i + 1 < len(trajs) else start + tf_s
+        times = start + np.array([stamp(p.time_from_start) for p in traj.points])
+        for k in range(len(traj.points) - 1):
+            span = min(times[k + 1], end) - max(times[k], start)
+            if span > 0:
+                effort = np.asarray(traj.points[k].effort)
+                total += 0.5 * span * float(effort @ effort)
+    return total
 
 
 def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
@@ -114,7 +138,10 @@ def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
                 rates.append(result["update_hz"])
             progress(f"throw {i}: {result['plans']} plans ({result['updates']} updates, "
                      f"{result['update_hz']:.0f} Hz), miss of the plan in force against the "
-                     f"true ball {result['miss_true_m'] * 1e3:.2f} mm"
+                     f"true ball {result['miss_true_m'] * 1e3:.2f} mm, first command "
+                     f"{result['first_start_delay_s'] * 1e3:.0f} ms after the release"
+                     f"{' (head start)' if result['head_start'] else ''}, executed J = "
+                     f"{result['executed_cost']:.2f}"
                      if result["plans"] else f"throw {i}: no plan ({result['why']})")
             time.sleep(1.5)  # the arm brakes to rest before the next throw
     lat = percentiles(latencies)
@@ -156,11 +183,32 @@ def _score(ball: TargetRelease, t0_ns: int, first_seq: int, trajs, diags, sends,
             "update_hz": (len(trajs) - 1) / span if span > 0 else 0.0,
             "miss_true_m": float(np.linalg.norm(ee - true_ball)),
             "final_cost": float(final_values["cost"]), "refusals": len(refusals),
+            "executed_cost": executed_cost(trajs, float(final_values["tf_s"])),
+            "first_start_delay_s": _stamp_s(trajs[0][1]) - t0_ns * 1e-9,
+            "head_start": "head start" in _first_plan_text(diags, first_seq, len(sends)),
             "latencies_s": latencies}
 
 
+def _stamp_s(traj) -> float:
+    return traj.header.stamp.sec + 1e-9 * traj.header.stamp.nanosec
+
+
+def _first_plan_text(diags, first_seq: int, count: int) -> str:
+    """The message of this ball's first published plan (a head start or a full plan)."""
+    from msg_adapters.conversions import diagnostic_values
+    for _, d in diags:
+        values = diagnostic_values(d)
+        if first_seq <= int(values.get("request_id", -1)) < first_seq + count and (
+                values.get("mode") in ("head_start", "full", "update")
+                and values.get("status") in ("provisional", "solved")):
+            return d.status[0].message
+    return ""
+
+
 def main(args) -> int:
-    res = run(args.throws, args.rate, args.noise, args.latency, args.seed,
+    ros_args = (("-p", f"solution_library:={os.path.abspath(args.library)}")
+                if args.library else ())
+    res = run(args.throws, args.rate, args.noise, args.latency, args.seed, ros_args,
               progress=lambda m: print(m, flush=True) if not args.json else None)
     print(json.dumps(res) if args.json else summary(res))
     return 0
