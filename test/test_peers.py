@@ -114,7 +114,7 @@ def test_the_bench_keeps_its_other_figures_without_peers(planner, case0, monkeyp
     monkeypatch.chdir(tmp_path)
     for peer in peer_rows.PEERS:
         monkeypatch.delenv(f"DCNLP_{peer.upper()}_PYTHON", raising=False)
-    out = bench.peer_figures(planner, case0.request, case0, 0.1, True, lambda m: None)
+    out = bench.peer_figures(planner, case0.request, case0, True, lambda m: None)
     assert set(out) == {"drake_error", "drake_from_ours_error", "crocoddyl_error"}
     assert "speedup_vs_drake" not in out
     rows = bench._peer_rows(out, lambda key: "x")

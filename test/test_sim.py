@@ -278,6 +278,33 @@ def test_the_catch_loop_closed_around_mujoco_catches_tracked_lobs():
     assert all(p.start_source == "joint_states" for p in updates)
 
 
+def test_a_head_start_catches_the_paper_drop_in_mujoco_for_less(tmp_path):
+    """The paper's drop streamed from its release on, executed by MuJoCo: head start or not.
+
+    With a solution library the arm starts on a mapped plan 10 ms after the first estimate
+    and is caught up by updates; without, it waits for a full solve. Both catch the ball;
+    the cost MuJoCo's applied torques add up to from the release (holding included) was
+    41-52 with the head start and 234-316 without, on this machine.
+    """
+    from test_map import TINY
+
+    from dcnlp_planner.core.library import SolutionLibrary
+    from dcnlp_planner.core.solver import InterceptPlanner
+    from dcnlp_planner.sim.loop import run_loop
+    from dcnlp_planner.tools.mapping import compute_map
+    compute_map(TINY, tmp_path / "map.npz", workers=0)
+    planner = InterceptPlanner(TINY.config)
+    drop = throws(1, "paper")
+    waited, plans = run_loop(drop, planner, CellSettings(noise_m=0.002), seed=0)
+    assert plans[0].mode == "full"
+    planner.library = SolutionLibrary.load(tmp_path / "map.npz", planner.nlp)
+    started, plans = run_loop(drop, planner, CellSettings(noise_m=0.002), seed=0)
+    assert [p.mode for p in plans[:2]] == ["head_start", "update"]
+    (a,), (b,) = waited.results, started.results
+    assert a.caught and b.caught, (a, b)
+    assert b.cost < 0.5 * a.cost, (a.cost, b.cost)
+
+
 def test_the_state_predictor_follows_mujoco_across_plan_boundaries():
     """A measured state carried through two plans' torques, the second replacing the first."""
     from dcnlp_planner.core.execution import command_schedule, StatePredictor, TorqueStream

@@ -506,15 +506,48 @@ class InterceptPlanner:
         return self._finish(request, result, stats, elapsed, warm_started, p, lbw, ubw,
                             tf_bounds, start, check)
 
+    def real_time_iteration(self, request: InterceptRequest, start: WarmStart,
+                            iterations: int = 1) -> Solution:
+        """At most ``iterations`` fatrop iterations from ``start`` (e.g. a shifted plan).
+
+        The real-time-iteration lever, as ``dcnlp bench`` measures it: an update's solve cut
+        off after a fixed number of iterations. It is not a planning mode. Its status is
+        the solver's, "max_iterations" unless it converged within the cap, so a cut-off
+        plan is never "solved"; ``max_constraint_violation`` and the open-loop check say
+        how far it is from one.
+        """
+        self._build_updates()
+        if self._gap is None or self._fatrop_update is None:
+            raise ConfigurationError("real-time iterations need fatrop for updates "
+                                     "(update_solver: fatrop, implicit dynamics)")
+        solver = self._capped.get(("rti", iterations))
+        if solver is None:
+            solver = ca.nlpsol(f"dcnlp_rti_{iterations}", "fatrop", self._gap.nlp,
+                               {**self._gap.options,
+                                **_fatrop_options(self.config, True, iterations)})
+            self._capped[("rti", iterations)] = solver
+        bounds = validate_request(self.model, self.config, request)
+        p = self.parameter_vector(request)
+        lbw, ubw = self.nlp.bounds(bounds, self.config.torque_limit_nm,
+                                   self.config.velocity_limit_rad_s)
+        result, stats, spent = self._run_fatrop(np.clip(start.w, lbw, ubw), p, lbw, ubw, True,
+                                                solver=solver, max_iter=iterations)
+        return replace(self._finish(request, result, stats, spent, True, p, lbw, ubw, bounds,
+                                    start, self._update_check), start="warm")
+
     def _run_fatrop(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
-                    warm: bool, update: bool = False) -> tuple[dict, dict, float]:
+                    warm: bool, update: bool = False, solver=None,
+                    max_iter: int | None = None) -> tuple[dict, dict, float]:
         """Solve the gap-closing form; the result comes back in the planner's layout."""
         gap = self._gap
         lbx, ubx = lbw[gap.to_gap], ubw[gap.to_gap]
         # t_f is bounded on its first copy only: the gap rows tie the others to it.
         lbx[gap.tf_columns[1:]], ubx[gap.tf_columns[1:]] = -np.inf, np.inf
-        solver = (self._fatrop_update if update else
-                  self._fatrop_warm if warm else self._fatrop_cold)
+        if max_iter is None:
+            max_iter = self.config.update_max_iter if update else None
+        if solver is None:
+            solver = (self._fatrop_update if update else
+                      self._fatrop_warm if warm else self._fatrop_cold)
         began, cpu = time.perf_counter(), time.process_time()
         out = solver(x0=w0[gap.to_gap], p=p, lbx=lbx, ubx=ubx, lbg=gap.lbg, ubg=gap.ubg)
         elapsed, cpu = time.perf_counter() - began, time.process_time() - cpu
@@ -532,8 +565,7 @@ class InterceptPlanner:
             success, status = False, "Maximum_CpuTime_Exceeded"
         elif success:
             status = "Solve_Succeeded"
-        elif iterations >= _fatrop_options(self.config, warm, self.config.update_max_iter
-                                           if update else None)["fatrop"]["max_iter"]:
+        elif iterations >= _fatrop_options(self.config, warm, max_iter)["fatrop"]["max_iter"]:
             status = "Maximum_Iterations_Exceeded"
         else:
             status = f"fatrop_return_{raw.get('return_status', 'unknown')}"

@@ -116,6 +116,9 @@ class ThrowResult:
     commands: int
     release_position_m: tuple[float, float, float]
     release_velocity_m_s: tuple[float, float, float]
+    #: The paper's cost, 0.5 * integral |tau|^2 dt, of the torques the arm was given from
+    #: the release to the catch (to the closest approach when missed), holding included.
+    cost: float = math.nan
 
     def as_dict(self) -> dict:
         return {"throw": self.throw, "kind": self.kind, "catchable": self.catchable,
@@ -123,7 +126,8 @@ class ThrowResult:
                 "catch_s": self.catch_s, "release_s": self.release_s,
                 "commands": self.commands,
                 "release_position_m": list(self.release_position_m),
-                "release_velocity_m_s": list(self.release_velocity_m_s)}
+                "release_velocity_m_s": list(self.release_velocity_m_s),
+                "cost": self.cost}
 
 
 def command_error(values) -> str | None:
@@ -198,6 +202,8 @@ class _Flight:
     closest_s: float = 0.0
     catch_s: float | None = None
     path: list = field(default_factory=list)
+    cost: float = 0.0
+    cost_at_closest: float = 0.0
 
 
 class CellRun:
@@ -323,7 +329,8 @@ class CellRun:
             result = ThrowResult(
                 f.index, f.throw.kind, f.throw.catchable, f.catch_s is not None,
                 float(f.miss_m), f.closest_s, f.catch_s, f.release_s, f.commands,
-                f.throw.release.position_m, f.throw.release.velocity_m_s)
+                f.throw.release.position_m, f.throw.release.velocity_m_s,
+                f.cost if f.catch_s is not None else f.cost_at_closest)
             self.results.append(result)
             out["results"].append(result)
             if self.keep_paths:
@@ -340,8 +347,11 @@ class CellRun:
         ball = f.throw.release.position_at(rel, self.settings.gravity_m_s2)
         ee = self.sim.end_effector()
         dist = float(np.linalg.norm(ee - ball))
+        if f.catch_s is None:
+            torque = self.sim.torque
+            f.cost += 0.5 * self.sim.timestep_s * float(torque @ torque)
         if dist < f.miss_m:
-            f.miss_m, f.closest_s = dist, rel
+            f.miss_m, f.closest_s, f.cost_at_closest = dist, rel, f.cost
         if f.catch_s is None and dist <= self.settings.catch_radius_m:
             f.catch_s = rel
         if self.keep_paths:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import platform
 import statistics
@@ -203,38 +204,93 @@ def update_stream(planner: InterceptPlanner, count: int, seed: int = 3) -> dict:
 
 
 def peer_figures(planner: InterceptPlanner, request: InterceptRequest, ours: Solution,
-                 ours_s: float, quick: bool, progress) -> dict:
+                 quick: bool, progress) -> dict:
     """Drake's and Crocoddyl's rows on ``request``, each scored by our rule (peer_rows).
 
     Drake solves the free-time problem cold from our cold guess, and again from our plan
     (so that its time in our plan's basin is known even when its cold solve ends in
-    another minimum). Crocoddyl solves with the final time fixed at our optimum's.
-    ``ours_s``: our median cold time, the denominator of ``speedup_vs_drake*``. A peer
-    that is not installed leaves ``<peer>_error`` saying how to install it.
+    another minimum). Crocoddyl solves with the final time fixed at our optimum's. Our
+    own solve of the same problem (cold, or with ``t_f`` fixed) is timed right before and
+    right after each peer, and the median of those is the ratio's denominator
+    (``<peer>_ours_s``): this machine's speed drifts by 2x within minutes. A peer that is
+    not installed leaves ``<peer>_error`` saying how to install it.
     """
     out: dict = {}
     repeats = 1 if quick else 3
-    jobs = {"drake": peer_rows.problem_for(planner, request, repeats=repeats),
-            "drake_from_ours": peer_rows.problem_for(planner, request, repeats=repeats,
-                                                     start=ours),
-            "crocoddyl": peer_rows.problem_for(planner, request, repeats=repeats,
-                                               tf_s=ours.tf_s)}
-    for key, problem in jobs.items():
+
+    def ours_cold() -> float:
+        planner.reset()
+        return planner.solve(request, warm=False).solve_time_s
+
+    def ours_fixed() -> float:
+        return planner.solve_fixed_time(request, ours.tf_s).solve_time_s
+    jobs = {"drake": (peer_rows.problem_for(planner, request, repeats=repeats), ours_cold),
+            "drake_from_ours": (peer_rows.problem_for(planner, request, repeats=repeats,
+                                                      start=ours), ours_cold),
+            "crocoddyl": (peer_rows.problem_for(planner, request, repeats=repeats,
+                                                tf_s=ours.tf_s), ours_fixed)}
+    for key, (problem, mine) in jobs.items():
         peer = key.split("_")[0]
         progress(f"peer: {key.replace('_', ' ')} ...")
+        before = [mine() for _ in range(repeats)]
         try:
             answer = peer_rows.run_peer(peer, problem)
         except (LookupError, RuntimeError, subprocess.TimeoutExpired) as err:
             LOG.warning("no %s row: %s", key, err)
             out[f"{key}_error"] = str(err)
             continue
+        after = [mine() for _ in range(repeats)]
+        out[f"{key}_ours_s"] = statistics.median(before + after)
         for name, value in peer_rows.score(planner, request, answer).items():
             out[f"{key}_{name}" if name != "s" else f"{key}_s"] = value
-    if "drake_s" in out:
-        out["speedup_vs_drake"] = out["drake_s"] / ours_s
-    if "drake_from_ours_s" in out:
-        out["speedup_vs_drake_same_minimum"] = out["drake_from_ours_s"] / ours_s
+    for key, ratio in (("drake", "speedup_vs_drake"),
+                       ("drake_from_ours", "speedup_vs_drake_same_minimum"),
+                       ("crocoddyl", "speedup_vs_crocoddyl")):
+        if f"{key}_s" in out:
+            out[ratio] = out[f"{key}_s"] / out[f"{key}_ours_s"]
     return out
+
+
+def rti_stream(planner: InterceptPlanner, count: int, noise_m: float = 0.002,
+               offset_m: float = 0.0, seed: int = 3) -> dict:
+    """Real-time iterations along a tracked fall of Case 0, one per 10 ms estimate.
+
+    Each is one fatrop iteration (:meth:`InterceptPlanner.real_time_iteration`) from the
+    previous one's plan shifted to the splice, as an RTI scheme chains them; each is
+    compared with an update converged from the same start. ``offset_m``: the first plan is
+    for a ball that much off in y (the convergence figure: after how many iterations J is
+    within 0.1 % of the converged update's). Returns times (s), J gaps, violations, misses.
+    """
+    rng = np.random.default_rng(seed)
+    true = TargetRelease((1.0, 0.5, 0.0))
+    sol = planner.solve(InterceptRequest(TargetRelease((1.0, 0.5 + offset_m, 0.0))),
+                        warm=False)
+    planner.real_time_iteration(InterceptRequest(true), sol.warm_start)  # build: not timed
+    planned_at, times, gaps, violations, misses = 0.0, [], [], [], []
+    for i in range(1, count + 1):
+        now = 0.01 * i
+        splice = now - planned_at
+        if splice >= sol.tf_s - 0.05:
+            break
+        ball = true.advanced(now)
+        ball = TargetRelease(tuple(np.add(ball.position_m, rng.normal(0, noise_m, 3))),
+                             tuple(np.add(ball.velocity_m_s, rng.normal(0, 5 * noise_m, 3))))
+        req = InterceptRequest(ball, (), tuple(state_at(sol, splice)))
+        guess = shifted_guess(planner.nlp, sol, splice)
+        t = time.perf_counter()
+        new = planner.real_time_iteration(req, guess)
+        times.append(time.perf_counter() - t)
+        ref = planner.solve_from_start(req, guess, warm=True, update=True)
+        gaps.append(abs(new.cost - ref.cost) / ref.cost if ref.succeeded else math.inf)
+        violations.append(new.max_constraint_violation)
+        misses.append(new.intercept_error_m)
+        sol, planned_at = new, now
+    p50, p99, _ = _median_p99(times)
+    within = [k for k, gap in enumerate(gaps, 1) if gap <= 1e-3]
+    return {"s": p50, "s_p99": p99, "count": len(times), "cost_gap_max": max(gaps),
+            "cost_gap_median": statistics.median(gaps), "violation_max": max(violations),
+            "intercept_error_m_max": max(misses),
+            "updates_to_0p1pct": within[0] if within else None}
 
 
 def run(quick: bool = False, progress=print) -> dict:
@@ -302,7 +358,7 @@ def run(quick: bool = False, progress=print) -> dict:
     out["fixed_tf_cost"] = fixed[0].cost
     out["fixed_tf_intercept_error_m"] = fixed[0].intercept_error_m
     out["fixed_tf_iterations"] = fixed[0].iterations
-    out.update(peer_figures(planner, case0, colds[0], out["cold_s"], quick, progress))
+    out.update(peer_figures(planner, case0, colds[0], quick, progress))
     active = planner.solve(paper_request(0.5), warm=False)
     out["cold_active_obstacle_s"] = active.solve_time_s
     out["cold_active_obstacle_cost"] = active.cost
@@ -355,6 +411,14 @@ def run(quick: bool = False, progress=print) -> dict:
         stream = update_stream(InterceptPlanner(cfg, model), count)
         out[f"{key}_s"], out[f"{key}_s_p99"] = stream["s"], stream["s_p99"]
         out[f"{key}_share"], out[f"{key}_cost_gap_max"] = stream["share"], stream["cost_gap_max"]
+    progress("real-time iterations (one fatrop iteration per estimate), n = 50 ...")
+    rti_planner = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1), model)
+    rti = rti_stream(rti_planner, count)
+    out.update({f"rti_{k}" if k != "s" else "rti_s": v for k, v in rti.items()})
+    jump = rti_stream(rti_planner, count, noise_m=0.0, offset_m=0.03)
+    out["rti_updates_to_0p1pct_after_3cm"] = jump["updates_to_0p1pct"]
+    out["rti_cost_gap_first_after_3cm"] = jump["cost_gap_max"]
+    del rti_planner
     checks = {}
     sol = colds[0]
     for method in ("cvodes", "rk4"):
@@ -383,8 +447,6 @@ def run(quick: bool = False, progress=print) -> dict:
         out.update({"node_p50_s": None, "node_p99_s": None, "node_rss_mb": None,
                     "node_error": str(err)})
     out["speedup_cold"] = out["baseline_cold_s"] / out["cold_s"]
-    if "crocoddyl_s" in out:
-        out["speedup_vs_crocoddyl"] = out["crocoddyl_s"] / out["fixed_tf_s"]
     out["speedup_warm"] = out["baseline_cold_s"] / out["warm_s"]
     return out
 
@@ -410,17 +472,18 @@ def _answer(res: dict, key: str) -> str:
 
 
 def _peer_rows(res: dict, fmt) -> list[tuple[str, str, str, str]]:
-    """The peers' rows, each with our time on the same problem as the last column."""
+    """The peers' rows, each against our time on the same problem, timed around it."""
     rows = []
-    for key, what, ours in (
-            ("drake", "peer: Drake DirectCollocation + IPOPT, cold from our guess", "cold_s"),
-            ("drake_from_ours", "peer: Drake, started from our optimum", "cold_s"),
-            ("crocoddyl", "peer: Crocoddyl FDDP, t_f fixed at our optimum", "fixed_tf_s")):
+    for key, what in (
+            ("drake", "peer: Drake DirectCollocation + IPOPT, cold from our guess"),
+            ("drake_from_ours", "peer: Drake, started from our optimum"),
+            ("crocoddyl", "peer: Crocoddyl FDDP, t_f fixed at our optimum")):
         if f"{key}_s" in res:
-            ratio = res[f"{key}_s"] / res[ours]
+            ratio = res[f"{key}_s"] / res[f"{key}_ours_s"]
+            mine = f" ({res[f'{key}_ours_s'] * 1e3:.0f} ms)"
             rows.append((what, fmt(f"{key}_s"), _answer(res, key),
-                         f"ours {ratio:.1f}x faster" if ratio >= 1
-                         else f"ours {1 / ratio:.1f}x slower"))
+                         (f"ours {ratio:.1f}x faster" if ratio >= 1
+                          else f"ours {1 / ratio:.1f}x slower") + mine))
         else:
             rows.append((what, "n/a", res.get(f"{key}_error", ""), ""))
     return rows
@@ -467,6 +530,12 @@ def table(res: dict) -> str:
          f"{fmt('update_s')} / {fmt('update_s_p99')}", _gap(res, "update"), ""),
         ("the same updates with IPOPT (the previous default)", f"{fmt('update_ipopt_s')} / "
          f"{fmt('update_ipopt_s_p99')}", _gap(res, "update_ipopt"), ""),
+        ("lever: real-time iteration (1 fatrop iteration), same stream, p50 / p99",
+         f"{fmt('rti_s')} / {fmt('rti_s_p99')}",
+         f"J within {res['rti_cost_gap_max']:.3%} of the converged update's (median "
+         f"{res['rti_cost_gap_median']:.4%}); constraint violation up to "
+         f"{res['rti_violation_max']:.2g}; after a 3 cm jump, within 0.1 % after "
+         f"{res['rti_updates_to_0p1pct_after_3cm']} iterations", ""),
         ("open-loop check, n = 100: CVODES / fixed-step RK4 (updates)",
          f"{fmt('check_cvodes_s')} / {fmt('check_rk4_s')}", "", ""),
         ("Table 2 sweep, 11 cases", fmt("sweep_s"), f"all solved: {res['sweep_all_solved']}",

@@ -166,7 +166,8 @@ def _line(r) -> str:
     label = "catchable" if r.catchable else "out of reach"
     verdict = (f"caught {r.catch_s:.3f} s after release" if r.caught
                else f"missed, closest {r.miss_m * 1e3:.1f} mm")
-    return f"throw {r.throw} ({r.kind}, {label}): {verdict}, {r.commands} torque commands"
+    return (f"throw {r.throw} ({r.kind}, {label}): {verdict}, {r.commands} torque commands, "
+            f"J = {r.cost:.1f} from the release")
 
 
 def _plot(folder: str, summary, trajs, paths, cell) -> None:
@@ -226,8 +227,10 @@ def summary_line(res: dict) -> str:
     rate = "n/a" if res["catch_rate"] is None else f"{res['catch_rate'] * 100:.0f} %"
     miss = ("n/a" if res["miss_m_p50"] is None else
             f"{res['miss_m_p50'] * 1e3:.1f} mm median, {res['miss_m_max'] * 1e3:.1f} mm max")
+    costs = [r["cost"] for r in res["per_throw"] if r["caught"]]
+    cost = f"J of a catch {np.median(costs):.1f} median; " if costs else ""
     return (f"caught {res['caught']} of {res['catchable']} catchable throws ({rate}; "
-            f"{res['throws']} thrown); closest approach {miss}; updates at "
+            f"{res['throws']} thrown); closest approach {miss}; {cost}updates at "
             f"{res['update_hz']:.0f} Hz, latency p50 {ms(res['update_latency_p50_s'])}, "
             f"p99 {ms(res['update_latency_p99_s'])}")
 
