@@ -49,8 +49,25 @@ def test_table_reports_every_figure():
            "update_s": 0.02, "update_s_p99": 0.03, "update_share": {"fatrop": 1.0},
            "update_cost_gap_max": 1e-6, "update_ipopt_s": 0.03, "update_ipopt_s_p99": 0.04,
            "update_ipopt_share": {"ipopt": 1.0}, "update_ipopt_cost_gap_max": None,
-           "check_cvodes_s": 0.022, "check_rk4_s": 0.0013}
+           "check_cvodes_s": 0.022, "check_rk4_s": 0.0013,
+           "cold_mumps_scaling_s": 0.25, "cold_mumps_scaling_cost": 31.0,
+           "cold_mumps_scaling_iterations": 17, "fixed_tf_s": 0.08, "fixed_tf_cost": 31.0,
+           "fixed_tf_intercept_error_m": 1e-6, "fixed_tf_iterations": 15,
+           "rti_s": 0.01, "rti_s_p99": 0.012, "rti_cost_gap_max": 8e-4,
+           "rti_cost_gap_median": 2e-5, "rti_violation_max": 0.2,
+           "rti_updates_to_0p1pct_after_3cm": 1,
+           "drake_s": 2.0, "drake_ours_s": 0.1, "drake_cost": 38.3, "drake_tf_s": 0.587,
+           "drake_intercept_error_m": 9e-7, "drake_success": True, "drake_status": "ok",
+           "drake_from_ours_error": "drake failed (exit 1): boom",
+           "crocoddyl_s": 0.06, "crocoddyl_ours_s": 0.08, "crocoddyl_cost": 31.06,
+           "crocoddyl_tf_s": 0.6087, "crocoddyl_intercept_error_m": 1e-5,
+           "crocoddyl_iterations": 23, "crocoddyl_success": False,
+           "crocoddyl_status": "not converged"}
     text = table(res)
+    assert "ours 20.0x faster (100 ms)" in text and "J = 38.3000, t_f = 0.5870 s" in text
+    assert "ours 1.3x slower (80 ms)" in text and "23 iterations (not converged)" in text
+    assert "| peer: Drake, started from our optimum | n/a | drake failed (exit 1): boom |" in text
+    assert "after a 3 cm jump, within 0.1 % after 1 iterations" in text
     assert "J within 0.000% of IPOPT's; fatrop 100%" in text and "ipopt 100%" in text
     assert "22.0 ms / 1.3 ms" in text
     assert "50.0x" in text and "200.0x" in text and "n/a" in text and "400.00 MB" in text

@@ -107,7 +107,7 @@ def test_the_papers_formulation_sweeps_inaccurate_and_exits_0_only_when_accepted
     statuses = {c["status"] for c in json.loads(plain.stdout)["cases"]}
     assert statuses == {"inaccurate"}, statuses
     assert "would miss the ball when executed" in plain.stderr
-    assert run("sweep", "--paper", "--accept-inaccurate", "--json").returncode == 0
+    # Exit 0 with --accept-inaccurate: the README runs that command (test_readme.py).
 
 
 def test_track_summary_says_n_a_when_no_throw_was_planned():

@@ -180,11 +180,12 @@ def test_bad_map_files_get_one_line_errors(serial_map, tmp_path, damage, words):
         _rewrite(path, bad, w=_nan_in_catchable_w)
     elif damage == "structure":
         bad.write_bytes(path.read_bytes())
-        # n = 60 with 4 slots: the node tests' structure, already compiled in the cache.
-        segments = "60"
+        # n = 40: solve takes the map's 4 slots, so this is a structure of its own (one
+        # derivative build, no update solver).
+        segments = "40"
     with pytest.raises(MapFileError, match=words):
         read_map(bad, InterceptPlanner(CONFIG).nlp if damage != "structure" else
-                 InterceptPlanner(PlannerConfig(segments=60, max_obstacles=4)).nlp)
+                 InterceptPlanner(PlannerConfig(segments=40, max_obstacles=4)).nlp)
     proc = run("solve", "--segments", segments, "--library", str(bad))
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()

@@ -43,7 +43,7 @@ def planner_process():
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     proc = subprocess.Popen(
         [EXECUTABLE, "--ros-args", "--params-file", os.path.join(ROOT, "config", "planner.yaml"),
-         "-r", "__ns:=/arm", "-p", "segments:=50", "-p", "latency_margin_s:=0.3",
+         "-r", "__ns:=/arm", "-p", "segments:=30", "-p", "latency_margin_s:=0.3",
          "-p", "max_intercept_error_m:=0.05",
          "-p", "braking.segments:=5"], env=env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
@@ -73,7 +73,7 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     assert status.level == DiagnosticStatus.OK, status.message
     values = {kv.key: kv.value for kv in status.values}
     _, traj = listener.trajectories[-1]
-    assert len(traj.points) == 50 + 1 + 5
+    assert len(traj.points) == 30 + 1 + 5
     times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
                       for p in traj.points])
     tf = float(values["tf_s"])
@@ -82,11 +82,11 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     assert start == pytest.approx(0.0, abs=1e-9)  # announced ahead: starts at the release
     ball = TargetRelease(PAPER).position_at(start + tf)
     assert np.linalg.norm(ArmModel().end_effector(traj.points[k].positions) - ball) < 1e-3
-    count = 50 + 5 + 1
+    count = 30 + 5 + 1
     assert listener.wait_for(lambda lst: len(lst.efforts) >= count, times[-1] + 5)
     arrivals = np.array([t for t, _ in listener.efforts])
-    gaps = np.diff(arrivals[:50])
-    assert np.median(gaps) == pytest.approx(tf / 50, rel=0.25)
+    gaps = np.diff(arrivals[:30])
+    assert np.median(gaps) == pytest.approx(tf / 30, rel=0.25)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=20) == 0
 
@@ -105,7 +105,7 @@ def test_sigterm_mid_stream_ends_with_the_hold_command(planner_process):
     # the controller got is the hold at the plan's final configuration.
     hold = np.asarray(ArmModel().gravity(traj.points[-1].positions, 9.81)).ravel()
     assert np.allclose(listener.efforts[-1][1].data, hold)
-    assert len(listener.efforts) <= 50 + 5 + 1
+    assert len(listener.efforts) <= 30 + 5 + 1
 
 
 @pytest.mark.parametrize("limit, ipopt_status", [

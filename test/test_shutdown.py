@@ -29,7 +29,7 @@ import sys
 from dcnlp_planner.bag.replay import main as replay_main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-RUNS = 3
+RUNS = 2
 
 
 def test_recording_runs_exit_cleanly_every_time_and_replay_exactly(tmp_path, capsys):

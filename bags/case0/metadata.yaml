@@ -2,9 +2,9 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 2506546198
+    nanoseconds: 2508593963
   starting_time:
-    nanoseconds_since_epoch: 1797392285354914525
+    nanoseconds_since_epoch: 1797434757941381751
   message_count: 127
   topics_with_message_count:
   - topic_metadata:
@@ -96,6 +96,28 @@ rosbag2_bagfile_information:
       type_description_hash: RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
     message_count: 121
   - topic_metadata:
+      name: /joint_states
+      type: sensor_msgs/msg/JointState
+      serialization_format: cdr
+      offered_qos_profiles:
+      - history: keep_last
+        depth: 5
+        reliability: best_effort
+        durability: volatile
+        deadline:
+          sec: 2147483647
+          nsec: 4294967295
+        lifespan:
+          sec: 2147483647
+          nsec: 4294967295
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 2147483647
+          nsec: 4294967295
+        avoid_ros_namespace_conventions: false
+      type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+    message_count: 0
+  - topic_metadata:
       name: /dcnlp_planner/markers
       type: visualization_msgs/msg/MarkerArray
       serialization_format: cdr
@@ -168,9 +190,9 @@ rosbag2_bagfile_information:
   files:
   - path: case0_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797392285354914525
+      nanoseconds_since_epoch: 1797434757941381751
     duration:
-      nanoseconds: 2506546198
+      nanoseconds: 2508593963
     message_count: 127
   custom_data: null
   ros_distro: jazzy

@@ -317,7 +317,7 @@ class SolutionLibrary:
                             float(self._cost[cheapest]) if alternative is not None else math.inf)
 
     def row_request(self, index: int) -> InterceptRequest:
-        """The request a map row was solved for: its ball, the map's start, spheres, gravity."""
+        """Return the request row ``index`` was solved for: its ball, the map's start, spheres."""
         data, rows = self.data, self.data.rows
         return InterceptRequest(
             TargetRelease(tuple(float(v) for v in rows["release_position_m"][index]),

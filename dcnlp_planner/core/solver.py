@@ -401,7 +401,7 @@ class InterceptPlanner:
                                 solver=solver)
 
     def library_plan(self, request: InterceptRequest) -> Solution | None:
-        """The nearest mapped plan as it was solved for its own ball, without a solve (~1 ms).
+        """Return the nearest mapped plan as solved for its own ball, without a solve (~1 ms).
 
         A head start for a new ball: the arm can move along the plan of a ball near this
         one while the plan for this one is solved, and that plan is spliced in. Its status

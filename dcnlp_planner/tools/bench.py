@@ -472,7 +472,7 @@ def _answer(res: dict, key: str) -> str:
 
 
 def _peer_rows(res: dict, fmt) -> list[tuple[str, str, str, str]]:
-    """The peers' rows, each against our time on the same problem, timed around it."""
+    """Return the peers' rows, each against our time on the same problem, timed around it."""
     rows = []
     for key, what in (
             ("drake", "peer: Drake DirectCollocation + IPOPT, cold from our guess"),

@@ -194,7 +194,7 @@ def _stamp_s(traj) -> float:
 
 
 def _first_plan_text(diags, first_seq: int, count: int) -> str:
-    """The message of this ball's first published plan (a head start or a full plan)."""
+    """Return the message of this ball's first published plan (head start or full)."""
     from msg_adapters.conversions import diagnostic_values
     for _, d in diags:
         values = diagnostic_values(d)
