@@ -165,6 +165,19 @@ def _build_in_new_process() -> tuple[float, bool]:
     return float(seconds), bool(cached)
 
 
+def _splice(planner: InterceptPlanner, sol: Solution, true: TargetRelease, now_s: float,
+            splice_s: float, rng, noise_m: float, noise_m_s: float):
+    """Return the request and start of a plan spliced into ``sol`` at ``splice_s`` (s).
+
+    The ball is the estimate at ``now_s`` of the ``true`` ball, with Gaussian noise.
+    """
+    ball = true.advanced(now_s)
+    ball = TargetRelease(tuple(np.add(ball.position_m, rng.normal(0, noise_m, 3))),
+                         tuple(np.add(ball.velocity_m_s, rng.normal(0, noise_m_s, 3))))
+    return (InterceptRequest(ball, (), tuple(state_at(sol, splice_s))),
+            shifted_guess(planner.nlp, sol, splice_s))
+
+
 def update_stream(planner: InterceptPlanner, count: int, seed: int = 3) -> dict:
     """Splice ``count`` updates into a plan of Case 0, one per 10 ms of a tracked fall.
 
@@ -184,11 +197,7 @@ def update_stream(planner: InterceptPlanner, count: int, seed: int = 3) -> dict:
         splice = now - planned_at
         if splice >= sol.tf_s - 0.05:
             break
-        ball = true.advanced(now)
-        ball = TargetRelease(tuple(np.add(ball.position_m, rng.normal(0, 0.002, 3))),
-                             tuple(np.add(ball.velocity_m_s, rng.normal(0, 0.01, 3))))
-        req = InterceptRequest(ball, (), tuple(state_at(sol, splice)))
-        guess = shifted_guess(planner.nlp, sol, splice)
+        req, guess = _splice(planner, sol, true, now, splice, rng, 0.002, 0.01)
         t = time.perf_counter()
         new = planner.solve_from_start(req, guess, warm=True, update=True)
         times.append(time.perf_counter() - t)
@@ -272,11 +281,7 @@ def rti_stream(planner: InterceptPlanner, count: int, noise_m: float = 0.002,
         splice = now - planned_at
         if splice >= sol.tf_s - 0.05:
             break
-        ball = true.advanced(now)
-        ball = TargetRelease(tuple(np.add(ball.position_m, rng.normal(0, noise_m, 3))),
-                             tuple(np.add(ball.velocity_m_s, rng.normal(0, 5 * noise_m, 3))))
-        req = InterceptRequest(ball, (), tuple(state_at(sol, splice)))
-        guess = shifted_guess(planner.nlp, sol, splice)
+        req, guess = _splice(planner, sol, true, now, splice, rng, noise_m, 5 * noise_m)
         t = time.perf_counter()
         new = planner.real_time_iteration(req, guess)
         times.append(time.perf_counter() - t)
