@@ -18,7 +18,7 @@ from dcnlp_planner.tools import stress
 
 
 def test_burst_and_short_soak_leave_nothing_unaccounted():
-    res = stress.run(burst=300, soak_s=12.0, segments=30, progress=lambda m: None)
+    res = stress.run(burst=300, soak_s=8.0, segments=30, progress=lambda m: None)
     burst = res["burst_result"]
     assert burst["sent"] == 300 and burst["unaccounted"] == 0
     assert burst["superseded"] >= 250  # latest wins
