@@ -373,3 +373,19 @@ def test_a_ball_stamped_now_starts_at_once_on_a_mapped_plan(serial_map):
     assert out.kind == "publish" and out.plan.mode == "full", out.message
     (plain,), _ = first_plans(library, head_start=False)
     assert plain.plan.mode == "full"
+    # A head start that cannot begin on time is not put in force: on a clock that moves
+    # 2 ms at every reading, 3 ms of latency pass the check before its schedule is built
+    # and fail the one after, and the full plan follows.
+    ticking = FakeClock()
+
+    def tick() -> int:
+        ticking.advance(0.002)
+        return ticking.now_ns
+    planner.reset()
+    sup = CatchSupervisor(planner, tick, replace(settings, head_start_latency_s=0.003))
+    sup.on_estimate(BallEstimate(0, T0, paper, "late"))
+    outs = [sup.step()]
+    while sup.has_work():
+        outs.append(sup.step())
+    assert sup.stats["head_starts"] == 0
+    assert [o.plan.mode for o in outs if o.kind == "publish"][:1] == ["full"]

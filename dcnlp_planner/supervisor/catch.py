@@ -330,6 +330,21 @@ class CatchSupervisor:
             update = planner.solve_from_start(spliced, guess, warm=True, update=True)
             self.record_solve_time("update", time.perf_counter() - began)
             note = f", update {update.status} in {update.solve_time_s * 1e3:.0f} ms"
+        # numpy's first percentile imports a module (27 ms, measured): not on a ball's time.
+        self.latency_budget_s("full")
+        if planner.library is not None and self.settings.head_start:
+            # A head start's first run pays one-time costs too (26 ms against 7-8 ms after,
+            # measured): more than its 10 ms latency, so the first ball after start-up
+            # got a head start that began late.
+            began = time.perf_counter()
+            head = planner.library_plan(later)
+            if head is not None:
+                brake = braking_phase(planner.model, head.q[-1], head.qd[-1],
+                                      self.settings.braking_duration_s,
+                                      self.settings.braking_segments, self.settings.gravity_m_s2)
+                TorqueStream.of(command_schedule(planner.model, head, self.settings.hold_mode,
+                                                 brake), 0)
+                note += f", head start {(time.perf_counter() - began) * 1e3:.0f} ms"
         planner.reset()
         return (f"cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
                 f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}")
@@ -533,7 +548,8 @@ class CatchSupervisor:
         if sol is None or self.clock_ns() > start_ns:
             return None
         self._plan_values(est, sol, start_ns, source, "head_start", 1, values)
-        outcome = self._checked(est, target, sol, start_ns, source, "head_start", values)
+        outcome = self._checked(est, target, sol, start_ns, source, "head_start", values,
+                                deadline_ns=start_ns)
         if outcome.kind != "publish":
             return None
         with self._lock:
@@ -696,8 +712,13 @@ class CatchSupervisor:
                            ahead_s * (est.velocity_sigma_m_s or 0.0))
         return float(np.linalg.norm(self.planner.model.end_effector(sol.q[-1]) - ball)), sigma
 
-    def _checked(self, est, target, sol, start_ns, source, mode, values) -> Outcome:
-        """Braking, the command schedule and the limits; then the plan is in force."""
+    def _checked(self, est, target, sol, start_ns, source, mode, values,
+                 deadline_ns: int | None = None) -> Outcome:
+        """Braking, the command schedule and the limits; then the plan is in force.
+
+        With ``deadline_ns``, a plan whose checks end after it is not put in force (a
+        "replan" outcome): a head start must begin on time or not at all.
+        """
         cfg, model = self.settings, self.planner.model
         brake = None
         if cfg.braking_enabled:
@@ -717,6 +738,10 @@ class CatchSupervisor:
             return Outcome("refuse", "ERROR", "limit", f"release {est.sequence}: {broken}; "
                            "nothing sent (lengthen braking.duration_s or raise the limit)",
                            values)
+        if deadline_ns is not None and self.clock_ns() > deadline_ns:
+            return Outcome("replan", "DEBUG", "late", (
+                f"estimate {est.sequence}: its {mode} was ready "
+                f"{(self.clock_ns() - deadline_ns) * 1e-6:.1f} ms after its start"), values)
         plan = Plan(target, est, start_ns, sol, brake, schedule, mode, source)
         with self._lock:
             # What the arm is commanded across plan boundaries, for the state predictor.
