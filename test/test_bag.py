@@ -409,7 +409,12 @@ def test_disk_full_mid_run_is_an_error_keeps_what_was_written_and_planning_goes_
         assert listener.wait_for(lambda lst: any(
             d.status[0].level == DiagnosticStatus.ERROR
             and "recording stopped" in d.status[0].message for _, d in lst.diagnostics), 20)
-        # Planning goes on with recording off.
+        # Planning goes on with recording off. The next ball comes after this catch's
+        # stream has ended, as the first did: a ball announced while the arm is mid-catch
+        # is planned from that moving state (start_from: last_plan), and such a plan can
+        # end "inaccurate" at this n (seen twice in 6 runs), which is not what this tests.
+        assert listener.wait_for(lambda lst: len(lst.efforts) >= 2 * (60 + 20 + 1), 30)
+        time.sleep(0.5)
         _catch(listener)
         assert proc.poll() is None
         proc.send_signal(signal.SIGINT)
