@@ -339,11 +339,7 @@ class CatchSupervisor:
             began = time.perf_counter()
             head = planner.library_plan(later)
             if head is not None:
-                brake = braking_phase(planner.model, head.q[-1], head.qd[-1],
-                                      self.settings.braking_duration_s,
-                                      self.settings.braking_segments, self.settings.gravity_m_s2)
-                TorqueStream.of(command_schedule(planner.model, head, self.settings.hold_mode,
-                                                 brake), 0)
+                TorqueStream.of(self._schedule(head)[1], 0)
                 note += f", head start {(time.perf_counter() - began) * 1e3:.0f} ms"
         planner.reset()
         return (f"cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
@@ -712,6 +708,15 @@ class CatchSupervisor:
                            ahead_s * (est.velocity_sigma_m_s or 0.0))
         return float(np.linalg.norm(self.planner.model.end_effector(sol.q[-1]) - ball)), sigma
 
+    def _schedule(self, sol: Solution) -> tuple[BrakingPhase | None, CommandSchedule]:
+        """Return ``sol``'s braking phase (None when braking is off) and command schedule."""
+        cfg, model = self.settings, self.planner.model
+        brake = None
+        if cfg.braking_enabled:
+            brake = braking_phase(model, sol.q[-1], sol.qd[-1], cfg.braking_duration_s,
+                                  cfg.braking_segments, cfg.gravity_m_s2)
+        return brake, command_schedule(model, sol, cfg.hold_mode, brake)
+
     def _checked(self, est, target, sol, start_ns, source, mode, values,
                  deadline_ns: int | None = None) -> Outcome:
         """Braking, the command schedule and the limits; then the plan is in force.
@@ -719,12 +724,7 @@ class CatchSupervisor:
         With ``deadline_ns``, a plan whose checks end after it is not put in force (a
         "replan" outcome): a head start must begin on time or not at all.
         """
-        cfg, model = self.settings, self.planner.model
-        brake = None
-        if cfg.braking_enabled:
-            brake = braking_phase(model, sol.q[-1], sol.qd[-1], cfg.braking_duration_s,
-                                  cfg.braking_segments, cfg.gravity_m_s2)
-        schedule = command_schedule(model, sol, cfg.hold_mode, brake)
+        brake, schedule = self._schedule(sol)
         if not (np.all(np.isfinite(schedule.torques)) and np.all(np.isfinite(schedule.hold))):
             self._count("refused")
             values["status"] = "failed"
