@@ -31,6 +31,12 @@ from dcnlp_planner.core.problem import InterceptRequest
 from dcnlp_planner.errors import ConfigurationError
 
 
+#: Joint 1's two solutions closer than this (rad) are one: a singular catch (cold_guess).
+SINGULAR_BRANCHES_RAD = 1e-3
+#: How far (rad) a cold guess's final joint 1 is moved off a singular catch.
+SINGULAR_OFFSET_RAD = 1e-3
+
+
 def catch_posture(model, q0, ball, elbow: int | None = None,
                   far_branch: bool = False) -> tuple[np.ndarray, int]:
     """Joint angles (rad) with the end effector at ``ball``, each wrapped nearest ``q0``.
@@ -68,6 +74,13 @@ def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[fl
     q0, qd0 = x0[0::2], x0[1::2]
     ball = request.release.position_at(tf, request.gravity_m_s2)
     qf, _ = catch_posture(nlp.model, q0, ball, elbow, far_branch)
+    near, far = nlp.model.joint1_branches(ball, float(qf[0]))
+    if abs((near - far + math.pi) % (2 * math.pi) - math.pi) < SINGULAR_BRANCHES_RAD:
+        # The ball falls L1 from the base axis, where joint 1's two solutions merge and the
+        # end effector cannot move along link 1 to first order. A guess that meets it
+        # exactly there took IPOPT 8 s to the CPU limit (MUMPS pivoting on near-zero rows);
+        # joint 1 off by 1 mrad: 0.2-0.4 s, to the J of a ball 1 um away.
+        qf = qf + np.array([SINGULAR_OFFSET_RAD, 0.0, 0.0])
 
     def cubic(s):
         """Cubic Hermite from (q0, qd0) to (qf, 0): angle, rate and acceleration."""
