@@ -26,7 +26,7 @@ from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import (arm_clearances, InterceptRequest, PlannerConfig, Sphere,
                                         TargetRelease, validate_request)
 from dcnlp_planner.core.solver import InterceptPlanner
-from dcnlp_planner.core.strategy import solve_global
+from dcnlp_planner.core.strategy import screening_planner, solve_global
 from dcnlp_planner.errors import ObstacleConflictError
 from dcnlp_planner.tools.multistart import multistart
 from dcnlp_planner.tools.scenarios import generate
@@ -145,3 +145,63 @@ def test_overlapping_spheres_around_the_start_are_refused_in_the_cli():
     proc = run("solve", "--obstacle", "1.0", "0.0", "0.0", "0.3", "--obstacle", "1.3", "0.0",
                "0.0", "0.3")
     assert proc.returncode == 2 and "start configuration" in proc.stderr
+
+
+def test_without_obstacles_the_default_finds_the_cheaper_catch_posture():
+    """The plain cold guess's posture catches (1, -0.3, 0) at J ~ 17; turning joint 1 the
+    other way catches it at J ~ 0.8. The strategy keeps the best posture, within 5 % of a
+    32-start brute-force reference, and never ends above the single solve."""
+    planner = InterceptPlanner(PlannerConfig(segments=40, max_obstacles=0))
+    request = InterceptRequest(TargetRelease((1.0, -0.3, 0.0)))
+    single = planner.solve(request, warm=False, library=False)
+    result = solve_global(planner, request)
+    reference, _, _ = multistart(planner, request, 32, 0, 1)
+    assert single.succeeded and result.best.succeeded and reference.succeeded
+    assert result.best.cost <= 1.05 * reference.cost
+    assert result.best.cost < 0.2 * single.cost
+    # The cheap catch turns joint 1 to its far solution (negative), the single solve's not.
+    assert result.best.q[-1][0] < -0.3 < single.q[-1][0]
+    assert [c.name for c in result.candidates][0].startswith("near joint 1")
+    assert len(result.minima) >= 2 and result.minima[0].cost == pytest.approx(result.best.cost)
+
+
+def test_the_obstacle_free_strategy_respects_its_budget():
+    planner = InterceptPlanner(PlannerConfig(segments=40, max_obstacles=0))
+    result = solve_global(planner, InterceptRequest(TargetRelease((1.0, -0.3, 0.0))), 0.0)
+    # The first posture (the single solve's) always runs; the others wait for budget.
+    assert len(result.candidates) == 1 and result.skipped == 3 and result.best.succeeded
+
+
+def test_quality_bench_scores_the_drop_alone_and_refuses_unknown_classes():
+    proc = run("quality-bench", "--classes", "none", "--scenarios", "2", "--starts", "4",
+               "--segments", "40", "--json")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert [r["kind"] for r in doc["rows"]] == ["none", "none"]
+    assert all(r["obstacles"] == [] for r in doc["rows"])
+    assert set(doc["table"]) == {"none", "all"}
+    for r in doc["rows"]:
+        # The postures are a superset of the single solve's own: never above it.
+        assert r["default"]["cost"] <= r["single"]["cost"] * (1 + 1e-6)
+    bad = run("quality-bench", "--classes", "none,three", "--scenarios", "1")
+    lines = bad.stderr.strip().splitlines()
+    assert bad.returncode == 2 and len(lines) == 1 and "--classes" in lines[0]
+
+
+def test_a_coarse_twin_ranks_the_postures_and_the_pick_is_refined_at_full_n():
+    planner = InterceptPlanner(PlannerConfig(segments=60, max_obstacles=0))
+    screen = screening_planner(planner)
+    assert screen.config.segments == 30 and screening_planner(screen) is None
+    request = InterceptRequest(TargetRelease((1.0, -0.3, 0.0)))
+    full = solve_global(planner, request)
+    screened = solve_global(planner, request, screen=screen)
+    names = [c.name for c in screened.candidates]
+    assert sum(n.startswith("screen n = 30") for n in names) == 4
+    # The pick (far joint 1) is not the plain guess's posture: refined, and the plain
+    # cold guess solved at full n beside it.
+    assert names[-2:] == ["refined from the screen's best", "direct, default guess"]
+    best = screened.best
+    # The full-n plan, verified, in the same basin as the four postures solved at full n.
+    assert best.succeeded and best.segments == 60 and best.intercept_error_m <= 0.01
+    assert best.cost == pytest.approx(full.best.cost, rel=1e-3)
+    assert np.allclose(best.q[-1], full.best.q[-1], atol=1e-2)

@@ -36,6 +36,14 @@ is not the cheap one, and a failing solve would otherwise take 5 s. A capped can
 is feasible and cheaper than every solved plan is let finish. The budget bounds the
 exploration only: the plain cold guess, that finish and the full-limits fallback run past
 it, so the strategy never ends worse than the single solve.
+
+A request without obstacles has a choice of posture too, and the plain cold guess's own is
+often not the cheapest: on 13 random reachable drops it missed the least-energy catch on
+11, by 1.04-22x in J (J = 52.2 where 2.35 was there). For such a request each posture is
+solved and the best kept. With a coarse twin (``screen``) the four are solved there and
+only the best, when it is not the plain cold guess's own, is solved again at full n from
+its resampled plan, beside the plain cold guess at full n; if nothing succeeds, the single
+solve to its full limits follows.
 """
 
 from __future__ import annotations
@@ -46,7 +54,7 @@ import time
 
 import numpy as np
 
-from dcnlp_planner.core.guess import catch_posture
+from dcnlp_planner.core.guess import catch_posture, shifted_guess
 from dcnlp_planner.core.problem import InterceptRequest, validate_request
 
 #: Iteration caps: a candidate with the obstacles at the planner's n (the good basins took
@@ -60,6 +68,16 @@ FINISH_MAX_ITER = 100
 #: A candidate that stopped on its cap is promising when its constraints hold this well
 #: (rad, m, m^2 by row) and its J is below every solved plan's.
 PROMISING_VIOLATION = 1e-3
+#: n of the coarse twin that ranks an obstacle-free request's postures: measured on 16
+#: random drops, its pick refined at n = 100 (7-11 iterations) matched the best of the four
+#: postures solved at n = 100 within 0.1 % on 14, beat it on 2 more, and was 8 % dearer on
+#: 1; in 0.32 s instead of 0.68 s (median).
+SCREEN_SEGMENTS = 30
+#: Iteration caps on the twin and of the refinement at full n. Good postures converged in
+#: 14-50 iterations on the twin and refined in 7-11; a failing one ran to 150 (0.7-0.9 s)
+#: on a default map's edge, which made a map 1.8x slower.
+SCREEN_MAX_ITER = 60
+REFINE_MAX_ITER = 40
 #: Default time budget (s) of :func:`solve_global`: no new candidate starts after it.
 DEFAULT_BUDGET_S = 4.0
 #: Two solutions are one local minimum when J agrees to this relative amount, t_f to
@@ -147,27 +165,26 @@ def _rank(sol) -> int:
     return 0 if sol.succeeded else 1 if sol.converged else 2
 
 
-def solve_global(planner, request: InterceptRequest,
-                 budget_s: float = DEFAULT_BUDGET_S) -> GlobalResult:
+def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_BUDGET_S,
+                 screen=None) -> GlobalResult:
     """Plan ``request`` with the global strategy (module docstring) within ``budget_s``.
 
     Invalid requests raise the package's errors before any solve, as
     :meth:`InterceptPlanner.solve` does. Every candidate with the obstacles is capped at
     :data:`CANDIDATE_MAX_ITER` iterations (the plain cold guess :data:`DIRECT_MAX_ITER`).
     The first candidate always runs, so there is a result even with a zero budget.
+    ``screen`` (:func:`screening_planner`) ranks an obstacle-free request's postures on a
+    coarse twin; it is not used with obstacles.
     """
     began = time.perf_counter()
     bounds = validate_request(planner.model, planner.config, request)
+    if not request.obstacles:
+        return _solve_free(planner, request, bounds, budget_s, screen, began)
     free = replace(request, obstacles=())
     free_bounds = validate_request(planner.model, planner.config, free)
-    q0 = np.asarray(request.start_state)[0::2]
-    default_elbow = _nearer_elbow(planner, request, bounds, q0)
-    postures = []
-    for far, elbow in POSTURES:
-        e = (default_elbow if elbow is None else -default_elbow if elbow == "other"
-             else elbow)
-        postures.append((far, e, f"{'far' if far else 'near'} joint 1, elbow {e:+d}"))
+    postures = catch_postures(planner, request, bounds)
     plans, candidates = [], []
+    skipped = 0
 
     def run(name, start, cap, extra_s=0.0):
         sol = planner.solve_capped(request, start, cap)
@@ -193,7 +210,6 @@ def solve_global(planner, request: InterceptRequest,
     for far, elbow, label in postures[1:]:
         jobs.append((f"direct, {label}", planner.cold_guess(
             request, bounds, elbow=elbow, far_branch=far), 0.0))
-    skipped = 0
     for k, (name, guess, spent) in enumerate(jobs):
         fallback_only = k >= primary and any(p.succeeded for p in plans)
         # The plain cold guess runs whatever the budget: the strategy must never end
@@ -216,6 +232,73 @@ def solve_global(planner, request: InterceptRequest,
         # Also past the budget: measured, such a candidate at J = 64 was 5 % from the
         # reference when the budget ran out, and the fallback below found nothing.
         run("continued", min(going, key=lambda p: p.cost).warm_start, FINISH_MAX_ITER)
+    return _finish(planner, request, began, budget_s, plans, candidates, skipped)
+
+
+def screening_planner(planner):
+    """Return a coarse twin of ``planner`` (n = :data:`SCREEN_SEGMENTS`), or None.
+
+    None when ``planner`` is that coarse already. The twin shares the model and every
+    setting but n; with its derivatives cached it builds in about 0.1 s.
+    """
+    from dcnlp_planner.core.solver import InterceptPlanner
+    if planner.config.segments <= SCREEN_SEGMENTS:
+        return None
+    # Unverified: the twin only ranks the postures by J; the refined plan at full n gets
+    # the open-loop check, which cost 10-20 ms of each twin solve's 30-60.
+    return InterceptPlanner(replace(planner.config, segments=SCREEN_SEGMENTS), planner.model,
+                            verify=False)
+
+
+def _solve_free(planner, request: InterceptRequest, bounds: tuple[float, float],
+                budget_s: float, screen, began: float) -> GlobalResult:
+    """Without obstacles: the best posture, ranked on ``screen`` when given (module doc)."""
+    plans, candidates, skipped = [], [], 0
+
+    def record(name, sol):
+        candidates.append(Candidate(name, sol.status, float(sol.cost), float(sol.tf_s),
+                                    float(sol.solve_time_s), int(sol.iterations)))
+
+    def postures_on(p, tag, cap):
+        nonlocal skipped
+        out = []
+        p_bounds = validate_request(p.model, p.config, request)
+        for far, elbow, label in catch_postures(p, request, p_bounds):
+            if out and time.perf_counter() - began >= budget_s:
+                skipped += 1
+                continue
+            sol = p.solve_capped(request, p.cold_guess(request, p_bounds, elbow=elbow,
+                                                       far_branch=far), cap)
+            record(tag + label, sol)
+            out.append(sol)
+        return out
+
+    if screen is None:
+        plans += postures_on(planner, "", FREE_MAX_ITER)
+    else:
+        coarse = postures_on(screen, f"screen n = {screen.config.segments}, ",
+                             SCREEN_MAX_ITER)
+        converged = [c for c in coarse if c.converged]
+        best = min(converged, key=lambda c: (_rank(c), c.cost)) if converged else None
+        if best is not None and best is not coarse[0]:
+            guess = shifted_guess(planner.nlp, best, 0.0, duals=False)
+            sol = planner.solve_capped(request, guess, REFINE_MAX_ITER)
+            record("refined from the screen's best", sol)
+            plans.append(sol)
+        # The plain cold guess at full n always: the strategy must not end worse than the
+        # single solve it replaces. When the screen picks that posture, it is the whole
+        # answer: refining the twin's plan of it ended 4-10 % above the single solve on 2
+        # of 20 drops (a neighbouring minimum).
+        sol = planner.solve_capped(request, planner.cold_guess(request, bounds),
+                                   DIRECT_MAX_ITER)
+        record("direct, default guess", sol)
+        plans.append(sol)
+    return _finish(planner, request, began, budget_s, plans, candidates, skipped)
+
+
+def _finish(planner, request: InterceptRequest, began: float, budget_s: float, plans: list,
+            candidates: list, skipped: int) -> GlobalResult:
+    """Keep the best plan; with none solved, first the planner's cold solve to its limits."""
     if not any(p.succeeded for p in plans):
         # Whatever the budget: the strategy must never end worse than the
         # single solve it replaces (measured: one of 20 scenarios converged only after 150
@@ -230,6 +313,22 @@ def solve_global(planner, request: InterceptRequest,
     seconds = time.perf_counter() - began
     best = replace(best, solve_time_s=seconds)
     return GlobalResult(best, tuple(candidates), tuple(minima), seconds, budget_s, skipped)
+
+
+def catch_postures(planner, request: InterceptRequest,
+                   bounds: tuple[float, float]) -> list[tuple[bool, int, str]]:
+    """Return the four catch postures of ``request``: (far joint-1 branch, elbow, label).
+
+    The first is the plain cold guess's own posture (the one nearer the start).
+    """
+    q0 = np.asarray(request.start_state)[0::2]
+    default_elbow = _nearer_elbow(planner, request, bounds, q0)
+    postures = []
+    for far, elbow in POSTURES:
+        e = (default_elbow if elbow is None else -default_elbow if elbow == "other"
+             else elbow)
+        postures.append((far, e, f"{'far' if far else 'near'} joint 1, elbow {e:+d}"))
+    return postures
 
 
 def _same(a, b) -> bool:

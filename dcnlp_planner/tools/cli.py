@@ -128,8 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--out", metavar="DIR", help="also write solution.json into DIR")
     solve.add_argument("--plot", metavar="DIR", help="write figures of the plan into DIR")
     solve.add_argument("--strategy", choices=("global", "single"), default="global",
-                       help="with obstacles: global (default: each catch posture, free "
-                            "plan then obstacles, keep the best) or single (one cold solve)")
+                       help="global (default: each catch posture; with obstacles, its free "
+                            "plan then the obstacles; keep the best) or single (one cold "
+                            "solve). With --library and no obstacles: single, from the map")
     solve.add_argument("--budget", type=finite_float, default=None, metavar="S",
                        help="time budget of the global strategy, s (default 4)")
     solve.add_argument("--library", metavar="FILE",
@@ -248,6 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="margin kept from every sphere, m (default 0.02, the node's)")
     quality.add_argument("--budget", type=finite_float, default=None, metavar="S",
                          help="time budget of the global strategy, s (default 4)")
+    quality.add_argument("--classes", default="one,two", metavar="LIST",
+                         help="scenario classes, comma-separated, taken in turn: none (the "
+                              "drop alone), one, two (spheres); default one,two")
     quality.add_argument("--json", action="store_true", help="print one JSON object")
     quality.add_argument("--out", metavar="DIR", help="also write quality.json into DIR")
 
@@ -320,9 +324,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if args.starts > 1:
         from dcnlp_planner.tools.multistart import multistart
         sol, minima, _ = multistart(planner, request, args.starts, args.seed, args.jobs)
-    elif obstacles and args.strategy == "global":
+    elif args.strategy == "global" and (obstacles or not args.library):
+        # The coarse twin only serves a request without obstacles.
+        screen = None if obstacles else strategy.screening_planner(planner)
         result = strategy.solve_global(planner, request, strategy.DEFAULT_BUDGET_S
-                                       if args.budget is None else args.budget)
+                                       if args.budget is None else args.budget, screen)
         sol, minima = result.best, list(result.minima)
     else:
         sol = planner.solve(request)
@@ -485,10 +491,15 @@ def cmd_map_check(args: argparse.Namespace) -> int:
 def cmd_quality_bench(args: argparse.Namespace) -> int:
     from dcnlp_planner.core import strategy
     from dcnlp_planner.core.solver import InterceptPlanner
-    from dcnlp_planner.tools.scenarios import run_bench
+    from dcnlp_planner.tools.scenarios import ALL_CLASSES, run_bench
     if args.seed < 0 or not 0 <= args.clearance <= 1:
         print("dcnlp quality-bench: error: --seed must not be negative and --clearance must be "
               "in [0, 1] m", file=sys.stderr)
+        return 2
+    kinds = tuple(k.strip() for k in args.classes.split(",") if k.strip())
+    if not kinds or any(k not in ALL_CLASSES for k in kinds):
+        print(f"dcnlp quality-bench: error: --classes must list some of {', '.join(ALL_CLASSES)}"
+              f", comma-separated; got {args.classes!r}", file=sys.stderr)
         return 2
     planner = InterceptPlanner(PlannerConfig(segments=args.segments, max_obstacles=2,
                                              clearance_m=args.clearance))
@@ -500,7 +511,7 @@ def cmd_quality_bench(args: argparse.Namespace) -> int:
               f"{d['seconds']:.2f} s; reference J = {r['cost']:.2f} ({r['seconds']:.0f} s); "
               f"single J = {row['single']['cost']:.4g}", file=sys.stderr)
     doc = run_bench(planner, args.scenarios, args.seed, args.starts, args.jobs, budget,
-                    progress)
+                    progress, kinds)
     if args.json:
         print(json.dumps(doc))
     else:
@@ -515,7 +526,7 @@ def cmd_quality_bench(args: argparse.Namespace) -> int:
                   f"{d['seconds'].get('p90', math.nan):>5.2f}s   {sg['reached']} "
                   f"({sg['rate']:.0%})")
         print(f"obstacle-free cold solve: median {doc['free_cold_median_s'] * 1e3:.0f} ms; "
-              f"default with obstacles / that = {doc['default_over_free']:.1f}")
+              f"default / that = {doc['default_over_free']:.1f}")
     if args.out:
         _write_json(args.out, "quality.json", doc)
     return 0

@@ -17,8 +17,9 @@
 The grid (:class:`MapGrid`) is release positions on a box of x, y and z values times a set
 of release velocities; the arm's start state, the obstacles and gravity are fixed per map.
 Grid points are ordered velocity, z, y, x (x fastest), and a *batch* is one line of x values:
-its points are solved in order, each from the previous one's optimum (primal-dual) and from
-the cold guess, and the lower J is kept. A batch's result depends only on the batch, so a
+its points are solved in order, each from the previous one's optimum (primal-dual) and by
+the global strategy (:mod:`dcnlp_planner.core.strategy`: every catch posture), and the
+lower J is kept. A batch's result depends only on the batch, so a
 map is the same whether it is computed serially, on a LocalCluster of any size, or on a
 remote Dask cluster (test_map.py checks it).
 
@@ -47,6 +48,7 @@ import numpy as np
 from dcnlp_planner.core.library import FORMAT_VERSION, STATUSES, write_map
 from dcnlp_planner.core.model import ArmModel, ArmParameters, STANDARD_GRAVITY_M_S2
 from dcnlp_planner.core.solver import InterceptPlanner, rank
+from dcnlp_planner.core.strategy import screening_planner, solve_global
 from dcnlp_planner.core.problem import (arm_clearances, InterceptRequest, PlannerConfig,
                                         reach_window, Sphere, TargetRelease)
 from dcnlp_planner.errors import (ConfigurationError, MapFileError, ObstacleConflictError,
@@ -152,7 +154,8 @@ class MapSpec:
         cfg = asdict(self.config)
         cfg["ipopt_options"] = [list(kv) for kv in self.config.ipopt_options]
         return {"planner": cfg, "arm": asdict(self.arm), "grid": self.grid.to_dict(),
-                "batch": "x lines; each point warm from its predecessor and cold, lower J kept"}
+                "batch": "x lines; each point warm from its predecessor and by the global "
+                         "strategy (every catch posture, ranked at n = 30), lower J kept"}
 
     def digest(self) -> str:
         """Key of an unfinished map's parts: they resume only the same spec."""
@@ -164,6 +167,11 @@ class MapSpec:
 def _planner(config: PlannerConfig, arm: ArmParameters):
     # One planner per worker process and structure: building it costs 1-15 s, a solve 0.1 s.
     return InterceptPlanner(config, ArmModel(arm))
+
+
+@functools.lru_cache(maxsize=2)
+def _screen(config: PlannerConfig, arm: ArmParameters):
+    return screening_planner(_planner(config, arm))
 
 
 def _empty_rows(count: int, n_w: int, n_g: int) -> dict:
@@ -194,6 +202,7 @@ def solve_batch(spec: MapSpec, indices: Sequence[int]) -> dict:
     so the rows do not depend on which worker ran the batch or what it ran before.
     """
     planner = _planner(spec.config, spec.arm)
+    screen = _screen(spec.config, spec.arm)
     positions, velocities = spec.grid.arrays()
     indices = list(indices)
     rows = _empty_rows(len(indices), planner.nlp.n_w, planner.nlp.n_g)
@@ -204,7 +213,11 @@ def solve_batch(spec: MapSpec, indices: Sequence[int]) -> dict:
         request = spec.grid.request(positions[i], velocities[i])
         began = time.perf_counter()
         try:
-            candidates = [planner.solve(request, warm=False, library=False)]
+            # Every catch posture, not only the cold guess's own: a map row is what the
+            # node starts from, and the nearer posture missed the cheapest catch by up to
+            # 22x in J on random drops (core.strategy). No budget: a map must not depend
+            # on the machine's load.
+            candidates = [solve_global(planner, request, math.inf, screen).best]
             if previous is not None:
                 candidates.append(planner.solve(request, initial=previous.warm_start,
                                                 fallback=False, library=False))

@@ -21,7 +21,9 @@ that plan's arm (joint 2, joint 3, the end effector, or the middle of link 2 or 
 random 30-85 % of its duration, moved by up to 0.1 m: it sits in the unobstructed path,
 where it matters. A scenario is kept only if its request is valid (the start configuration
 clear by 5 cm, some catch point outside the spheres) and the unobstructed plan collides.
-Class ``one`` has one sphere, ``two`` two (at different times of the path).
+Class ``one`` has one sphere, ``two`` two (at different times of the path). Class ``none``
+(``--classes none``) is the drop alone: the obstacle-free catch, where the choice of posture
+decides J as well.
 
 **The reference** of each scenario is brute force: ``--starts`` (32 by default) diverse cold
 guesses (:func:`dcnlp_planner.tools.multistart.guess_parameters`: both joint-1 branches and
@@ -50,7 +52,9 @@ from dcnlp_planner.tools.summary import distribution
 
 #: A default solve "reaches" the reference when its J is at most this much above it.
 J_TOLERANCE = 0.05
+#: The default classes (the obstacle bench); :data:`ALL_CLASSES` adds the drop alone.
 CLASSES = ("one", "two")
+ALL_CLASSES = ("none", "one", "two")
 
 
 @dataclass(frozen=True)
@@ -96,6 +100,9 @@ def generate(planner, count: int, seed: int = 0, kinds=CLASSES) -> list[Scenario
             continue
         if not plan.succeeded:
             continue
+        if kind == "none":
+            out.append(Scenario(f"{kind}-{len(out)}", kind, free, float(plan.cost)))
+            continue
         spheres = []
         fractions = sorted(rng.uniform(0.3, 0.85, size=1 if kind == "one" else 2))
         for fraction in fractions:
@@ -132,10 +139,12 @@ def reference(planner, scenario: Scenario, starts: int, seed: int, jobs: int):
 
 
 def run_bench(planner, count: int, seed: int, starts: int, jobs: int, budget_s: float,
-              progress=None) -> dict:
+              progress=None, kinds=CLASSES) -> dict:
     """Generate, solve by default and by brute force, and score (``quality-bench --json``)."""
-    from dcnlp_planner.core.strategy import solve_global
-    scenarios = generate(planner, count, seed)
+    from dcnlp_planner.core.strategy import screening_planner, solve_global
+    scenarios = generate(planner, count, seed, kinds)
+    # As dcnlp solve does: the coarse twin ranks the postures of a request without spheres.
+    screen = screening_planner(planner) if "none" in kinds else None
     rows = []
     for i, sc in enumerate(scenarios):
         free = replace(sc.request, obstacles=())
@@ -144,7 +153,7 @@ def run_bench(planner, count: int, seed: int, starts: int, jobs: int, budget_s: 
         planner.reset()
         single = planner.solve(sc.request, warm=False, library=False)
         planner.reset()
-        result = solve_global(planner, sc.request, budget_s)
+        result = solve_global(planner, sc.request, budget_s, screen)
         ref, minima, ref_s = reference(planner, sc, starts, seed, jobs)
         ref_cost = min(ref.cost if ref.succeeded else math.inf,
                        result.best.cost if result.best.succeeded else math.inf)
@@ -175,7 +184,7 @@ def summarize(rows: list[dict], seed: int, starts: int, budget_s: float) -> dict
     """Return the README's table: per class and in all, success, J ratio and time."""
     table = {}
     free_median = float(np.median([r["free_s"] for r in rows])) if rows else math.nan
-    for kind in (*CLASSES, "all"):
+    for kind in (*ALL_CLASSES, "all"):
         sel = [r for r in rows if kind == "all" or r["kind"] == kind]
         if not sel:
             continue
