@@ -17,7 +17,7 @@
 Random off-grid probes are drawn inside the map's box, each with one of the map's release
 velocities (seeded). For each probe:
 
-* a **direct solve** (the cold guess, no library: what ``dcnlp solve`` does) says whether
+* a **direct solve** (the cold guess, no library: ``dcnlp solve --strategy single``) says whether
   the ball is catchable, at what J, in what time;
 * the **map's prediction** is the label its grid cell's corners (8 points, fewer on a flat
   axis) agree on. Where they disagree the probe lies in a boundary cell, which the map
