@@ -22,7 +22,7 @@ import pytest
 from dcnlp_planner.errors import ConfigurationError
 from dcnlp_planner.core.paper import paper_request, run_sweep
 from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
-                                        arm_clearances)
+                                        arm_clearances, validate_request)
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.core.verification import min_clearance_along
 
@@ -257,3 +257,21 @@ def test_a_plan_repeats_exactly_from_its_recorded_start():
     with pytest.raises(ConfigurationError, match="another structure"):
         InterceptPlanner(PlannerConfig(segments=30)).solve_from_start(
             request, warm.initial, warm=True)
+
+
+def test_a_singular_catch_solves_to_the_best_of_eight_starts():
+    """A ball falling 1 m (L1) from the base axis is caught where joint 1's two solutions
+    merge. A cold guess ending exactly there stalled IPOPT (MUMPS pivoting on near-zero
+    rows) and, at n = 40, ended at J = 42.2 where the best of 8 starts is 27.8."""
+    from dcnlp_planner.tools.multistart import multistart
+    planner = InterceptPlanner(PlannerConfig(segments=40, max_obstacles=0))
+    singular = InterceptRequest(TargetRelease((1.0, 0.0, -0.4)))
+    bounds = validate_request(planner.model, planner.config, singular)
+    guess = planner.cold_guess(singular, bounds)
+    states, _, _ = planner.nlp.unpack(guess.w)
+    # The guess ends 1 mrad off the merged joint-1 solution (0 rad here).
+    assert states[-1, 0] == pytest.approx(1e-3, abs=1e-9)
+    sol = planner.solve(singular, warm=False, library=False)
+    reference, _, _ = multistart(planner, singular, 8, 0, 1)
+    assert sol.succeeded and reference.succeeded
+    assert sol.cost <= 1.05 * reference.cost
