@@ -68,14 +68,14 @@ FINISH_MAX_ITER = 100
 #: A candidate that stopped on its cap is promising when its constraints hold this well
 #: (rad, m, m^2 by row) and its J is below every solved plan's.
 PROMISING_VIOLATION = 1e-3
-#: n of the coarse twin that ranks an obstacle-free request's postures: measured on 16
-#: random drops, its pick refined at n = 100 (7-11 iterations) matched the best of the four
-#: postures solved at n = 100 within 0.1 % on 14, beat it on 2 more, and was 8 % dearer on
-#: 1; in 0.32 s instead of 0.68 s (median).
+#: n of the coarse twin that ranks an obstacle-free request's postures. Its ranking agreed
+#: with n = 100's on 14 of 14 random drops (n = 20: 13). On the quality bench's 20 drops
+#: (``--classes none``) the screened default reached 16 within 5 % of the reference in
+#: 0.43 s (median), the four postures at n = 100 12 in 0.76 s.
 SCREEN_SEGMENTS = 30
 #: Iteration caps on the twin and of the refinement at full n. Good postures converged in
 #: 14-50 iterations on the twin and refined in 7-11; a failing one ran to 150 (0.7-0.9 s)
-#: on a default map's edge, which made a map 1.8x slower.
+#: at a default map's edge.
 SCREEN_MAX_ITER = 60
 REFINE_MAX_ITER = 40
 #: Default time budget (s) of :func:`solve_global`: no new candidate starts after it.
