@@ -166,7 +166,7 @@ def _rank(sol) -> int:
 
 
 def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_BUDGET_S,
-                 screen=None) -> GlobalResult:
+                 screen=None, plain: bool = True) -> GlobalResult:
     """Plan ``request`` with the global strategy (module docstring) within ``budget_s``.
 
     Invalid requests raise the package's errors before any solve, as
@@ -174,12 +174,14 @@ def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_B
     :data:`CANDIDATE_MAX_ITER` iterations (the plain cold guess :data:`DIRECT_MAX_ITER`).
     The first candidate always runs, so there is a result even with a zero budget.
     ``screen`` (:func:`screening_planner`) ranks an obstacle-free request's postures on a
-    coarse twin; it is not used with obstacles.
+    coarse twin; it is not used with obstacles. ``plain=False`` drops, with a twin, the
+    plain cold guess at full n (a map's point has its neighbour's plan as a full-n
+    candidate already); the twin's pick is then refined whichever posture it is.
     """
     began = time.perf_counter()
     bounds = validate_request(planner.model, planner.config, request)
     if not request.obstacles:
-        return _solve_free(planner, request, bounds, budget_s, screen, began)
+        return _solve_free(planner, request, bounds, budget_s, screen, began, plain)
     free = replace(request, obstacles=())
     free_bounds = validate_request(planner.model, planner.config, free)
     postures = catch_postures(planner, request, bounds)
@@ -251,7 +253,7 @@ def screening_planner(planner):
 
 
 def _solve_free(planner, request: InterceptRequest, bounds: tuple[float, float],
-                budget_s: float, screen, began: float) -> GlobalResult:
+                budget_s: float, screen, began: float, plain: bool = True) -> GlobalResult:
     """Without obstacles: the best posture, ranked on ``screen`` when given (module doc)."""
     plans, candidates, skipped = [], [], 0
 
@@ -280,7 +282,7 @@ def _solve_free(planner, request: InterceptRequest, bounds: tuple[float, float],
                              SCREEN_MAX_ITER)
         converged = [c for c in coarse if c.converged]
         best = min(converged, key=lambda c: (_rank(c), c.cost)) if converged else None
-        if best is not None and best is not coarse[0]:
+        if best is not None and (best is not coarse[0] or not plain):
             guess = shifted_guess(planner.nlp, best, 0.0, duals=False)
             sol = planner.solve_capped(request, guess, REFINE_MAX_ITER)
             record("refined from the screen's best", sol)
@@ -289,10 +291,11 @@ def _solve_free(planner, request: InterceptRequest, bounds: tuple[float, float],
         # single solve it replaces. When the screen picks that posture, it is the whole
         # answer: refining the twin's plan of it ended 4-10 % above the single solve on 2
         # of 20 drops (a neighbouring minimum).
-        sol = planner.solve_capped(request, planner.cold_guess(request, bounds),
-                                   DIRECT_MAX_ITER)
-        record("direct, default guess", sol)
-        plans.append(sol)
+        if plain:
+            sol = planner.solve_capped(request, planner.cold_guess(request, bounds),
+                                       DIRECT_MAX_ITER)
+            record("direct, default guess", sol)
+            plans.append(sol)
     return _finish(planner, request, began, budget_s, plans, candidates, skipped)
 
 

@@ -217,7 +217,11 @@ def solve_batch(spec: MapSpec, indices: Sequence[int]) -> dict:
             # node starts from, and the nearer posture missed the cheapest catch by up to
             # 22x in J on random drops (core.strategy). No budget: a map must not depend
             # on the machine's load.
-            candidates = [solve_global(planner, request, math.inf, screen).best]
+            # With a neighbour's plan to continue from, the strategy skips the plain cold
+            # guess at full n: ten batches of the default grid took 1.7x the old map's time
+            # with it.
+            candidates = [solve_global(planner, request, math.inf, screen,
+                                       plain=previous is None).best]
             if previous is not None:
                 candidates.append(planner.solve(request, initial=previous.warm_start,
                                                 fallback=False, library=False))
