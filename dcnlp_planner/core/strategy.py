@@ -264,12 +264,12 @@ def _solve_free(planner, request: InterceptRequest, bounds: tuple[float, float],
     def postures_on(p, tag, cap):
         nonlocal skipped
         out = []
-        p_bounds = validate_request(p.model, p.config, request)
-        for far, elbow, label in catch_postures(p, request, p_bounds):
+        # The twin shares every setting but n, so the request's t_f bounds hold for it.
+        for far, elbow, label in catch_postures(p, request, bounds):
             if out and time.perf_counter() - began >= budget_s:
                 skipped += 1
                 continue
-            sol = p.solve_capped(request, p.cold_guess(request, p_bounds, elbow=elbow,
+            sol = p.solve_capped(request, p.cold_guess(request, bounds, elbow=elbow,
                                                        far_branch=far), cap)
             record(tag + label, sol)
             out.append(sol)

@@ -216,10 +216,9 @@ def solve_batch(spec: MapSpec, indices: Sequence[int]) -> dict:
             # Every catch posture, not only the cold guess's own: a map row is what the
             # node starts from, and the nearer posture missed the cheapest catch by up to
             # 22x in J on random drops (core.strategy). No budget: a map must not depend
-            # on the machine's load.
-            # With a neighbour's plan to continue from, the strategy skips the plain cold
-            # guess at full n: ten batches of the default grid took 1.7x the old map's time
-            # with it.
+            # on the machine's load. With a neighbour's plan to continue from, the plain
+            # cold guess at full n is skipped: ten default-grid batches took 39.9 s
+            # without it and 47.9 s with it, to the same J.
             candidates = [solve_global(planner, request, math.inf, screen,
                                        plain=previous is None).best]
             if previous is not None:
