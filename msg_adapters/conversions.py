@@ -358,7 +358,7 @@ def plan_markers(sol, model, frame_id: str, stamp_ns: int,
     ee.scale.x = 0.01
     ee.color.b, ee.color.g, ee.color.a = 1.0, 0.4, 1.0
     ee.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
-                 for p in (model.end_effector(q) for q in sol.q)]
+                 for p in model.end_effectors(sol.q)]
     hit = _marker("intercept", 0, Marker.SPHERE, frame_id, stamp_ns)
     hit.pose.position = Point(x=float(sol.intercept_point_m[0]), y=float(sol.intercept_point_m[1]),
                               z=float(sol.intercept_point_m[2]))

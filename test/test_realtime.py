@@ -87,3 +87,60 @@ def test_update_solver_falls_back_where_a_scheme_has_no_gap_form():
                             ).update_solver == "ipopt"
     with pytest.raises(ConfigurationError, match="update_solver"):
         PlannerConfig(update_solver="rti")
+
+
+@pytest.fixture(scope="module")
+def rti30():
+    return InterceptPlanner(PlannerConfig(segments=30, max_obstacles=1, update_iterations=1))
+
+
+@pytest.mark.parametrize("radius", [0.0, 0.5])
+def test_one_real_time_iteration_is_a_plan_judged_by_what_its_torques_do(rti30, radius):
+    req, guess, upd = _update(rti30, radius, (0.01, -0.01, 0.005))
+    # Cut off after one iteration: not converged, so never "solved", but usable.
+    assert upd.status == "iterated" and upd.usable and not upd.succeeded
+    assert upd.nlp_solver == "fatrop" and upd.max_constraint_violation > 1e-6
+    # Its torques, integrated by CVODES (not the fixed-step check that accepted it), catch
+    # the ball and clear the sphere.
+    sim = rti30.simulator.simulate(req.start_state, upd.tau, upd.tf_s, 9.81)
+    ball = req.release.position_at(upd.tf_s)
+    assert np.linalg.norm(rti30.model.end_effector(sim.final_state[0::2]) - ball) < 2e-3
+    if radius:
+        gap = np.linalg.norm(rti30.model.points(sim.final_state[0::2]) - OBSTACLE.center_m,
+                             axis=1)
+        assert np.all(gap > radius)
+    # Near the converged answer from the same start (IPOPT).
+    ref = rti30.solve_from_start(req, guess, warm=True)
+    assert ref.succeeded and upd.cost == pytest.approx(ref.cost, rel=5e-3)
+    # The next estimate's iteration carries on from this iterate (shifted), and is usable.
+    dt = 0.01
+    ball = TargetRelease(req.release.position_m, req.release.velocity_m_s).advanced(dt)
+    nxt = InterceptRequest(ball, req.obstacles, tuple(state_at(upd, dt)))
+    again = rti30.solve_from_start(nxt, shifted_guess(rti30.nlp, upd, dt), warm=True,
+                                   update=True, fallback=False)
+    assert again.usable
+    ref = rti30.solve_from_start(nxt, shifted_guess(rti30.nlp, upd, dt), warm=True)
+    assert again.cost == pytest.approx(ref.cost, rel=5e-3)
+
+
+def test_a_real_time_iterate_that_would_miss_is_not_usable(rti30):
+    first = rti30.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))), warm=False)
+    dt = 0.03
+    ball = TargetRelease((1.0, 0.5, 0.0)).advanced(dt)
+    ball = TargetRelease(tuple(np.add(ball.position_m, (0.1, 0.0, 0.0))), ball.velocity_m_s)
+    req = InterceptRequest(ball, (), tuple(state_at(first, dt)))
+    guess = shifted_guess(rti30.nlp, first, dt)
+    # A 10 cm jump: one iteration is not enough, and the open-loop check says so.
+    cut = rti30.solve_from_start(req, guess, warm=True, update=True, fallback=False)
+    assert cut.status == "max_iterations" and not cut.usable
+    assert "fails the open-loop check" in cut.message
+    # With the fallback, IPOPT solves the same update.
+    full = rti30.solve_from_start(req, guess, warm=True, update=True)
+    assert full.succeeded and full.nlp_solver == "ipopt"
+
+
+def test_update_iterations_must_fit_under_the_update_cap():
+    for bad in (-1, 13, 1.5, True):
+        with pytest.raises(ConfigurationError, match="update_iterations"):
+            PlannerConfig(update_iterations=bad)
+    assert PlannerConfig(update_iterations=12).update_iterations == 12

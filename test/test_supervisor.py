@@ -157,6 +157,34 @@ def test_an_update_splices_continuously_into_the_plan_in_force(planner, clock):
     assert catch_new == pytest.approx(catch_first, abs=0.01)
 
 
+def test_real_time_iterations_send_checked_iterates_and_refuse_the_rest(clock):
+    rti = InterceptPlanner(PlannerConfig(segments=40, max_obstacles=0, update_iterations=1))
+    sup, first = _thrown_and_planned(rti, clock)
+    assert first.solution.status == "solved"  # a new ball's full solve converges
+    clock.advance(0.1)
+    noisy = _seen_at(PAPER, T0, clock.now_ns, noise=(0.002, -0.001, 0.0))
+    sup.on_estimate(_estimate(1, clock.now_ns, noisy, target_id="ball"))
+    out = sup.step()
+    # One fatrop iteration, not converged: sent as "iterated" at level OK, spliced on.
+    assert out.kind == "publish" and out.level == "OK", out.message
+    assert out.status == out.values["status"] == "iterated"
+    assert out.plan.mode == "update" and out.plan.solution.iterations <= 2
+    expected = state_at(first.solution, (out.plan.start_ns - first.start_ns) * 1e-9,
+                        first.braking)
+    assert np.allclose(out.plan.solution.request.start_state, expected, atol=1e-12)
+    assert out.plan.solution.intercept_error_m <= 0.01
+    # A 10 cm jump is more than one iteration can follow: that iterate fails its
+    # open-loop check and is not sent; the plan in force no longer meets the ball, so a
+    # full solve replaces it.
+    clock.advance(0.01)
+    jumped = _seen_at(PAPER, T0, clock.now_ns, noise=(0.1, 0.0, 0.0))
+    sup.on_estimate(_estimate(2, clock.now_ns, jumped, target_id="ball"))
+    out = sup.step()
+    assert out.kind == "publish" and out.plan.mode == "full", out.message
+    assert "real-time iterate" in out.values["fallback_reason"]
+    assert out.status == "solved"
+
+
 def test_fresh_joint_states_correct_the_start_and_stale_ones_do_not(planner, clock):
     sup, first = _thrown_and_planned(planner, clock, joint_state_max_age_s=0.05)
     clock.advance(0.1)

@@ -121,7 +121,9 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
         velocity_limit_rad_s=params.get("velocity_limit_rad_s", 0.0) or None,
         max_iter=params["solver.max_iter"], max_cpu_time_s=params["solver.max_cpu_time_s"],
         derivatives=params.get("solver.derivatives", "compiled"),
-        nlp_solver=params.get("solver.nlp_solver", "ipopt")))
+        nlp_solver=params.get("solver.nlp_solver", "ipopt"),
+        update_solver=params.get("solver.update_solver", "fatrop"),
+        update_iterations=params.get("solver.update_iterations", 0)))
     statics = conv.spheres_from_parameter(params.get("static_obstacles") or [])
     obstacles: dict = {}
     releases, rows = [], []
@@ -149,7 +151,7 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
             values = conv.diagnostic_values(diag)
             text = diag.status[0].message
             if ("planned" not in text and "updated" not in text) or values.get(
-                    "status") != "solved":
+                    "status") not in ("solved", "iterated"):
                 continue
             rid = int(values["request_id"])
             if not 0 <= rid < len(releases):
@@ -185,7 +187,7 @@ def _compare(rid: int, values: dict, traj, sol) -> ReplayRow:
     q_rec = np.array([p.positions for p in traj.points[:n + 1]])
     tau_rec = np.array([p.effort for p in traj.points[:n]])
     rec_tf, rec_cost = float(values["tf_s"]), float(values["cost"])
-    if not sol.succeeded or q_rec.shape != sol.q.shape:
+    if not sol.usable or q_rec.shape != sol.q.shape:
         return ReplayRow(rid, rec_tf, sol.tf_s, rec_cost, sol.cost, math.inf, math.inf,
                          sol.status, False)
     dq = float(np.abs(q_rec - sol.q).max())

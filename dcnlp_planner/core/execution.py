@@ -71,8 +71,9 @@ def braking_phase(model: ArmModel, q_f, qd_f, duration_s: float, segments: int,
     qm = q_f + tt * qd_f * (sm - 2 * sm ** 2 + sm ** 3) + dq * (3 * sm ** 2 - 2 * sm ** 3)
     qdm = qd_f * (1 - 4 * sm + 3 * sm ** 2) + dq * (6 * sm - 6 * sm ** 2) / tt
     qddm = (qd_f * (-4 + 6 * sm) + dq * (6 - 12 * sm) / tt) / tt
-    tau = np.array([np.asarray(model.inverse_dynamics(qm[k], qdm[k], qddm[k], gravity_m_s2))
-                    .ravel() for k in range(segments)])
+    # All midpoints in one call (CasADi evaluates stacked columns block by block).
+    tau = np.asarray(model.inverse_dynamics(qm.T, qdm.T, qddm.T, gravity_m_s2),
+                     dtype=float).T.reshape(segments, 3)
     return BrakingPhase(t, q, qd, qdd, tau)
 
 

@@ -107,8 +107,8 @@ def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[fl
     mid = (np.arange(n) + 0.5) / n
     qm, qdm, qddm = cubic(mid)
     g = request.gravity_m_s2
-    torques = np.array([np.asarray(nlp.model.inverse_dynamics(
-        qm[k], qdm[k], qddm[k], g)).ravel() for k in range(n)])
+    torques = np.asarray(nlp.model.inverse_dynamics(qm.T, qdm.T, qddm.T, g),
+                         dtype=float).T.reshape(n, 3)
     extras = [state((np.arange(n) + f) / n) for f in nlp.interior_fractions]
     extras += [cubic((np.arange(n) + f) / n)[2] for f in nlp.acceleration_fractions]
     extra = np.hstack(extras) if extras else np.zeros((n, 0))
@@ -142,7 +142,9 @@ def shifted_guess(nlp: InterceptNlp, sol, dt_s: float, *, duals: bool = True) ->
     segments = np.arange(n)
     extras = [states_at(sol, dt_s + (segments + f) * h) for f in nlp.interior_fractions]
     if nlp.acceleration_fractions:
-        fd = nlp.model.forward_dynamics.map(n)
+        # Stacked columns, not a fresh .map(n): building a mapped Function on every update
+        # cost more than evaluating it.
+        fd = nlp.model.forward_dynamics
         g = sol.request.gravity_m_s2
         for f in nlp.acceleration_fractions:
             x = states_at(sol, dt_s + (segments + f) * h)

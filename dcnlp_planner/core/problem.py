@@ -153,6 +153,12 @@ class PlannerConfig:
     #: Iteration cap of an update spliced into a plan in force (it converges in about 4
     #: from the shifted plan; one that does not is better replaced by a full solve soon).
     update_max_iter: int = 12
+    #: Real-time iterations: 0 solves an update to convergence (at most ``update_max_iter``
+    #: fatrop iterations); k >= 1 stops it after k, and a plan not converged by then is
+    #: "iterated", usable like "solved" when its executed torques pass the open-loop check
+    #: (InterceptPlanner._finish). Each estimate's update then carries the iteration on
+    #: from the last one's plan, as a real-time iteration scheme does.
+    update_iterations: int = 0
     max_cpu_time_s: float = 10.0
     ipopt_options: tuple[tuple[str, object], ...] = field(default_factory=tuple)
     #: How the NLP's derivatives are evaluated: "compiled" (stage-wise C, cached on disk;
@@ -179,7 +185,8 @@ class PlannerConfig:
         if self.update_solver not in UPDATE_SOLVERS:
             raise ConfigurationError(f"update_solver must be one of {UPDATE_SOLVERS}, got "
                                      f"{self.update_solver!r}")
-        for name in ("segments", "max_obstacles", "max_iter", "warm_max_iter", "update_max_iter"):
+        for name in ("segments", "max_obstacles", "max_iter", "warm_max_iter", "update_max_iter",
+                     "update_iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigurationError(f"{name} must be an integer, got {value!r}")
@@ -226,6 +233,10 @@ class PlannerConfig:
             if getattr(self, name) < 1:
                 raise ConfigurationError(
                     f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not 0 <= self.update_iterations <= self.update_max_iter:
+            raise ConfigurationError(
+                f"update_iterations must be in [0, update_max_iter = {self.update_max_iter}] "
+                f"(0: converge), got {self.update_iterations!r}")
         if not self.max_intercept_error_m > 0:
             raise ConfigurationError("max_intercept_error_m must be a positive distance (m), "
                                      f"got {self.max_intercept_error_m!r}")

@@ -43,6 +43,11 @@ LOG = logging.getLogger(__name__)
 
 #: Largest constraint violation of a "solved" plan (rad, rad/s, m^2 or m by row).
 _FEASIBILITY_TOL = 1e-6
+#: Largest gap (rad) between an "iterated" plan's joint path and the path its torques make
+#: (the open-loop check at the nodes): the JointTrajectory and the torque stream must say
+#: the same motion. Converged plans at n = 30 show 1.2e-3 (the discretization), one
+#: real-time iteration 3.4e-3 along a noisy tracked drop (measured, 166 updates).
+ITERATE_MAX_PATH_ERROR_RAD = 0.01
 
 _STATUS_WORDS = {
     "Solve_Succeeded": "solved",
@@ -115,6 +120,17 @@ class Solution:
     def succeeded(self) -> bool:
         """Solved: IPOPT converged *and* the open-loop check meets the ball."""
         return self.status == "solved"
+
+    @property
+    def usable(self) -> bool:
+        """Solved, or a real-time iterate whose executed torques pass the open-loop check.
+
+        "iterated" plans come from updates cut off after ``update_iterations``: not
+        converged, so not optimal to the solver's tolerance, but their torques catch the
+        ball within ``max_intercept_error_m``, clear every sphere and follow the planned
+        joint path within :data:`ITERATE_MAX_PATH_ERROR_RAD` (InterceptPlanner._finish).
+        """
+        return self.status in ("solved", "iterated")
 
     @property
     def converged(self) -> bool:
@@ -287,7 +303,12 @@ class InterceptPlanner:
         if self._gap is not None:
             self._fatrop_update = ca.nlpsol(
                 "dcnlp_fatrop_update", "fatrop", self._gap.nlp,
-                {**self._gap.options, **_fatrop_options(cfg, True, cfg.update_max_iter)})
+                {**self._gap.options, **_fatrop_options(cfg, True, self._update_cap)})
+
+    @property
+    def _update_cap(self) -> int:
+        """Return the update's fatrop iteration cap: real-time iterations, else convergence."""
+        return self.config.update_iterations or self.config.update_max_iter
 
     @property
     def update_solver(self) -> str:
@@ -492,10 +513,13 @@ class InterceptPlanner:
         if fatrop_update or (self._fatrop_all and not capped):
             result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started,
                                                     fatrop_update)
+            iterate = fatrop_update and self.config.update_iterations > 0
             if (stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded"
-                    or not fallback):
-                return self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
-                                    tf_bounds, start, check)
+                    or not fallback or iterate):
+                done = self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
+                                    tf_bounds, start, check, accept_iterate=iterate)
+                if done.usable or not fallback or not iterate:
+                    return done
             LOG.info("fatrop ended %s after %d iterations; solving with IPOPT",
                      stats["return_status"], stats["iter_count"])
         began = time.perf_counter()
@@ -510,11 +534,11 @@ class InterceptPlanner:
                             iterations: int = 1) -> Solution:
         """At most ``iterations`` fatrop iterations from ``start`` (e.g. a shifted plan).
 
-        The real-time-iteration lever, as ``dcnlp bench`` measures it: an update's solve cut
-        off after a fixed number of iterations. It is not a planning mode. Its status is
-        the solver's, "max_iterations" unless it converged within the cap, so a cut-off
-        plan is never "solved"; ``max_constraint_violation`` and the open-loop check say
-        how far it is from one.
+        An update's solve cut off after a fixed number of iterations, as ``dcnlp bench``
+        measures it (the node's updates do the same with ``update_iterations``). A cut-off
+        plan is never "solved": it is "iterated" when its torques pass the open-loop check
+        (see :attr:`Solution.usable`), else "max_iterations";
+        ``max_constraint_violation`` says how far it is from converged.
         """
         self._build_updates()
         if self._gap is None or self._fatrop_update is None:
@@ -533,7 +557,8 @@ class InterceptPlanner:
         result, stats, spent = self._run_fatrop(np.clip(start.w, lbw, ubw), p, lbw, ubw, True,
                                                 solver=solver, max_iter=iterations)
         return replace(self._finish(request, result, stats, spent, True, p, lbw, ubw, bounds,
-                                    start, self._update_check), start="warm")
+                                    start, self._update_check, accept_iterate=True),
+                       start="warm")
 
     def _run_fatrop(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
                     warm: bool, update: bool = False, solver=None,
@@ -544,7 +569,7 @@ class InterceptPlanner:
         # t_f is bounded on its first copy only: the gap rows tie the others to it.
         lbx[gap.tf_columns[1:]], ubx[gap.tf_columns[1:]] = -np.inf, np.inf
         if max_iter is None:
-            max_iter = self.config.update_max_iter if update else None
+            max_iter = self._update_cap if update else None
         if solver is None:
             solver = (self._fatrop_update if update else
                       self._fatrop_warm if warm else self._fatrop_cold)
@@ -574,8 +599,8 @@ class InterceptPlanner:
         return result, stats, elapsed
 
     def _finish(self, request, result, stats, elapsed, warm_started, p, lbw, ubw,
-                tf_bounds, start: WarmStart, simulator: OpenLoopSimulator | None = None
-                ) -> Solution:
+                tf_bounds, start: WarmStart, simulator: OpenLoopSimulator | None = None,
+                accept_iterate: bool = False) -> Solution:
         cfg = self.config
         simulator = simulator if simulator is not None else self.simulator
         w = np.asarray(result["x"]).ravel()
@@ -594,11 +619,14 @@ class InterceptPlanner:
         ee = self.model.end_effector(states[-1, 0::2])
         planned_miss = float(np.linalg.norm(ee - ball))
         error, clearances = math.nan, tuple(math.inf for _ in request.obstacles)
+        path_error = math.nan
         if simulator is not None and np.all(np.isfinite(w)):
             sim = simulator.simulate(request.start_state, torques, tf, request.gravity_m_s2)
             error = float(np.linalg.norm(self.model.end_effector(sim.final_state[0::2]) - ball))
             clearances = tuple(float(c) for c in min_clearance_along(
                 self.model, sim.states, request.obstacles, cfg.collision))
+            path_error = float(np.abs(sim.states[::simulator.samples, 0::2]
+                                      - states[:, 0::2]).max())
         costates = np.array([lam_g[rows] for rows in self.nlp.defect_rows])
         obstacle_mult = self._obstacle_multipliers(lam_g, len(request.obstacles))
         # Each constraint is d^2 - r^2 >= 0 with r = R + clearance, so dJ/dR = 2 r sum(mu).
@@ -621,6 +649,22 @@ class InterceptPlanner:
             self._last = point
             message = (f"intercept at t_f = {tf:.4f} s with J = {float(result['f']):.4f} "
                        f"after {iterations} iterations")
+        elif status == "max_iterations" and accept_iterate and simulator is not None:
+            # A real-time iterate is judged by what its torques do, since it is not
+            # converged: the catch, the spheres, and the joint path it publishes.
+            clear = all(c >= 0.0 for c in clearances)
+            if (error <= cfg.max_intercept_error_m and clear
+                    and path_error <= ITERATE_MAX_PATH_ERROR_RAD):
+                status = "iterated"
+                message = (f"real-time iterate after {iterations} {solver_name} iterations "
+                           f"(not converged: constraint violation {violation:.2g}): intercept "
+                           f"at t_f = {tf:.4f} s with J = {float(result['f']):.4f}; its "
+                           f"torques meet the ball within {error * 1e3:.3f} mm open loop")
+            else:
+                message = (f"real-time iterate after {iterations} {solver_name} iterations "
+                           f"fails the open-loop check (miss {error:.3g} m, clearance "
+                           f"{min(clearances, default=math.inf):.3g} m, joint path "
+                           f"{path_error:.3g} rad from the planned one); the plan is not usable")
         else:
             message = f"{solver_name} returned {return_status}; the plan is not usable"
         return Solution(

@@ -342,9 +342,13 @@ class PlannerNode(Node):
     def _report(self, outcome: Outcome, params: dict | None = None) -> None:
         """Publish a plan, report a refusal, or log a re-plan."""
         if outcome.kind == "publish":
-            self._publish_plan(outcome.plan, params or self._parameters_as_dict())
+            params = params or self._parameters_as_dict()
+            self._publish_plan(outcome.plan, params)
             self._count("planned" if outcome.plan.mode == "full" else "updated")
             self._diag(outcome.level, outcome.message, outcome.values)
+            # Markers last: they are for people, and their 2-3 ms (measured at n = 30)
+            # came before the diagnostic on every update.
+            self._publish_markers(outcome.plan, params)
         elif outcome.kind == "refuse":
             counter = "rejected" if outcome.status in ("rejected", "stale") else "failed"
             self._count(counter)
@@ -358,8 +362,6 @@ class PlannerNode(Node):
         sol, start_ns = plan.solution, plan.start_ns
         traj = conv.joint_trajectory(sol, params["joint_names"], start_ns, params["base_frame"],
                                      plan.braking)
-        markers = conv.plan_markers(sol, self.planner.model, params["base_frame"], start_ns,
-                                    sol.request.obstacles)
         if self._recorder is not None and sol.initial is not None:
             # Recorded only: the exact start makes the offline replay independent of which
             # warm start this node had (it depends on timing when the machine is busy).
@@ -367,6 +369,11 @@ class PlannerNode(Node):
         self.pub_traj.publish(traj)
         self._record("joint_trajectory", traj)
         self._streamer.start(plan.schedule, start_ns)
+
+    def _publish_markers(self, plan: Plan, params: dict) -> None:
+        sol = plan.solution
+        markers = conv.plan_markers(sol, self.planner.model, params["base_frame"],
+                                    plan.start_ns, sol.request.obstacles)
         self.pub_markers.publish(markers)
         self._record("~/markers", markers)
 

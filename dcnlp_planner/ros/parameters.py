@@ -39,7 +39,8 @@ START_MODES = ("last_plan", "home")
 #: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
 STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
               "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
-              "solver.nlp_solver", "solver.update_solver", "solution_library", "record",
+              "solver.nlp_solver", "solver.update_solver", "solver.update_iterations",
+              "solution_library", "record",
               "bag_dir", "bag_name")
 
 
@@ -95,6 +96,11 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("solver.update_solver", "fatrop", desc(
             f"solver of updates spliced into a plan in force: {', '.join(UPDATE_SOLVERS)} "
             "(fatrop falls back to IPOPT)", True)),
+        ("solver.update_iterations", 1, desc(
+            "real-time iterations: at most this many fatrop iterations per update, a plan "
+            "not converged by then sent when its torques pass the open-loop check; 0 = "
+            "solve each update to convergence", True,
+            integer_range=[IntegerRange(from_value=0, to_value=12, step=1)])),
         ("latency_margin_s", 0.02, desc(
             "added to the expected solve time before a plan starts (s)",
             floating_point_range=_float_range(0.0, 5.0))),
@@ -209,6 +215,7 @@ def planner_config(values: Mapping[str, object]) -> PlannerConfig:
         max_cpu_time_s=values["solver.max_cpu_time_s"],
         derivatives=values["solver.derivatives"], nlp_solver=values["solver.nlp_solver"],
         update_solver=values["solver.update_solver"],
+        update_iterations=values["solver.update_iterations"],
         max_intercept_error_m=values["max_intercept_error_m"])
 
 

@@ -487,7 +487,7 @@ class CatchSupervisor:
             # better retry; a plan announced ahead has the time.
             sol = self.planner.solve_from_start(request, guess, warm=True, update=True,
                                                 fallback=False)
-            if (not sol.succeeded and sol.nlp_solver == "fatrop"
+            if (not sol.usable and sol.nlp_solver == "fatrop"
                     and (start_ns - self.clock_ns()) * 1e-9 > IPOPT_RETRY_MIN_S):
                 retry = self.planner.solve_from_start(request, guess, warm=True, update=True,
                                                       fatrop=False)
@@ -514,11 +514,11 @@ class CatchSupervisor:
             return None
         self.record_solve_time("update", time.perf_counter() - began)
         with self._lock:
-            self._update_failures = 0 if sol.succeeded else self._update_failures
-        if not sol.succeeded:
+            self._update_failures = 0 if sol.usable else self._update_failures
+        if not sol.usable:
             values["fallback_reason"] = (
                 f"the update ended {sol.status} after {sol.iterations} iterations "
-                f"({sol.nlp_solver}, {sol.solve_time_s * 1e3:.0f} ms)")
+                f"({sol.nlp_solver}, {sol.solve_time_s * 1e3:.0f} ms): {sol.message}")
             return None
         return self._finish(est, target, sol, start_ns, source, "update", values)
 
@@ -631,7 +631,8 @@ class CatchSupervisor:
         with self._lock:
             attempts = self._attempts = self._attempts + 1 if mode == "full" else 1
         self._plan_values(est, sol, start_ns, source, mode, attempts, values)
-        if not sol.succeeded:
+        # "iterated" comes from updates only (real-time iterations, checked open loop).
+        if not sol.usable:
             self._count("refused")
             return Outcome("refuse", "ERROR", sol.status,
                            f"release {est.sequence} failed: {sol.message}", values)

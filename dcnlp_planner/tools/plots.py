@@ -70,7 +70,7 @@ def plot_solution(sol, model: ArmModel, out_dir, name: str = "plan") -> list[Pat
         arm = _arm_polyline(model, sol.q[k])
         ax.plot(*arm.T, "-o", color=plt.cm.viridis(i / 10), ms=3, lw=2,
                 label="arm (t = 0 ... t_f)" if i == 0 else None)
-    trace = np.array([model.end_effector(q) for q in sol.q])
+    trace = model.end_effectors(sol.q)
     ax.plot(*trace.T, "k--", lw=1, label="end-effector trace")
     ball = sol.request.release.position_at(sol.t_s, sol.request.gravity_m_s2)
     ax.plot(*ball.T, ":", color="tab:orange", lw=2, label="ball")
@@ -176,7 +176,7 @@ def plot_sweep(cases: Sequence, out_dir, config) -> list[Path]:
             continue
         s = c.solution
         color = plt.cm.plasma(c.radius_m / max(1.0, radii.max()))
-        trace = np.array([model.end_effector(q) for q in s.q])
+        trace = model.end_effectors(s.q)
         ax.plot(*trace.T, color=color, label=f"Rs = {c.radius_m:.1f} m")
         ax.plot(*_arm_polyline(model, s.q[-1]).T, "-o", color=color, ms=2, lw=1)
         for o in s.request.obstacles:

@@ -58,7 +58,8 @@ def _count(statuses: dict, ids) -> dict:
     words = [statuses[i][1] for i in ids if i in statuses]
     out = {"sent": len(ids), "answered": len(words),
            "unaccounted": len(ids) - len(words)}
-    for w in ("solved", "superseded", "rejected", "failed", "deadline_missed", "inaccurate"):
+    for w in ("solved", "iterated", "superseded", "rejected", "failed", "deadline_missed",
+              "inaccurate"):
         out[w] = words.count(w)
     return out
 

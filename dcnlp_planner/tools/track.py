@@ -95,7 +95,7 @@ def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
     model = ArmModel()
     rng = np.random.default_rng(seed + 1)
     velocity_noise = VELOCITY_NOISE_PER_S * noise_m
-    results, latencies, rates = [], [], []
+    results, latencies, first_latencies, rates = [], [], [], []
     sent_total = 0
     with NodeProcess(["-p", "start_from:=home", *ros_args]) as node:
         for i, ball in enumerate(throws(throw_count, seed)):
@@ -134,6 +134,7 @@ def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
             result["throw"] = i
             results.append(result)
             latencies += result.pop("latencies_s")
+            first_latencies += result.pop("first_latencies_s")
             if result["updates"] > 1:
                 rates.append(result["update_hz"])
             progress(f"throw {i}: {result['plans']} plans ({result['updates']} updates, "
@@ -144,7 +145,7 @@ def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
                      f"{result['executed_cost']:.2f}"
                      if result["plans"] else f"throw {i}: no plan ({result['why']})")
             time.sleep(1.5)  # the arm brakes to rest before the next throw
-    lat = percentiles(latencies)
+    lat, first = percentiles(latencies), percentiles(first_latencies)
     caught = [r for r in results if r["plans"] and r["miss_true_m"] <= 0.01]
     return {"throws": len(results), "rate_hz": rate_hz, "noise_m": noise_m,
             "latency_s": latency_s, "planned": sum(1 for r in results if r["plans"]),
@@ -152,7 +153,7 @@ def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
             "miss_true_m": [r.get("miss_true_m") for r in results],
             "update_hz": float(np.median(rates)) if rates else 0.0,
             "update_latency_p50_s": lat["p50"], "update_latency_p99_s": lat["p99"],
-            "per_throw": results}
+            "first_plan_latency_p50_s": first["p50"], "per_throw": results}
 
 
 def _score(ball: TargetRelease, t0_ns: int, first_seq: int, trajs, diags, sends,
@@ -171,10 +172,16 @@ def _score(ball: TargetRelease, t0_ns: int, first_seq: int, trajs, diags, sends,
             plans.setdefault(seq, (arrival, values))
         else:
             refusals.append(text)
-    latencies = [arrival - sends[seq - first_seq][1] for seq, (arrival, _) in plans.items()]
+    # The update latency is of updates only: a new ball's first plan is a full solve (or a
+    # head start) with a latency of its own, reported apart.
+    latencies = [arrival - sends[seq - first_seq][1] for seq, (arrival, values) in plans.items()
+                 if values.get("mode") == "update"]
+    first = [arrival - sends[seq - first_seq][1] for seq, (arrival, values) in plans.items()
+             if values.get("mode") != "update"]
     if not trajs or not plans:
         return {"plans": 0, "updates": 0, "update_hz": 0.0, "miss_true_m": math.inf,
-                "why": refusals[-1] if refusals else "no diagnostic", "latencies_s": latencies}
+                "why": refusals[-1] if refusals else "no diagnostic", "latencies_s": latencies,
+                "first_latencies_s": first}
     final_values = plans[max(plans)][1]
     catch_s, ee = _traj_catch(trajs[-1][1], float(final_values["tf_s"]), model)
     true_ball = ball.position_at(catch_s - t0_ns * 1e-9)
@@ -186,7 +193,9 @@ def _score(ball: TargetRelease, t0_ns: int, first_seq: int, trajs, diags, sends,
             "executed_cost": executed_cost(trajs, float(final_values["tf_s"])),
             "first_start_delay_s": _stamp_s(trajs[0][1]) - t0_ns * 1e-9,
             "head_start": "head start" in _first_plan_text(diags, first_seq, len(sends)),
-            "latencies_s": latencies}
+            "latencies_s": latencies, "first_latencies_s": first,
+            "iterated": sum(1 for _, values in plans.values()
+                            if values.get("status") == "iterated")}
 
 
 def _stamp_s(traj) -> float:
@@ -200,7 +209,7 @@ def _first_plan_text(diags, first_seq: int, count: int) -> str:
         values = diagnostic_values(d)
         if first_seq <= int(values.get("request_id", -1)) < first_seq + count and (
                 values.get("mode") in ("head_start", "full", "update")
-                and values.get("status") in ("provisional", "solved")):
+                and values.get("status") in ("provisional", "solved", "iterated")):
             return d.status[0].message
     return ""
 
@@ -219,5 +228,7 @@ def summary(res: dict) -> str:
     def ms(value):
         return "n/a" if value is None else f"{value * 1e3:.1f} ms"
     return (f"{res['planned']}/{res['throws']} throws planned, {res['within_1cm']} within "
-            f"1 cm of the true ball; updates at {res['update_hz']:.0f} Hz (median), latency "
-            f"p50 {ms(res['update_latency_p50_s'])}, p99 {ms(res['update_latency_p99_s'])}")
+            f"1 cm of the true ball; updates at {res['update_hz']:.0f} Hz (median), update "
+            f"latency p50 {ms(res['update_latency_p50_s'])}, p99 "
+            f"{ms(res['update_latency_p99_s'])}; a ball's first plan "
+            f"{ms(res.get('first_plan_latency_p50_s'))} (p50)")
