@@ -179,3 +179,15 @@ def test_shipped_parameter_file_applies_under_a_namespace(tmp_path):
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=20)
         spinner.stop()
+
+
+@pytest.mark.parametrize("param", ["solver.update_iterations:=20", "segments:=1",
+                                   "solver.update_iterations:=one"])
+def test_a_start_up_parameter_out_of_range_exits_2_with_one_line(param):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain_id()))
+    done = subprocess.run([EXECUTABLE, "--ros-args", "-p", param], env=env,
+                          capture_output=True, text=True, timeout=120)
+    name = param.split(":=")[0]
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "planner_node: error:" in done.stdout and name in done.stdout
+    assert "Traceback" not in done.stdout + done.stderr

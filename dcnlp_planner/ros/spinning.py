@@ -31,6 +31,7 @@ from typing import Callable, Iterable
 
 import rclpy
 from rclpy.context import Context
+from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -131,7 +132,8 @@ def run_node(make_node: Callable[[], Node], program: str, args=None,
 
     Our own signal handling, not rclpy's: rclpy's would shut the context down first, and a
     node could no longer publish what it owes on the way out (the planner's hold command).
-    A :class:`DcnlpError` while building the node is printed and exits 2. The node's
+    A :class:`DcnlpError` or a refused parameter while building the node is printed and
+    exits 2. The node's
     ``shutdown()`` runs before it is destroyed.
     """
     from dcnlp_planner.errors import DcnlpError
@@ -150,6 +152,11 @@ def run_node(make_node: Callable[[], Node], program: str, args=None,
         pass
     except DcnlpError as err:
         print(f"{program}: error: {err}")
+        raise SystemExit(2) from err
+    except ParameterException as err:
+        # A start-up value out of its declared range (or of the wrong type) is a user's
+        # mistake, not a crash: one line saying which, instead of rclpy's traceback.
+        print(f"{program}: error: {err} (see the README's Parameters table)")
         raise SystemExit(2) from err
     finally:
         if node is not None:
