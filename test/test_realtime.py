@@ -144,3 +144,48 @@ def test_update_iterations_must_fit_under_the_update_cap():
         with pytest.raises(ConfigurationError, match="update_iterations"):
             PlannerConfig(update_iterations=bad)
     assert PlannerConfig(update_iterations=12).update_iterations == 12
+
+
+@pytest.fixture(scope="module")
+def free30(rti30):
+    return InterceptPlanner(rti30.config.without_slots())
+
+
+def test_multipliers_pass_between_an_nlp_and_its_twin_without_slots(rti30, free30):
+    one, none = rti30.nlp, free30.nlp
+    rng = np.random.default_rng(0)
+    lam = rng.normal(size=one.n_g)
+    down = none.adopt_multipliers(lam)
+    assert down.shape == (none.n_g,)
+    up = one.adopt_multipliers(down)
+    obstacle = np.concatenate(one.obstacle_rows)
+    rest = np.setdiff1d(np.arange(one.n_g), obstacle)
+    # Every row but the slot's keeps its multiplier; the slot comes back as zero.
+    assert np.array_equal(up[rest], lam[rest]) and not np.any(up[obstacle])
+    assert np.array_equal(one.adopt_multipliers(lam), lam)
+    # Not a twin's (another segment count): refused, not misread.
+    assert none.adopt_multipliers(np.zeros(one.n_g + 5)) is None
+
+
+def test_the_twin_without_slots_gives_the_same_update_from_the_main_nlps_plan(rti30, free30):
+    first = rti30.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))), warm=False)
+    dt = 0.03
+    ball = TargetRelease((1.0, 0.5, 0.0)).advanced(dt)
+    ball = TargetRelease(tuple(np.add(ball.position_m, (0.01, -0.01, 0.005))),
+                         ball.velocity_m_s)
+    req = InterceptRequest(ball, (), tuple(state_at(first, dt)))
+    main = rti30.solve_from_start(req, shifted_guess(rti30.nlp, first, dt), warm=True,
+                                  update=True, fallback=False)
+    guess = shifted_guess(free30.nlp, first, dt)
+    assert np.any(guess.lam_g)  # the dual warm start survives the change of layout
+    twin = free30.solve_from_start(req, guess, warm=True, update=True, fallback=False)
+    assert twin.usable and twin.nlp_solver == "fatrop"
+    # A parked slot constrains nothing, so both NLPs have the same optimum (IPOPT, to
+    # convergence); one interior-point iteration differs only by the slot's barrier term.
+    converged = [p.solve_from_start(req, shifted_guess(p.nlp, first, dt), warm=True)
+                 for p in (rti30, free30)]
+    assert all(c.succeeded for c in converged)
+    assert converged[1].cost == pytest.approx(converged[0].cost, rel=1e-7)
+    assert np.max(np.abs(converged[1].q - converged[0].q)) < 1e-6
+    assert twin.cost == pytest.approx(main.cost, rel=1e-3)
+    assert np.max(np.abs(twin.q - main.q)) < 1e-3

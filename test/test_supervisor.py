@@ -19,11 +19,13 @@ The clock only moves when a test moves it (or when a hook placed on it fires), s
 supervisor decides does not depend on how fast this machine solves.
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from dcnlp_planner.core.execution import state_at
-from dcnlp_planner.core.problem import PlannerConfig, TargetRelease
+from dcnlp_planner.core.problem import PlannerConfig, Sphere, TargetRelease
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.supervisor.catch import (absorbed_ids, BallEstimate, CatchSupervisor,
                                             JointMeasurement, MAX_PLAN_ATTEMPTS,
@@ -183,6 +185,26 @@ def test_real_time_iterations_send_checked_iterates_and_refuse_the_rest(clock):
     assert out.kind == "publish" and out.plan.mode == "full", out.message
     assert "real-time iterate" in out.values["fallback_reason"]
     assert out.status == "solved"
+
+
+def test_updates_use_the_obstacle_free_twin_only_while_no_sphere_is_known(clock):
+    main = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=1, update_iterations=1))
+    twin = InterceptPlanner(main.config.without_slots())
+    sup = CatchSupervisor(main, clock, SupervisorSettings(latency_budget_s=0.02,
+                                                          max_intercept_error_m=0.02),
+                          free_planner=twin)
+    sup.on_estimate(_estimate(0, T0, target_id="ball"))
+    assert sup.step().plan.mode == "full"
+    for seq, spheres in ((1, ()), (2, (Sphere((0.761, -1.058, -1.486), 0.3),))):
+        sup.settings = replace(sup.settings, obstacles=spheres)
+        clock.advance(0.05)
+        seen = _seen_at(PAPER, T0, clock.now_ns)
+        sup.on_estimate(_estimate(seq, clock.now_ns, seen, target_id="ball"))
+        out = sup.step()
+        assert out.kind == "publish" and out.plan.mode == "update", out.message
+        # The twin while no sphere is known; the main NLP, with its slot, once one is.
+        assert out.values["obstacle_slots"] == (0 if not spheres else 1)
+        assert out.plan.solution.request.obstacles == spheres
 
 
 def test_fresh_joint_states_correct_the_start_and_stale_ones_do_not(planner, clock):

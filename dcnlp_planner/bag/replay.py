@@ -124,6 +124,7 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
         nlp_solver=params.get("solver.nlp_solver", "ipopt"),
         update_solver=params.get("solver.update_solver", "fatrop"),
         update_iterations=params.get("solver.update_iterations", 0)))
+    free = None  # the obstacle-free twin, built when a recorded update used one
     statics = conv.spheres_from_parameter(params.get("static_obstacles") or [])
     obstacles: dict = {}
     releases, rows = [], []
@@ -171,9 +172,15 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
             request = InterceptRequest(release.advanced(max(0.0, delay), g), used,
                                        start_state, g)
             if last_start is not None:
-                sol = planner.solve_from_start(request, last_start,
-                                               warm=values.get("start") == "warm",
-                                               update=values.get("mode") == "update")
+                solver = planner
+                if values.get("obstacle_slots") == "0" and planner.config.max_obstacles:
+                    # An update the node solved on its obstacle-free twin.
+                    if free is None:
+                        free = InterceptPlanner(planner.config.without_slots())
+                    solver = free
+                sol = solver.solve_from_start(request, last_start,
+                                              warm=values.get("start") == "warm",
+                                              update=values.get("mode") == "update")
             else:
                 sol = planner.solve(request)
             row = _compare(rid, values, last_traj, sol)

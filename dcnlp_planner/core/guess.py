@@ -152,12 +152,20 @@ def shifted_guess(nlp: InterceptNlp, sol, dt_s: float, *, duals: bool = True) ->
             extras.append(xdot[:, 1::2])
     w = nlp.pack(states, torques, np.hstack(extras) if extras else np.zeros((n, 0)), tf)
     start = sol.warm_start
-    if not duals or start is None or start.lam_g.shape != (nlp.n_g,):
+    if not duals or start is None or np.shape(start.lam_w) != (nlp.n_w,):
         return nlp.zero_multipliers(w)
+    lam_g = np.asarray(start.lam_g, dtype=float)
+    if lam_g.shape != (nlp.n_g,):
+        # A plan of the twin NLP with another number of obstacle slots (the node's
+        # obstacle-free updates): the same rows, with the slots' blocks resized.
+        lam_g = nlp.adopt_multipliers(lam_g) if sol.segments == n else None
+        if lam_g is None:
+            return nlp.zero_multipliers(w)
     stage_rows = (nlp.n_g - 9) // n
-    g_index = np.concatenate([np.arange(6)] + [
-        6 + old_k[k] * stage_rows + np.arange(stage_rows) for k in range(n)]
-        + [np.arange(nlp.n_g - 3, nlp.n_g)])
-    w_index = np.concatenate([old_k[k] * nlp.stage_size + np.arange(nlp.stage_size)
-                              for k in range(n)] + [np.arange(nlp.n_w - 7, nlp.n_w)])
-    return WarmStart(w, np.asarray(start.lam_w)[w_index], np.asarray(start.lam_g)[g_index])
+    g_index = np.concatenate([np.arange(6), (6 + old_k[:, None] * stage_rows
+                                             + np.arange(stage_rows)).ravel(),
+                              np.arange(nlp.n_g - 3, nlp.n_g)])
+    w_index = np.concatenate([(old_k[:, None] * nlp.stage_size
+                               + np.arange(nlp.stage_size)).ravel(),
+                              np.arange(nlp.n_w - 7, nlp.n_w)])
+    return WarmStart(w, np.asarray(start.lam_w)[w_index], lam_g[g_index])

@@ -91,6 +91,9 @@ class InterceptNlp:
         self.stage_size = 9 + n_z
         self.n_w = n * self.stage_size + 7
         n_eq, n_ineq = stage.size1_out(0), stage.size1_out(1)
+        #: Path states whose clearance each stage checks (each with 3 body parts a slot).
+        self.path_points_per_stage = ((len(self.interior_fractions)
+                                       if cfg.collision == "links" else 0) + 1)
         kinds = ([("start", 6)]
                  + [("collocation", n_eq - 6), ("defect", 6), ("obstacle", n_ineq)] * n
                  + [("intercept", 3)])
@@ -329,6 +332,33 @@ class InterceptNlp:
             lbw[self.rate_columns] = -velocity_limit_rad_s
             ubw[self.rate_columns] = velocity_limit_rad_s
         return lbw, ubw
+
+    def adopt_multipliers(self, lam_g: np.ndarray) -> np.ndarray | None:
+        """Return constraint multipliers of a twin NLP in this NLP's layout, or None.
+
+        The twin differs from this NLP in ``max_obstacles`` only (same segments, scheme,
+        collision and dynamics), so its rows are this one's with more or fewer obstacle
+        slots in each stage's block. Shared slots keep their multipliers, slots this NLP
+        adds get zero; None when ``lam_g`` cannot be such a twin's.
+        """
+        lam_g = np.asarray(lam_g, dtype=float).ravel()
+        n, pts, slots = self.config.segments, self.path_points_per_stage, self.config.max_obstacles
+        body = lam_g.size - 9
+        if body < 0 or body % n:
+            return None
+        rows = body // n - self.n_eq
+        if rows < 0 or rows % (3 * pts):
+            return None
+        theirs = rows // (3 * pts)
+        stages = lam_g[6:-3].reshape(n, -1)
+        # Each stage's obstacle block is ordered (path state, slot, body part).
+        obstacle = stages[:, self.n_eq:].reshape(n, pts, theirs, 3)
+        mine = np.zeros((n, pts, slots, 3))
+        shared = min(theirs, slots)
+        mine[:, :, :shared] = obstacle[:, :, :shared]
+        return np.concatenate([lam_g[:6], np.hstack([stages[:, :self.n_eq],
+                                                     mine.reshape(n, -1)]).ravel(),
+                               lam_g[-3:]])
 
     def zero_multipliers(self, w: np.ndarray) -> WarmStart:
         """Return a primal-only start at ``w``: IPOPT's default barrier start from it."""

@@ -21,7 +21,7 @@ well-formed and geometrically possible, so the solver only reports numerical out
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from typing import Sequence
 
@@ -173,6 +173,14 @@ class PlannerConfig:
     #: IPOPT's 19.7 at n = 50, the same J; README, Speed) or "ipopt". Schemes without a
     #: gap-closing form (explicit dynamics with trapezoidal or Hermite-Simpson) use IPOPT.
     update_solver: str = "fatrop"
+
+    def without_slots(self) -> PlannerConfig:
+        """Return this config without obstacle slots: the twin NLP for when none is known.
+
+        Its rows are this NLP's without the slots' blocks, so plans and multipliers pass
+        between the two (:meth:`InterceptNlp.adopt_multipliers`).
+        """
+        return replace(self, max_obstacles=0)
 
     def __post_init__(self) -> None:
         for name in ("clearance_m", "tf_min_s", "tf_max_s", "tol", "max_cpu_time_s",

@@ -101,8 +101,15 @@ class PlannerNode(Node):
         self.get_logger().info(
             f"built the {cfg.scheme}/{cfg.collision} NLP (n = {cfg.segments}, up to "
             f"{cfg.max_obstacles} obstacles) in {time.perf_counter() - started:.2f} s")
+        self.free_planner = None
+        if self._param("solver.obstacle_free_updates") and cfg.max_obstacles > 0:
+            started = time.perf_counter()
+            self.free_planner = InterceptPlanner(cfg.without_slots())
+            self.get_logger().info(f"built its obstacle-free twin for updates in "
+                                   f"{time.perf_counter() - started:.2f} s")
         self._load_library()
-        self.supervisor = CatchSupervisor(self.planner, self._now_ns)
+        self.supervisor = CatchSupervisor(self.planner, self._now_ns,
+                                          free_planner=self.free_planner)
         self._warm_up()
         self._start_recording()
 
@@ -326,6 +333,8 @@ class PlannerNode(Node):
         # The parameters that shape the NLP are read-only, so this changes only the
         # per-request values (clearance, t_f window, limits, tolerance).
         self.planner.config = parameters.planner_config(params)
+        if self.free_planner is not None:
+            self.free_planner.config = self.planner.config.without_slots()
         self.supervisor.settings = self._settings(params)
         before = self.supervisor.stats["skipped"]
         outcome = self.supervisor.step()

@@ -33,8 +33,11 @@ The loop (:meth:`CatchSupervisor.step`, called by a worker whenever there is wor
     it starts from the state the plan in force commands at ``t_s`` (corrected by
     ``joint_states`` when they are fresh), so positions, velocities and torques stay
     continuous, and it is warm-started from the rest of the plan in force, shifted to ``t_s``
-    (:func:`~dcnlp_planner.core.guess.shifted_guess`): about 4 IPOPT iterations. A new ball,
-    or an update that fails, gets a *full* solve. A finished plan is published if it is
+    (:func:`~dcnlp_planner.core.guess.shifted_guess`): a few fatrop iterations, or at most
+    ``update_iterations`` real-time iterations, an unconverged one sent only when its
+    torques pass the open-loop check ("iterated"). While no sphere is known, updates run
+    on ``free_planner``, the NLP's twin without obstacle slots. A new ball, or an update
+    that fails, gets a *full* solve. A finished plan is published if it is
     ready before ``t_s`` and still catches the newest estimate's prediction within
     ``max_intercept_error_m``; otherwise the step re-plans at once.
 
@@ -190,8 +193,13 @@ class CatchSupervisor:
     """
 
     def __init__(self, planner: InterceptPlanner, clock_ns: Callable[[], int],
-                 settings: SupervisorSettings | None = None) -> None:
+                 settings: SupervisorSettings | None = None,
+                 free_planner: InterceptPlanner | None = None) -> None:
         self.planner = planner
+        #: The same NLP without obstacle slots (``max_obstacles`` 0), or None: it solves the
+        #: updates while no sphere is known. Parked slots are not free: at n = 30, four of
+        #: them took fatrop's iteration from 2.8 ms to 5.0 (README, Tracked catch).
+        self.free_planner = free_planner
         self.clock_ns = clock_ns
         self.settings = settings if settings is not None else SupervisorSettings()
         self._lock = threading.Lock()
@@ -330,6 +338,18 @@ class CatchSupervisor:
             update = planner.solve_from_start(spliced, guess, warm=True, update=True)
             self.record_solve_time("update", time.perf_counter() - began)
             note = f", update {update.status} in {update.solve_time_s * 1e3:.0f} ms"
+            if self.free_planner is not None:
+                # The twin's update solver too, from the main NLP's plan (as a ball's
+                # first update is): loaded now, not on a ball's time.
+                free = self.free_planner
+                guess = shifted_guess(free.nlp, again, dt)
+                free.solve_from_start(spliced, guess, warm=True, update=True)
+                began = time.perf_counter()
+                update = free.solve_from_start(spliced, guess, warm=True, update=True)
+                self.record_solve_time("update", time.perf_counter() - began)
+                note += (f", obstacle-free update {update.status} in "
+                         f"{update.solve_time_s * 1e3:.0f} ms")
+                free.reset()
         # numpy's first percentile imports a module (27 ms, measured): not on a ball's time.
         self.latency_budget_s("full")
         if planner.library is not None and self.settings.head_start:
@@ -478,19 +498,22 @@ class CatchSupervisor:
                 f"estimate {est.sequence}: the catch is {in_force.solution.tf_s - dt:.3f} s "
                 "after the next splice time; the plan in force is kept to the end"), values)
         state, source = self._start_state(start_ns, in_force, joints, update=True)
+        planner = self._update_planner()
+        # Which NLP made it: the replay repeats an update on the obstacle-free twin if so.
+        values["obstacle_slots"] = planner.config.max_obstacles
         try:
             request = self._request(est, start_ns, state)
-            guess = shifted_guess(self.planner.nlp, in_force.solution, dt)
+            guess = shifted_guess(planner.nlp, in_force.solution, dt)
             # IPOPT retries a failed fatrop update only when the splice is far enough
             # away: measured in the simulated cell, the capped retry took 230-320 ms and
             # failed too, a dozen estimates' time, where the next estimate's update is the
             # better retry; a plan announced ahead has the time.
-            sol = self.planner.solve_from_start(request, guess, warm=True, update=True,
-                                                fallback=False)
+            sol = planner.solve_from_start(request, guess, warm=True, update=True,
+                                           fallback=False)
             if (not sol.usable and sol.nlp_solver == "fatrop"
                     and (start_ns - self.clock_ns()) * 1e-9 > IPOPT_RETRY_MIN_S):
-                retry = self.planner.solve_from_start(request, guess, warm=True, update=True,
-                                                      fatrop=False)
+                retry = planner.solve_from_start(request, guess, warm=True, update=True,
+                                                 fatrop=False)
                 sol = replace(retry, solve_time_s=retry.solve_time_s + sol.solve_time_s)
         except UnreachableTargetError as err:
             values.update(status="lost", mode="update", start_delay_s=dt)
@@ -521,6 +544,12 @@ class CatchSupervisor:
                 f"({sol.nlp_solver}, {sol.solve_time_s * 1e3:.0f} ms): {sol.message}")
             return None
         return self._finish(est, target, sol, start_ns, source, "update", values)
+
+    def _update_planner(self) -> InterceptPlanner:
+        """Return the planner of an update: the obstacle-free twin while no sphere is known."""
+        if self.free_planner is not None and not self.settings.obstacles:
+            return self.free_planner
+        return self.planner
 
     def _head_start(self, est, target, in_force, joints, values) -> Outcome | None:
         """Start a new ball's arm at once on the nearest mapped plan; None when none fits.
