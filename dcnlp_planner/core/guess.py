@@ -134,22 +134,24 @@ def shifted_guess(nlp: InterceptNlp, sol, dt_s: float, *, duals: bool = True) ->
             f"cannot splice at {dt_s:.4f} s into a plan of {sol.tf_s:.4f} s: it is over by then")
     h = tf / n
     old_h = float(sol.tf_s) / sol.segments
-    nodes = dt_s + h * np.arange(n + 1)
-    states = states_at(sol, nodes)
     mids = dt_s + h * (np.arange(n) + 0.5)
     old_k = np.minimum((mids / old_h).astype(int), sol.segments - 1)
     torques = np.asarray(sol.tau)[old_k]
-    segments = np.arange(n)
-    extras = [states_at(sol, dt_s + (segments + f) * h) for f in nlp.interior_fractions]
+    # Every state the stages need, from one interpolation: the nodes, then each fraction of
+    # the segments (interior states, and where the accelerations are evaluated).
+    fractions = sorted(set(nlp.interior_fractions) | set(nlp.acceleration_fractions))
+    times = [dt_s + h * np.arange(n + 1)] + [dt_s + h * (np.arange(n) + f) for f in fractions]
+    sampled = states_at(sol, np.concatenate(times))
+    states = sampled[:n + 1]
+    at = {f: sampled[n + 1 + i * n:n + 1 + (i + 1) * n] for i, f in enumerate(fractions)}
+    extras = [at[f] for f in nlp.interior_fractions]
     if nlp.acceleration_fractions:
-        # Stacked columns, not a fresh .map(n): building a mapped Function on every update
-        # cost more than evaluating it.
-        fd = nlp.model.forward_dynamics
-        g = sol.request.gravity_m_s2
-        for f in nlp.acceleration_fractions:
-            x = states_at(sol, dt_s + (segments + f) * h)
-            xdot = np.asarray(fd(x.T, torques.T, g)).T
-            extras.append(xdot[:, 1::2])
+        # All fractions in one call on stacked columns, not a fresh .map(n): building a
+        # mapped Function on every update cost more than evaluating it.
+        x = np.vstack([at[f] for f in nlp.acceleration_fractions])
+        u = np.tile(torques, (len(nlp.acceleration_fractions), 1))
+        xdot = np.asarray(nlp.model.forward_dynamics(x.T, u.T, sol.request.gravity_m_s2)).T
+        extras += np.split(xdot[:, 1::2], len(nlp.acceleration_fractions))
     w = nlp.pack(states, torques, np.hstack(extras) if extras else np.zeros((n, 0)), tf)
     start = sol.warm_start
     if not duals or start is None or np.shape(start.lam_w) != (nlp.n_w,):

@@ -69,8 +69,8 @@ class OpenLoopSimulator:
             seg = ca.Function("seg", [x, p], [xs[:, -1], xs])
         elif method == "rk4":
             # A fixed-step check for updates, where CVODES (about 20 ms at n = 50) would cost
-            # more than the update: RK4_SUBSTEPS steps per sample, 32 a segment, within
-            # 1e-8 of CVODES on the Table 2 motions (test_realtime.py).
+            # more than the update: RK4_SUBSTEPS steps per sample, 16 a segment, within
+            # 1e-6 of CVODES on the Table 2 motions (test_realtime.py).
             seg = _rk4_segment(held_torque_step(model), samples_per_segment)
         else:
             raise ConfigurationError(f"open-loop check method must be 'cvodes' or 'rk4', got "
@@ -89,8 +89,11 @@ class OpenLoopSimulator:
         return OpenLoopResult(t, np.vstack([np.asarray(x0, dtype=float)[None, :], dense]))
 
 
-#: RK4 steps per sample of the fixed-step open-loop check.
-RK4_SUBSTEPS = 8
+#: RK4 steps per sample of the fixed-step open-loop check. Measured at n = 30 on Table 2's
+#: Case 0, Rs = 0.5 and 0.8 against CVODES: 8 steps agree to 6e-8 in 0.71 ms, 4 to 9e-7 in
+#: 0.29 ms, 2 to 1.3e-5 in 0.18 ms. The check's tolerance is a centimetre; an update's
+#: time is the arm's delay.
+RK4_SUBSTEPS = 4
 
 
 def _held_torque_ode(model: ArmModel):
