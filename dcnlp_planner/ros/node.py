@@ -67,6 +67,11 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+#: Markers of updates go out at most this often (s): they are for people (RViz renders
+#: at 30-60 Hz), and building and sending them cost 0.5 ms of each 100 Hz update (measured
+#: at n = 30). Full plans and head starts always send theirs.
+MARKER_PERIOD_S = 0.1
+
 #: Niceness of the solver thread, above the node's other threads: the torque stream must
 #: go out on time, and a solve that takes a millisecond longer costs less. Measured in the
 #: simulated cell on two cores, the stream's commands went out up to 52 ms late (p99 10-14
@@ -114,6 +119,7 @@ class PlannerNode(Node):
         self._start_recording()
 
         self._obstacles: dict = {}
+        self._markers_ns: int | None = None  # when the last plan markers went out
         self._next_id = 0
         self._throttled: dict[str, int] = {}
         self._stop = threading.Event()
@@ -231,11 +237,14 @@ class PlannerNode(Node):
                 self.get_logger().error(f"recording stopped: {err}")
                 self._diag("ERROR", f"recording stopped: {err}", {})
 
-    def _diag(self, level: str, message: str, values: dict) -> None:
+    def _diag(self, level: str, message: str, values: dict, log: bool = True) -> None:
         msg = conv.diagnostic(level, message, values, self._now_ns(), self.get_name())
         self.pub_diag.publish(msg)
         self._record("/diagnostics", msg)
-        log_at(self.get_logger(), level, message)
+        if log:
+            log_at(self.get_logger(), level, message)
+        else:
+            self.get_logger().debug(message)
 
     def _publish_effort(self, torques) -> None:
         msg = conv.effort_command(torques)
@@ -352,12 +361,20 @@ class PlannerNode(Node):
         """Publish a plan, report a refusal, or log a re-plan."""
         if outcome.kind == "publish":
             params = params or self._parameters_as_dict()
-            self._publish_plan(outcome.plan, params)
-            self._count("planned" if outcome.plan.mode == "full" else "updated")
-            self._diag(outcome.level, outcome.message, outcome.values)
-            # Markers last: they are for people, and their 2-3 ms (measured at n = 30)
-            # came before the diagnostic on every update.
-            self._publish_markers(outcome.plan, params)
+            plan = outcome.plan
+            self._publish_plan(plan, params)
+            self._count("planned" if plan.mode == "full" else "updated")
+            # An OK update (up to 100 a second) is logged at DEBUG: a console line and a
+            # /rosout message cost 0.35 ms each (measured); its diagnostic says it all.
+            routine = plan.mode == "update" and outcome.level == "OK"
+            self._diag(outcome.level, outcome.message, outcome.values, log=not routine)
+            # Markers last, since they are for people; an update's at most every
+            # MARKER_PERIOD_S.
+            now = self._now_ns()
+            if (plan.mode != "update" or self._markers_ns is None
+                    or now - self._markers_ns >= MARKER_PERIOD_S * 1e9):
+                self._markers_ns = now
+                self._publish_markers(plan, params)
         elif outcome.kind == "refuse":
             counter = "rejected" if outcome.status in ("rejected", "stale") else "failed"
             self._count(counter)
