@@ -137,6 +137,21 @@ def test_library_warm_starts_a_cold_request_near_a_mapped_one(serial_map):
     assert planner.solve(moved, warm=False).start == "cold"
 
 
+def test_the_obstacle_free_twin_starts_from_the_same_map(serial_map):
+    path, _ = serial_map
+    main = InterceptPlanner(CONFIG)
+    main.library = SolutionLibrary.load(path, main.nlp)
+    twin = InterceptPlanner(CONFIG.without_slots())
+    twin.library = main.library  # mapped with four slots; the twin has none
+    request = InterceptRequest(TargetRelease((1.05, 0.45, 0.02)))
+    ours, theirs = main.solve(request, warm=False), twin.solve(request, warm=False)
+    assert ours.succeeded and theirs.succeeded and theirs.start == "library"
+    # Its multipliers resized, the mapped start is as good a start for the twin.
+    assert theirs.cost == pytest.approx(ours.cost, rel=1e-6)
+    assert theirs.iterations <= ours.iterations + 2
+    assert theirs.initial.lam_g.shape == (twin.nlp.n_g,)
+
+
 def test_solve_cli_reports_its_start(serial_map):
     path, _ = serial_map
     proc = run("solve", "--json", "--segments", "30", "--release", "1.05", "0.45", "0.02",

@@ -345,18 +345,24 @@ def test_plan_ready_after_its_start_time_is_reported_and_nothing_is_sent(ros):
     node, listener = ros
     _wait_idle(listener, node)
     listener.clear()
-    real_solve = node.planner.solve
     margin = node.get_parameter("latency_margin_s").value
+    # Both NLPs: without spheres the full solves run on the obstacle-free twin.
+    planners = [p for p in (node.planner, node.free_planner) if p is not None]
+    real = [p.solve for p in planners]
 
-    def late_solve(request, *args, **kwargs):
-        time.sleep(node.expected_solve_time_s() + margin + 0.2)
-        return real_solve(request, *args, **kwargs)
+    def slowed(real_solve):
+        def late_solve(request, *args, **kwargs):
+            time.sleep(node.expected_solve_time_s() + margin + 0.2)
+            return real_solve(request, *args, **kwargs)
+        return late_solve
 
-    node.planner.solve = late_solve
+    for p, solve in zip(planners, real):
+        p.solve = slowed(solve)
     try:
         (diag,) = _send_and_wait(node, listener, release_msg(_now(node), HIGH), timeout=60)
     finally:
-        node.planner.solve = real_solve
+        for p, solve in zip(planners, real):
+            p.solve = solve
     # No latch-up: the slow solves raised the latency budget, but never past its bound.
     assert node.expected_solve_time_s() <= node.get_parameter("max_latency_budget_s").value
     level, message, values = diag[-1]

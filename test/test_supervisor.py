@@ -187,14 +187,16 @@ def test_real_time_iterations_send_checked_iterates_and_refuse_the_rest(clock):
     assert out.status == "solved"
 
 
-def test_updates_use_the_obstacle_free_twin_only_while_no_sphere_is_known(clock):
+def test_the_obstacle_free_twin_plans_only_while_no_sphere_is_known(clock):
     main = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=1, update_iterations=1))
     twin = InterceptPlanner(main.config.without_slots())
     sup = CatchSupervisor(main, clock, SupervisorSettings(latency_budget_s=0.02,
                                                           max_intercept_error_m=0.02),
                           free_planner=twin)
     sup.on_estimate(_estimate(0, T0, target_id="ball"))
-    assert sup.step().plan.mode == "full"
+    first = sup.step()
+    # A new ball's full solve runs on the twin as well.
+    assert first.plan.mode == "full" and first.values["obstacle_slots"] == 0
     for seq, spheres in ((1, ()), (2, (Sphere((0.761, -1.058, -1.486), 0.3),))):
         sup.settings = replace(sup.settings, obstacles=spheres)
         clock.advance(0.05)
@@ -205,6 +207,11 @@ def test_updates_use_the_obstacle_free_twin_only_while_no_sphere_is_known(clock)
         # The twin while no sphere is known; the main NLP, with its slot, once one is.
         assert out.values["obstacle_slots"] == (0 if not spheres else 1)
         assert out.plan.solution.request.obstacles == spheres
+    # A new ball while the sphere is there: its full solve is the main NLP's.
+    clock.advance(0.05)
+    sup.on_estimate(_estimate(3, clock.now_ns, TargetRelease((1.2, 0.3, 0.2)), target_id="b2"))
+    out = sup.step()
+    assert out.plan.mode == "full" and out.values["obstacle_slots"] == 1, out.message
 
 
 def test_fresh_joint_states_correct_the_start_and_stale_ones_do_not(planner, clock):

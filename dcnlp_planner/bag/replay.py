@@ -174,7 +174,7 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
             if last_start is not None:
                 solver = planner
                 if values.get("obstacle_slots") == "0" and planner.config.max_obstacles:
-                    # An update the node solved on its obstacle-free twin.
+                    # A plan the node solved on its obstacle-free twin.
                     if free is None:
                         free = InterceptPlanner(planner.config.without_slots())
                     solver = free

@@ -365,7 +365,12 @@ class InterceptPlanner:
         match = None
         if start is None and library and self.library is not None:
             match = self.library.lookup(request)
+            if match is not None and self.fit_start(match.start) is None:
+                match = None
             if match is not None:
+                match = replace(match, start=self.fit_start(match.start),
+                                alternative=(None if match.alternative is None
+                                             else self.fit_start(match.alternative)))
                 # With its multipliers, under the warm options: the primal point alone with the
                 # cold options was slower (p90 2.7 s against 0.35 s, dcnlp map-check).
                 start, warm_started, kind = match.start, True, "library"
@@ -480,13 +485,29 @@ class InterceptPlanner:
         ``fatrop=False``: IPOPT only, even for an update that fatrop would solve.
         """
         bounds = validate_request(self.model, self.config, request)
-        if start.w.shape != (self.nlp.n_w,) or start.lam_g.shape != (self.nlp.n_g,):
+        fitted = self.fit_start(start)
+        if fitted is None:
             raise ConfigurationError(
                 f"a start of {start.w.size} variables and {start.lam_g.size} constraints does "
                 f"not fit this NLP ({self.nlp.n_w} and {self.nlp.n_g}): it was recorded with "
-                "another structure (segments, scheme, collision or max_obstacles)")
-        return replace(self._solve_from(request, bounds, start, warm, update, fallback, fatrop),
-                       start="warm" if warm else "cold")
+                "another structure (segments, scheme or collision)")
+        return replace(self._solve_from(request, bounds, fitted, warm, update, fallback,
+                                        fatrop), start="warm" if warm else "cold")
+
+    def fit_start(self, start: WarmStart) -> WarmStart | None:
+        """Return ``start`` in this NLP's layout, or None when it cannot be put there.
+
+        A start of this NLP is returned as it is; one of a twin that differs only in
+        ``max_obstacles`` (a library mapped with slots, used by the obstacle-free twin)
+        gets its multipliers resized (:meth:`InterceptNlp.adopt_multipliers`).
+        """
+        if start.w.shape != (self.nlp.n_w,):
+            return None
+        if start.lam_g.shape == (self.nlp.n_g,):
+            return start
+        lam_g = self.nlp.adopt_multipliers(start.lam_g)
+        # Its parameters are the twin's (another length): not comparable with this NLP's.
+        return None if lam_g is None else replace(start, lam_g=lam_g, parameters=None)
 
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool, update: bool = False,

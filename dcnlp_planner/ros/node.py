@@ -113,6 +113,9 @@ class PlannerNode(Node):
             self.get_logger().info(f"built its obstacle-free twin for updates in "
                                    f"{time.perf_counter() - started:.2f} s")
         self._load_library()
+        if self.free_planner is not None:
+            # The map's starts fit the twin too (its multipliers resized on use).
+            self.free_planner.library = self.planner.library
         self.supervisor = CatchSupervisor(self.planner, self._now_ns,
                                           free_planner=self.free_planner)
         self._warm_up()

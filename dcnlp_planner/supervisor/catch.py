@@ -197,8 +197,10 @@ class CatchSupervisor:
                  free_planner: InterceptPlanner | None = None) -> None:
         self.planner = planner
         #: The same NLP without obstacle slots (``max_obstacles`` 0), or None: it solves the
-        #: updates while no sphere is known. Parked slots are not free: at n = 30, four of
-        #: them took fatrop's iteration from 2.8 ms to 5.0 (README, Tracked catch).
+        #: full solves and updates while no sphere is known (head starts stay on the main
+        #: NLP, whose map they come from). Parked slots are not free: at n = 30, four of
+        #: them took fatrop's iteration from 2.8 ms to 5.0 and a cold IPOPT solve from
+        #: 45 ms to 31 (README, Behaviour).
         self.free_planner = free_planner
         self.clock_ns = clock_ns
         self.settings = settings if settings is not None else SupervisorSettings()
@@ -322,8 +324,18 @@ class CatchSupervisor:
         later = paper_request(0.0)
         later = replace(later, release=later.release.advanced(0.1))
         again = planner.solve(later)
-        self.record_solve_time("full", cold.solve_time_s)
-        self.record_solve_time("full", again.solve_time_s)
+        samples = (cold.solve_time_s, again.solve_time_s)
+        if self.free_planner is not None:
+            # Full solves run on the twin while no sphere is known: its times are the
+            # budget's samples then (its first solve is not one either).
+            free = self.free_planner
+            free.solve(paper_request(0.0), warm=False)
+            twin = [free.solve(paper_request(0.0), warm=False), free.solve(later)]
+            if self._planner_now() is free:
+                samples = tuple(t.solve_time_s for t in twin)
+            free.reset()
+        for seconds in samples:
+            self.record_solve_time("full", seconds)
         note = ""
         if again.succeeded:
             dt = 0.05
@@ -498,8 +510,8 @@ class CatchSupervisor:
                 f"estimate {est.sequence}: the catch is {in_force.solution.tf_s - dt:.3f} s "
                 "after the next splice time; the plan in force is kept to the end"), values)
         state, source = self._start_state(start_ns, in_force, joints, update=True)
-        planner = self._update_planner()
-        # Which NLP made it: the replay repeats an update on the obstacle-free twin if so.
+        planner = self._planner_now()
+        # Which NLP made it: the replay repeats a plan on the obstacle-free twin if so.
         values["obstacle_slots"] = planner.config.max_obstacles
         try:
             request = self._request(est, start_ns, state)
@@ -545,8 +557,8 @@ class CatchSupervisor:
             return None
         return self._finish(est, target, sol, start_ns, source, "update", values)
 
-    def _update_planner(self) -> InterceptPlanner:
-        """Return the planner of an update: the obstacle-free twin while no sphere is known."""
+    def _planner_now(self) -> InterceptPlanner:
+        """Return the planner of a solve: the obstacle-free twin while no sphere is known."""
         if self.free_planner is not None and not self.settings.obstacles:
             return self.free_planner
         return self.planner
@@ -598,13 +610,15 @@ class CatchSupervisor:
             joints = self._joints if self._joints is not None else joints
         state, source = self._start_state(start_ns, in_force, joints, update=tracking)
         values.update(mode="full", start_delay_s=(start_ns - est.stamp_ns) * 1e-9)
+        planner = self._planner_now()
+        values["obstacle_slots"] = planner.config.max_obstacles
         try:
             request = self._request(est, start_ns, state)
             # The fast path only. The global strategy (core/strategy.py) was tried here for
             # balls announced ahead with obstacles; its second or two per ball made later
             # plans start late in the sample recordings (3 of 11 releases refused), so the
             # node does not use it yet.
-            sol = self.planner.solve(request)
+            sol = planner.solve(request)
             values["strategy"] = "fast"
         except UnreachableTargetError:
             values["status"] = "rejected"
