@@ -107,7 +107,7 @@ class PlannerNode(Node):
             f"built the {cfg.scheme}/{cfg.collision} NLP (n = {cfg.segments}, up to "
             f"{cfg.max_obstacles} obstacles) in {time.perf_counter() - started:.2f} s")
         self.free_planner = None
-        if self._param("solver.obstacle_free_updates") and cfg.max_obstacles > 0:
+        if self._param("solver.obstacle_free_twin") and cfg.max_obstacles > 0:
             started = time.perf_counter()
             self.free_planner = InterceptPlanner(cfg.without_slots())
             self.get_logger().info(f"built its obstacle-free twin for updates in "

@@ -40,7 +40,7 @@ START_MODES = ("last_plan", "home")
 STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
               "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
               "solver.nlp_solver", "solver.update_solver", "solver.update_iterations",
-              "solver.obstacle_free_updates",
+              "solver.obstacle_free_twin",
               "solution_library", "record",
               "bag_dir", "bag_name")
 
@@ -102,9 +102,10 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
             "not converged by then sent when its torques pass the open-loop check; 0 = "
             "solve each update to convergence", True,
             integer_range=[IntegerRange(from_value=0, to_value=12, step=1)])),
-        ("solver.obstacle_free_updates", True, desc(
-            "solve updates on a twin NLP without obstacle slots while no sphere is known "
-            "(parked slots cost fatrop half its time; one more NLP in memory)", True)),
+        ("solver.obstacle_free_twin", True, desc(
+            "solve full plans and updates on a twin NLP without obstacle slots while no "
+            "sphere is known (parked slots cost fatrop half its time; one more NLP in "
+            "memory)", True)),
         ("latency_margin_s", 0.02, desc(
             "added to the expected solve time before a plan starts (s)",
             floating_point_range=_float_range(0.0, 5.0))),
