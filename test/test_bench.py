@@ -62,7 +62,9 @@ def test_table_reports_every_figure():
            "crocoddyl_s": 0.06, "crocoddyl_ours_s": 0.08, "crocoddyl_cost": 31.06,
            "crocoddyl_tf_s": 0.6087, "crocoddyl_intercept_error_m": 1e-5,
            "crocoddyl_iterations": 23, "crocoddyl_success": False,
-           "crocoddyl_status": "not converged"}
+           "crocoddyl_status": "not converged", "node_update_hz": 95.0,
+           "node_update_p50_s": 0.011, "node_update_p99_s": 0.023,
+           "node_update_within_1cm": 3, "node_update_throws": 3}
     text = table(res)
     assert "ours 20.0x faster (100 ms)" in text and "J = 38.3000, t_f = 0.5870 s" in text
     assert "ours 1.3x slower (80 ms)" in text and "23 iterations (not converged)" in text
@@ -72,6 +74,7 @@ def test_table_reports_every_figure():
     assert "22.0 ms / 1.3 ms" in text
     assert "50.0x" in text and "200.0x" in text and "n/a" in text and "400.00 MB" in text
     assert "25.0x" in text  # the SX-derivative variant against the same baseline
+    assert "95.00 Hz / 11.0 ms / 23.0 ms | 3 of 3 throws within 1 cm" in text
 
 
 def test_update_stream_reports_what_each_update_used():

@@ -451,15 +451,38 @@ def run(quick: bool = False, progress=print) -> dict:
         LOG.error("node benchmark failed: %s", err)
         out.update({"node_p50_s": None, "node_p99_s": None, "node_rss_mb": None,
                     "node_error": str(err)})
+    progress("node: a tracked stream at 100 Hz, 2 mm noise (as dcnlp track) ...")
+    try:
+        out.update(node_update_figures(1 if quick else 3))
+    except Exception as err:  # noqa: BLE001  (report what failed, keep the other figures)
+        LOG.error("tracked-stream benchmark failed: %s", err)
+        out.update({"node_update_hz": None, "node_update_p50_s": None,
+                    "node_update_p99_s": None, "node_update_error": str(err)})
     out["speedup_cold"] = out["baseline_cold_s"] / out["cold_s"]
     out["speedup_warm"] = out["baseline_cold_s"] / out["warm_s"]
     return out
 
 
-TARGETS = (("cold_s", 0.030), ("warm_s", 0.003), ("sweep_s", 0.3), ("node_p99_s", 0.020),
+def node_update_figures(throws: int) -> dict:
+    """The node's updates along tracked throws over DDS (``dcnlp track``'s stream).
+
+    Issue 11's and 12's node targets are of updates, not of a release's first plan: how
+    many a second, and the latency from an estimate's publication to its plan.
+    """
+    from dcnlp_planner.tools.track import run as track_run
+    res = track_run(throws, 100.0, 0.002, 0.01, 0, progress=lambda _: None)
+    return {"node_update_hz": res["update_hz"],
+            "node_update_p50_s": res["update_latency_p50_s"],
+            "node_update_p99_s": res["update_latency_p99_s"],
+            "node_update_within_1cm": res["within_1cm"], "node_update_throws": res["throws"]}
+
+
+TARGETS = (("cold_s", 0.030), ("warm_s", 0.003), ("rti_s", 0.001), ("rti_s_p99", 0.002),
+           ("sweep_s", 0.3), ("node_p99_s", 0.020), ("node_update_p99_s", 0.010),
            ("node_rss_mb", 300.0), ("startup_s", 10.0), ("startup_cached_s", 2.0))
-#: Ratios to reach at least: against the peers (issue 12).
-MIN_TARGETS = (("speedup_vs_drake", 50.0), ("speedup_vs_crocoddyl", 1.0))
+#: Figures to reach at least: against the peers (issue 12), and updates a second (issue 11).
+MIN_TARGETS = (("speedup_vs_drake", 50.0), ("speedup_vs_crocoddyl", 1.0),
+               ("node_update_hz", 100.0))
 
 
 def _gap(res: dict, key: str) -> str:
@@ -547,6 +570,11 @@ def table(res: dict) -> str:
          ""),
         ("node release -> trajectory p50 / p99",
          f"{fmt('node_p50_s')} / {fmt('node_p99_s')}", "", ""),
+        ("node: tracked stream (100 Hz, 2 mm), updates a second / update latency p50 / p99",
+         f"{fmt('node_update_hz', 'Hz')} / {fmt('node_update_p50_s')} / "
+         f"{fmt('node_update_p99_s')}",
+         f"{res.get('node_update_within_1cm', 'n/a')} of {res.get('node_update_throws', 'n/a')} "
+         "throws within 1 cm of the true ball", ""),
         ("node RSS", fmt("node_rss_mb", "MB"), "", ""),
         ("start-up: build with compile / from the cache / SX build",
          f"{fmt('startup_s', 's')} / {fmt('startup_cached_s', 's')} / "
