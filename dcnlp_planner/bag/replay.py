@@ -235,7 +235,10 @@ def publish(path, rate: float, topics: Sequence[str] | None) -> int:
         while time.monotonic() < end and not all(p.get_subscription_count() for p in
                                                  pubs.values()):
             time.sleep(0.05)
-        time.sleep(0.2)
+        # Discovery is two-sided: a writer counts a reader before that reader has matched
+        # it back, and reliable samples sent in between arrive later, in one burst (seen
+        # in test_bag's timing check when discovery was slow). A second lets it finish.
+        time.sleep(1.0)
         t0, wall0 = chosen[0].log_time_ns, time.monotonic()
         for m in chosen:
             due = wall0 + (m.log_time_ns - t0) * 1e-9 / rate

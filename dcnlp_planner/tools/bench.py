@@ -464,7 +464,7 @@ def run(quick: bool = False, progress=print) -> dict:
 
 
 def node_update_figures(throws: int) -> dict:
-    """The node's updates along tracked throws over DDS (``dcnlp track``'s stream).
+    """Measure the node's updates along tracked throws over DDS (``dcnlp track``'s stream).
 
     Issue 11's and 12's node targets are of updates, not of a release's first plan: how
     many a second, and the latency from an estimate's publication to its plan.
