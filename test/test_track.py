@@ -158,3 +158,30 @@ def test_the_recorded_stream_replays_every_plan_update_exactly(tracked, capsys):
     bad = [r for r in rows if not (r["ok"] and r["start"] == "recorded"
                                    and r["max_dq_rad"] == 0.0)]
     assert not bad, bad
+
+
+def test_track_scores_update_latency_apart_from_a_balls_first_plan():
+    from dcnlp_planner.core.paper import paper_request
+    from dcnlp_planner.core.problem import PlannerConfig
+    from dcnlp_planner.core.solver import InterceptPlanner
+    from dcnlp_planner.tools.track import _score
+    from msg_adapters.conversions import diagnostic, joint_trajectory
+    sol = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=0)).solve(
+        paper_request(0.0), warm=False)
+    t0_ns = 1_000_000_000
+    traj = joint_trajectory(sol, ["a", "b", "c"], t0_ns, "base_link")
+    sends = [(t0_ns + k * 10_000_000, 1.0 + 0.01 * k) for k in range(3)]
+    said = [(0, "full", "solved", 1.080), (1, "update", "iterated", 1.025),
+            (2, "update", "solved", 1.032)]
+    words = {"full": "planned", "update": "updated"}
+    diags = [(arrival, diagnostic("OK", f"release {seq} {words[mode]}: ...",
+                                  {"request_id": seq, "mode": mode, "status": status,
+                                   "tf_s": sol.tf_s, "cost": sol.cost}, 0))
+             for seq, mode, status, arrival in said]
+    trajs = [(arrival, traj) for *_, arrival in said]
+    got = _score(TargetRelease((1.0, 0.5, 0.0)), t0_ns, 0, trajs, diags, sends, ArmModel())
+    # Updates only in the update latency; the full solve's 80 ms apart.
+    assert got["latencies_s"] == pytest.approx([0.015, 0.012])
+    assert got["first_latencies_s"] == pytest.approx([0.080])
+    assert got["iterated"] == 1 and got["updates"] == 2
+    assert got["miss_true_m"] < 1e-3
