@@ -101,7 +101,7 @@ def _params(contents) -> dict:
 
 def replay_offline(path) -> tuple[list[ReplayRow], object]:
     """Plan every recorded request again and compare (rows, bag contents)."""
-    from dcnlp_planner.core.solver import InterceptPlanner
+    from dcnlp_planner.core.solver import InterceptPlanner, USABLE_STATUSES
     from msg_adapters import conversions as conv
 
     contents = read_bag(path)
@@ -152,7 +152,7 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
             values = conv.diagnostic_values(diag)
             text = diag.status[0].message
             if ("planned" not in text and "updated" not in text) or values.get(
-                    "status") not in ("solved", "iterated"):
+                    "status") not in USABLE_STATUSES:
                 continue
             rid = int(values["request_id"])
             if not 0 <= rid < len(releases):

@@ -49,6 +49,10 @@ _FEASIBILITY_TOL = 1e-6
 #: real-time iteration 3.4e-3 along a noisy tracked drop (measured, 166 updates).
 ITERATE_MAX_PATH_ERROR_RAD = 0.01
 
+#: Statuses of a plan that may be sent (:attr:`Solution.usable`): solved, or a real-time
+#: iterate that passed the open-loop check.
+USABLE_STATUSES = ("solved", "iterated")
+
 _STATUS_WORDS = {
     "Solve_Succeeded": "solved",
     "Solved_To_Acceptable_Level": "solved",
@@ -130,7 +134,7 @@ class Solution:
         ball within ``max_intercept_error_m``, clear every sphere and follow the planned
         joint path within :data:`ITERATE_MAX_PATH_ERROR_RAD` (InterceptPlanner._finish).
         """
-        return self.status in ("solved", "iterated")
+        return self.status in USABLE_STATUSES
 
     @property
     def converged(self) -> bool:

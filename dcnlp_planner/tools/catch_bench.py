@@ -131,12 +131,9 @@ def run(args, progress=print) -> dict:
     return summary
 
 
-#: Diagnostic statuses of a plan that was sent: solved, or a real-time iterate (updates).
-PLAN_STATUSES = ("solved", "iterated")
-
-
 def _planner_outcomes(per_throw, diags) -> None:
     """Add to each throw what the planner said of it: plans, and its last word if not a plan."""
+    from dcnlp_planner.core.solver import USABLE_STATUSES
     from msg_adapters.conversions import diagnostic_values
     by_target: dict[str, list] = {}
     for _, d in diags:
@@ -146,8 +143,8 @@ def _planner_outcomes(per_throw, diags) -> None:
                 (values.get("status"), d.status[0].message))
     for r in per_throw:
         said = by_target.get(f"throw{r['throw']}", [])
-        r["planner_plans"] = sum(1 for status, _ in said if status in PLAN_STATUSES)
-        others = [text for status, text in said if status not in PLAN_STATUSES]
+        r["planner_plans"] = sum(1 for status, _ in said if status in USABLE_STATUSES)
+        others = [text for status, text in said if status not in USABLE_STATUSES]
         r["planner_last_refusal"] = others[-1] if others else None
 
 

@@ -204,12 +204,13 @@ def _stamp_s(traj) -> float:
 
 def _first_plan_text(diags, first_seq: int, count: int) -> str:
     """Return the message of this ball's first published plan (head start or full)."""
+    from dcnlp_planner.core.solver import USABLE_STATUSES
     from msg_adapters.conversions import diagnostic_values
     for _, d in diags:
         values = diagnostic_values(d)
         if first_seq <= int(values.get("request_id", -1)) < first_seq + count and (
                 values.get("mode") in ("head_start", "full", "update")
-                and values.get("status") in ("provisional", "solved", "iterated")):
+                and values.get("status") in ("provisional", *USABLE_STATUSES)):
             return d.status[0].message
     return ""
 
