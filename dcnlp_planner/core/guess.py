@@ -154,15 +154,14 @@ def shifted_guess(nlp: InterceptNlp, sol, dt_s: float, *, duals: bool = True) ->
         extras += np.split(xdot[:, 1::2], len(nlp.acceleration_fractions))
     w = nlp.pack(states, torques, np.hstack(extras) if extras else np.zeros((n, 0)), tf)
     start = sol.warm_start
-    if not duals or start is None or np.shape(start.lam_w) != (nlp.n_w,):
+    if (not duals or start is None or sol.segments != n
+            or np.shape(start.lam_w) != (nlp.n_w,)):
         return nlp.zero_multipliers(w)
-    lam_g = np.asarray(start.lam_g, dtype=float)
-    if lam_g.shape != (nlp.n_g,):
-        # A plan of the twin NLP with another number of obstacle slots (the node's
-        # obstacle-free updates): the same rows, with the slots' blocks resized.
-        lam_g = nlp.adopt_multipliers(lam_g) if sol.segments == n else None
-        if lam_g is None:
-            return nlp.zero_multipliers(w)
+    # A plan of the twin NLP with another number of obstacle slots (the node's
+    # obstacle-free twin) has the same rows, with the slots' blocks resized.
+    lam_g = nlp.adopt_multipliers(start.lam_g)
+    if lam_g is None:
+        return nlp.zero_multipliers(w)
     stage_rows = (nlp.n_g - 9) // n
     g_index = np.concatenate([np.arange(6), (6 + old_k[:, None] * stage_rows
                                              + np.arange(stage_rows)).ravel(),

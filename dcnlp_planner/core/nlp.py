@@ -334,14 +334,17 @@ class InterceptNlp:
         return lbw, ubw
 
     def adopt_multipliers(self, lam_g: np.ndarray) -> np.ndarray | None:
-        """Return constraint multipliers of a twin NLP in this NLP's layout, or None.
+        """Return constraint multipliers of this NLP or of a twin in this NLP's layout, or None.
 
         The twin differs from this NLP in ``max_obstacles`` only (same segments, scheme,
         collision and dynamics), so its rows are this one's with more or fewer obstacle
         slots in each stage's block. Shared slots keep their multipliers, slots this NLP
-        adds get zero; None when ``lam_g`` cannot be such a twin's.
+        adds get zero; None when ``lam_g`` cannot be such a twin's. Multipliers already in
+        this layout come back as they are.
         """
         lam_g = np.asarray(lam_g, dtype=float).ravel()
+        if lam_g.size == self.n_g:
+            return lam_g
         n, pts, slots = self.config.segments, self.path_points_per_stage, self.config.max_obstacles
         body = lam_g.size - 9
         if body < 0 or body % n:

@@ -369,12 +369,11 @@ class InterceptPlanner:
         match = None
         if start is None and library and self.library is not None:
             match = self.library.lookup(request)
-            if match is not None and self.fit_start(match.start) is None:
-                match = None
+            fitted = None if match is None else self.fit_start(match.start)
+            match = None if fitted is None else replace(
+                match, start=fitted, alternative=(None if match.alternative is None
+                                                  else self.fit_start(match.alternative)))
             if match is not None:
-                match = replace(match, start=self.fit_start(match.start),
-                                alternative=(None if match.alternative is None
-                                             else self.fit_start(match.alternative)))
                 # With its multipliers, under the warm options: the primal point alone with the
                 # cold options was slower (p90 2.7 s against 0.35 s, dcnlp map-check).
                 start, warm_started, kind = match.start, True, "library"
