@@ -131,6 +131,12 @@ class Candidate:
     seconds: float
     iterations: int
 
+    @classmethod
+    def of(cls, name: str, sol, extra_s: float = 0.0) -> Candidate:
+        """Return what solution ``sol`` gave, ``extra_s`` (s) added to its time."""
+        return cls(name, sol.status, float(sol.cost), float(sol.tf_s),
+                   float(sol.solve_time_s) + extra_s, int(sol.iterations))
+
     def to_dict(self) -> dict:
         """Return the JSON form (``strategy.candidates`` of ``solve --json``)."""
         return {"name": self.name, "status": self.status,
@@ -191,8 +197,7 @@ def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_B
     def run(name, start, cap, extra_s=0.0):
         sol = planner.solve_capped(request, start, cap)
         plans.append(sol)
-        candidates.append(Candidate(name, sol.status, float(sol.cost), float(sol.tf_s),
-                                    float(sol.solve_time_s) + extra_s, int(sol.iterations)))
+        candidates.append(Candidate.of(name, sol, extra_s))
         return sol
 
     # Phase 1: the obstacle-free plan of each posture (distinct ones only).
@@ -258,8 +263,7 @@ def _solve_free(planner, request: InterceptRequest, bounds: tuple[float, float],
     plans, candidates, skipped = [], [], 0
 
     def record(name, sol):
-        candidates.append(Candidate(name, sol.status, float(sol.cost), float(sol.tf_s),
-                                    float(sol.solve_time_s), int(sol.iterations)))
+        candidates.append(Candidate.of(name, sol))
 
     def postures_on(p, tag, cap):
         nonlocal skipped
@@ -308,9 +312,7 @@ def _finish(planner, request: InterceptRequest, began: float, budget_s: float, p
         # iterations).
         sol = planner.solve(request, warm=False, library=False)
         plans.append(sol)
-        candidates.append(Candidate("direct, full limits", sol.status, float(sol.cost),
-                                    float(sol.tf_s), float(sol.solve_time_s),
-                                    int(sol.iterations)))
+        candidates.append(Candidate.of("direct, full limits", sol))
     best = min(plans, key=lambda s: (_rank(s), s.cost))
     minima = distinct_minima([(s.status, s.cost, s.tf_s, tuple(s.q[-1])) for s in plans])
     seconds = time.perf_counter() - began
