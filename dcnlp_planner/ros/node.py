@@ -110,8 +110,8 @@ class PlannerNode(Node):
         if self._param("solver.obstacle_free_twin") and cfg.max_obstacles > 0:
             started = time.perf_counter()
             self.free_planner = InterceptPlanner(cfg.without_slots())
-            self.get_logger().info(f"built its obstacle-free twin for updates in "
-                                   f"{time.perf_counter() - started:.2f} s")
+            self.get_logger().info(f"built its obstacle-free twin (plans while no sphere "
+                                   f"is known) in {time.perf_counter() - started:.2f} s")
         self._load_library()
         if self.free_planner is not None:
             # The map's starts fit the twin too (its multipliers resized on use).

@@ -35,9 +35,9 @@ The loop (:meth:`CatchSupervisor.step`, called by a worker whenever there is wor
     continuous, and it is warm-started from the rest of the plan in force, shifted to ``t_s``
     (:func:`~dcnlp_planner.core.guess.shifted_guess`): a few fatrop iterations, or at most
     ``update_iterations`` real-time iterations, an unconverged one sent only when its
-    torques pass the open-loop check ("iterated"). While no sphere is known, updates run
-    on ``free_planner``, the NLP's twin without obstacle slots. A new ball, or an update
-    that fails, gets a *full* solve. A finished plan is published if it is
+    torques pass the open-loop check ("iterated"). While no sphere is known, full solves
+    and updates run on ``free_planner``, the NLP's twin without obstacle slots. A new
+    ball, or an update that fails, gets a *full* solve. A finished plan is published if it is
     ready before ``t_s`` and still catches the newest estimate's prediction within
     ``max_intercept_error_m``; otherwise the step re-plans at once.
 
