@@ -6,10 +6,10 @@ BIN := $(VENV)/bin
 OUT ?= results
 SOURCES := $(shell find dcnlp_planner msg_adapters -name '*.py' 2>/dev/null) \
 	setup.py setup.cfg package.xml $(wildcard config/*.yaml) $(wildcard launch/*.py) \
-	$(wildcard bags/*/*) rosdep.yaml
+	$(wildcard bags/*/*) $(wildcard maps/*) rosdep.yaml
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test bench cell-map venv clean
 
 venv: $(VENV)/.stamp-package
 
@@ -43,6 +43,11 @@ test: venv
 
 bench: venv
 	$(BIN)/dcnlp bench
+
+# The solution library shipped as the node's default (maps/README.md): run it again when
+# test_shipped_map says the NLP's layout has changed.
+cell-map: venv
+	$(BIN)/dcnlp map --quick --segments 30 --max-obstacles 4 --out maps/cell_map.npz
 
 clean:
 	rm -rf $(VENV) build *.egg-info $(OUT)

@@ -33,6 +33,8 @@ setup(
         (os.path.join("share", PACKAGE, "launch"), glob("launch/*.launch.py")),
         ("share/" + PACKAGE, ["rosdep.yaml"]),
         (os.path.join("share", PACKAGE, "urdf"), glob("urdf/*.urdf")),
+        # The shipped solution library: the default of the node's solution_library.
+        (os.path.join("share", PACKAGE, "maps"), glob("maps/*.npz") + ["maps/README.md"]),
         # The sample recordings, so `ros2 run dcnlp_planner replay info` has something to
         # read on an installed package: share/dcnlp_planner/bags/<bag>/.
         *((os.path.join("share", PACKAGE, bag.rstrip("/")), sorted(glob(os.path.join(bag, "*"))))

@@ -37,7 +37,7 @@
     braking.duration_s: 0.4
     braking.segments: 20
     # static_obstacles: [0.761, -1.058, -1.486, 0.4]   # flat [x, y, z, r, ...], none by default
-    solution_library: ""             # (start-up) map file of `dcnlp map --segments 30 --max-obstacles 4`; "" = none
+    solution_library: package://dcnlp_planner/maps/cell_map.npz  # (start-up) map of `dcnlp map --segments 30 --max-obstacles 4` (a path or package://); "" = none
     head_start: true                 # with a library: start a new ball's arm on the nearest mapped plan at once
     head_start_latency_s: 0.01       # from a new ball's estimate to its head start's first command (s)
     record: false

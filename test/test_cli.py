@@ -129,7 +129,9 @@ def test_track_summary_says_n_a_when_no_throw_was_planned():
 
 @pytest.mark.parametrize("args, words", [(["--rate", "0"], "--rate"),
                                          (["--noise", "-1"], "must not be negative"),
-                                         (["--library", "/no/such/map.npz"], "no such file")])
+                                         (["--library", "/no/such/map.npz"], "does not exist"),
+                                         (["--library", "package://nope/m.npz"],
+                                          "not in the ament index")])
 def test_track_refuses_bad_options(args, words):
     proc = run("track", *args)
     assert proc.returncode == 2 and words in proc.stderr

@@ -56,7 +56,15 @@ def test_every_concern_has_its_folder():
     assert {p.name for p in PKG.iterdir() if (p / "__init__.py").is_file()} == {
         "core", "supervisor", "sim", "ros", "bag", "tools"}
     loose = {p.name for p in PKG.glob("*.py")}
-    assert loose == {"__init__.py", "__main__.py", "errors.py"}, loose
+    assert loose == {"__init__.py", "__main__.py", "errors.py", "share.py"}, loose
+
+
+def test_the_package_file_lookup_needs_only_the_standard_library():
+    """``share`` finds installed package files for the bags, the node and the CLI alike."""
+    import sys
+    names = _imports(PKG / "share.py")
+    assert all(n.split(".")[0] in sys.stdlib_module_names or n == "__future__"
+               or n == "dcnlp_planner.errors" for n in names), names
 
 
 #: Pure folders and what of the package each may import (besides errors): no ROS at all.

@@ -239,6 +239,7 @@ def test_map_check_probes_agree_with_direct_solves(serial_map):
 
 
 def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map, tmp_path):
+    """A map given, a broken one (WARN, none), and the default: the shipped map."""
     import time
 
     import rclpy
@@ -272,8 +273,13 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
             *common, Parameter("solution_library", value=str(broken))])
         nodes.append(bad)
         assert bad.planner.library is None
-        listener = Listener(context)
-        spinner = Spinner(context, node, bad, listener.node, watcher)
+        shipped = PlannerNode(context=context, namespace="shipped",
+                              parameter_overrides=common)
+        nodes.append(shipped)
+        assert len(shipped.planner.library) >= 70
+        assert shipped.free_planner.library is shipped.planner.library
+        listener, there = Listener(context), Listener(context, namespace="shipped")
+        spinner = Spinner(context, node, bad, shipped, listener.node, there.node, watcher)
         time.sleep(1.0)  # discovery
         # Not the warm-up's ball: the planner's last solution is not near it, the map is.
         listener.release_pub.publish(release_msg(ahead(node), (1.15, 0.55, 0.0)))
@@ -290,6 +296,15 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
             time.sleep(0.05)
         (warning,) = [m for m in logs if "solution_library not used" in m.msg]
         assert warning.level == Log.WARN and "not a readable map file" in warning.msg
+        # The default is the shipped map: a ball stamped "now" gets a head start.
+        there.clear()  # /diagnostics is global: the other nodes' statuses came in too
+        now = shipped.get_clock().now().to_msg()
+        there.release_pub.publish(release_msg(now, (1.0, 0.5, 0.0)))
+        assert there.wait_for(lambda lst: lst.diag_by_request(), 20)
+        assert there.wait_for(lambda lst: len(lst.trajectories) >= 2, 20)
+        first = [v for d in there.diag_by_request().values() for _, _, v in d][0]
+        assert first["mode"] == "head_start" and first["status"] == "provisional"
+        assert first["start"] == "library"
     finally:
         for n in nodes:
             n.shutdown()
@@ -404,3 +419,44 @@ def test_a_ball_stamped_now_starts_at_once_on_a_mapped_plan(serial_map):
         outs.append(sup.step())
     assert sup.stats["head_starts"] == 0
     assert [o.plan.mode for o in outs if o.kind == "publish"][:1] == ["full"]
+
+
+def test_the_shipped_map_fits_the_default_node():
+    """The map in maps/ is the default solution_library, and fits the default NLP.
+
+    When a code change alters the NLP's layout this fails: ``make cell-map`` makes the map
+    again (maps/README.md). The source tree's file and the installed one are the same.
+    """
+    from pathlib import Path
+
+    from dcnlp_planner.ros import parameters
+    from dcnlp_planner.share import resolve
+
+    defaults = {name: value for name, value, _ in parameters.declarations()}
+    assert defaults["solution_library"] == parameters.SHIPPED_MAP
+    installed = resolve(parameters.SHIPPED_MAP)
+    source = Path(__file__).resolve().parents[1] / "maps" / "cell_map.npz"
+    assert installed.read_bytes() == source.read_bytes()
+    planner = InterceptPlanner(parameters.planner_config(defaults))
+    library = SolutionLibrary.load(installed, planner.nlp)
+    assert len(library) >= 70
+    # The paper's drop from the node's default start (at rest at home, zero) is covered.
+    home = tuple(v for q in defaults["home_position"] for v in (q, 0.0))
+    drop = InterceptRequest(TargetRelease((1.0, 0.5, 0.0)), (), home)
+    assert library.applies_to(drop) is None
+    assert library.distances(drop).min() < 0.15
+
+
+@pytest.mark.parametrize("name, words", [
+    ("package://no_such_package/maps/x.npz", "'no_such_package' is not in the ament index"),
+    ("package://dcnlp_planner/maps/none.npz", "does not exist"),
+    ("package://dcnlp_planner", "package://<package>/<path>")])
+def test_package_map_names_resolve_or_say_why(name, words):
+    from dcnlp_planner.errors import ConfigurationError
+    from dcnlp_planner.share import resolve
+    with pytest.raises((ConfigurationError, MapFileError), match=words):
+        read_map(resolve(name))
+    proc = run("solve", "--segments", "30", "--library", name)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in proc.stderr

@@ -29,11 +29,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import io
 import json
-import os
 from pathlib import Path
 import re
 import struct
-import sys
 import threading
 from typing import Sequence
 
@@ -45,6 +43,7 @@ from mcap.writer import CompressionType, Writer
 import yaml
 
 from dcnlp_planner.errors import BagError
+from dcnlp_planner.share import find_share_dir, searched
 
 SEPARATOR = "=" * 80
 PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
@@ -52,32 +51,14 @@ PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "in
 ROSBAG2_VERSION = 9
 
 
-def ament_prefixes() -> list[Path]:
-    """Install prefixes to search for ROS packages, in ``AMENT_PREFIX_PATH`` order.
-
-    With ``AMENT_PREFIX_PATH`` unset or empty (a console script run from a virtual
-    environment with no ROS set-up sourced), the interpreter's own prefix is used when it
-    holds an ament resource index: that is where the ROS wheels from PyPI install theirs.
-    """
-    listed = [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    if listed:
-        return listed
-    own = Path(sys.prefix)
-    return [own] if (own / "share" / "ament_index").is_dir() else []
-
-
 def _share_dir(package: str) -> Path:
-    # The lookup ament_index_python does (first prefix whose resource index names the
-    # package), done here so that an unset AMENT_PREFIX_PATH is not a traceback.
-    prefixes = ament_prefixes()
-    for prefix in prefixes:
-        if (prefix / "share" / "ament_index" / "resource_index" / "packages" / package).is_file():
-            return prefix / "share" / package
-    where = ", ".join(str(p) for p in prefixes) or "nowhere (AMENT_PREFIX_PATH is not set)"
-    raise BagError(
-        f"message package {package!r} not found in the ament index of {where}: install it "
-        "(pip install ros-jazzy-common-interfaces, or source a ROS 2 Jazzy set-up), or set "
-        "AMENT_PREFIX_PATH to the prefix that holds it")
+    share = find_share_dir(package)
+    if share is None:
+        raise BagError(
+            f"message package {package!r} not found in the ament index of {searched()}: install "
+            "it (pip install ros-jazzy-common-interfaces, or source a ROS 2 Jazzy set-up), or "
+            "set AMENT_PREFIX_PATH to the prefix that holds it")
+    return share
 
 
 def _msg_file(type_name: str, suffix: str) -> Path:

@@ -52,7 +52,8 @@ from visualization_msgs.msg import MarkerArray
 from dcnlp_planner.core.problem import PlannerConfig
 from dcnlp_planner.core.library import SolutionLibrary
 from dcnlp_planner.core.solver import InterceptPlanner
-from dcnlp_planner.errors import DcnlpError, InvalidInputError, MapFileError
+from dcnlp_planner import share
+from dcnlp_planner.errors import ConfigurationError, DcnlpError, InvalidInputError, MapFileError
 from dcnlp_planner.ros import parameters
 from dcnlp_planner.ros.spinning import log_at, run_node, shorten_gil_switch
 from dcnlp_planner.ros.streamer import TorqueStreamer
@@ -188,10 +189,13 @@ class PlannerNode(Node):
         if not path:
             return
         try:
-            library = SolutionLibrary.load(path, self.planner.nlp)
-        except MapFileError as err:
+            library = SolutionLibrary.load(share.resolve(path), self.planner.nlp)
+        except (ConfigurationError, MapFileError) as err:
+            hint = (" (the shipped map is made for the default segments and max_obstacles: "
+                    "set solution_library to a map made for this NLP, or to '' for none)"
+                    if path == parameters.SHIPPED_MAP else "")
             self.get_logger().warning(f"solution_library not used: {err}; new balls start "
-                                      "from the cold guess")
+                                      f"from the cold guess{hint}")
             return
         self.planner.library = library
         self.get_logger().info(f"solution_library {path}: {len(library)} mapped catches; "

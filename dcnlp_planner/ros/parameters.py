@@ -36,6 +36,9 @@ from dcnlp_planner.supervisor.catch import SupervisorSettings
 from msg_adapters import conversions as conv
 
 START_MODES = ("last_plan", "home")
+#: The solution library shipped with the package, made for the default NLP (n = 30, four
+#: obstacle slots, the arm at rest at zero): ``make cell-map`` makes it again.
+SHIPPED_MAP = "package://dcnlp_planner/maps/cell_map.npz"
 #: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
 STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
               "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
@@ -152,9 +155,11 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("joint_state_max_age_s", 0.05, desc(
             "plans start from joint_states measured at most this long ago (s); older, from "
             "the plan in force", floating_point_range=_float_range(0.0, 10.0))),
-        ("solution_library", "", desc(
+        ("solution_library", SHIPPED_MAP, desc(
             "a map file of 'dcnlp map' made for this NLP (--segments and --max-obstacles as "
-            "here): a new ball starts from its nearest mapped solution; empty: none", True)),
+            "here), a path or package://<pkg>/<path>: a new ball starts from its nearest "
+            "mapped solution; empty: none. The default is the map shipped for the default "
+            "NLP (maps/README.md)", True)),
         ("head_start", True, desc(
             "with a solution_library: a new ball's arm starts at once on the nearest mapped "
             "plan (provisional), and the ball's own plan is spliced into it")),

@@ -23,7 +23,6 @@ import argparse
 import json
 import logging
 import math
-import os
 import sys
 import time
 from dataclasses import replace
@@ -165,8 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="tracker latency, s")
     track.add_argument("--seed", type=int, default=0)
     track.add_argument("--library", metavar="FILE",
-                       help="the node's solution_library: a map of 'dcnlp map --segments 30 "
-                       "--max-obstacles 4' (a head start for each new ball)")
+                       help="the node's solution_library (a head start for each new ball): a "
+                       "map of 'dcnlp map --segments 30 --max-obstacles 4', or none; default: "
+                       "the node's, the shipped map")
     track.add_argument("--json", action="store_true")
 
     catch = sub.add_parser(
@@ -296,7 +296,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     library = data = None
     if args.library:
         from dcnlp_planner.core.library import check_fits, read_map, SolutionLibrary
-        data = read_map(args.library)
+        from dcnlp_planner.share import resolve
+        data = read_map(resolve(args.library))
         # The map fixes the obstacle slots of its NLP: adopt them when they hold this
         # request's obstacles, so that the library fits.
         slots = data.description.get("planner", {}).get("max_obstacles")
@@ -552,10 +553,16 @@ def cmd_track(args: argparse.Namespace) -> int:
     if args.noise < 0 or args.latency < 0:
         print("dcnlp track: error: --noise and --latency must not be negative", file=sys.stderr)
         return 2
-    if args.library is not None and not os.path.isfile(args.library):
-        print(f"dcnlp track: error: --library {args.library}: no such file (make one with "
-              "'dcnlp map --segments 30 --max-obstacles 4 --out FILE')", file=sys.stderr)
-        return 2
+    if args.library not in (None, "none"):
+        from dcnlp_planner.core.library import read_map
+        from dcnlp_planner.errors import DcnlpError
+        from dcnlp_planner.share import resolve
+        try:
+            read_map(resolve(args.library))
+        except DcnlpError as err:
+            print(f"dcnlp track: error: --library: {err} (make one with 'dcnlp map "
+                  "--segments 30 --max-obstacles 4 --out FILE', or say none)", file=sys.stderr)
+            return 2
     from dcnlp_planner.tools import track
     return track.main(args)
 

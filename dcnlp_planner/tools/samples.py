@@ -80,8 +80,9 @@ def record(out_dir, name: str, radii, progress=print,
         Parameter("record", value=True), Parameter("bag_dir", value=str(out)),
         Parameter("bag_name", value=name), Parameter("max_obstacles", value=1),
         Parameter("clearance_m", value=0.0), Parameter("start_from", value="home"),
-        # The paper's scenario at the CLI's resolution (the node's default is 50).
-        Parameter("segments", value=100),
+        # The paper's scenario at the CLI's resolution (the node's default is 30), with
+        # no library: the shipped map is made for the default NLP.
+        Parameter("segments", value=100), Parameter("solution_library", value=""),
         *(Parameter(k, value=v) for k, v in (overrides or {}).items())])
     driver = rclpy.create_node("sample_driver", context=context)
     releases = driver.create_publisher(Odometry, "target_release", RELIABLE)

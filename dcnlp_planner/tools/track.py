@@ -44,6 +44,7 @@ import numpy as np
 
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import TargetRelease
+from dcnlp_planner.share import PACKAGE_SCHEME
 from dcnlp_planner.sim.cell import VELOCITY_NOISE_PER_S
 from dcnlp_planner.sim.throws import lobs
 
@@ -216,8 +217,13 @@ def _first_plan_text(diags, first_seq: int, count: int) -> str:
 
 
 def main(args) -> int:
-    ros_args = (("-p", f"solution_library:={os.path.abspath(args.library)}")
-                if args.library else ())
+    ros_args = ()
+    if args.library == "none":
+        ros_args = ("-p", "solution_library:=''")
+    elif args.library is not None:
+        path = args.library if args.library.startswith(PACKAGE_SCHEME) else os.path.abspath(
+            args.library)
+        ros_args = ("-p", f"solution_library:={path}")
     res = run(args.throws, args.rate, args.noise, args.latency, args.seed, ros_args,
               progress=lambda m: print(m, flush=True) if not args.json else None)
     print(json.dumps(res) if args.json else summary(res))
