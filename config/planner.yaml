@@ -38,6 +38,7 @@
     braking.segments: 20
     # static_obstacles: [0.761, -1.058, -1.486, 0.4]   # flat [x, y, z, r, ...], none by default
     solution_library: package://dcnlp_planner/maps/cell_map.npz  # (start-up) map of `dcnlp map --segments 30 --max-obstacles 4` (a path or package://); "" = none
+    library_start_tolerance: 0.01    # (start-up) the library applies to starts this near the map's (rad, rad/s)
     head_start: true                 # with a library: start a new ball's arm on the nearest mapped plan at once
     head_start_latency_s: 0.01       # from a new ball's estimate to its head start's first command (s)
     record: false

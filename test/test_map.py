@@ -133,8 +133,32 @@ def test_library_warm_starts_a_cold_request_near_a_mapped_one(serial_map):
     far = InterceptRequest(TargetRelease((1.9, -0.9, 0.3)))
     assert planner.library.lookup(far) is None
     moved = InterceptRequest(request.release, start_state=(0.3, 0, 0, 0, 0, 0))
-    assert "start state" in planner.library.applies_to(moved)
+    assert "start state differs from the map's by 0.3 " in planner.library.applies_to(moved)
     assert planner.solve(moved, warm=False).start == "cold"
+    assert "no mapped ball within 0.3 m" in planner.library.why_not(far)
+    assert planner.library.why_not(request) is None
+
+
+def test_a_measured_start_near_the_maps_still_uses_the_library(serial_map):
+    """An arm measured at rest is a few mrad off home: within the start tolerance."""
+    path, _ = serial_map
+    planner = InterceptPlanner(CONFIG)
+    library = SolutionLibrary.load(path, planner.nlp)
+    release = TargetRelease((1.05, 0.45, 0.02))
+    sagged = InterceptRequest(release, start_state=(0.004, -0.003, 0.002, 0.006, -0.005, 0.0))
+    off = InterceptRequest(release, start_state=(0.0, 0.02, 0.0, 0.0, 0.0, 0.0))
+    assert library.start_tolerance == 0.01
+    assert library.why_not(sagged) is None
+    assert "by 0.02 " in library.why_not(off) and "start tolerance 0.01" in library.why_not(off)
+    planner.library = library
+    sol = planner.solve(sagged, warm=False)
+    assert sol.succeeded and sol.start == "library"
+    # The solve starts where the arm is, not where the map's plan did.
+    assert np.allclose(sol.q[0], (0.004, 0.002, -0.005), atol=1e-9)  # paper order: q, qdot
+    strict = SolutionLibrary.load(path, planner.nlp, start_tolerance=0.001)
+    assert "start state differs" in strict.why_not(sagged)
+    with pytest.raises(MapFileError, match="start_tolerance"):
+        SolutionLibrary.load(path, planner.nlp, start_tolerance=-1.0)
 
 
 def test_the_obstacle_free_twin_starts_from_the_same_map(serial_map):
@@ -460,3 +484,28 @@ def test_package_map_names_resolve_or_say_why(name, words):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_a_full_plan_says_why_the_library_did_not_start_it(serial_map):
+    """Diagnostics name the reason: here a home posture 0.05 rad off the map's start."""
+    from test_supervisor import FakeClock, T0
+
+    from dcnlp_planner.supervisor.catch import BallEstimate, CatchSupervisor, SupervisorSettings
+
+    path, _ = serial_map
+    planner = InterceptPlanner(CONFIG)
+    planner.library = SolutionLibrary.load(path, planner.nlp)
+    paper = TargetRelease((1.0, 0.5, 0.0))
+    for home, words in (((0.0, 0.05, 0.0), "differs from the map's by 0.05 "),
+                        ((0.0, 0.0, 0.0), None)):
+        planner.reset()
+        sup = CatchSupervisor(planner, FakeClock(), SupervisorSettings(
+            start_from="home", home_position=home, latency_budget_s=0.06))
+        sup.on_estimate(BallEstimate(0, T0, paper, "ball"))
+        first = sup.step()
+        assert first.kind == "publish"
+        if words is None:  # at the map's start: a head start, nothing to explain
+            assert first.plan.mode == "head_start" and "library" not in first.values
+        else:
+            assert first.plan.mode == "full" and first.values["start"] == "cold"
+            assert words in first.values["library"]

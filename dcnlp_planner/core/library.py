@@ -81,8 +81,11 @@ MAX_DISTANCE_M = 0.3
 #: How much farther (m) than the nearest row the library looks for a cheaper alternative.
 ALTERNATIVE_M = 0.15
 #: A request "has the map's" start state, obstacles and gravity within these (rad, rad/s,
-#: m, m/s^2); otherwise the library does not apply.
-START_TOL = 1e-3
+#: m, m/s^2); otherwise the library does not apply. The start's is the default of
+#: ``SolutionLibrary(start_tolerance=...)``: a measured arm at rest (joint_states) sits that
+#: close to where it was told to be, encoder noise and a held posture's sag included, and a
+#: mapped plan from a start that near is still a near start (the solve fixes the real one).
+START_TOL = 1e-2
 OBSTACLE_TOL_M = 1e-3
 GRAVITY_TOL = 1e-6
 
@@ -252,12 +255,18 @@ class SolutionLibrary:
     >>> match = library.lookup(request)          # None when nothing is near
     """
 
-    def __init__(self, data: MapData, max_distance_m: float = MAX_DISTANCE_M) -> None:
+    def __init__(self, data: MapData, max_distance_m: float = MAX_DISTANCE_M,
+                 start_tolerance: float = START_TOL) -> None:
         if not (math.isfinite(max_distance_m) and max_distance_m > 0):
             raise MapFileError(f"max_distance_m must be a positive distance, got "
                                f"{max_distance_m!r}")
+        if not (math.isfinite(start_tolerance) and start_tolerance >= 0):
+            raise MapFileError(f"start_tolerance must be a non-negative angle (rad) and rate "
+                               f"(rad/s), got {start_tolerance!r}")
         self.data = data
         self.max_distance_m = float(max_distance_m)
+        #: How far (rad, rad/s, each joint) a request's start may be from the map's.
+        self.start_tolerance = float(start_tolerance)
         mask = data.catchable
         self._index = np.flatnonzero(mask)
         rows = data.rows
@@ -270,10 +279,10 @@ class SolutionLibrary:
         self._obstacles = np.array(sorted(map(tuple, data.obstacles))).reshape(-1, 4)
 
     @classmethod
-    def load(cls, path: str | Path, nlp: InterceptNlp,
-             max_distance_m: float = MAX_DISTANCE_M) -> SolutionLibrary:
+    def load(cls, path: str | Path, nlp: InterceptNlp, max_distance_m: float = MAX_DISTANCE_M,
+             start_tolerance: float = START_TOL) -> SolutionLibrary:
         """Read ``path`` (see :func:`read_map`) for ``nlp``; raises :class:`MapFileError`."""
-        return cls(read_map(path, nlp), max_distance_m)
+        return cls(read_map(path, nlp), max_distance_m, start_tolerance)
 
     def __len__(self) -> int:
         return int(self._index.size)
@@ -281,8 +290,10 @@ class SolutionLibrary:
     def applies_to(self, request: InterceptRequest) -> str | None:
         """Return None when the map covers ``request``'s start, obstacles and gravity, else why."""
         data = self.data
-        if np.max(np.abs(np.asarray(request.start_state) - data.start_state)) > START_TOL:
-            return "the arm's start state differs from the map's"
+        off = float(np.max(np.abs(np.asarray(request.start_state) - data.start_state)))
+        if off > self.start_tolerance:
+            return (f"the arm's start state differs from the map's by {off:.3g} (rad or "
+                    f"rad/s; start tolerance {self.start_tolerance:g})")
         if abs(request.gravity_m_s2 - data.gravity_m_s2) > GRAVITY_TOL:
             return "gravity differs from the map's"
         spheres = np.array(sorted((*o.center_m, o.radius_m) for o in request.obstacles))
@@ -298,6 +309,17 @@ class SolutionLibrary:
         dv = np.asarray(request.release.velocity_m_s) - self._v
         at_catch = np.linalg.norm(dp + dv * self._tf[:, None], axis=1)
         return at_catch + TAU_S * np.linalg.norm(dv, axis=1)
+
+    def why_not(self, request: InterceptRequest) -> str | None:
+        """Return None when :meth:`lookup` finds a start for ``request``, else why not."""
+        reason = self.applies_to(request) if len(self) else "the map has no catchable row"
+        if reason is not None:
+            return reason
+        nearest = float(self.distances(request).min())
+        if not nearest <= self.max_distance_m:
+            return (f"no mapped ball within {self.max_distance_m:g} m (library distance; the "
+                    f"nearest is {nearest:.3g} m)")
+        return None
 
     def lookup(self, request: InterceptRequest) -> LibraryMatch | None:
         """Return the nearest catchable row's primal-dual point, or None when none is near."""

@@ -189,7 +189,9 @@ class PlannerNode(Node):
         if not path:
             return
         try:
-            library = SolutionLibrary.load(share.resolve(path), self.planner.nlp)
+            library = SolutionLibrary.load(
+                share.resolve(path), self.planner.nlp,
+                start_tolerance=self._param("library_start_tolerance"))
         except (ConfigurationError, MapFileError) as err:
             hint = (" (the shipped map is made for the default segments and max_obstacles: "
                     "set solution_library to a map made for this NLP, or to '' for none)"

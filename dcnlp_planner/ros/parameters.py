@@ -44,7 +44,7 @@ STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
               "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
               "solver.nlp_solver", "solver.update_solver", "solver.update_iterations",
               "solver.obstacle_free_twin",
-              "solution_library", "record",
+              "solution_library", "library_start_tolerance", "record",
               "bag_dir", "bag_name")
 
 
@@ -160,6 +160,10 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
             "here), a path or package://<pkg>/<path>: a new ball starts from its nearest "
             "mapped solution; empty: none. The default is the map shipped for the default "
             "NLP (maps/README.md)", True)),
+        ("library_start_tolerance", 0.01, desc(
+            "the library applies to a start state within this of the map's, each joint's "
+            "angle (rad) and rate (rad/s): a measured arm at rest is never exactly there",
+            True, floating_point_range=_float_range(0.0, 1.0))),
         ("head_start", True, desc(
             "with a solution_library: a new ball's arm starts at once on the nearest mapped "
             "plan (provisional), and the ball's own plan is spliced into it")),

@@ -620,6 +620,10 @@ class CatchSupervisor:
             # node does not use it yet.
             sol = planner.solve(request)
             values["strategy"] = "fast"
+            if sol.start == "cold" and planner.library is not None:
+                # Why the map did not start it: a cell's engineer sees at once that, say,
+                # the measured home posture is off the map's.
+                values["library"] = planner.library.why_not(request) or "fell back cold"
         except UnreachableTargetError:
             values["status"] = "rejected"
             never = self._never_reachable(est)
