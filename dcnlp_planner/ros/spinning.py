@@ -33,6 +33,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -132,12 +133,18 @@ def run_node(make_node: Callable[[], Node], program: str, args=None,
 
     Our own signal handling, not rclpy's: rclpy's would shut the context down first, and a
     node could no longer publish what it owes on the way out (the planner's hold command).
-    A :class:`DcnlpError` or a refused parameter while building the node is printed and
-    exits 2. The node's
-    ``shutdown()`` runs before it is destroyed.
+    Malformed ``--ros-args``, a :class:`DcnlpError` or a refused parameter while building
+    the node is printed on one line and exits 2. The node's ``shutdown()`` runs before it
+    is destroyed.
     """
     from dcnlp_planner.errors import DcnlpError
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except rclpy_implementation.RCLError as err:
+        # Malformed --ros-args (e.g. "-p name:=" with no value): rcl's reason, one line.
+        print(f"{program}: error: bad --ros-args: {err} (a parameter is -p name:=value; "
+              "an empty string is -p \"name:=''\")")
+        raise SystemExit(2) from err
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
