@@ -161,3 +161,26 @@ def test_an_unusable_cache_directory_falls_back_to_sx(tmp_path, monkeypatch, cap
     assert planner.derivatives == "sx"
     assert "cannot create the derivative cache" in caplog.text and "DCNLP_CACHE_DIR" in caplog.text
     assert planner.solve(paper_request(0.0), warm=False).converged  # n = 11: misses
+
+
+@pytest.mark.parametrize("name", ["forward_dynamics", "inverse_dynamics", "fk"])
+def test_the_arms_numeric_functions_equal_its_symbolic_ones(tmp_path, monkeypatch, name):
+    """Compiled for an update's path (stacked columns), bit for bit; SX without a compiler."""
+    from dcnlp_planner.core.model import ArmModel
+    monkeypatch.setenv("DCNLP_CACHE_DIR", str(tmp_path / "cache"))
+    rng = np.random.default_rng(4)
+    args = {"forward_dynamics": (rng.normal(size=(6, 90)), rng.normal(size=(3, 90)), 9.81),
+            "inverse_dynamics": (*rng.normal(size=(3, 3, 31)), 9.81),
+            "fk": (rng.normal(size=(3, 31)),)}[name]
+    model = ArmModel()
+    fast = model.numeric(name)
+    assert fast.class_name() == "External" and model.numeric(name) is fast
+    want = getattr(model, name)(*args)
+    got = fast(*args)
+    for a, b in zip(want if isinstance(want, tuple) else (want,),
+                    got if isinstance(got, tuple) else (got,)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    monkeypatch.setenv("CC", "false")
+    monkeypatch.setenv("DCNLP_CACHE_DIR", str(tmp_path / "other"))
+    plain = ArmModel()
+    assert plain.numeric(name) is getattr(plain, name)

@@ -102,6 +102,20 @@ def compile_functions(name: str, functions: list[ca.Function]) -> tuple[dict, bo
     return {f.name(): ca.external(f.name(), str(library)) for f in functions}, cached
 
 
+def compiled_or_virtual(fn: ca.Function, purpose: str) -> ca.Function:
+    """Return ``fn`` compiled to C (cached on disk), or ``fn`` itself when no compiler works.
+
+    For the small numeric functions of an update's path (dynamics, kinematics, the open-loop
+    check's step): CasADi's virtual machine evaluates them 5-10x slower than their C.
+    ``purpose`` names what then runs slower, in the warning.
+    """
+    try:
+        return compile_functions(fn.name(), [fn])[0][fn.name()]
+    except ConfigurationError as err:
+        LOG.warning("%s; %s runs in CasADi's virtual machine", err, purpose)
+        return fn
+
+
 def sparse_from_triplets(nrow: int, ncol: int, rows, cols, values: ca.MX) -> ca.MX:
     """Sparse ``nrow x ncol`` MX whose entry ``(rows[t], cols[t])`` is ``values[t]``.
 

@@ -72,7 +72,7 @@ def braking_phase(model: ArmModel, q_f, qd_f, duration_s: float, segments: int,
     qdm = qd_f * (1 - 4 * sm + 3 * sm ** 2) + dq * (6 * sm - 6 * sm ** 2) / tt
     qddm = (qd_f * (-4 + 6 * sm) + dq * (6 - 12 * sm) / tt) / tt
     # All midpoints in one call (CasADi evaluates stacked columns block by block).
-    tau = np.asarray(model.inverse_dynamics(qm.T, qdm.T, qddm.T, gravity_m_s2),
+    tau = np.asarray(model.numeric("inverse_dynamics")(qm.T, qdm.T, qddm.T, gravity_m_s2),
                      dtype=float).T.reshape(segments, 3)
     return BrakingPhase(t, q, qd, qdd, tau)
 

@@ -216,6 +216,23 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
     grad_f = ca.gradient(cost_all, w)
     grad_lag = lam_f * grad_f + ca.mtimes(jac.T, lam_g)
 
+    # Multipliers in the planner's layout: path rows keep theirs, and the defect's follows
+    # from stationarity, mu = A^-T (nu - J^T lam_path) with J = d path / d x_{k+1}.
+    lam_p_s = ca.SX.sym("lam_p", n_path)
+    nu_s = ca.SX.sym("nu", 6)
+    jac_next = ca.substitute(ca.jacobian(path_old, x_next), x_next, f_next)
+    a_at = ca.substitute(a_mat, x_next, f_next)
+    mu = ca.solve(a_at.T, nu_s - ca.mtimes(jac_next.T, lam_p_s))
+    recover = ca.Function("recover", [v, ps, nu_s, lam_p_s], [mu])
+    lam_defects = recover.map(n)(big_v, p_stage, lam_gaps, lam_paths)
+    lam_std = []
+    for j in range(n):
+        lam_std += [lam_paths[:n_path_eq, j], lam_defects[:, j], lam_paths[n_path_eq:, j]]
+    lam_std_vec = ca.vertcat(lam_g[int(row_start[0]) + 7:int(row_start[0]) + 7 + start_rows],
+                             *lam_std, lam_g[int(row_start[n]):])
+    # Compiled with the oracle: it runs after every update, 0.1-0.25 ms in the VM.
+    multipliers = ca.Function("to_standard_multipliers", [w, pm, lam_g], [lam_std_vec])
+
     # The oracle and every derivative fatrop asks for, compiled together: fatrop loads
     # "nlp_<what>" from the oracle's library instead of differentiating it.
     oracle_fns = [
@@ -231,6 +248,7 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
         ca.Function("nlp_grad", [w, pm, lam_f, lam_g],
                     [cost_all, g_all, grad_lag, ca.MX.zeros(n_params)],
                     ["x", "p", "lam_f", "lam_g"], ["f", "g", "grad_gamma_x", "grad_gamma_p"]),
+        multipliers,
     ]
     compiled, cached = compile_functions(name, oracle_fns)
     nx = [7] * (n + 1)
@@ -242,20 +260,5 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
         "equality": [bool(lo == hi) for lo, hi in zip(lbg, ubg)],
     }
 
-    # Multipliers in the planner's layout: path rows keep theirs, and the defect's follows
-    # from stationarity, mu = A^-T (nu - J^T lam_path) with J = d path / d x_{k+1}.
-    lam_p_s = ca.SX.sym("lam_p", n_path)
-    nu_s = ca.SX.sym("nu", 6)
-    jac_next = ca.substitute(ca.jacobian(path_old, x_next), x_next, f_next)
-    a_at = ca.substitute(a_mat, x_next, f_next)
-    mu = ca.solve(a_at.T, nu_s - ca.mtimes(jac_next.T, lam_p_s))
-    recover = ca.Function("recover", [v, ps, nu_s, lam_p_s], [mu])
-    lam_defects = recover.map(n)(big_v, p_stage, lam_gaps, lam_paths)
-    lam_std = []
-    for j in range(n):
-        lam_std += [lam_paths[:n_path_eq, j], lam_defects[:, j], lam_paths[n_path_eq:, j]]
-    lam_std_vec = ca.vertcat(lam_g[int(row_start[0]) + 7:int(row_start[0]) + 7 + start_rows],
-                             *lam_std, lam_g[int(row_start[n]):])
-    multipliers = ca.Function("to_standard_multipliers", [w, pm, lam_g], [lam_std_vec])
     return GapClosingNlp(compiled["nlp"], options, lbg, ubg, to_gap, from_gap, tf_columns,
-                         multipliers, cached)
+                         compiled["to_standard_multipliers"], cached)

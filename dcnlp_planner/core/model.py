@@ -46,6 +46,7 @@ import math
 import casadi as ca
 import numpy as np
 
+from dcnlp_planner.core.compiled import compiled_or_virtual
 from dcnlp_planner.errors import ConfigurationError, UnreachableTargetError
 
 INERTIA_CONVENTIONS = ("physical", "printed")
@@ -276,8 +277,23 @@ class ArmModel:
         world = [local[0], local[0] @ local[1], local[0] @ local[1] @ local[2]]
         points = [world[0][:3, 3], world[1][:3, 3], world[2][:3, 3]]
         self.fk = ca.Function("fk", [q], points, ["q"], ["joint2", "joint3", "end_effector"])
+        self._numeric: dict[str, ca.Function] = {}
 
     # -- numeric conveniences -------------------------------------------------------------
+
+    def numeric(self, name: str) -> ca.Function:
+        """Return the function ``name`` (e.g. "forward_dynamics", "fk") compiled for numbers.
+
+        The attributes stay SX functions, for building NLPs. An update evaluates the
+        dynamics and kinematics on stacked columns a few times: in CasADi's virtual machine
+        that took 0.1-0.3 ms a call at n = 30. Compiled on first use (about 0.5 s with gcc,
+        then from the disk cache); without a compiler, the SX function itself.
+        """
+        fn = self._numeric.get(name)
+        if fn is None:
+            fn = self._numeric[name] = compiled_or_virtual(getattr(self, name),
+                                                           f"the arm's {name}")
+        return fn
 
     def points(self, q) -> np.ndarray:
         """Positions (m, base frame) of joint 2, joint 3 and the end effector as a 3x3 array."""
@@ -295,7 +311,7 @@ class ArmModel:
         which mattered on an update's path (plan markers, braking).
         """
         q_rows = np.asarray(q_rows, dtype=float).reshape(-1, 3)
-        return np.asarray(self.fk(q_rows.T)[2], dtype=float).T.reshape(-1, 3)
+        return np.asarray(self.numeric("fk")(q_rows.T)[2], dtype=float).T.reshape(-1, 3)
 
     def reach_margin(self, point) -> float:
         """Signed distance-like margin (m) of ``point`` inside the workspace; >= 0 reachable.

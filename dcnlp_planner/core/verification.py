@@ -24,18 +24,16 @@ tested against CVODES.
 from __future__ import annotations
 
 from dataclasses import dataclass
-import logging
 
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.core.compiled import compile_functions
+from dcnlp_planner.core.compiled import compiled_or_virtual
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import Sphere, arm_clearances
 from dcnlp_planner.errors import ConfigurationError
 
 _SIM_TOL = 1e-12
-LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -121,12 +119,7 @@ def held_torque_step(model: ArmModel) -> ca.Function:
     k4 = ca.substitute(ode, x, x + dt * k3)
     step = ca.Function("dcnlp_check_rk4_step", [x, p, dt],
                        [x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)])
-    try:
-        return compile_functions(step.name(), [step])[0][step.name()]
-    except ConfigurationError as err:
-        LOG.warning("%s; the open-loop check and the state prediction run in CasADi's "
-                    "virtual machine", err)
-        return step
+    return compiled_or_virtual(step, "the open-loop check and the state prediction")
 
 
 def _rk4_segment(step: ca.Function, samples: int) -> ca.Function:
