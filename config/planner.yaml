@@ -43,3 +43,12 @@
     head_start_latency_s: 0.01       # from a new ball's estimate to its head start's first command (s)
     record: false
     bag_dir: bags/recordings
+    # QoS overrides (start-up), ROS 2's own parameters; e.g. for a tracker that publishes
+    # with the sensor-data profile, and an obstacle publisher with the default profile:
+    # qos_overrides:
+    #   /target_release:
+    #     subscription:
+    #       reliability: best_effort
+    #   /obstacles:
+    #     subscription:
+    #       durability: volatile

@@ -504,3 +504,59 @@ def test_a_tracker_flooding_at_1khz_is_planned_from_its_newest_estimates(ros):
     top = max(got)
     assert set(range(first, top + 1)) <= got  # no gap up to the newest reported
     assert top - first + 1 + sup.stats["dropped"] >= 1000
+
+
+def test_incompatible_qos_peers_are_named_with_the_override_that_connects_them():
+    """A best-effort tracker, a volatile obstacle publisher, a latched trajectory reader.
+
+    ROS 2 connects none of them to the node's defaults, silently but for a WARN. The node
+    names each in an ERROR diagnostic with the start-up ``qos_overrides`` parameter that
+    connects it, and a node started with that override plans the best-effort estimates.
+    """
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from trajectory_msgs.msg import JointTrajectory
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=fresh_domain_id())
+    common = [Parameter("braking.segments", value=10), Parameter("latency_margin_s", value=0.3),
+              Parameter("start_from", value="home"), Parameter("solution_library", value="")]
+    nodes, spinner = [], None
+    try:
+        strict = PlannerNode(context=context, parameter_overrides=common)
+        nodes.append(strict)
+        loose = PlannerNode(context=context, namespace="loose", parameter_overrides=[
+            *common, Parameter("qos_overrides./loose/target_release.subscription.reliability",
+                               value="best_effort")])
+        nodes.append(loose)
+        cell = rclpy.create_node("cell", context=context)
+        best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        tracker = cell.create_publisher(Odometry, "target_release", best_effort)
+        loose_tracker = cell.create_publisher(Odometry, "loose/target_release", best_effort)
+        cell.create_publisher(MarkerArray, "obstacles", QoSProfile(depth=1))
+        cell.create_subscription(JointTrajectory, "joint_trajectory", lambda m: None,
+                                 QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        listener, there = Listener(context), Listener(context, namespace="loose")
+        spinner = Spinner(context, strict, loose, cell, listener.node, there.node)
+        wanted = ["qos_overrides./target_release.subscription.reliability:=best_effort",
+                  "qos_overrides./obstacles.subscription.durability:=volatile",
+                  "qos_overrides./joint_trajectory.publisher.durability:=transient_local"]
+
+        def errors(lst):
+            return [d.status[0].message for _, d in lst.diagnostics
+                    if d.status[0].level == DiagnosticStatus.ERROR]
+        assert listener.wait_for(lambda lst: all(any(w in e for e in errors(lst))
+                                                 for w in wanted), 20), errors(listener)
+        assert not any("/loose/target_release" in e for e in errors(listener))
+        time.sleep(0.5)
+        tracker.publish(release_msg(ahead(strict), PAPER))
+        loose_tracker.publish(release_msg(ahead(loose), PAPER))
+        assert there.wait_for(lambda lst: lst.trajectories, 20)
+        assert loose.stats["received"] == 1 and strict.stats["received"] == 0
+    finally:
+        for n in nodes:
+            n.shutdown()
+        if spinner is not None:
+            spinner.stop()
+        else:
+            rclpy.shutdown(context=context)

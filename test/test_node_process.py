@@ -185,7 +185,9 @@ def test_shipped_parameter_file_applies_under_a_namespace(tmp_path):
                                    "solver.update_iterations:=one",
                                    "library_start_tolerance:=-0.1",
                                    # rcl itself refuses this one, before any node exists.
-                                   "solution_library:="])
+                                   "solution_library:=",
+                                   "qos_overrides./target_release.subscription.reliability"
+                                   ":=maybe"])
 def test_a_start_up_parameter_out_of_range_exits_2_with_one_line(param):
     env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain_id()))
     done = subprocess.run([EXECUTABLE, "--ros-args", "-p", param], env=env,

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import threading
 import time
 
@@ -43,7 +44,10 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSPolicyKind, QoSProfile,
+                       ReliabilityPolicy)
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -66,6 +70,10 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 REQUESTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: The policies a cell may override at start-up on its topics (qos_overrides parameters).
+OVERRIDABLE = QoSOverridingOptions(policy_kinds=(
+    QoSPolicyKind.RELIABILITY, QoSPolicyKind.DURABILITY, QoSPolicyKind.HISTORY,
+    QoSPolicyKind.DEPTH))
 
 
 #: Markers of updates go out at most this often (s): they are for people (RViz renders
@@ -131,15 +139,8 @@ class PlannerNode(Node):
         self.stats = {"received": 0, "planned": 0, "updated": 0, "superseded": 0,
                       "rejected": 0, "failed": 0}
 
-        self.pub_traj = self.create_publisher(JointTrajectory, "joint_trajectory", RELIABLE)
-        self.pub_effort = self.create_publisher(Float64MultiArray, "effort_commands", RELIABLE)
-        self.pub_markers = self.create_publisher(MarkerArray, "~/markers", LATCHED)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE)
-        self.create_subscription(Odometry, "target_release", self._on_release, REQUESTS)
-        self.create_subscription(MarkerArray, "obstacles", self._on_obstacles, LATCHED)
-        # Best effort receives from reliable and best-effort publishers alike.
-        self.create_subscription(JointState, "joint_states", self._on_joint_states,
-                                 qos_profile_sensor_data)
+        self._create_cell_io()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._streamer = TorqueStreamer(self._publish_effort, self._now_ns)
         self._worker = threading.Thread(target=self._work, name="dcnlp-solver", daemon=True)
@@ -147,6 +148,72 @@ class PlannerNode(Node):
         for message in self._pending_errors:
             self._diag("ERROR", message, {})
         self.get_logger().info("ready: waiting for target_release")
+
+    def _create_cell_io(self) -> None:
+        """Create the topics a cell connects to, each with its QoS overridable at start-up.
+
+        ROS 2's own mechanism (``qos_overrides.<topic>.<publisher|subscription>.<policy>``
+        parameters): a tracker that publishes with the sensor-data profile (best effort)
+        never reaches a reliable subscription, and an obstacle publisher with the default
+        profile (volatile) never reaches a transient-local one. Such a peer is named in
+        an ERROR diagnostic with the override that connects it (:meth:`_incompatible`).
+        """
+        def overridden(entity, topic, create):
+            try:
+                return create()
+            except RuntimeError as err:  # rclpy's error for a bad qos_overrides value
+                if "QoS override" not in str(err):
+                    raise
+                policy = re.search(r"policy `(\w+)`", str(err))
+                name = (f"qos_overrides.{self.resolve_topic_name(topic)}.{entity}."
+                        f"{policy.group(1) if policy else '<policy>'}")
+                raise InvalidInputError(
+                    f"bad {name} parameter at start-up: {err} (reliability: reliable or "
+                    "best_effort; durability: volatile or transient_local; history: keep_last "
+                    "or keep_all; depth: a positive integer)") from err
+
+        def pub(kind, topic, qos):
+            return overridden("publisher", topic, lambda: self.create_publisher(
+                kind, topic, qos, qos_overriding_options=OVERRIDABLE,
+                event_callbacks=PublisherEventCallbacks(
+                    incompatible_qos=lambda info: self._incompatible(topic, "publisher", info))))
+
+        def sub(kind, topic, callback, qos):
+            return overridden("subscription", topic, lambda: self.create_subscription(
+                kind, topic, callback, qos, qos_overriding_options=OVERRIDABLE,
+                event_callbacks=SubscriptionEventCallbacks(
+                    incompatible_qos=lambda info: self._incompatible(
+                        topic, "subscription", info))))
+
+        self.pub_traj = pub(JointTrajectory, "joint_trajectory", RELIABLE)
+        self.pub_effort = pub(Float64MultiArray, "effort_commands", RELIABLE)
+        self.pub_markers = self.create_publisher(MarkerArray, "~/markers", LATCHED)
+        sub(Odometry, "target_release", self._on_release, REQUESTS)
+        sub(MarkerArray, "obstacles", self._on_obstacles, LATCHED)
+        # Best effort receives from reliable and best-effort publishers alike.
+        sub(JointState, "joint_states", self._on_joint_states, qos_profile_sensor_data)
+
+    def _incompatible(self, topic: str, entity: str, info) -> None:
+        """Say which peer cannot connect, and which start-up override would connect it."""
+        kind = QoSPolicyKind(info.last_policy_kind)
+        name = self.resolve_topic_name(topic)
+        mine = self.publishers if entity == "publisher" else self.subscriptions
+        qos = next(e.qos_profile for e in mine if e.topic_name == name)
+        policy = kind.name.lower()
+        ours = {QoSPolicyKind.RELIABILITY: qos.reliability.name.lower(),
+                QoSPolicyKind.DURABILITY: qos.durability.name.lower()}.get(kind, "?")
+        fix = {("subscription", QoSPolicyKind.RELIABILITY): "best_effort",
+               ("subscription", QoSPolicyKind.DURABILITY): "volatile",
+               ("publisher", QoSPolicyKind.RELIABILITY): "reliable",
+               ("publisher", QoSPolicyKind.DURABILITY): "transient_local"}.get((entity, kind))
+        peer = "publisher" if entity == "subscription" else "subscription"
+        advice = (f"start the node with -p qos_overrides.{name}.{entity}.{policy}:={fix}, or "
+                  f"give the {peer} {ours} {policy}") if fix else (
+                  f"give the {peer} a {policy} compatible with this {entity}'s")
+        self._throttled_error(
+            f"qos {name} {policy}", f"a {peer} on {name} offers a {policy} incompatible "
+            f"with this node's {entity} ({ours}), so no message passes between them: "
+            f"{advice} ({info.total_count} incompatible so far)")
 
     # -- parameters -------------------------------------------------------------------------
 
