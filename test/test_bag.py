@@ -434,3 +434,33 @@ def test_disk_full_mid_run_is_an_error_keeps_what_was_written_and_planning_goes_
     fixed = tmp_path / "fixed"
     assert replay_main(["recover", str(tmp_path / "full"), str(fixed)]) == 0
     assert replay_main([str(fixed)]) == 0
+
+
+def test_a_recording_stores_the_qos_its_topics_were_overridden_to(tmp_path):
+    """The bag's offered QoS of the node's outputs and its parameters follow qos_overrides."""
+    from rclpy.parameter import Parameter
+
+    from dcnlp_planner.ros.node import PlannerNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=fresh_domain_id())
+    try:
+        node = PlannerNode(context=context, parameter_overrides=[
+            Parameter("record", value=True), Parameter("bag_dir", value=str(tmp_path)),
+            Parameter("bag_name", value="qos"), Parameter("solution_library", value=""),
+            Parameter("qos_overrides./joint_trajectory.publisher.durability",
+                      value="transient_local"),
+            Parameter("qos_overrides./effort_commands.publisher.depth", value=50)])
+        node.shutdown()
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    meta = yaml.safe_load((tmp_path / "qos" / "metadata.yaml").read_text())
+    offered = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]
+               for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]}
+    assert offered["/joint_trajectory"]["durability"] == "transient_local"
+    assert offered["/effort_commands"]["depth"] == 50
+    assert offered["/target_release"]["durability"] == "volatile"
+    params = read_bag(tmp_path / "qos").metadata["dcnlp_planner"]
+    assert json.loads(params["qos_overrides./joint_trajectory.publisher.durability"]) == (
+        "transient_local")

@@ -128,7 +128,6 @@ class PlannerNode(Node):
         self.supervisor = CatchSupervisor(self.planner, self._now_ns,
                                           free_planner=self.free_planner)
         self._warm_up()
-        self._start_recording()
 
         self._obstacles: dict = {}
         self._markers_ns: int | None = None  # when the last plan markers went out
@@ -141,6 +140,9 @@ class PlannerNode(Node):
 
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE)
         self._create_cell_io()
+        # After the topics: the recording stores their QoS as overridden, and the overrides
+        # among the node's parameters.
+        self._start_recording()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._streamer = TorqueStreamer(self._publish_effort, self._now_ns)
         self._worker = threading.Thread(target=self._work, name="dcnlp-solver", daemon=True)
@@ -277,14 +279,16 @@ class PlannerNode(Node):
         """Open the bag when ``record`` is on; a failure is reported, planning goes on."""
         if not self._param("record"):
             return
-        from dcnlp_planner.ros.recorder import NodeRecorder
+        from dcnlp_planner.ros.recorder import NodeRecorder, qos_info
         name = self._param("bag_name") or (time.strftime("dcnlp_%Y%m%d_%H%M%S")
                                            + f"_{os.getpid()}")
         params = {k: json.dumps(v.tolist() if hasattr(v, "tolist") else v)
                   for k, v in self._parameters_as_dict().items()}
         try:
-            self._recorder = NodeRecorder(self._param("bag_dir"), name, self.get_namespace(),
-                                          self.get_name(), params)
+            self._recorder = NodeRecorder(
+                self._param("bag_dir"), name, self.get_namespace(), self.get_name(), params,
+                offered={"joint_trajectory": qos_info(self.pub_traj.qos_profile),
+                         "effort_commands": qos_info(self.pub_effort.qos_profile)})
         except DcnlpError as err:
             self._pending_errors.append(f"recording disabled: {err}")
             return

@@ -24,6 +24,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from typing import Mapping
 
 from rclpy.serialization import serialize_message
 
@@ -44,6 +45,12 @@ RECORDED_TOPICS = {
 }
 
 
+def qos_info(profile) -> QosInfo:
+    """Return the bag's record of an rclpy ``QoSProfile`` (reliability, durability, depth)."""
+    return QosInfo(profile.reliability.name.lower(), profile.durability.name.lower(),
+                   int(profile.depth))
+
+
 def resolve(topic: str, namespace: str, node_name: str) -> str:
     """Fully qualified name of a node-relative topic, as ``ros2 bag record`` stores it."""
     ns = namespace.rstrip("/")
@@ -58,13 +65,15 @@ class NodeRecorder:
     """Records a node's topics to ``bag_dir/<name>`` from a background thread."""
 
     def __init__(self, bag_dir, name: str, namespace: str, node_name: str,
-                 parameters: dict[str, str]) -> None:
+                 parameters: dict[str, str], offered: Mapping[str, QosInfo] | None = None
+                 ) -> None:
+        """``offered``: the QoS the node's own publishers really offer, by topic (overrides)."""
         self.writer = BagWriter(f"{bag_dir}/{name}", name, metadata=parameters)
         self._names = {}
         for topic, (type_name, qos) in RECORDED_TOPICS.items():
             full = resolve(topic, namespace, node_name)
             self._names[topic] = full
-            self.writer.add_topic(full, type_name, qos)
+            self.writer.add_topic(full, type_name, (offered or {}).get(topic, qos))
         self._queue: queue.Queue = queue.Queue(maxsize=100000)
         self._error: str | None = None
         self._thread = threading.Thread(target=self._run, name="dcnlp-recorder", daemon=True)
