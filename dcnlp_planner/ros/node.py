@@ -213,7 +213,8 @@ class PlannerNode(Node):
                   f"give the {peer} {ours} {policy}") if fix else (
                   f"give the {peer} a {policy} compatible with this {entity}'s")
         self._throttled_error(
-            f"qos {name} {policy}", f"a {peer} on {name} offers a {policy} incompatible "
+            f"qos {name} {policy}", f"a {peer} on {name} "
+            f"{'offers' if peer == 'publisher' else 'requests'} a {policy} incompatible "
             f"with this node's {entity} ({ours}), so no message passes between them: "
             f"{advice} ({info.total_count} incompatible so far)")
 
