@@ -529,6 +529,13 @@ def test_incompatible_qos_peers_are_named_with_the_override_that_connects_them()
             *common, Parameter("qos_overrides./loose/target_release.subscription.reliability",
                                value="best_effort")])
         nodes.append(loose)
+        # One node's override is its own: rclpy applies overrides to the profile given.
+        from dcnlp_planner.ros import node as node_module
+        assert node_module.REQUESTS.reliability == ReliabilityPolicy.RELIABLE
+        reliability = {s.topic_name: s.qos_profile.reliability
+                       for n in (strict, loose) for s in n.subscriptions}
+        assert reliability["/target_release"] == ReliabilityPolicy.RELIABLE
+        assert reliability["/loose/target_release"] == ReliabilityPolicy.BEST_EFFORT
         cell = rclpy.create_node("cell", context=context)
         best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         tracker = cell.create_publisher(Odometry, "target_release", best_effort)

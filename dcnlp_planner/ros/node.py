@@ -33,6 +33,7 @@ publishing and recording:
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import re
@@ -174,15 +175,17 @@ class PlannerNode(Node):
                     "best_effort; durability: volatile or transient_local; history: keep_last "
                     "or keep_all; depth: a positive integer)") from err
 
+        # Copies: rclpy applies the overrides to the profile it is given, in place, and the
+        # module's profiles are shared by every node of the process.
         def pub(kind, topic, qos):
             return overridden("publisher", topic, lambda: self.create_publisher(
-                kind, topic, qos, qos_overriding_options=OVERRIDABLE,
+                kind, topic, copy.copy(qos), qos_overriding_options=OVERRIDABLE,
                 event_callbacks=PublisherEventCallbacks(
                     incompatible_qos=lambda info: self._incompatible(topic, "publisher", info))))
 
         def sub(kind, topic, callback, qos):
             return overridden("subscription", topic, lambda: self.create_subscription(
-                kind, topic, callback, qos, qos_overriding_options=OVERRIDABLE,
+                kind, topic, callback, copy.copy(qos), qos_overriding_options=OVERRIDABLE,
                 event_callbacks=SubscriptionEventCallbacks(
                     incompatible_qos=lambda info: self._incompatible(
                         topic, "subscription", info))))
