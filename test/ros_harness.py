@@ -109,6 +109,16 @@ def release_msg(stamp, position, velocity=(0.0, 0.0, 0.0), frame="base_link"):
     return msg
 
 
+def tear_down(context, nodes, spinner) -> None:
+    """Shut the planner nodes down, then stop the spinner (or the context, if none spun)."""
+    for n in nodes:
+        n.shutdown()
+    if spinner is not None:
+        spinner.stop()
+    else:
+        rclpy.shutdown(context=context)
+
+
 class Spinner(BackgroundSpinner):
     """Spins nodes in a background thread; ``stop()`` joins it, then tears everything down."""
 

@@ -270,7 +270,7 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
     from rcl_interfaces.msg import Log
     from rclpy.parameter import Parameter
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from ros_harness import ahead, fresh_domain_id, Listener, release_msg, Spinner
+    from ros_harness import ahead, fresh_domain_id, Listener, release_msg, Spinner, tear_down
 
     from dcnlp_planner.ros.node import PlannerNode
 
@@ -330,12 +330,7 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
         assert first["mode"] == "head_start" and first["status"] == "provisional"
         assert first["start"] == "library"
     finally:
-        for n in nodes:
-            n.shutdown()
-        if spinner is not None:
-            spinner.stop()
-        else:
-            rclpy.shutdown(context=context)
+        tear_down(context, nodes, spinner)
 
 
 def test_map_cli_json_contract_and_plots(tmp_path):

@@ -24,7 +24,8 @@ import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from ros_harness import ahead, fresh_domain_id, Listener, PAPER, release_msg, Spinner
+from ros_harness import (ahead, fresh_domain_id, Listener, PAPER, release_msg, Spinner,
+                         tear_down)
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dcnlp_planner.core.model import ArmModel
@@ -561,9 +562,4 @@ def test_incompatible_qos_peers_are_named_with_the_override_that_connects_them()
         assert there.wait_for(lambda lst: lst.trajectories, 20)
         assert loose.stats["received"] == 1 and strict.stats["received"] == 0
     finally:
-        for n in nodes:
-            n.shutdown()
-        if spinner is not None:
-            spinner.stop()
-        else:
-            rclpy.shutdown(context=context)
+        tear_down(context, nodes, spinner)
