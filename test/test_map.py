@@ -504,3 +504,20 @@ def test_a_full_plan_says_why_the_library_did_not_start_it(serial_map):
         else:
             assert first.plan.mode == "full" and first.values["start"] == "cold"
             assert words in first.values["library"]
+            assert first.values["head_start"].startswith("none: ") and (
+                words in first.values["head_start"])
+
+    class Slow(FakeClock):
+        """Time that runs 2 ms a reading: the head start's checks outlast its 1 ms."""
+
+        def __call__(self) -> int:
+            self.now_ns += 2_000_000
+            return super().__call__()
+
+    planner.reset()
+    sup = CatchSupervisor(planner, Slow(), SupervisorSettings(
+        start_from="home", latency_budget_s=0.06, head_start_latency_s=0.001))
+    sup.on_estimate(BallEstimate(0, T0, paper, "ball"))
+    first = sup.step()
+    assert first.plan.mode == "full"
+    assert "ended after its start time" in first.values["head_start"]

@@ -563,8 +563,8 @@ class CatchSupervisor:
             return self.free_planner
         return self.planner
 
-    def _head_start(self, est, target, in_force, joints, values) -> Outcome | None:
-        """Start a new ball's arm at once on the nearest mapped plan; None when none fits.
+    def _head_start(self, est, target, in_force, joints, values) -> Outcome | str:
+        """Start a new ball's arm at once on the nearest mapped plan; else say why not.
 
         A full solve's budget (50-100 ms at n = 30 here) is time the ball falls while the
         arm waits, and it costs the catch: the paper's drop planned 80 ms late takes J = 58
@@ -580,15 +580,18 @@ class CatchSupervisor:
             # A ball that cannot be caught gets no head start: the full path refuses it.
             validate_request(self.planner.model, self.planner.config, request)
             sol = self.planner.library_plan(request)
-        except DcnlpError:
-            return None
-        if sol is None or self.clock_ns() > start_ns:
-            return None
+        except DcnlpError as err:
+            return f"none: {err}"
+        if sol is None:
+            return f"none: {self.planner.library.why_not(request) or 'its mapped plan fails'}"
+        late = "none: its checks ended after its start time (head_start_latency_s)"
+        if self.clock_ns() > start_ns:
+            return late
         self._plan_values(est, sol, start_ns, source, "head_start", 1, values)
         outcome = self._checked(est, target, sol, start_ns, source, "head_start", values,
                                 deadline_ns=start_ns)
         if outcome.kind != "publish":
-            return None
+            return late if self.clock_ns() > start_ns else f"none: {outcome.message}"
         with self._lock:
             self._retry = self._retry or self._newest is est
         return outcome
@@ -599,8 +602,10 @@ class CatchSupervisor:
         if (not tracking and self.settings.head_start and self.planner.library is not None
                 and self._splice("full", est) > est.stamp_ns):
             started = self._head_start(est, target, in_force, joints, dict(values))
-            if started is not None:
+            if isinstance(started, Outcome):
                 return started
+            # Said in the full plan's diagnostic: why this ball waited for it.
+            values["head_start"] = started
         began = time.perf_counter()
         start_ns = self._splice("full", est)
         # Still the same ball: splice into the plan in force even when start_from is home.
