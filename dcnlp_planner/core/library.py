@@ -312,23 +312,26 @@ class SolutionLibrary:
 
     def why_not(self, request: InterceptRequest) -> str | None:
         """Return None when :meth:`lookup` finds a start for ``request``, else why not."""
+        return self._nearest(request)[0]
+
+    def _nearest(self, request: InterceptRequest) -> tuple[str | None, np.ndarray | None]:
+        """Apply the rule of :meth:`lookup` and :meth:`why_not`: (why not or None, distances)."""
         reason = self.applies_to(request) if len(self) else "the map has no catchable row"
         if reason is not None:
-            return reason
-        nearest = float(self.distances(request).min())
+            return reason, None
+        d = self.distances(request)
+        nearest = float(d.min())
         if not nearest <= self.max_distance_m:
             return (f"no mapped ball within {self.max_distance_m:g} m (library distance; the "
-                    f"nearest is {nearest:.3g} m)")
-        return None
+                    f"nearest is {nearest:.3g} m)"), d
+        return None, d
 
     def lookup(self, request: InterceptRequest) -> LibraryMatch | None:
         """Return the nearest catchable row's primal-dual point, or None when none is near."""
-        if not len(self) or self.applies_to(request) is not None:
+        reason, d = self._nearest(request)
+        if reason is not None:
             return None
-        d = self.distances(request)
         best = int(np.argmin(d))
-        if not d[best] <= self.max_distance_m:
-            return None
         near = np.flatnonzero(d <= min(d[best] + ALTERNATIVE_M, self.max_distance_m))
         cheapest = int(near[np.argmin(self._cost[near])])
         alternative = None
