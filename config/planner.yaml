@@ -16,8 +16,8 @@
     solver.max_cpu_time_s: 2.0       # (start-up)
     solver.derivatives: compiled     # (start-up) compiled C cached on disk, or sx
     solver.nlp_solver: ipopt         # (start-up) ipopt | fatrop (falls back to ipopt)
-    solver.update_solver: fatrop     # (start-up) updates: fatrop (falls back to ipopt) | ipopt
-    solver.update_iterations: 1      # (start-up) real-time iterations per update (fatrop); 0 = converge each update
+    solver.update_solver: newton     # (start-up) updates: newton (our Newton step; fatrop where it cannot) | fatrop (falls back to ipopt) | ipopt
+    solver.update_iterations: 1      # (start-up) real-time iterations per update (Newton steps); 0 = converge each update
     solver.obstacle_free_twin: true  # (start-up) plans run on a twin NLP without obstacle slots while no sphere is known
     clearance_m: 0.02                # margin kept from every sphere
     tf_min_s: 0.05

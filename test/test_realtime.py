@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Updates spliced into a plan in force: the fatrop update solver and the fast check."""
+"""Updates spliced into a plan in force: our Newton step, fatrop, and the fast check."""
 
 import numpy as np
 import pytest
@@ -30,6 +30,13 @@ OBSTACLE = Sphere((0.761, -1.058, -1.486), 0.5)
 
 @pytest.fixture(scope="module")
 def hs50():
+    return InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1,
+                                          update_solver="fatrop"))
+
+
+@pytest.fixture(scope="module")
+def newton50():
+    # The default update solver: our Newton step, fatrop where it does not apply.
     return InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1))
 
 
@@ -59,7 +66,7 @@ def _update(planner, radius, moved, dt=0.03):
 @pytest.mark.parametrize("radius, moved", [(0.0, (0.01, -0.01, 0.005)),
                                            (0.5, (-0.02, 0.01, 0.0))])
 def test_fatrop_updates_reach_ipopts_answer(hs50, radius, moved):
-    # The default update solver: fatrop on the Hermite-Simpson gap-closing form.
+    # fatrop on the Hermite-Simpson gap-closing form.
     assert hs50.update_solver == "fatrop"
     req, guess, upd = _update(hs50, radius, moved)
     ref = hs50.solve_from_start(req, guess, warm=True)  # IPOPT, the full solver
@@ -70,6 +77,93 @@ def test_fatrop_updates_reach_ipopts_answer(hs50, radius, moved):
     assert np.max(np.abs(upd.q - ref.q)) < 1e-3
     assert upd.intercept_error_m < 1e-3 and upd.max_constraint_violation <= 1e-6
     assert upd.min_clearance_m >= -1e-6
+
+
+@pytest.mark.parametrize("radius, moved", [(0.0, (0.01, -0.01, 0.005)),
+                                           (0.5, (-0.02, 0.01, 0.0))])
+def test_newton_updates_reach_ipopts_answer(newton50, radius, moved):
+    # With no inequality active (the 0.5 m sphere is near, but its multipliers are ~1e-8),
+    # our Newton steps converge to IPOPT's optimum on the standard form.
+    assert newton50.update_solver == "newton"
+    req, guess, upd = _update(newton50, radius, moved)
+    ref = newton50.solve_from_start(req, guess, warm=True)
+    assert upd.status == ref.status == "solved"
+    assert upd.nlp_solver == "newton" and ref.nlp_solver == "ipopt"
+    assert upd.iterations <= 5  # quadratic convergence from the shifted plan
+    assert upd.cost == pytest.approx(ref.cost, rel=1e-8)
+    assert upd.tf_s == pytest.approx(ref.tf_s, abs=1e-8)
+    assert np.max(np.abs(upd.q - ref.q)) < 1e-7
+    assert upd.max_constraint_violation <= 1e-8 and upd.min_clearance_m >= 0.0
+    # Its multipliers are the optimum's too: the costates, and the obstacle's (zero).
+    assert np.max(np.abs(upd.costates - ref.costates)) < 1e-5 * np.max(np.abs(ref.costates))
+    assert np.all(np.abs(upd.obstacle_multipliers) < 1e-6)
+
+
+def test_newton_holds_tf_at_an_active_bound_with_iptopts_multiplier():
+    # tf_max below the free optimum (0.58 s): t_f sits on its bound, and the step holds it
+    # there with the multiplier IPOPT finds.
+    planner = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1, tf_max_s=0.55))
+    req, guess, upd = _update(planner, 0.0, (0.01, -0.01, 0.005))
+    ref = planner.solve_from_start(req, guess, warm=True)
+    assert upd.status == ref.status == "solved" and upd.nlp_solver == "newton"
+    assert upd.tf_s == 0.55 and ref.tf_s == pytest.approx(0.55, abs=1e-7)
+    assert upd.cost == pytest.approx(ref.cost, rel=1e-7)
+    assert upd.warm_start.lam_w[-1] == pytest.approx(ref.warm_start.lam_w[-1], rel=1e-5)
+    assert upd.warm_start.lam_w[-1] > 0  # IPOPT's sign: an upper bound
+
+
+def test_newton_leaves_active_inequalities_to_fatrop():
+    # A torque limit the optimum reaches (its |tau| is 14 N m unlimited): the step, which
+    # has no inequalities, is not taken, and fatrop's interior point solves the update.
+    planner = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1, torque_limit_nm=12.0))
+    req, guess, upd = _update(planner, 0.0, (0.01, -0.01, 0.005))
+    ref = planner.solve_from_start(req, guess, warm=True)
+    assert upd.status == ref.status == "solved" and upd.nlp_solver == "fatrop"
+    assert np.max(np.abs(upd.tau)) == pytest.approx(12.0, abs=1e-5)
+    assert upd.cost == pytest.approx(ref.cost, rel=1e-4)
+
+
+def test_a_newton_step_keeps_an_optimum_and_its_multipliers(newton50):
+    # The step's fixed point is the KKT point of the gap-closing NLP, multipliers included,
+    # and the multiplier maps between the two layouts are inverse to each other.
+    sol = newton50.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))), warm=False)
+    newton50._build_updates()
+    step, to_gap = newton50._newton
+    gap = newton50._gap
+    p = newton50.parameter_vector(sol.request)
+    x = sol.warm_start.w[gap.to_gap]
+    lam = np.asarray(to_gap(x, p, sol.warm_start.lam_g, 0.0)).ravel()
+    back = np.asarray(gap.multipliers(x, p, lam)).ravel()
+    assert np.max(np.abs(back - sol.warm_start.lam_g)) < 1e-9 * np.max(np.abs(back))
+    x_next, lam_next, _, pivot, inf_pr = (np.asarray(a).ravel() for a in
+                                          step(x, p, lam, 0.0, 0.0))
+    assert pivot.item() > 0 and inf_pr.item() < 1e-8
+    # IPOPT stopped at its tolerance; one step takes that point to the exact one, and the
+    # next stays put.
+    scale = np.max(np.abs(x))
+    assert np.max(np.abs(x_next - x)) < 1e-7 * scale
+    assert np.max(np.abs(lam_next - lam)) < 1e-5 * np.max(np.abs(lam))
+    again, lam_again = (np.asarray(a).ravel() for a in step(x_next, p, lam_next, 0.0, 0.0)[:2])
+    assert np.max(np.abs(again - x_next)) < 1e-10 * scale  # rounding (KKT cond. ~1e7)
+    assert np.max(np.abs(lam_again - lam_next)) < 1e-8 * np.max(np.abs(lam))
+
+
+def test_newton_converges_quadratically(newton50):
+    # Residuals before each step: each at most a constant times the square of the last.
+    req, guess, _ = _update(newton50, 0.0, (0.02, -0.01, 0.01))
+    step, to_gap = newton50._newton
+    gap = newton50._gap
+    p = newton50.parameter_vector(req)
+    x = guess.w[gap.to_gap]
+    lam = np.asarray(to_gap(x, p, guess.lam_g, 0.0)).ravel()
+    residuals = []
+    for _ in range(5):
+        x, lam, _, _, inf_pr = (np.asarray(a).ravel() for a in step(x, p, lam, 0.0, 0.0))
+        residuals.append(inf_pr.item())
+    # Measured: 0.30 (the shifted plan), 0.17, 4.5e-4, 4.2e-9, then rounding.
+    assert residuals[-1] < 1e-11
+    for before, after in zip(residuals[1:3], residuals[2:4]):
+        assert after <= 0.1 * before ** 2
 
 
 def test_a_capped_fatrop_update_falls_back_to_ipopt():
@@ -89,17 +183,30 @@ def test_update_solver_falls_back_where_a_scheme_has_no_gap_form():
         PlannerConfig(update_solver="rti")
 
 
+_RTI30 = {}
+
+
+def _rti30(solver: str) -> InterceptPlanner:
+    if solver not in _RTI30:
+        _RTI30[solver] = InterceptPlanner(PlannerConfig(
+            segments=30, max_obstacles=1, update_iterations=1, update_solver=solver))
+    return _RTI30[solver]
+
+
 @pytest.fixture(scope="module")
 def rti30():
-    return InterceptPlanner(PlannerConfig(segments=30, max_obstacles=1, update_iterations=1))
+    return _rti30("newton")
 
 
+@pytest.mark.parametrize("solver", ["newton", "fatrop"])
 @pytest.mark.parametrize("radius", [0.0, 0.5])
-def test_one_real_time_iteration_is_a_plan_judged_by_what_its_torques_do(rti30, radius):
+def test_one_real_time_iteration_is_a_plan_judged_by_what_its_torques_do(solver, radius):
+    rti30 = _rti30(solver)
     req, guess, upd = _update(rti30, radius, (0.01, -0.01, 0.005))
-    # Cut off after one iteration: not converged, so never "solved", but usable.
+    # Cut off after one iteration (one Newton step, or one fatrop iteration): not
+    # converged, so never "solved", but usable.
     assert upd.status == "iterated" and upd.usable and not upd.succeeded
-    assert upd.nlp_solver == "fatrop" and upd.max_constraint_violation > 1e-6
+    assert upd.nlp_solver == solver and upd.max_constraint_violation > 1e-6
     # Its torques, integrated by CVODES (not the fixed-step check that accepted it), catch
     # the ball and clear the sphere.
     sim = rti30.simulator.simulate(req.start_state, upd.tau, upd.tf_s, 9.81)
@@ -179,13 +286,13 @@ def test_the_twin_without_slots_gives_the_same_update_from_the_main_nlps_plan(rt
     guess = shifted_guess(free30.nlp, first, dt)
     assert np.any(guess.lam_g)  # the dual warm start survives the change of layout
     twin = free30.solve_from_start(req, guess, warm=True, update=True, fallback=False)
-    assert twin.usable and twin.nlp_solver == "fatrop"
+    assert twin.usable and twin.nlp_solver == main.nlp_solver == "newton"
     # A parked slot constrains nothing, so both NLPs have the same optimum (IPOPT, to
-    # convergence); one interior-point iteration differs only by the slot's barrier term.
+    # convergence), and the same Newton step, which leaves inactive slots out.
     converged = [p.solve_from_start(req, shifted_guess(p.nlp, first, dt), warm=True)
                  for p in (rti30, free30)]
     assert all(c.succeeded for c in converged)
     assert converged[1].cost == pytest.approx(converged[0].cost, rel=1e-7)
     assert np.max(np.abs(converged[1].q - converged[0].q)) < 1e-6
-    assert twin.cost == pytest.approx(main.cost, rel=1e-3)
-    assert np.max(np.abs(twin.q - main.q)) < 1e-3
+    assert twin.cost == pytest.approx(main.cost, rel=1e-9)
+    assert np.max(np.abs(twin.q - main.q)) < 1e-9

@@ -105,13 +105,13 @@ def test_the_stream_is_planned_once_and_then_updated(tracked):
     # fail to converge within update_max_iter: issue 11 keeps that open.)
     assert modes.count("update") >= 1, [d.status[0].message for _, d in diags]
     assert len(trajs) == len(modes)
-    # Updates come from fatrop (the default update solver), full plans from IPOPT; a
-    # diagnostic names which.
+    # Updates come from our Newton step (the default update solver), full plans from
+    # IPOPT; a diagnostic names which.
     solvers = [(diagnostic_values(d).get("mode"), diagnostic_values(d).get("nlp_solver"))
                for _, d in diags
                if "planned" in d.status[0].message or "updated" in d.status[0].message]
     assert solvers[0] == ("full", "ipopt")
-    assert ("update", "fatrop") in solvers, solvers
+    assert ("update", "newton") in solvers, solvers
     # Each update comes from a newer estimate and starts later.
     stamps = [time_to_ns(t.header.stamp) for _, t in trajs]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)

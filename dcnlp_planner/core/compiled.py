@@ -42,7 +42,7 @@ import numpy as np
 from dcnlp_planner.errors import ConfigurationError
 
 LOG = logging.getLogger(__name__)
-_FLAGS = ("-O2", "-fPIC", "-shared")
+_FLAGS = ("-fPIC", "-shared")
 
 
 def cache_dir() -> Path:
@@ -62,11 +62,12 @@ def compiler() -> str | None:
     return None
 
 
-def compile_functions(name: str, functions: list[ca.Function]) -> tuple[dict, bool]:
+def compile_functions(name: str, functions: list[ca.Function],
+                      optimization: str = "-O2") -> tuple[dict, bool]:
     """Generate C for ``functions``, compile it (or reuse the cached library) and load it.
 
-    Returns ({name: external Function}, whether the library came from the cache).
-    Raises :class:`ConfigurationError` when no C compiler works.
+    ``optimization``: gcc's level. Returns ({name: external Function}, whether the library
+    came from the cache). Raises :class:`ConfigurationError` when no C compiler works.
     """
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in functions:
@@ -76,7 +77,8 @@ def compile_functions(name: str, functions: list[ca.Function]) -> tuple[dict, bo
     if cc is None:
         raise ConfigurationError("no C compiler (cc or gcc, or $CC) found to compile the NLP's "
                                  "derivatives: install gcc, or set derivatives to 'sx'")
-    key = hashlib.sha256((source + cc + " ".join(_FLAGS) + ca.__version__).encode())
+    flags = (optimization, *_FLAGS)
+    key = hashlib.sha256((source + cc + " ".join(flags) + ca.__version__).encode())
     directory = cache_dir()
     library = directory / f"{name}_{key.hexdigest()[:20]}.so"
     cached = library.is_file()
@@ -90,7 +92,7 @@ def compile_functions(name: str, functions: list[ca.Function]) -> tuple[dict, bo
             c_file = Path(tmp) / f"{name}.c"
             c_file.write_text(source)
             out = Path(tmp) / library.name
-            proc = subprocess.run([cc, *_FLAGS, str(c_file), "-o", str(out), "-lm"],
+            proc = subprocess.run([cc, *flags, str(c_file), "-o", str(out), "-lm"],
                                   capture_output=True, text=True)
             if proc.returncode != 0:
                 raise ConfigurationError(f"compiling the NLP's derivatives with {cc} failed: "

@@ -43,6 +43,7 @@ import casadi as ca
 import numpy as np
 
 from dcnlp_planner.core.compiled import compile_functions, hessian_triplets, sparse_from_triplets
+from dcnlp_planner.core.rti import build_newton_step, StageExpressions, StageLayout
 from dcnlp_planner.errors import ConfigurationError
 
 
@@ -59,6 +60,13 @@ class GapClosingNlp:
     tf_columns: np.ndarray    # every copy of t_f in w_gap
     multipliers: ca.Function  # (w_gap, p, lam_g_gap) -> lam_g_std
     cached: bool
+    #: Every compiled function by name (``nlp_jac_g``, ``nlp_hess_l``, ...), for solvers
+    #: of our own that step on the same derivatives fatrop loads.
+    functions: dict | None = None
+    #: Index arrays of the stage structure: ``v_index`` (n_v, n) the stage variables,
+    #: ``gap_rows`` (7, n), ``path_rows`` (n_path, n), ``start_rows``, ``end_rows``, and
+    #: ``n_path_eq`` (the path rows that are equalities, first in each stage).
+    layout: dict | None = None
 
 
 def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: int,
@@ -250,7 +258,17 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
                     ["x", "p", "lam_f", "lam_g"], ["f", "g", "grad_gamma_x", "grad_gamma_p"]),
         multipliers,
     ]
-    compiled, cached = compile_functions(name, oracle_fns)
+    # Our own real-time iteration (dcnlp_planner.core.rti) on the same stages.
+    oracle_fns += build_newton_step(
+        StageExpressions({key: ext[f"{name}_{key}"] for key in ("F", "path", "jac", "hess")},
+                         v, ps, f_next, path, cost, n_path_eq, a_at, jac_next, end, p, c),
+        StageLayout(v_index, next_index, end_index, gap_rows, path_rows,
+                    row_start[0] + 7 + np.arange(start_rows),
+                    int(row_start[n]) + np.arange(c.shape[0]), n_g),
+        n, w, pm, lam_g)
+    # -O1: the Newton step's long straight-line stage kernels take gcc -O2 1.5x as long
+    # (12.7 against 8.4 s at n = 30), and ran no faster (0.70 against 0.66 ms a step).
+    compiled, cached = compile_functions(name, oracle_fns, "-O1")
     nx = [7] * (n + 1)
     nu = [3 + n_z] * n + [0]
     ng = [start_rows + n_path] + [n_path] * (n - 1) + [c.shape[0]]
@@ -261,4 +279,8 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
     }
 
     return GapClosingNlp(compiled["nlp"], options, lbg, ubg, to_gap, from_gap, tf_columns,
-                         compiled["to_standard_multipliers"], cached)
+                         compiled["to_standard_multipliers"], cached, compiled,
+                         {"v_index": v_index, "gap_rows": gap_rows, "path_rows": path_rows,
+                          "start_rows": row_start[0] + 7 + np.arange(start_rows),
+                          "end_rows": int(row_start[n]) + np.arange(c.shape[0]),
+                          "end_index": end_index, "n_path_eq": n_path_eq})

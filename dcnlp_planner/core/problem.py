@@ -33,7 +33,7 @@ from dcnlp_planner.core.model import STANDARD_GRAVITY_M_S2, ArmModel
 
 SCHEMES = ("hermite-simpson", "trapezoidal", "euler")
 DYNAMICS_FORMS = ("implicit", "explicit")
-UPDATE_SOLVERS = ("fatrop", "ipopt")
+UPDATE_SOLVERS = ("newton", "fatrop", "ipopt")
 COLLISION_MODELS = ("links", "points")
 DERIVATIVE_MODES = ("compiled", "sx")
 NLP_SOLVERS = ("fatrop", "ipopt")
@@ -168,11 +168,13 @@ class PlannerConfig:
     #: the gap-closing form, IPOPT as its fallback). fatrop halves Case 0 but needs more
     #: iterations, and can end in another local minimum, when obstacles are active.
     nlp_solver: str = "ipopt"
-    #: How an update spliced into a plan in force is solved: "fatrop" (its stage-wise
-    #: Riccati recursion on the gap-closing form, IPOPT its fallback: 14.5 ms against
-    #: IPOPT's 19.7 at n = 50, the same J; README, Speed) or "ipopt". Schemes without a
-    #: gap-closing form (explicit dynamics with trapezoidal or Hermite-Simpson) use IPOPT.
-    update_solver: str = "fatrop"
+    #: How an update spliced into a plan in force is solved: "newton" (our own exact-Hessian
+    #: SQP step, condensed and compiled, :mod:`dcnlp_planner.core.rti`; fatrop where an
+    #: inequality is active or the step fails, then IPOPT), "fatrop" (its stage-wise
+    #: Riccati recursion on the gap-closing form, IPOPT its fallback) or "ipopt". Schemes
+    #: without a gap-closing form (explicit dynamics with trapezoidal or Hermite-Simpson)
+    #: use IPOPT.
+    update_solver: str = "newton"
 
     def without_slots(self) -> PlannerConfig:
         """Return this config without obstacle slots: the twin NLP for when none is known.

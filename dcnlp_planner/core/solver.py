@@ -48,6 +48,13 @@ _FEASIBILITY_TOL = 1e-6
 #: the same motion. Converged plans at n = 30 show 1.2e-3 (the discretization), one
 #: real-time iteration 3.4e-3 along a noisy tracked drop (measured, 166 updates).
 ITERATE_MAX_PATH_ERROR_RAD = 0.01
+#: Our Newton step leaves inequalities out (dcnlp_planner.core.rti): it is taken only from a
+#: start whose obstacle rows and bounds all have multipliers below this (an interior-point
+#: optimum leaves about 1e-8 on an inactive one), and its result must satisfy them all.
+NEWTON_INACTIVE_MULTIPLIER = 1.0e-5
+#: A Newton step this small (relative to the largest entry of w) from a point whose equality
+#: residuals are below the solver tolerance ends the iteration as converged.
+NEWTON_STEP_TOL = 1.0e-9
 
 #: Statuses of a plan that may be sent (:attr:`Solution.usable`): solved, or a real-time
 #: iterate that passed the open-loop check.
@@ -285,6 +292,7 @@ class InterceptPlanner:
         self._capped: dict = {}
         self._updates_built = False
         self._fatrop_update = None
+        self._newton = None
 
     def _build_updates(self) -> None:
         """Build the update solver on first use.
@@ -300,14 +308,18 @@ class InterceptPlanner:
         # fixed-step check about 1 ms, and they agree to 1e-8 (test_realtime.py).
         if self.verify:
             self._update_check = OpenLoopSimulator(self.model, cfg.segments, method="rk4")
-        if cfg.update_solver != "fatrop":
+        if cfg.update_solver == "ipopt":
             return
         if self._gap is None:
             self._gap = self.nlp.gap_closing()
         if self._gap is not None:
+            # fatrop stays built under "newton": it takes the updates the step cannot.
             self._fatrop_update = ca.nlpsol(
                 "dcnlp_fatrop_update", "fatrop", self._gap.nlp,
                 {**self._gap.options, **_fatrop_options(cfg, True, self._update_cap)})
+            if cfg.update_solver == "newton":
+                self._newton = (self._gap.functions["newton_step"],
+                                self._gap.functions["to_gap_multipliers"])
 
     @property
     def _update_cap(self) -> int:
@@ -316,8 +328,10 @@ class InterceptPlanner:
 
     @property
     def update_solver(self) -> str:
-        """What solves updates: "fatrop" or "ipopt" (``PlannerConfig.update_solver``)."""
+        """What solves updates: "newton", "fatrop" or "ipopt" (``PlannerConfig.update_solver``)."""
         self._build_updates()
+        if self._newton is not None:
+            return "newton"
         return "fatrop" if self._fatrop_update is not None else "ipopt"
 
     # -- layout ----------------------------------------------------------------------------
@@ -534,10 +548,20 @@ class InterceptPlanner:
         # Updates are checked by the fast fixed-step integration (see _build_updates).
         check = self._update_check if update else None
         fatrop_update = update and dual and fatrop and self._fatrop_update is not None
+        iterate = fatrop_update and self.config.update_iterations > 0
+        if fatrop_update and self._newton is not None:
+            run = self._run_newton(w0, p, lbw, ubw, start, self._update_cap)
+            if run is not None:
+                result, stats, spent = run
+                done = self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
+                                    tf_bounds, start, check, accept_iterate=iterate)
+                if done.usable:
+                    return done
+                LOG.debug("the Newton update ended %s; solving it with fatrop", done.status)
         if fatrop_update or (self._fatrop_all and not capped):
-            result, stats, spent = self._run_fatrop(w0, p, lbw, ubw, warm_started,
-                                                    fatrop_update)
-            iterate = fatrop_update and self.config.update_iterations > 0
+            result, stats, took = self._run_fatrop(w0, p, lbw, ubw, warm_started,
+                                                   fatrop_update)
+            spent += took
             if (stats["success"] or stats["return_status"] == "Maximum_CpuTime_Exceeded"
                     or not fallback or iterate):
                 done = self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
@@ -556,7 +580,10 @@ class InterceptPlanner:
 
     def real_time_iteration(self, request: InterceptRequest, start: WarmStart,
                             iterations: int = 1) -> Solution:
-        """At most ``iterations`` fatrop iterations from ``start`` (e.g. a shifted plan).
+        """At most ``iterations`` update iterations from ``start`` (e.g. a shifted plan).
+
+        Newton steps of :mod:`dcnlp_planner.core.rti` under ``update_solver: newton`` (where
+        they apply, else fatrop's), fatrop iterations under ``update_solver: fatrop``.
 
         An update's solve cut off after a fixed number of iterations, as ``dcnlp bench``
         measures it (the node's updates do the same with ``update_iterations``). A cut-off
@@ -566,8 +593,9 @@ class InterceptPlanner:
         """
         self._build_updates()
         if self._gap is None or self._fatrop_update is None:
-            raise ConfigurationError("real-time iterations need fatrop for updates "
-                                     "(update_solver: fatrop, implicit dynamics)")
+            raise ConfigurationError("real-time iterations need the gap-closing form for "
+                                     "updates (update_solver: newton or fatrop, implicit "
+                                     "dynamics)")
         solver = self._capped.get(("rti", iterations))
         if solver is None:
             solver = ca.nlpsol(f"dcnlp_rti_{iterations}", "fatrop", self._gap.nlp,
@@ -578,11 +606,86 @@ class InterceptPlanner:
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(bounds, self.config.torque_limit_nm,
                                    self.config.velocity_limit_rad_s)
-        result, stats, spent = self._run_fatrop(np.clip(start.w, lbw, ubw), p, lbw, ubw, True,
-                                                solver=solver, max_iter=iterations)
+        w0 = np.clip(start.w, lbw, ubw)
+        run = (self._run_newton(w0, p, lbw, ubw, start, iterations)
+               if self._newton is not None else None)
+        if run is None:
+            run = self._run_fatrop(w0, p, lbw, ubw, True, solver=solver, max_iter=iterations)
+        result, stats, spent = run
         return replace(self._finish(request, result, stats, spent, True, p, lbw, ubw, bounds,
                                     start, self._update_check, accept_iterate=True),
                        start="warm")
+
+    def _run_newton(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
+                    start: WarmStart, max_iter: int) -> tuple[dict, dict, float] | None:
+        """At most ``max_iter`` of our Newton steps from ``start``; None where they do not apply.
+
+        They apply from a primal-dual start with no inequality active (see
+        :data:`NEWTON_INACTIVE_MULTIPLIER`) but ``t_f``'s bounds, while every step's
+        factorisation is positive definite, and when the result satisfies every bound and
+        obstacle row: otherwise the caller solves with fatrop. ``t_f`` is an active set of
+        one: held at the bound its multiplier says is active, released when the multiplier
+        changes sign, and held at a bound that a free step would cross. The result is in the
+        planner's layout, as fatrop's.
+        """
+        step, to_gap = self._newton
+        gap, nlp = self._gap, self.nlp
+        inactive = NEWTON_INACTIVE_MULTIPLIER
+        obstacle_rows = (np.concatenate(nlp.obstacle_rows) if nlp.obstacle_rows
+                         else np.zeros(0, dtype=int))
+        if (start.lam_g.shape != (nlp.n_g,) or np.max(np.abs(start.lam_w[:-1])) > inactive
+                or (obstacle_rows.size and np.max(np.abs(start.lam_g[obstacle_rows]))
+                    > inactive)):
+            return None
+        began = time.perf_counter()
+        tf_lo, tf_hi = float(lbw[-1]), float(ubw[-1])
+        lam_tf = float(start.lam_w[-1])
+        # IPOPT's sign: negative at an active lower bound, positive at an active upper one.
+        held = None if abs(lam_tf) <= inactive else (tf_lo if lam_tf < 0 else tf_hi)
+        x = w0[gap.to_gap]
+        lam = np.asarray(to_gap(x, p, start.lam_g, lam_tf)).ravel()
+        converged, done = False, 0
+        for done in range(1, max_iter + 1):
+            for _ in range(2):  # at most one change of t_f's active set per step
+                out = step(x, p, lam, held is not None, held if held is not None else 0.0)
+                x_new = np.asarray(out[0]).ravel()
+                new_lam_tf, pivot, inf_pr = float(out[2]), float(out[3]), float(out[4])
+                tf_new = float(x_new[6])
+                if held is None and not tf_lo <= tf_new <= tf_hi:
+                    held = tf_lo if tf_new < tf_lo else tf_hi
+                elif held is not None and new_lam_tf * (1.0 if held == tf_hi else -1.0) < 0:
+                    held = None
+                else:
+                    break
+            else:
+                return None  # t_f's active set does not settle: fatrop's interior point
+            if not (pivot > 0.0 and np.all(np.isfinite(x_new))):
+                return None  # not a step toward a minimum: fatrop's inertia correction is
+            moved = float(np.max(np.abs(x_new - x)))
+            x, lam = x_new, np.asarray(out[1]).ravel()
+            lam_tf = new_lam_tf if held is not None else 0.0
+            if (moved <= NEWTON_STEP_TOL * (1.0 + float(np.max(np.abs(x))))
+                    and inf_pr <= self.config.tol):
+                converged = True
+                break
+        w = x[gap.from_gap]
+        if np.any(w < lbw - _FEASIBILITY_TOL) or np.any(w > ubw + _FEASIBILITY_TOL):
+            return None
+        if obstacle_rows.size:
+            g = np.asarray(nlp.constraints(w, p)).ravel()
+            if np.any(g[obstacle_rows] < -_FEASIBILITY_TOL):
+                return None
+        lam_g = np.asarray(gap.multipliers(x, p, lam)).ravel()
+        elapsed = time.perf_counter() - began
+        tau, tf = w[nlp.torque_columns], w[-1]
+        lam_w = np.zeros_like(w)
+        lam_w[-1] = lam_tf
+        result = {"x": w, "f": 0.5 * tf / self.config.segments * float(tau @ tau),
+                  "lam_x": lam_w, "lam_g": lam_g}
+        stats = {"success": converged, "iter_count": done, "solver": "newton",
+                 "return_status": ("Solve_Succeeded" if converged
+                                   else "Maximum_Iterations_Exceeded")}
+        return result, stats, elapsed
 
     def _run_fatrop(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
                     warm: bool, update: bool = False, solver=None,
@@ -658,7 +761,7 @@ class InterceptPlanner:
             2.0 * (o.radius_m + cfg.clearance_m) * float(obstacle_mult[:, j].sum())
             for j, o in enumerate(request.obstacles))
         iterations = int(stats.get("iter_count", 0))
-        solver_name = "fatrop" if stats.get("solver") == "fatrop" else "IPOPT"
+        solver_name = {"fatrop": "fatrop", "newton": "Newton"}.get(stats.get("solver"), "IPOPT")
         point = WarmStart(w, lam_w, lam_g, p, tuple(tf_bounds))
         if status == "solved" and simulator is not None and not (
                 error <= cfg.max_intercept_error_m):

@@ -97,13 +97,14 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("solver.nlp_solver", "ipopt", desc(
             f"NLP solver: {', '.join(NLP_SOLVERS)} (fatrop falls back to IPOPT on failure)",
             True)),
-        ("solver.update_solver", "fatrop", desc(
+        ("solver.update_solver", "newton", desc(
             f"solver of updates spliced into a plan in force: {', '.join(UPDATE_SOLVERS)} "
-            "(fatrop falls back to IPOPT)", True)),
+            "(newton: our compiled Newton step, fatrop where an inequality is active or "
+            "the step fails; fatrop falls back to IPOPT)", True)),
         ("solver.update_iterations", 1, desc(
-            "real-time iterations: at most this many fatrop iterations per update, a plan "
-            "not converged by then sent when its torques pass the open-loop check; 0 = "
-            "solve each update to convergence", True,
+            "real-time iterations: at most this many Newton steps (or fatrop iterations) "
+            "per update, a plan not converged by then sent when its torques pass the "
+            "open-loop check; 0 = solve each update to convergence", True,
             integer_range=[IntegerRange(from_value=0, to_value=12, step=1)])),
         ("solver.obstacle_free_twin", True, desc(
             "solve full plans and updates on a twin NLP without obstacle slots while no "
