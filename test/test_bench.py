@@ -46,7 +46,9 @@ def test_table_reports_every_figure():
            "sweep_s": 10.0, "sweep_all_solved": True, "node_p50_s": 0.3, "node_p99_s": None,
            "node_rss_mb": 400.0, "startup_s": 3.0, "startup_cached_s": 3.0,
            "speedup_cold": 50.0, "speedup_warm": 200.0,
-           "update_s": 0.02, "update_s_p99": 0.03, "update_share": {"fatrop": 1.0},
+           "update_s": 0.004, "update_s_p99": 0.005, "update_share": {"newton": 1.0},
+           "update_fatrop_s": 0.02, "update_fatrop_s_p99": 0.03,
+           "update_fatrop_share": {"fatrop": 1.0}, "update_fatrop_cost_gap_max": 1e-6,
            "update_cost_gap_max": 1e-6, "update_ipopt_s": 0.03, "update_ipopt_s_p99": 0.04,
            "update_ipopt_share": {"ipopt": 1.0}, "update_ipopt_cost_gap_max": None,
            "check_cvodes_s": 0.022, "check_rk4_s": 0.0013,
@@ -55,7 +57,10 @@ def test_table_reports_every_figure():
            "fixed_tf_intercept_error_m": 1e-6, "fixed_tf_iterations": 15,
            "rti_s": 0.01, "rti_s_p99": 0.012, "rti_cost_gap_max": 8e-4,
            "rti_cost_gap_median": 2e-5, "rti_violation_max": 0.2,
-           "rti_updates_to_0p1pct_after_3cm": 1,
+           "rti_updates_to_0p1pct_after_3cm": 1, "rti_step_s": 0.0009,
+           "rti_fatrop_s": 0.009, "rti_fatrop_s_p99": 0.011, "rti_fatrop_cost_gap_max": 8e-4,
+           "rti_fatrop_cost_gap_median": 2e-5, "rti_fatrop_violation_max": 0.2,
+           "rti_fatrop_updates_to_0p1pct_after_3cm": 2,
            "drake_s": 2.0, "drake_ours_s": 0.1, "drake_cost": 38.3, "drake_tf_s": 0.587,
            "drake_intercept_error_m": 9e-7, "drake_success": True, "drake_status": "ok",
            "drake_from_ours_error": "drake failed (exit 1): boom",
@@ -71,6 +76,11 @@ def test_table_reports_every_figure():
     assert "| peer: Drake, started from our optimum | n/a | drake failed (exit 1): boom |" in text
     assert "after a 3 cm jump, within 0.1 % after 1 iterations" in text
     assert "J within 0.000% of IPOPT's; fatrop 100%" in text and "ipopt 100%" in text
+    assert "newton 100%" in text and "| 4.0 ms / 5.0 ms |" in text
+    assert "real-time iteration (1 Newton step, the default)" in text
+    assert "real-time iteration (1 fatrop iteration), same stream, with its check, p50 / p99 | " \
+        "9.0 ms / 11.0 ms" in text and "within 0.1 % after 2 iterations" in text
+    assert "Riccati), n = 50 | 0.9 ms |" in text
     assert "22.0 ms / 1.3 ms" in text
     assert "50.0x" in text and "200.0x" in text and "n/a" in text and "400.00 MB" in text
     assert "25.0x" in text  # the SX-derivative variant against the same baseline
@@ -81,6 +91,6 @@ def test_update_stream_reports_what_each_update_used():
     planner = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1))
     res = update_stream(planner, 4)
     assert res["count"] == 4
-    assert res["share"] == {"fatrop": 1.0}
+    assert res["share"] == {"newton": 1.0}
     assert res["cost_gap_max"] is not None and res["cost_gap_max"] < 1e-3
     assert 0 < res["s"] <= res["s_p99"]

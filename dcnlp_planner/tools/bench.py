@@ -260,12 +260,30 @@ def peer_figures(planner: InterceptPlanner, request: InterceptRequest, ours: Sol
     return out
 
 
+def _newton_step_time(planner: InterceptPlanner, repeats: int = 200) -> float:
+    """Median time (s) of the compiled Newton step alone, at Case 0's optimum."""
+    sol = planner.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))), warm=False)
+    planner.update_solver  # builds it
+    step, to_gap = planner._newton
+    gap = planner._gap
+    p = planner.parameter_vector(sol.request)
+    x = sol.warm_start.w[gap.to_gap]
+    lam = np.asarray(to_gap(x, p, sol.warm_start.lam_g, 0.0)).ravel()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        step(x, p, lam, 0.0, 0.0)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
 def rti_stream(planner: InterceptPlanner, count: int, noise_m: float = 0.002,
                offset_m: float = 0.0, seed: int = 3) -> dict:
     """Real-time iterations along a tracked fall of Case 0, one per 10 ms estimate.
 
-    Each is one fatrop iteration (:meth:`InterceptPlanner.real_time_iteration`) from the
-    previous one's plan shifted to the splice, as an RTI scheme chains them; each is
+    Each is one iteration of the planner's update solver (one Newton step, or one fatrop
+    iteration; :meth:`InterceptPlanner.real_time_iteration`) from the previous one's plan
+    shifted to the splice, as an RTI scheme chains them; each is
     compared with an update converged from the same start. ``offset_m``: the first plan is
     for a ball that much off in y (the convergence figure: after how many iterations J is
     within 0.1 % of the converged update's). Returns times (s), J gaps, violations, misses.
@@ -407,23 +425,30 @@ def run(quick: bool = False, progress=print) -> dict:
     out["fatrop_warm_intercept_error_m"] = fat_warms[-1].intercept_error_m
     del fat
 
-    progress("updates spliced into a plan, n = 50: fatrop (the default), "
+    progress("updates spliced into a plan, n = 50: our Newton steps (the default), fatrop, "
              "IPOPT ...")
     count = 10 if quick else 40
     for key, cfg in (("update", PlannerConfig(segments=50, max_obstacles=1)),
+                     ("update_fatrop", PlannerConfig(segments=50, max_obstacles=1,
+                                                     update_solver="fatrop")),
                      ("update_ipopt", PlannerConfig(segments=50, max_obstacles=1,
                                                     update_solver="ipopt"))):
         stream = update_stream(InterceptPlanner(cfg, model), count)
         out[f"{key}_s"], out[f"{key}_s_p99"] = stream["s"], stream["s_p99"]
         out[f"{key}_share"], out[f"{key}_cost_gap_max"] = stream["share"], stream["cost_gap_max"]
-    progress("real-time iterations (one fatrop iteration per estimate), n = 50 ...")
-    rti_planner = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1), model)
-    rti = rti_stream(rti_planner, count)
-    out.update({f"rti_{k}" if k != "s" else "rti_s": v for k, v in rti.items()})
-    jump = rti_stream(rti_planner, count, noise_m=0.0, offset_m=0.03)
-    out["rti_updates_to_0p1pct_after_3cm"] = jump["updates_to_0p1pct"]
-    out["rti_cost_gap_first_after_3cm"] = jump["cost_gap_max"]
-    del rti_planner
+    progress("real-time iterations (one Newton step per estimate; one fatrop iteration), "
+             "n = 50 ...")
+    for prefix, solver in (("rti", "newton"), ("rti_fatrop", "fatrop")):
+        rti_planner = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1,
+                                                     update_solver=solver), model)
+        rti = rti_stream(rti_planner, count)
+        out.update({f"{prefix}_{k}" if k != "s" else f"{prefix}_s": v for k, v in rti.items()})
+        jump = rti_stream(rti_planner, count, noise_m=0.0, offset_m=0.03)
+        out[f"{prefix}_updates_to_0p1pct_after_3cm"] = jump["updates_to_0p1pct"]
+        out[f"{prefix}_cost_gap_first_after_3cm"] = jump["cost_gap_max"]
+        if solver == "newton":
+            out["rti_step_s"] = _newton_step_time(rti_planner)
+        del rti_planner
     checks = {}
     sol = colds[0]
     for method in ("cvodes", "rk4"):
@@ -554,16 +579,23 @@ def table(res: dict) -> str:
          f"J = {res['warm_cost']:.4f}, miss {res['warm_intercept_error_m'] * 1e3:.4f} mm",
          f"{res['speedup_warm']:.1f}x"),
         ("ours warm, next Rs of the sweep (median)", fmt("warm_next_rs_s"), "", ""),
-        ("update spliced every 10 ms, n = 50, fatrop (the update default) p50 / p99",
+        ("update spliced every 10 ms, n = 50, Newton steps (the update default) p50 / p99",
          f"{fmt('update_s')} / {fmt('update_s_p99')}", _gap(res, "update"), ""),
-        ("the same updates with IPOPT (the previous default)", f"{fmt('update_ipopt_s')} / "
+        ("the same updates with fatrop (the previous default)", f"{fmt('update_fatrop_s')} / "
+         f"{fmt('update_fatrop_s_p99')}", _gap(res, "update_fatrop"), ""),
+        ("the same updates with IPOPT", f"{fmt('update_ipopt_s')} / "
          f"{fmt('update_ipopt_s_p99')}", _gap(res, "update_ipopt"), ""),
-        ("lever: real-time iteration (1 fatrop iteration), same stream, p50 / p99",
-         f"{fmt('rti_s')} / {fmt('rti_s_p99')}",
-         f"J within {res['rti_cost_gap_max']:.3%} of the converged update's (median "
-         f"{res['rti_cost_gap_median']:.4%}); constraint violation up to "
-         f"{res['rti_violation_max']:.2g}; after a 3 cm jump, within 0.1 % after "
-         f"{res['rti_updates_to_0p1pct_after_3cm']} iterations", ""),
+        *[(f"real-time iteration ({what}), same stream, with its check, p50 / p99",
+           f"{fmt(f'{key}_s')} / {fmt(f'{key}_s_p99')}",
+           f"J within {res[f'{key}_cost_gap_max']:.3%} of the converged update's (median "
+           f"{res[f'{key}_cost_gap_median']:.4%}); constraint violation up to "
+           f"{res[f'{key}_violation_max']:.2g}; after a 3 cm jump, within 0.1 % after "
+           f"{res[f'{key}_updates_to_0p1pct_after_3cm']} iterations", "")
+          for key, what in (("rti", "1 Newton step, the default"),
+                            ("rti_fatrop", "1 fatrop iteration"))
+          if f"{key}_s" in res],
+        ("one Newton step alone (compiled condensing + Riccati), n = 50", fmt("rti_step_s"),
+         "", ""),
         ("open-loop check, n = 100: CVODES / fixed-step RK4 (updates)",
          f"{fmt('check_cvodes_s')} / {fmt('check_rk4_s')}", "", ""),
         ("Table 2 sweep, 11 cases", fmt("sweep_s"), f"all solved: {res['sweep_all_solved']}",
