@@ -41,6 +41,8 @@ from dcnlp_planner.bag.replay import main as replay_main, message_class
 ROOT = Path(__file__).resolve().parent.parent
 EXECUTABLE = os.path.join(os.path.dirname(sys.executable), "planner_node")
 TYPES = sorted({t for t, _ in RECORDED_TOPICS.values()})
+#: The node's default n: its libraries are compiled for the other tests too.
+SEGMENTS = 30
 
 
 @pytest.mark.parametrize("type_name", TYPES)
@@ -64,7 +66,7 @@ def _start(tmp_path, name, extra=()):
     domain = fresh_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     proc = subprocess.Popen(
-        [EXECUTABLE, "--ros-args", "-p", "segments:=60", "-p", "record:=true",
+        [EXECUTABLE, "--ros-args", "-p", f"segments:={SEGMENTS}", "-p", "record:=true",
          "-p", f"bag_dir:={tmp_path}", "-p", f"bag_name:={name}",
          "-p", "latency_margin_s:=0.3", "-p", "max_intercept_error_m:=0.05", *extra],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -98,7 +100,7 @@ def test_recording_opens_in_three_independent_readers(tmp_path):
     proc, context, listener, spinner = _start(tmp_path, "run")
     try:
         _catch(listener)
-        assert listener.wait_for(lambda lst: len(lst.efforts) >= 60 + 20 + 1, 30)
+        assert listener.wait_for(lambda lst: len(lst.efforts) >= SEGMENTS + 20 + 1, 30)
         time.sleep(0.3)
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20) == 0
@@ -146,7 +148,7 @@ def test_recording_opens_in_three_independent_readers(tmp_path):
            for m in contents.messages if m.topic == "/joint_trajectory"][0]
     assert rec == heard_traj
     params = {k: json.loads(v) for k, v in contents.metadata["dcnlp_planner"].items()}
-    assert params["segments"] == 60
+    assert params["segments"] == SEGMENTS
     # The recording replays clean.
     assert replay_main([str(bag)]) == 0
 
@@ -399,7 +401,7 @@ def test_disk_full_mid_run_is_an_error_keeps_what_was_written_and_planning_goes_
     bag_file = tmp_path / "full" / "full_0.mcap"
     try:
         _catch(listener)
-        assert listener.wait_for(lambda lst: len(lst.efforts) >= 60 + 20 + 1, 30)
+        assert listener.wait_for(lambda lst: len(lst.efforts) >= SEGMENTS + 20 + 1, 30)
         time.sleep(0.5)  # the stream's hold command, then quiet
         kept = bag_file.stat().st_size
         # The disk "fills up" now: the node may not grow any file past a few kB more
@@ -413,7 +415,7 @@ def test_disk_full_mid_run_is_an_error_keeps_what_was_written_and_planning_goes_
         # stream has ended, as the first did: a ball announced while the arm is mid-catch
         # is planned from that moving state (start_from: last_plan), and such a plan can
         # end "inaccurate" at this n (seen twice in 6 runs), which is not what this tests.
-        assert listener.wait_for(lambda lst: len(lst.efforts) >= 2 * (60 + 20 + 1), 30)
+        assert listener.wait_for(lambda lst: len(lst.efforts) >= 2 * (SEGMENTS + 20 + 1), 30)
         time.sleep(0.5)
         _catch(listener)
         assert proc.poll() is None
@@ -428,7 +430,7 @@ def test_disk_full_mid_run_is_an_error_keeps_what_was_written_and_planning_goes_
     topics = [m.topic for m in contents.messages]
     # All of the first catch was kept, and every kept message decodes.
     assert topics.count("/target_release") >= 1 and topics.count("/joint_trajectory") >= 1
-    assert topics.count("/effort_commands") >= 60 + 20 + 1
+    assert topics.count("/effort_commands") >= SEGMENTS + 20 + 1
     for m in contents.messages:
         deserialize_message(m.data, message_class(m.type_name))
     fixed = tmp_path / "fixed"

@@ -104,8 +104,9 @@ def test_unknown_derivative_mode_is_refused():
 
 @pytest.fixture(scope="module")
 def solver_pair():
-    return (InterceptPlanner(PlannerConfig(max_obstacles=1, nlp_solver="ipopt")),
-            InterceptPlanner(PlannerConfig(max_obstacles=1, nlp_solver="fatrop")))
+    # n = 50 with one slot, the structure test_realtime compiles too: one library less.
+    return (InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1, nlp_solver="ipopt")),
+            InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1, nlp_solver="fatrop")))
 
 
 @pytest.mark.parametrize("rs", [0.0, 0.5])
@@ -142,7 +143,7 @@ def test_a_failed_fatrop_solve_falls_back_to_ipopt(solver_pair):
     finally:
         fatrop._fatrop_cold = saved
     assert sol.succeeded and sol.nlp_solver == "ipopt"
-    assert sol.cost == pytest.approx(31.0651, abs=1e-4)
+    assert sol.cost == pytest.approx(31.0682, abs=1e-4)  # Case 0 at n = 50
 
 
 def test_fatrop_needs_a_gap_closing_transcription():

@@ -37,6 +37,7 @@ from msg_adapters.conversions import diagnostic_values, ns_to_time, time_to_ns
 # Released 12 m above the paper's point: in reach from 1.43 s to 1.69 s after release, so
 # a plan may start up to ~1.4 s late: room for the latency of a loaded test machine.
 HIGH = (1.0, 0.5, 12.0)
+SEGMENTS = 30
 MODEL = ArmModel()
 
 
@@ -45,11 +46,12 @@ def ros():
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=fresh_domain_id())
     node = PlannerNode(context=context, parameter_overrides=[
-        Parameter("segments", value=60), Parameter("braking.segments", value=10),
+        # The node's default n = 30, whose libraries the other tests compile too.
+        Parameter("segments", value=SEGMENTS), Parameter("braking.segments", value=10),
         # A loaded test machine solves slower than the latency estimate expects; these tests
         # check behaviour, the benchmark checks speed.
         Parameter("latency_margin_s", value=0.3),
-        # n = 60 over a 1.2 s catch misses by ~1.4 cm open loop: accepted here.
+        # A long catch at this n misses by a few cm open loop: accepted here.
         Parameter("max_intercept_error_m", value=0.05),
         # Every test starts from the same arm state, whatever the previous catch left.
         Parameter("start_from", value="home")])
@@ -105,8 +107,7 @@ def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     _, traj = listener.trajectories[-1]
     assert traj.joint_names == ["joint1", "joint2", "joint3"]
     assert traj.header.frame_id == "base_link"
-    n = 60
-    assert len(traj.points) == n + 1 + 10
+    assert len(traj.points) == SEGMENTS + 1 + 10
     times = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in traj.points]
     assert np.all(np.diff(times) > 0)
     # The point at t_f puts the end effector on the ball, as predicted from the release.
@@ -120,7 +121,7 @@ def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     assert np.linalg.norm(ee - ball) < 1e-3
     # The stream ends at rest (braking) with the gravity-compensation hold.
     assert np.allclose(traj.points[-1].velocities, 0.0, atol=1e-9)
-    count = n + 10 + 1
+    count = SEGMENTS + 10 + 1
     assert listener.wait_for(lambda lst: len(lst.efforts) >= count, times[-1] + 3.0)
     arrivals = np.array([t for t, _ in listener.efforts[:count]])
     span = arrivals[-1] - arrivals[0]
@@ -309,9 +310,9 @@ def test_parameters_set_while_a_plan_streams(ros):
     assert listener.wait_for(lambda lst: len(lst.efforts) >= 3, 5)
     assert node.set_parameters([Parameter("clearance_m", value=0.05)])[0].successful
     assert not node.set_parameters([Parameter("segments", value=30)])[0].successful
-    assert listener.wait_for(lambda lst: len(lst.efforts) >= 60 + 10 + 1, 10)
+    assert listener.wait_for(lambda lst: len(lst.efforts) >= SEGMENTS + 10 + 1, 10)
     time.sleep(0.3)
-    assert len(listener.efforts) == 60 + 10 + 1  # the stream ran to its hold, unchanged
+    assert len(listener.efforts) == SEGMENTS + 10 + 1  # the stream ran to its hold, unchanged
     node.set_parameters([Parameter("clearance_m", value=0.02)])
 
 
