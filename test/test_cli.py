@@ -131,7 +131,14 @@ def test_track_summary_says_n_a_when_no_throw_was_planned():
                                          (["--noise", "-1"], "must not be negative"),
                                          (["--library", "/no/such/map.npz"], "does not exist"),
                                          (["--library", "package://nope/m.npz"],
-                                          "not in the ament index")])
+                                          "not in the ament index"),
+                                         (["--param", "solver.update_iterations"],
+                                          "is not NAME:=VALUE"),
+                                         (["-p", ":=2"], "is not NAME:=VALUE"),
+                                         (["-p", "solver.update_iteration:=2"],
+                                          "is not a planner_node parameter"),
+                                         (["-p", "solver.update_iterations:=99"],
+                                          "solver.update_iterations")])
 def test_track_refuses_bad_options(args, words):
     proc = run("track", *args)
     assert proc.returncode == 2 and words in proc.stderr

@@ -167,6 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the node's solution_library (a head start for each new ball): a "
                        "map of 'dcnlp map --segments 30 --max-obstacles 4', or none; default: "
                        "the node's, the shipped map")
+    track.add_argument("--param", "-p", metavar="NAME:=VALUE", action="append", default=None,
+                       help="a planner_node parameter for this run, as ros2 run's -p "
+                       "(repeatable), e.g. solver.update_iterations:=2")
     track.add_argument("--json", action="store_true")
 
     catch = sub.add_parser(
@@ -562,6 +565,20 @@ def cmd_track(args: argparse.Namespace) -> int:
         except DcnlpError as err:
             print(f"dcnlp track: error: --library: {err} (make one with 'dcnlp map "
                   "--segments 30 --max-obstacles 4 --out FILE', or say none)", file=sys.stderr)
+            return 2
+    if args.param:
+        from dcnlp_planner.ros.parameters import declarations
+        known = {name for name, _, _ in declarations()}
+    for item in args.param or ():
+        name, sep, value = item.partition(":=")
+        if not (sep and name.strip() and value.strip()):
+            print(f"dcnlp track: error: --param {item!r} is not NAME:=VALUE (e.g. "
+                  "solver.update_iterations:=2)", file=sys.stderr)
+            return 2
+        if name not in known and not name.startswith("qos_overrides."):
+            # The node would ignore it silently, as ROS 2 does an undeclared parameter.
+            print(f"dcnlp track: error: --param {name!r} is not a planner_node parameter "
+                  "(see config/planner.yaml)", file=sys.stderr)
             return 2
     from dcnlp_planner.tools import track
     return track.main(args)

@@ -25,6 +25,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from typing import Sequence
@@ -69,8 +70,11 @@ class NodeProcess:
             raise DcnlpError(f"{exe} not found: install the package (make venv)")
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
                    ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        # Its output goes to a file, not a pipe nobody reads while it runs: what it said is
+        # there when it does not come up.
+        self._output = tempfile.TemporaryFile()
         self.proc = subprocess.Popen([exe, "--ros-args", *self.ros_args], env=env,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                     stdout=self._output, stderr=subprocess.STDOUT)
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=self.domain)
         self.node = rclpy.create_node("dcnlp_client", context=self.context)
@@ -86,8 +90,12 @@ class NodeProcess:
         end = time.monotonic() + 120
         while self.releases.get_subscription_count() == 0:
             if self.proc.poll() is not None or time.monotonic() > end:
+                self._output.seek(0)
+                said = [line for line in self._output.read().decode(errors="replace")
+                        .splitlines() if line.strip()]
                 self.__exit__(None, None, None)
-                raise DcnlpError("planner_node did not come up")
+                raise DcnlpError("planner_node did not come up" + (
+                    f": {said[-1].strip()}" if said else ""))
             time.sleep(0.05)
         time.sleep(0.5)
         return self
@@ -150,6 +158,7 @@ class NodeProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
         self._spinner.stop()
+        self._output.close()
 
 
 def percentiles(values: Sequence[float]) -> dict:

@@ -224,6 +224,8 @@ def main(args) -> int:
         path = args.library if args.library.startswith(PACKAGE_SCHEME) else os.path.abspath(
             args.library)
         ros_args = ("-p", f"solution_library:={path}")
+    for item in args.param or ():
+        ros_args += ("-p", item)
     res = run(args.throws, args.rate, args.noise, args.latency, args.seed, ros_args,
               progress=lambda m: print(m, flush=True) if not args.json else None)
     print(json.dumps(res) if args.json else summary(res))
