@@ -17,7 +17,7 @@
     solver.derivatives: compiled     # (start-up) compiled C cached on disk, or sx
     solver.nlp_solver: ipopt         # (start-up) ipopt | fatrop (falls back to ipopt)
     solver.update_solver: newton     # (start-up) updates: newton (our Newton step; fatrop where it cannot) | fatrop (falls back to ipopt) | ipopt
-    solver.update_iterations: 1      # (start-up) real-time iterations per update (Newton steps); 0 = converge each update
+    solver.update_iterations: 3      # (start-up) Newton steps per update at most (3: usually converged); 0 = converge each update
     solver.obstacle_free_twin: true  # (start-up) plans run on a twin NLP without obstacle slots while no sphere is known
     clearance_m: 0.02                # margin kept from every sphere
     tf_min_s: 0.05

@@ -55,6 +55,9 @@ NEWTON_INACTIVE_MULTIPLIER = 1.0e-5
 #: A Newton step this small (relative to the largest entry of w) from a point whose equality
 #: residuals are below the solver tolerance ends the iteration as converged.
 NEWTON_STEP_TOL = 1.0e-9
+#: A last step at most this (relative) that ends feasible to the solver tolerance is
+#: converged too: Newton's KKT residual after a step is of the order of the step squared.
+NEWTON_FINAL_STEP = 1.0e-4
 
 #: Statuses of a plan that may be sent (:attr:`Solution.usable`): solved, or a real-time
 #: iterate that passed the open-loop check.
@@ -644,7 +647,7 @@ class InterceptPlanner:
         held = None if abs(lam_tf) <= inactive else (tf_lo if lam_tf < 0 else tf_hi)
         x = w0[gap.to_gap]
         lam = np.asarray(to_gap(x, p, start.lam_g, lam_tf)).ravel()
-        converged, done = False, 0
+        converged, done, moved = False, 0, math.inf
         for done in range(1, max_iter + 1):
             for _ in range(2):  # at most one change of t_f's active set per step
                 out = step(x, p, lam, held is not None, held if held is not None else 0.0)
@@ -671,10 +674,13 @@ class InterceptPlanner:
         w = x[gap.from_gap]
         if np.any(w < lbw - _FEASIBILITY_TOL) or np.any(w > ubw + _FEASIBILITY_TOL):
             return None
-        if obstacle_rows.size:
-            g = np.asarray(nlp.constraints(w, p)).ravel()
-            if np.any(g[obstacle_rows] < -_FEASIBILITY_TOL):
-                return None
+        g = np.asarray(nlp.constraints(w, p)).ravel()
+        if obstacle_rows.size and np.any(g[obstacle_rows] < -_FEASIBILITY_TOL):
+            return None
+        if not converged:
+            violation = float(max(0.0, np.max(nlp.lbg - g), np.max(g - nlp.ubg)))
+            converged = (violation <= self.config.tol and moved
+                         <= NEWTON_FINAL_STEP * (1.0 + float(np.max(np.abs(x)))))
         lam_g = np.asarray(gap.multipliers(x, p, lam)).ravel()
         elapsed = time.perf_counter() - began
         tau, tf = w[nlp.torque_columns], w[-1]

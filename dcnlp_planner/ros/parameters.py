@@ -101,7 +101,7 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
             f"solver of updates spliced into a plan in force: {', '.join(UPDATE_SOLVERS)} "
             "(newton: our compiled Newton step, fatrop where an inequality is active or "
             "the step fails; fatrop falls back to IPOPT)", True)),
-        ("solver.update_iterations", 1, desc(
+        ("solver.update_iterations", 3, desc(
             "real-time iterations: at most this many Newton steps (or fatrop iterations) "
             "per update, a plan not converged by then sent when its torques pass the "
             "open-loop check; 0 = solve each update to convergence", True,
