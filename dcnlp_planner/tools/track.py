@@ -163,6 +163,7 @@ def _score(ball: TargetRelease, t0_ns: int, first_seq: int, trajs, diags, sends,
     from msg_adapters.conversions import diagnostic_values
     plans = {}
     refusals = []
+    head_starts = []
     for arrival, d in diags:
         values = diagnostic_values(d)
         seq = int(values.get("request_id", -1))
@@ -171,14 +172,18 @@ def _score(ball: TargetRelease, t0_ns: int, first_seq: int, trajs, diags, sends,
         text = d.status[0].message
         if "planned" in text or "updated" in text:
             plans.setdefault(seq, (arrival, values))
+        elif values.get("mode") == "head_start" and values.get("status") == "provisional":
+            # A ball's first plan, though not planned for it: its latency is the first's.
+            head_starts.append(arrival - sends[seq - first_seq][1])
         else:
             refusals.append(text)
     # The update latency is of updates only: a new ball's first plan is a full solve (or a
     # head start) with a latency of its own, reported apart.
     latencies = [arrival - sends[seq - first_seq][1] for seq, (arrival, values) in plans.items()
                  if values.get("mode") == "update"]
-    first = [arrival - sends[seq - first_seq][1] for seq, (arrival, values) in plans.items()
-             if values.get("mode") != "update"]
+    first = head_starts + [arrival - sends[seq - first_seq][1]
+                           for seq, (arrival, values) in plans.items()
+                           if values.get("mode") != "update"]
     if not trajs or not plans:
         return {"plans": 0, "updates": 0, "update_hz": 0.0, "miss_true_m": math.inf,
                 "why": refusals[-1] if refusals else "no diagnostic", "latencies_s": latencies,
@@ -239,5 +244,5 @@ def summary(res: dict) -> str:
     return (f"{res['planned']}/{res['throws']} throws planned, {res['within_1cm']} within "
             f"1 cm of the true ball; updates at {res['update_hz']:.0f} Hz (median), update "
             f"latency p50 {ms(res['update_latency_p50_s'])}, p99 "
-            f"{ms(res['update_latency_p99_s'])}; a ball's first plan "
+            f"{ms(res['update_latency_p99_s'])}; a ball's first plan (head start or full) "
             f"{ms(res.get('first_plan_latency_p50_s'))} (p50)")
