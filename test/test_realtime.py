@@ -99,7 +99,21 @@ def test_newton_updates_reach_ipopts_answer(newton50, radius, moved):
     assert np.all(np.abs(upd.obstacle_multipliers) < 1e-6)
 
 
-def test_newton_holds_tf_at_an_active_bound_with_iptopts_multiplier():
+def test_three_newton_steps_are_a_converged_update(newton50):
+    # The node's default (update_iterations: 3): quadratic convergence makes the third
+    # step's point a KKT point to the tolerance, and the status says so ("solved"), while
+    # one step is an iterate.
+    req, guess, _ = _update(newton50, 0.0, (0.01, -0.01, 0.005))
+    ref = newton50.solve_from_start(req, guess, warm=True)
+    three = newton50.real_time_iteration(req, guess, 3)
+    one = newton50.real_time_iteration(req, guess, 1)
+    assert three.status == "solved" and three.nlp_solver == "newton"
+    assert three.iterations == 3 and three.max_constraint_violation <= 1e-8
+    assert three.cost == pytest.approx(ref.cost, rel=1e-8)
+    assert one.status in ("iterated", "max_iterations") and one.iterations == 1
+
+
+def test_newton_holds_tf_at_an_active_bound_with_ipopts_multiplier():
     # tf_max below the free optimum (0.58 s): t_f sits on its bound, and the step holds it
     # there with the multiplier IPOPT finds.
     planner = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1, tf_max_s=0.55))
