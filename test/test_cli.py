@@ -132,7 +132,7 @@ def test_track_summary_says_n_a_when_no_throw_was_planned():
                                          (["--library", "/no/such/map.npz"], "does not exist"),
                                          (["--library", "package://nope/m.npz"],
                                           "not in the ament index"),
-                                         (["--param", "solver.update_iterations"],
+                                         (["--planner-param", "solver.update_iterations"],
                                           "is not NAME:=VALUE"),
                                          (["-p", ":=2"], "is not NAME:=VALUE"),
                                          (["-p", "solver.update_iteration:=2"],

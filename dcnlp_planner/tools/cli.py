@@ -167,7 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the node's solution_library (a head start for each new ball): a "
                        "map of 'dcnlp map --segments 30 --max-obstacles 4', or none; default: "
                        "the node's, the shipped map")
-    track.add_argument("--param", "-p", metavar="NAME:=VALUE", action="append", default=None,
+    track.add_argument("--planner-param", "-p", dest="param", metavar="NAME:=VALUE",
+                       action="append", default=None,
                        help="a planner_node parameter for this run, as ros2 run's -p "
                        "(repeatable), e.g. solver.update_iterations:=2")
     track.add_argument("--json", action="store_true")
@@ -185,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="throw distribution: mixed (default), lobs or paper")
     catch.add_argument("--catch-radius", type=finite_float, default=0.02,
                        help="caught within this distance of the ball, m (default 0.02)")
-    catch.add_argument("--planner-param", action="append", default=[], metavar="NAME:=VALUE",
+    catch.add_argument("--planner-param", "-p", action="append", default=[], metavar="NAME:=VALUE",
                        help="a planner_node parameter, as after -p (repeatable), e.g. "
                             "segments:=30")
     catch.add_argument("--quick", action="store_true", help="at most 10 throws (5 by default)")
@@ -572,12 +573,12 @@ def cmd_track(args: argparse.Namespace) -> int:
     for item in args.param or ():
         name, sep, value = item.partition(":=")
         if not (sep and name.strip() and value.strip()):
-            print(f"dcnlp track: error: --param {item!r} is not NAME:=VALUE (e.g. "
+            print(f"dcnlp track: error: --planner-param {item!r} is not NAME:=VALUE (e.g. "
                   "solver.update_iterations:=2)", file=sys.stderr)
             return 2
         if name not in known and not name.startswith("qos_overrides."):
             # The node would ignore it silently, as ROS 2 does an undeclared parameter.
-            print(f"dcnlp track: error: --param {name!r} is not a planner_node parameter "
+            print(f"dcnlp track: error: --planner-param {name!r} is not a planner_node parameter "
                   "(see config/planner.yaml)", file=sys.stderr)
             return 2
     from dcnlp_planner.tools import track
