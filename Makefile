@@ -47,7 +47,8 @@ bench: venv
 # The solution library shipped as the node's default (maps/README.md): run it again when
 # test_shipped_map says the NLP's layout has changed.
 cell-map: venv
-	$(BIN)/dcnlp map --quick --segments 30 --max-obstacles 4 --out maps/cell_map.npz
+	$(BIN)/dcnlp map --quick --segments 30 --max-obstacles 4 --y -1.0 1.0 6 \
+		--velocity 0 0 0 --velocity 0 0 2 --velocity 0 0 3 --out maps/cell_map.npz
 
 clean:
 	rm -rf $(VENV) build *.egg-info $(OUT)

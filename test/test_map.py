@@ -464,6 +464,12 @@ def test_the_shipped_map_fits_the_default_node():
     drop = InterceptRequest(TargetRelease((1.0, 0.5, 0.0)), (), home)
     assert library.applies_to(drop) is None
     assert library.distances(drop).min() < 0.15
+    # And most balls tossed to the arm, at their release (dcnlp track's seeded lobs: 14 of
+    # 23 with this grid, 6 with the --quick grid it widens).
+    from dcnlp_planner.sim.throws import lobs
+    near = [library.distances(InterceptRequest(b, (), home)).min() <= library.max_distance_m
+            for b in lobs(23, 0)]
+    assert sum(near) >= 12
 
 
 @pytest.mark.parametrize("name, words", [
