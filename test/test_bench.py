@@ -43,6 +43,8 @@ def test_table_reports_every_figure():
            "fatrop_warm_s": 0.03,
            "cold_active_obstacle_s": 0.5, "cold_active_obstacle_cost": 38.0, "warm_s": 0.05,
            "warm_cost": 30.0, "warm_intercept_error_m": 1e-6, "warm_next_rs_s": 0.9,
+           "warm_newton_s": 0.006, "warm_newton_s_p99": 0.008, "warm_newton_share": 1.0,
+           "warm_newton_cost_gap_max": 2e-9,
            "sweep_s": 10.0, "sweep_all_solved": True, "node_p50_s": 0.3, "node_p99_s": None,
            "node_rss_mb": 400.0, "startup_s": 3.0, "startup_cached_s": 3.0,
            "speedup_cold": 50.0, "speedup_warm": 200.0,
@@ -81,6 +83,7 @@ def test_table_reports_every_figure():
     assert "real-time iteration (1 fatrop iteration), same stream, with its check, p50 / p99 | " \
         "9.0 ms / 11.0 ms" in text and "within 0.1 % after 2 iterations" in text
     assert "Riccati), n = 50 | 0.9 ms |" in text
+    assert "| 6.0 ms / 8.0 ms | J within 2.0e-09 of IPOPT's warm re-plans; Newton 100% |" in text
     assert "22.0 ms / 1.3 ms" in text
     assert "50.0x" in text and "200.0x" in text and "n/a" in text and "400.00 MB" in text
     assert "25.0x" in text  # the SX-derivative variant against the same baseline

@@ -113,6 +113,20 @@ def test_three_newton_steps_are_a_converged_update(newton50):
     assert one.status in ("iterated", "max_iterations") and one.iterations == 1
 
 
+def test_a_warm_replan_takes_newton_steps_once_the_update_solvers_are_built(newton50):
+    # solve()'s "warm" (the last solution, the request within 5 cm): Newton steps to
+    # convergence with the full plan's check, IPOPT's answer from the same start.
+    newton50.update_solver  # built, as the node's are at start-up
+    first = newton50.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))), warm=False)
+    moved = InterceptRequest(TargetRelease((1.0, 0.53, 0.0)))
+    sol = newton50.solve(moved)
+    ref = newton50.solve_from_start(moved, first.warm_start, warm=True)  # IPOPT
+    assert sol.start == "warm" and sol.succeeded and sol.nlp_solver == "newton"
+    assert ref.succeeded and ref.nlp_solver == "ipopt"
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-8)
+    assert np.max(np.abs(sol.q - ref.q)) < 1e-7 and sol.intercept_error_m < 1e-3
+
+
 def test_newton_holds_tf_at_an_active_bound_with_ipopts_multiplier():
     # tf_max below the free optimum (0.58 s): t_f sits on its bound, and the step holds it
     # there with the multiplier IPOPT finds.

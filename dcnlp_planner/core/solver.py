@@ -396,7 +396,8 @@ class InterceptPlanner:
                 start, warm_started, kind = match.start, True, "library"
         if start is None:
             start = self.cold_guess(request, tf_bounds)
-        sol = replace(self._solve_from(request, tf_bounds, start, warm_started), start=kind)
+        sol = replace(self._solve_from(request, tf_bounds, start, warm_started,
+                                       newton=kind == "warm"), start=kind)
         if match is not None and match.alternative is not None and not (
                 sol.succeeded and sol.cost <= LIBRARY_RETRY_FACTOR * match.alternative_cost):
             other = self._solve_from(request, tf_bounds, match.alternative, True)
@@ -531,7 +532,8 @@ class InterceptPlanner:
 
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool, update: bool = False,
-                    fallback: bool = True, fatrop: bool = True, solver=None) -> Solution:
+                    fallback: bool = True, fatrop: bool = True, solver=None,
+                    newton: bool = False) -> Solution:
         # Without multipliers a warm start is primal only: IPOPT's default barrier start.
         dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
         # A capped solver given is IPOPT's, by design (solve_capped).
@@ -552,6 +554,18 @@ class InterceptPlanner:
         check = self._update_check if update else None
         fatrop_update = update and dual and fatrop and self._fatrop_update is not None
         iterate = fatrop_update and self.config.update_iterations > 0
+        if newton and dual and not update and self._newton is not None:
+            # A warm re-plan of a close request (solve's "warm": its last solution, the
+            # parameters within 5 cm) starts next to an optimum, as an update does: Newton
+            # steps to convergence, checked as every full plan is (CVODES), where the
+            # planner has built its update solvers (the node does at start-up).
+            run = self._run_newton(w0, p, lbw, ubw, start, self.config.update_max_iter)
+            if run is not None and run[1]["success"]:
+                done = self._finish(request, *run, warm_started, p, lbw, ubw, tf_bounds,
+                                    start)
+                if done.succeeded:
+                    return done
+            spent = run[2] if run is not None else 0.0
         if fatrop_update and self._newton is not None:
             run = self._run_newton(w0, p, lbw, ubw, start, self._update_cap)
             if run is not None:

@@ -400,6 +400,22 @@ def run(quick: bool = False, progress=print) -> dict:
     out["warm_cost"] = warms[-1].cost
     out["warm_intercept_error_m"] = warms[-1].intercept_error_m
     out["warm_iterations_median"] = statistics.median(s.iterations for s in warms)
+    # The same re-plans once the planner has its update solvers, as the node's has: Newton
+    # steps to convergence, IPOPT where they do not apply.
+    progress("ours, the same warm re-plans by Newton steps ...")
+    planner.update_solver  # builds them (compiled once, then cached): not timed
+    rng = np.random.default_rng(7)
+    newton_warms = []
+    for _ in range(5 if quick else 40):
+        planner.solve(case0, warm=False)
+        step = rng.uniform(0.01, 0.05) * rng.choice([-1, 1])
+        newton_warms.append(planner.solve(InterceptRequest(TargetRelease((1.0, 0.5 + step,
+                                                                          0.0)))))
+    out["warm_newton_s"], out["warm_newton_s_p99"], _ = _median_p99(
+        [s.solve_time_s for s in newton_warms])
+    out["warm_newton_share"] = statistics.mean(s.nlp_solver == "newton" for s in newton_warms)
+    out["warm_newton_cost_gap_max"] = max(abs(a.cost - b.cost) / b.cost
+                                          for a, b in zip(newton_warms, warms))
 
     progress("lever: fatrop on the gap-closing form ...")
     fat = InterceptPlanner(PlannerConfig(max_obstacles=1, nlp_solver="fatrop"), model)
@@ -578,6 +594,10 @@ def table(res: dict) -> str:
         ("ours warm, release moved 1-5 cm", fmt("warm_s"),
          f"J = {res['warm_cost']:.4f}, miss {res['warm_intercept_error_m'] * 1e3:.4f} mm",
          f"{res['speedup_warm']:.1f}x"),
+        ("ours warm, the same re-plans by Newton steps (once update solvers are built)",
+         f"{fmt('warm_newton_s')} / {fmt('warm_newton_s_p99')}",
+         (f"J within {res['warm_newton_cost_gap_max']:.1e} of IPOPT's warm re-plans; "
+          f"Newton {res['warm_newton_share']:.0%}") if "warm_newton_s" in res else "", ""),
         ("ours warm, next Rs of the sweep (median)", fmt("warm_next_rs_s"), "", ""),
         ("update spliced every 10 ms, n = 50, Newton steps (the update default) p50 / p99",
          f"{fmt('update_s')} / {fmt('update_s_p99')}", _gap(res, "update"), ""),
