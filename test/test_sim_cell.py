@@ -196,7 +196,8 @@ def test_catch_bench_refuses_bad_options():
     dcnlp = os.path.join(BIN, "dcnlp")
     for args, text in ((["--distribution", "darts"], "unknown throw distribution"),
                        (["--rate", "0"], "tracker_rate_hz must be a number in"),
-                       (["--planner-param", "segments=30"], "is not NAME:=VALUE")):
+                       (["--planner-param", "segments=30"], "is not NAME:=VALUE"),
+                       (["-p", "segment:=30"], "is not a planner_node parameter")):
         proc = subprocess.run([dcnlp, "catch-bench", *args], capture_output=True, text=True,
                               timeout=60)
         assert proc.returncode == 2, proc.stderr

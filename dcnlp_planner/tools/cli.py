@@ -186,7 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="throw distribution: mixed (default), lobs or paper")
     catch.add_argument("--catch-radius", type=finite_float, default=0.02,
                        help="caught within this distance of the ball, m (default 0.02)")
-    catch.add_argument("--planner-param", "-p", action="append", default=[], metavar="NAME:=VALUE",
+    catch.add_argument("--planner-param", "-p", action="append", default=[],
+                       metavar="NAME:=VALUE",
                        help="a planner_node parameter, as after -p (repeatable), e.g. "
                             "segments:=30")
     catch.add_argument("--quick", action="store_true", help="at most 10 throws (5 by default)")
@@ -549,6 +550,27 @@ def cmd_stress(args: argparse.Namespace) -> int:
     return stress.main(args)
 
 
+def planner_params_problem(items) -> str | None:
+    """Return what is wrong with ``--planner-param`` values (NAME:=VALUE), or None.
+
+    The planner_node would ignore an unknown name silently, as ROS 2 does an undeclared
+    parameter, and an empty value ends it with rcl's error: both are refused here.
+    """
+    known = None
+    for item in items:
+        name, sep, value = item.partition(":=")
+        if not (sep and name.strip() and value.strip()):
+            return (f"--planner-param {item!r} is not NAME:=VALUE (e.g. "
+                    "solver.update_iterations:=2)")
+        if known is None:
+            from dcnlp_planner.ros.parameters import declarations
+            known = {declared for declared, _, _ in declarations()}
+        if name not in known and not name.startswith("qos_overrides."):
+            return (f"--planner-param {name!r} is not a planner_node parameter (see "
+                    "config/planner.yaml)")
+    return None
+
+
 def cmd_track(args: argparse.Namespace) -> int:
     if not (0 < args.rate <= 2000):
         print("dcnlp track: error: --rate must be in (0, 2000] estimates per second",
@@ -567,20 +589,10 @@ def cmd_track(args: argparse.Namespace) -> int:
             print(f"dcnlp track: error: --library: {err} (make one with 'dcnlp map "
                   "--segments 30 --max-obstacles 4 --out FILE', or say none)", file=sys.stderr)
             return 2
-    if args.param:
-        from dcnlp_planner.ros.parameters import declarations
-        known = {name for name, _, _ in declarations()}
-    for item in args.param or ():
-        name, sep, value = item.partition(":=")
-        if not (sep and name.strip() and value.strip()):
-            print(f"dcnlp track: error: --planner-param {item!r} is not NAME:=VALUE (e.g. "
-                  "solver.update_iterations:=2)", file=sys.stderr)
-            return 2
-        if name not in known and not name.startswith("qos_overrides."):
-            # The node would ignore it silently, as ROS 2 does an undeclared parameter.
-            print(f"dcnlp track: error: --planner-param {name!r} is not a planner_node parameter "
-                  "(see config/planner.yaml)", file=sys.stderr)
-            return 2
+    problem = planner_params_problem(args.param or ())
+    if problem:
+        print(f"dcnlp track: error: {problem}", file=sys.stderr)
+        return 2
     from dcnlp_planner.tools import track
     return track.main(args)
 
@@ -595,10 +607,9 @@ def cmd_catch_bench(args: argparse.Namespace) -> int:
     if args.seed < 0:
         print("dcnlp catch-bench: error: --seed must not be negative", file=sys.stderr)
         return 2
-    bad = [p for p in args.planner_param if ":=" not in p or p.startswith(":=")]
-    if bad:
-        print(f"dcnlp catch-bench: error: --planner-param {bad[0]!r} is not NAME:=VALUE",
-              file=sys.stderr)
+    problem = planner_params_problem(args.planner_param)
+    if problem:
+        print(f"dcnlp catch-bench: error: {problem}", file=sys.stderr)
         return 2
     # The cell's own checks, before a planner process is started for nothing.
     CellSettings(tracker_rate_hz=args.rate, noise_m=args.noise, latency_s=args.latency,
