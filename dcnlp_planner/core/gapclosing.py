@@ -60,13 +60,9 @@ class GapClosingNlp:
     tf_columns: np.ndarray    # every copy of t_f in w_gap
     multipliers: ca.Function  # (w_gap, p, lam_g_gap) -> lam_g_std
     cached: bool
-    #: Every compiled function by name (``nlp_jac_g``, ``nlp_hess_l``, ...), for solvers
-    #: of our own that step on the same derivatives fatrop loads.
+    #: Every compiled function by name (``newton_step``, ``to_gap_multipliers``, ...), for
+    #: the solver of our own that steps on the same stage functions fatrop loads.
     functions: dict | None = None
-    #: Index arrays of the stage structure: ``v_index`` (n_v, n) the stage variables,
-    #: ``gap_rows`` (7, n), ``path_rows`` (n_path, n), ``start_rows``, ``end_rows``, and
-    #: ``n_path_eq`` (the path rows that are equalities, first in each stage).
-    layout: dict | None = None
 
 
 def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: int,
@@ -279,8 +275,4 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
     }
 
     return GapClosingNlp(compiled["nlp"], options, lbg, ubg, to_gap, from_gap, tf_columns,
-                         compiled["to_standard_multipliers"], cached, compiled,
-                         {"v_index": v_index, "gap_rows": gap_rows, "path_rows": path_rows,
-                          "start_rows": row_start[0] + 7 + np.arange(start_rows),
-                          "end_rows": int(row_start[n]) + np.arange(c.shape[0]),
-                          "end_index": end_index, "n_path_eq": n_path_eq})
+                         compiled["to_standard_multipliers"], cached, compiled)
