@@ -186,6 +186,11 @@ class Solution:
         }
 
 
+def _row_violation(nlp: InterceptNlp, g: np.ndarray) -> float:
+    """Largest violation (>= 0) of the NLP's constraint rows by their values ``g``."""
+    return float(max(0.0, np.max(nlp.lbg - g), np.max(g - nlp.ubg)))
+
+
 def rank(sol: Solution) -> int:
     """0 for a solved plan, 1 for one that converged but misses, 2 for any other."""
     return 0 if sol.succeeded else 1 if sol.converged else 2
@@ -692,8 +697,7 @@ class InterceptPlanner:
         if obstacle_rows.size and np.any(g[obstacle_rows] < -_FEASIBILITY_TOL):
             return None
         if not converged:
-            violation = float(max(0.0, np.max(nlp.lbg - g), np.max(g - nlp.ubg)))
-            converged = (violation <= self.config.tol and moved
+            converged = (_row_violation(nlp, g) <= self.config.tol and moved
                          <= NEWTON_FINAL_STEP * (1.0 + float(np.max(np.abs(x)))))
         lam_g = np.asarray(gap.multipliers(x, p, lam)).ravel()
         elapsed = time.perf_counter() - began
@@ -701,7 +705,7 @@ class InterceptPlanner:
         lam_w = np.zeros_like(w)
         lam_w[-1] = lam_tf
         result = {"x": w, "f": 0.5 * tf / self.config.segments * float(tau @ tau),
-                  "lam_x": lam_w, "lam_g": lam_g}
+                  "lam_x": lam_w, "lam_g": lam_g, "g_std": g}
         stats = {"success": converged, "iter_count": done, "solver": "newton",
                  "return_status": ("Solve_Succeeded" if converged
                                    else "Maximum_Iterations_Exceeded")}
@@ -754,9 +758,12 @@ class InterceptPlanner:
         lam_w = np.asarray(result["lam_x"]).ravel()
         lam_g = np.asarray(result["lam_g"]).ravel()
         states, torques, tf = self.nlp.unpack(w)
-        g_val = np.asarray(self.nlp.constraints(w, p)).ravel()
-        violation = float(max(0.0, np.max(self.nlp.lbg - g_val), np.max(g_val - self.nlp.ubg),
-                              np.max(lbw - w), np.max(w - ubw)))
+        # The Newton step's result carries them: it checked the spheres on them already.
+        g_val = result.get("g_std")
+        if g_val is None:
+            g_val = np.asarray(self.nlp.constraints(w, p)).ravel()
+        violation = max(_row_violation(self.nlp, g_val), float(np.max(lbw - w)),
+                        float(np.max(w - ubw)))
         return_status = stats.get("return_status", "unknown")
         status = _STATUS_WORDS.get(return_status, "failed")
         if status == "solved" and violation > _FEASIBILITY_TOL:
