@@ -260,6 +260,21 @@ def peer_figures(planner: InterceptPlanner, request: InterceptRequest, ours: Sol
     return out
 
 
+def _warm_replans(planner: InterceptPlanner, case0: InterceptRequest,
+                  count: int) -> list[Solution]:
+    """Solve Case 0 cold, then warm for its release moved 1-5 cm in y, ``count`` times.
+
+    Seeded, so that two calls re-plan the same requests (compared one by one).
+    """
+    rng = np.random.default_rng(7)
+    warms = []
+    for _ in range(count):
+        planner.solve(case0, warm=False)
+        step = rng.uniform(0.01, 0.05) * rng.choice([-1, 1])
+        warms.append(planner.solve(InterceptRequest(TargetRelease((1.0, 0.5 + step, 0.0)))))
+    return warms
+
+
 def _newton_step_time(planner: InterceptPlanner, repeats: int = 200) -> float:
     """Median time (s) of the compiled Newton step alone, at Case 0's optimum."""
     sol = planner.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))), warm=False)
@@ -388,13 +403,7 @@ def run(quick: bool = False, progress=print) -> dict:
     out["cold_active_obstacle_intercept_error_m"] = active.intercept_error_m
 
     progress("ours, warm re-plans (release moved 1-5 cm) ...")
-    warms = []
-    rng = np.random.default_rng(7)
-    for _ in range(5 if quick else 40):
-        planner.solve(case0, warm=False)
-        step = rng.uniform(0.01, 0.05) * rng.choice([-1, 1])
-        moved = InterceptRequest(TargetRelease((1.0, 0.5 + step, 0.0)))
-        warms.append(planner.solve(moved))
+    warms = _warm_replans(planner, case0, 5 if quick else 40)
     out["warm_s"], out["warm_s_p99"], out["warm_s_max"] = _median_p99(
         [s.solve_time_s for s in warms])
     out["warm_cost"] = warms[-1].cost
@@ -404,13 +413,7 @@ def run(quick: bool = False, progress=print) -> dict:
     # steps to convergence, IPOPT where they do not apply.
     progress("ours, the same warm re-plans by Newton steps ...")
     planner.update_solver  # builds them (compiled once, then cached): not timed
-    rng = np.random.default_rng(7)
-    newton_warms = []
-    for _ in range(5 if quick else 40):
-        planner.solve(case0, warm=False)
-        step = rng.uniform(0.01, 0.05) * rng.choice([-1, 1])
-        newton_warms.append(planner.solve(InterceptRequest(TargetRelease((1.0, 0.5 + step,
-                                                                          0.0)))))
+    newton_warms = _warm_replans(planner, case0, 5 if quick else 40)
     out["warm_newton_s"], out["warm_newton_s_p99"], _ = _median_p99(
         [s.solve_time_s for s in newton_warms])
     out["warm_newton_share"] = statistics.mean(s.nlp_solver == "newton" for s in newton_warms)
