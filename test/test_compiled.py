@@ -185,3 +185,41 @@ def test_the_arms_numeric_functions_equal_its_symbolic_ones(tmp_path, monkeypatc
     monkeypatch.setenv("DCNLP_CACHE_DIR", str(tmp_path / "other"))
     plain = ArmModel()
     assert plain.numeric(name) is getattr(plain, name)
+
+
+def test_a_buffered_function_returns_what_a_plain_call_does():
+    """Sparse and dense inputs and outputs, matrices in column-major order, scalars."""
+    from dcnlp_planner.core.compiled import BufferedFunction
+    x, s = ca.SX.sym("x", 3), ca.SX.sym("s")
+    low = ca.SX.sym("L", ca.Sparsity.lower(3))
+    fn = ca.Function("f", [x, low, s], [ca.mtimes(low, x) * s, low.T, ca.vertcat(x[0], 0, x[2])])
+    rng = np.random.default_rng(2)
+    buffered = BufferedFunction(fn)
+    for _ in range(3):  # the buffers are reused: each call's answer is its own
+        a, m, k = rng.normal(size=3), rng.normal(size=(3, 3)), float(rng.normal())
+        got = buffered(a, m, k)
+        want = [np.asarray(ca.densify(o)).ravel(order="F") for o in fn(a, ca.DM(m), k)]
+        assert len(got) == 3 and all(g.shape == w.shape for g, w in zip(got, want))
+        assert all(np.array_equal(g, w) for g, w in zip(got, want))
+    kept = buffered(a, m, k)[0]
+    buffered(np.zeros(3), m, k)
+    assert np.array_equal(kept, want[0])  # a result is a copy, not the buffer
+    with pytest.raises(TypeError, match="takes 3 arguments"):
+        buffered(a, m)
+
+
+def test_the_arms_stacked_evaluations_equal_its_symbolic_functions():
+    """ArmModel.evaluate maps a function over columns, built once per width."""
+    from dcnlp_planner.core.model import ArmModel
+    model = ArmModel()
+    rng = np.random.default_rng(5)
+    x, u = rng.normal(size=(6, 40)), rng.normal(size=(3, 40))
+    (xdot,) = model.evaluate("forward_dynamics", x, u, 9.81)
+    assert xdot.shape == (6, 40)
+    assert np.allclose(xdot, np.asarray(model.forward_dynamics(x, u, 9.81)), atol=1e-12)
+    q = rng.normal(size=3)
+    assert np.allclose(model.end_effector(q), np.asarray(model.fk(q)[2]).ravel(), atol=1e-14)
+    want = np.array([np.asarray(p).ravel() for p in model.fk(q)])
+    assert np.allclose(model.points(q), want, atol=1e-14)
+    assert model.end_effectors(np.vstack([q, 2 * q])).shape == (2, 3)
+    assert ("forward_dynamics", 40) in model._buffered

@@ -35,6 +35,7 @@ from pathlib import Path
 import shutil
 import subprocess
 import tempfile
+import threading
 
 import casadi as ca
 import numpy as np
@@ -249,3 +250,61 @@ def build_compiled_nlp(stage: ca.Function, terminal: ca.Function, segments: int,
         "calc_g": False,
     }
     return CompiledNlp(nlp, options, ca.Function("constraints", [w, pm], [g_all]), cached)
+
+
+class BufferedFunction:
+    """A CasADi Function called through its zero-copy buffer, dense arrays in and out.
+
+    ``Function.__call__`` converts every numpy argument to a DM and every result back:
+    0.3-0.5 ms a call for an update's vectors of 600-800 numbers (measured at n = 30),
+    where the compiled C of ``to_gap_multipliers`` takes 0.04 ms. Here the arguments are
+    copied into arrays the buffer points at, and the results are copied out of others. An
+    update calls a handful of these, so that overhead was a third of its time.
+
+    Arguments are array-likes whose numbers, in column-major order, fill the input's dense
+    shape (a scalar, a vector, a matrix); entries outside a sparse input's pattern are
+    ignored. Results are dense 1-D arrays in column-major order. Calls are serialised: the
+    buffers are shared.
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.function = fn
+        self._buffer, self._eval = fn.buffer()
+        self._args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self._results = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        # Column-major positions of the nonzeros, None where every entry is one.
+        self._arg_nz = [_nonzeros(fn.sparsity_in(i)) for i in range(fn.n_in())]
+        self._res_nz = [_nonzeros(fn.sparsity_out(i)) for i in range(fn.n_out())]
+        self._res_size = [fn.sparsity_out(i).numel() for i in range(fn.n_out())]
+        for i, arg in enumerate(self._args):
+            self._buffer.set_arg(i, memoryview(arg))
+        for i, res in enumerate(self._results):
+            self._buffer.set_res(i, memoryview(res))
+        self._lock = threading.Lock()
+
+    def __call__(self, *args) -> tuple[np.ndarray, ...]:
+        if len(args) != len(self._args):
+            raise TypeError(f"{self.function.name()} takes {len(self._args)} arguments, "
+                            f"got {len(args)}")
+        with self._lock:
+            for dst, nz, arg in zip(self._args, self._arg_nz, args):
+                flat = np.ravel(arg, order="F")
+                dst[:] = flat if nz is None else flat[nz]
+            self._eval()
+            out = []
+            for res, nz, size in zip(self._results, self._res_nz, self._res_size):
+                if nz is None:
+                    out.append(res.copy())
+                else:
+                    full = np.zeros(size)
+                    full[nz] = res
+                    out.append(full)
+            return tuple(out)
+
+
+def _nonzeros(sp: ca.Sparsity) -> np.ndarray | None:
+    """Column-major linear indices of ``sp``'s nonzeros; None for a dense pattern."""
+    if sp.is_dense():
+        return None
+    rows, cols = (np.asarray(a, dtype=int) for a in sp.get_triplet())
+    return cols * sp.size1() + rows
