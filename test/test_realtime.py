@@ -14,13 +14,16 @@
 
 """Updates spliced into a plan in force: our Newton step, fatrop, and the fast check."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from dcnlp_planner.core.execution import state_at
 from dcnlp_planner.core.guess import shifted_guess
 from dcnlp_planner.core.paper import paper_request
-from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, Sphere, TargetRelease
+from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
+                                        validate_request)
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.core.verification import OpenLoopSimulator
 from dcnlp_planner.errors import ConfigurationError
@@ -113,6 +116,27 @@ def test_three_newton_steps_are_a_converged_update(newton50):
     assert one.status in ("iterated", "max_iterations") and one.iterations == 1
 
 
+def test_multipliers_on_unbounded_variables_do_not_stop_newton(newton50):
+    # fatrop's answers carry 1e-5-1e-3 on some variables that have no bounds (the start
+    # state's): no bound is active there, so the update is Newton's still; the same value
+    # on a torque's finite bound is an active limit, and fatrop's.
+    req, guess, _ = _update(newton50, 0.0, (0.01, -0.01, 0.005))
+    lbw, ubw = newton50.nlp.bounds(validate_request(newton50.model, newton50.config, req),
+                                   12.0, None)
+    free = np.flatnonzero(~(np.isfinite(lbw[:-1]) | np.isfinite(ubw[:-1])))
+    assert free.size
+    lam_w = guess.lam_w.copy()
+    lam_w[free[:6]] = 1e-3
+    upd = newton50.solve_from_start(req, replace(guess, lam_w=lam_w), warm=True, update=True)
+    assert upd.nlp_solver == "newton" and upd.status == "solved"
+    torque = newton50.nlp.torque_columns[0]
+    lam_w[torque] = 1e-3
+    assert np.isfinite(lbw[torque])  # the bounds of a 12 N m limit
+    assert newton50._run_newton(np.clip(guess.w, lbw, ubw),
+                                newton50.parameter_vector(req), lbw, ubw,
+                                replace(guess, lam_w=lam_w), 3) is None
+
+
 def test_a_warm_replan_takes_newton_steps_once_the_update_solvers_are_built(newton50):
     # solve()'s "warm" (the last solution, the request within 5 cm): Newton steps to
     # convergence with the full plan's check, IPOPT's answer from the same start.
@@ -156,7 +180,7 @@ def test_a_newton_step_keeps_an_optimum_and_its_multipliers(newton50):
     # and the multiplier maps between the two layouts are inverse to each other.
     sol = newton50.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))), warm=False)
     newton50._build_updates()
-    step, to_gap = newton50._newton
+    step, to_gap = newton50._newton.step, newton50._newton.to_gap
     gap = newton50._gap
     p = newton50.parameter_vector(sol.request)
     x = sol.warm_start.w[gap.to_gap]
@@ -179,7 +203,7 @@ def test_a_newton_step_keeps_an_optimum_and_its_multipliers(newton50):
 def test_newton_converges_quadratically(newton50):
     # Residuals before each step: each at most a constant times the square of the last.
     req, guess, _ = _update(newton50, 0.0, (0.02, -0.01, 0.01))
-    step, to_gap = newton50._newton
+    step, to_gap = newton50._newton.step, newton50._newton.to_gap
     gap = newton50._gap
     p = newton50.parameter_vector(req)
     x = guess.w[gap.to_gap]

@@ -32,6 +32,7 @@ import math
 import numpy as np
 
 from dcnlp_planner.errors import ConfigurationError
+from dcnlp_planner.core.compiled import BufferedFunction
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.verification import held_torque_step
 
@@ -72,8 +73,8 @@ def braking_phase(model: ArmModel, q_f, qd_f, duration_s: float, segments: int,
     qdm = qd_f * (1 - 4 * sm + 3 * sm ** 2) + dq * (6 * sm - 6 * sm ** 2) / tt
     qddm = (qd_f * (-4 + 6 * sm) + dq * (6 - 12 * sm) / tt) / tt
     # All midpoints in one call (CasADi evaluates stacked columns block by block).
-    tau = np.asarray(model.numeric("inverse_dynamics")(qm.T, qdm.T, qddm.T, gravity_m_s2),
-                     dtype=float).T.reshape(segments, 3)
+    (tau,) = model.evaluate("inverse_dynamics", qm.T, qdm.T, qddm.T, gravity_m_s2)
+    tau = tau.T
     return BrakingPhase(t, q, qd, qdd, tau)
 
 
@@ -105,7 +106,8 @@ def command_schedule(model: ArmModel, sol, hold_mode: str = "gravity",
         torques.append(braking.tau)
         end_q, end_qd, end_t = braking.q[-1], braking.qd[-1], sol.tf_s + braking.t_s[-1]
     if hold_mode == "gravity":
-        hold = np.asarray(model.gravity(end_q, sol.request.gravity_m_s2)).ravel()
+        hold = model.evaluate("gravity", np.asarray(end_q, dtype=float),
+                              sol.request.gravity_m_s2)[0][:, 0]
     else:
         hold = np.zeros(3)
     return CommandSchedule(np.concatenate(times), np.vstack(torques), float(end_t), hold,
@@ -196,8 +198,8 @@ class StatePredictor:
     def __init__(self, model: ArmModel, max_step_s: float = 0.002) -> None:
         # All steps of a prediction in one call (dt = 0 pads a chunk): a call per step
         # cost 50 us of Python each, 4-5 ms a prediction.
-        self._chunk = held_torque_step(model).mapaccum("dcnlp_predict", PREDICT_CHUNK,
-                                                       [0], [0])
+        self._chunk = BufferedFunction(held_torque_step(model).mapaccum(
+            "dcnlp_predict", PREDICT_CHUNK, [0], [0]))
         self.max_step_s = max_step_s
 
     def predict(self, state, stream: TorqueStream, from_ns: int, to_ns: int,
@@ -226,7 +228,8 @@ class StatePredictor:
             n = len(dts[part])
             p[:3, :n] = np.asarray(taus[part]).T
             dt[0, :n] = dts[part]
-            x = np.asarray(self._chunk(x, p, dt))[:, n - 1]
+            (states,) = self._chunk(x, p, dt)
+            x = states.reshape(6, PREDICT_CHUNK, order="F")[:, n - 1]
         return x
 
 

@@ -150,8 +150,8 @@ def shifted_guess(nlp: InterceptNlp, sol, dt_s: float, *, duals: bool = True) ->
         # mapped Function on every update cost more than evaluating it.
         x = np.vstack([at[f] for f in nlp.acceleration_fractions])
         u = np.tile(torques, (len(nlp.acceleration_fractions), 1))
-        xdot = np.asarray(nlp.model.numeric("forward_dynamics")(
-            x.T, u.T, sol.request.gravity_m_s2)).T
+        (xdot,) = nlp.model.evaluate("forward_dynamics", x.T, u.T, sol.request.gravity_m_s2)
+        xdot = xdot.T
         extras += np.split(xdot[:, 1::2], len(nlp.acceleration_fractions))
     w = nlp.pack(states, torques, np.hstack(extras) if extras else np.zeros((n, 0)), tf)
     start = sol.warm_start

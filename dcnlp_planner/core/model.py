@@ -46,7 +46,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.core.compiled import compiled_or_virtual
+from dcnlp_planner.core.compiled import BufferedFunction, compiled_or_virtual
 from dcnlp_planner.errors import ConfigurationError, UnreachableTargetError
 
 INERTIA_CONVENTIONS = ("physical", "printed")
@@ -278,6 +278,7 @@ class ArmModel:
         points = [world[0][:3, 3], world[1][:3, 3], world[2][:3, 3]]
         self.fk = ca.Function("fk", [q], points, ["q"], ["joint2", "joint3", "end_effector"])
         self._numeric: dict[str, ca.Function] = {}
+        self._buffered: dict[tuple[str, int], BufferedFunction] = {}
 
     # -- numeric conveniences -------------------------------------------------------------
 
@@ -295,13 +296,29 @@ class ArmModel:
                                                            f"the arm's {name}")
         return fn
 
+    def evaluate(self, name: str, *args) -> tuple[np.ndarray, ...]:
+        """Evaluate :meth:`numeric` ``name`` on ``m`` stacked columns; results ``(rows, m)``.
+
+        The first argument's columns set ``m``; a scalar argument (gravity) serves every
+        column. The mapped function is built once per ``(name, m)`` and called through its
+        buffer (:class:`BufferedFunction`): on an update's path a plain call's DM
+        conversions cost 0.1-0.3 ms each, many times the C they wrap.
+        """
+        first = np.asarray(args[0], dtype=float)
+        m = first.shape[1] if first.ndim == 2 else 1
+        fn = self._buffered.get((name, m))
+        if fn is None:
+            base = self.numeric(name)
+            fn = self._buffered[(name, m)] = BufferedFunction(base if m == 1 else base.map(m))
+        return tuple(out.reshape(-1, m, order="F") for out in fn(*args))
+
     def points(self, q) -> np.ndarray:
         """Positions (m, base frame) of joint 2, joint 3 and the end effector as a 3x3 array."""
-        return np.array([np.asarray(p, dtype=float).ravel() for p in self.fk(q)])
+        return np.array([out[:, 0] for out in self.evaluate("fk", np.asarray(q, dtype=float))])
 
     def end_effector(self, q) -> np.ndarray:
         """End-effector position (m, base frame)."""
-        return np.asarray(self.fk(q)[2], dtype=float).ravel()
+        return self.evaluate("fk", np.asarray(q, dtype=float))[2][:, 0]
 
     def end_effectors(self, q_rows) -> np.ndarray:
         """End-effector positions (N x 3, m, base frame) of the N configurations in rows.
@@ -311,7 +328,7 @@ class ArmModel:
         which mattered on an update's path (plan markers, braking).
         """
         q_rows = np.asarray(q_rows, dtype=float).reshape(-1, 3)
-        return np.asarray(self.numeric("fk")(q_rows.T)[2], dtype=float).T.reshape(-1, 3)
+        return self.evaluate("fk", q_rows.T)[2].T
 
     def reach_margin(self, point) -> float:
         """Signed distance-like margin (m) of ``point`` inside the workspace; >= 0 reachable.

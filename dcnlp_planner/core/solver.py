@@ -31,6 +31,7 @@ import time
 import casadi as ca
 import numpy as np
 
+from dcnlp_planner.core.compiled import BufferedFunction
 from dcnlp_planner.core.guess import cold_guess
 from dcnlp_planner.core.library import SolutionLibrary
 from dcnlp_planner.core.model import ArmModel
@@ -186,6 +187,19 @@ class Solution:
         }
 
 
+@dataclass(frozen=True)
+class NewtonKernels:
+    """The compiled functions of an update by Newton steps, called through their buffers.
+
+    Through ``Function.__call__`` their DM conversions took a third of an update's time.
+    """
+
+    step: BufferedFunction         # newton_step (dcnlp_planner.core.rti)
+    to_gap: BufferedFunction       # the standard layout's multipliers as the gap rows'
+    constraints: BufferedFunction  # the planner's g(w, p)
+    to_standard: BufferedFunction  # the gap rows' multipliers as the standard layout's
+
+
 def _row_violation(nlp: InterceptNlp, g: np.ndarray) -> float:
     """Largest violation (>= 0) of the NLP's constraint rows by their values ``g``."""
     return float(max(0.0, np.max(nlp.lbg - g), np.max(g - nlp.ubg)))
@@ -300,7 +314,7 @@ class InterceptPlanner:
         self._capped: dict = {}
         self._updates_built = False
         self._fatrop_update = None
-        self._newton = None
+        self._newton: NewtonKernels | None = None
 
     def _build_updates(self) -> None:
         """Build the update solver on first use.
@@ -326,8 +340,12 @@ class InterceptPlanner:
                 "dcnlp_fatrop_update", "fatrop", self._gap.nlp,
                 {**self._gap.options, **_fatrop_options(cfg, True, self._update_cap)})
             if cfg.update_solver == "newton":
-                self._newton = (self._gap.functions["newton_step"],
-                                self._gap.functions["to_gap_multipliers"])
+                fns = self._gap.functions
+                self._newton = NewtonKernels(
+                    BufferedFunction(fns["newton_step"]),
+                    BufferedFunction(fns["to_gap_multipliers"]),
+                    BufferedFunction(self.nlp.constraints),
+                    BufferedFunction(self._gap.multipliers))
 
     @property
     def _update_cap(self) -> int:
@@ -650,14 +668,20 @@ class InterceptPlanner:
         changes sign, and held at a bound that a free step would cross. The result is in the
         planner's layout, as fatrop's.
         """
-        step, to_gap = self._newton
+        kernels = self._newton
+        step, to_gap, constraints = kernels.step, kernels.to_gap, kernels.constraints
         gap, nlp = self._gap, self.nlp
         inactive = NEWTON_INACTIVE_MULTIPLIER
         obstacle_rows = (np.concatenate(nlp.obstacle_rows) if nlp.obstacle_rows
                          else np.zeros(0, dtype=int))
-        if (start.lam_g.shape != (nlp.n_g,) or np.max(np.abs(start.lam_w[:-1])) > inactive
+        # Only a finite bound can be active: fatrop leaves 1e-5-1e-3 on some free variables
+        # (the start state's), which sent a twentieth of the updates to fatrop.
+        bounded = np.isfinite(lbw[:-1]) | np.isfinite(ubw[:-1])
+        if (start.lam_g.shape != (nlp.n_g,)
+                or np.max(np.abs(start.lam_w[:-1][bounded]), initial=0.0) > inactive
                 or (obstacle_rows.size and np.max(np.abs(start.lam_g[obstacle_rows]))
                     > inactive)):
+            LOG.debug("no Newton update: the start has an active bound or sphere")
             return None
         began = time.perf_counter()
         tf_lo, tf_hi = float(lbw[-1]), float(ubw[-1])
@@ -665,13 +689,13 @@ class InterceptPlanner:
         # IPOPT's sign: negative at an active lower bound, positive at an active upper one.
         held = None if abs(lam_tf) <= inactive else (tf_lo if lam_tf < 0 else tf_hi)
         x = w0[gap.to_gap]
-        lam = np.asarray(to_gap(x, p, start.lam_g, lam_tf)).ravel()
-        converged, done, moved = False, 0, math.inf
+        (lam,) = to_gap(x, p, start.lam_g, lam_tf)
+        converged, done, moved, g = False, 0, math.inf, None
         for done in range(1, max_iter + 1):
             for _ in range(2):  # at most one change of t_f's active set per step
-                out = step(x, p, lam, held is not None, held if held is not None else 0.0)
-                x_new = np.asarray(out[0]).ravel()
-                new_lam_tf, pivot, inf_pr = float(out[2]), float(out[3]), float(out[4])
+                x_new, lam_new, out_tf, out_pivot, out_inf = step(
+                    x, p, lam, 0.0 if held is None else 1.0, 0.0 if held is None else held)
+                new_lam_tf, pivot, inf_pr = (float(v[0]) for v in (out_tf, out_pivot, out_inf))
                 tf_new = float(x_new[6])
                 if held is None and not tf_lo <= tf_new <= tf_hi:
                     held = tf_lo if tf_new < tf_lo else tf_hi
@@ -680,26 +704,36 @@ class InterceptPlanner:
                 else:
                     break
             else:
-                return None  # t_f's active set does not settle: fatrop's interior point
+                LOG.debug("no Newton update: t_f's active set does not settle")
+                return None  # fatrop's interior point decides it
             if not (pivot > 0.0 and np.all(np.isfinite(x_new))):
-                return None  # not a step toward a minimum: fatrop's inertia correction is
+                LOG.debug("no Newton update: step %d is not one toward a minimum (pivot %.3g)",
+                          done, pivot)
+                return None  # fatrop's inertia correction is
             moved = float(np.max(np.abs(x_new - x)))
-            x, lam = x_new, np.asarray(out[1]).ravel()
+            x, lam, g = x_new, lam_new, None
             lam_tf = new_lam_tf if held is not None else 0.0
-            if (moved <= NEWTON_STEP_TOL * (1.0 + float(np.max(np.abs(x))))
-                    and inf_pr <= self.config.tol):
+            scale = 1.0 + float(np.max(np.abs(x)))
+            if moved <= NEWTON_STEP_TOL * scale and inf_pr <= self.config.tol:
                 converged = True
                 break
+            if moved <= NEWTON_FINAL_STEP * scale:
+                # Converged already if feasible: a further step would move it by ~moved^2.
+                (g,) = constraints(x[gap.from_gap], p)
+                if _row_violation(nlp, g) <= self.config.tol:
+                    converged = True
+                    break
         w = x[gap.from_gap]
         if np.any(w < lbw - _FEASIBILITY_TOL) or np.any(w > ubw + _FEASIBILITY_TOL):
+            LOG.debug("no Newton update: its result crosses a bound (variable %d)",
+                      int(np.argmax(np.maximum(lbw - w, w - ubw))))
             return None
-        g = np.asarray(nlp.constraints(w, p)).ravel()
+        if g is None:
+            (g,) = constraints(w, p)
         if obstacle_rows.size and np.any(g[obstacle_rows] < -_FEASIBILITY_TOL):
+            LOG.debug("no Newton update: its result enters a sphere")
             return None
-        if not converged:
-            converged = (_row_violation(nlp, g) <= self.config.tol and moved
-                         <= NEWTON_FINAL_STEP * (1.0 + float(np.max(np.abs(x)))))
-        lam_g = np.asarray(gap.multipliers(x, p, lam)).ravel()
+        (lam_g,) = kernels.to_standard(x, p, lam)
         elapsed = time.perf_counter() - began
         tau, tf = w[nlp.torque_columns], w[-1]
         lam_w = np.zeros_like(w)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.core.compiled import compiled_or_virtual
+from dcnlp_planner.core.compiled import BufferedFunction, compiled_or_virtual
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import Sphere, arm_clearances
 from dcnlp_planner.errors import ConfigurationError
@@ -68,12 +68,17 @@ class OpenLoopSimulator:
         elif method == "rk4":
             # A fixed-step check for updates, where CVODES (about 20 ms at n = 50) would cost
             # more than the update: RK4_SUBSTEPS steps per sample, 16 a segment, within
-            # 1e-6 of CVODES on the Table 2 motions (test_realtime.py).
-            seg = _rk4_segment(held_torque_step(model), samples_per_segment)
+            # 1e-6 of CVODES on the Table 2 motions (test_realtime.py). The whole segment
+            # is compiled: 0.6 ms at n = 30, against 1.45 ms stepping a compiled RK4 step
+            # from CasADi's virtual machine (its 480 calls were the cost).
+            seg = compiled_or_virtual(
+                _rk4_segment(_rk4_step(model), samples_per_segment,
+                             f"dcnlp_check_rk4_segment_{samples_per_segment}"),
+                "the open-loop check of updates")
         else:
             raise ConfigurationError(f"open-loop check method must be 'cvodes' or 'rk4', got "
                                      f"{method!r}")
-        self._run = seg.mapaccum("plan", segments)
+        self._run = BufferedFunction(seg.mapaccum("plan", segments))
 
     def simulate(self, x0, tau: np.ndarray, tf_s: float, gravity_m_s2: float) -> OpenLoopResult:
         """Apply ``tau`` (segments x 3, N m) from ``x0`` over ``[0, tf_s]``."""
@@ -82,7 +87,7 @@ class OpenLoopSimulator:
         params = np.vstack([tau.T, np.full((1, self.segments), h),
                             np.full((1, self.segments), gravity_m_s2)])
         _, dense = self._run(np.asarray(x0, dtype=float), params)
-        dense = np.asarray(dense).T
+        dense = dense.reshape(-1, 6)  # column-major (6 x samples): one state a row
         t = np.concatenate([[0.0], np.arange(1, dense.shape[0] + 1) * h / self.samples])
         return OpenLoopResult(t, np.vstack([np.asarray(x0, dtype=float)[None, :], dense]))
 
@@ -107,22 +112,25 @@ def _held_torque_ode(model: ArmModel):
 def held_torque_step(model: ArmModel) -> ca.Function:
     """``(x, p, dt) -> x``: one RK4 step of the held-torque ODE, compiled if possible.
 
-    Only the step is compiled (0.5 s with gcc; the whole unrolled segment took 14 s) and
-    called in a loop: the open-loop check then takes 0.7-1.3 ms at n = 50. The state
-    predictor of the supervisor steps the same function (``h = 1``, ``dt`` in seconds).
+    The supervisor's state predictor steps it (``h = 1``, ``dt`` in seconds). The
+    open-loop check compiles its segments of the same step instead (0.7 s with gcc).
     """
+    return compiled_or_virtual(_rk4_step(model), "the state prediction")
+
+
+def _rk4_step(model: ArmModel) -> ca.Function:
+    """``(x, p, dt) -> x``: the RK4 step of the held-torque ODE, as an SX function."""
     x, p, ode = _held_torque_ode(model)
     dt = ca.SX.sym("dt")
     k1 = ode
     k2 = ca.substitute(ode, x, x + 0.5 * dt * k1)
     k3 = ca.substitute(ode, x, x + 0.5 * dt * k2)
     k4 = ca.substitute(ode, x, x + dt * k3)
-    step = ca.Function("dcnlp_check_rk4_step", [x, p, dt],
+    return ca.Function("dcnlp_check_rk4_step", [x, p, dt],
                        [x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)])
-    return compiled_or_virtual(step, "the open-loop check and the state prediction")
 
 
-def _rk4_segment(step: ca.Function, samples: int) -> ca.Function:
+def _rk4_segment(step: ca.Function, samples: int, name: str = "seg") -> ca.Function:
     """``(x, p) -> (x at the end, states at the samples)`` of one segment (unit time)."""
     x, p = ca.MX.sym("x", 6), ca.MX.sym("p", 5)
     dt = 1.0 / (samples * RK4_SUBSTEPS)
@@ -131,7 +139,7 @@ def _rk4_segment(step: ca.Function, samples: int) -> ca.Function:
         for _ in range(RK4_SUBSTEPS):
             state = step(state, p, dt)
         out.append(state)
-    return ca.Function("seg", [x, p], [state, ca.horzcat(*out)])
+    return ca.Function(name, [x, p], [state, ca.horzcat(*out)])
 
 
 def min_clearance_along(model: ArmModel, states: np.ndarray, spheres: tuple[Sphere, ...],
