@@ -417,3 +417,16 @@ def test_a_ball_that_never_comes_within_reach_is_refused_three_times_then_counte
     sup.on_estimate(_estimate(4, clock.now_ns, _seen_at(PAPER, clock.now_ns, clock.now_ns),
                               "near"))
     assert sup.step().kind == "publish"
+
+
+def test_the_warm_up_loads_everything_a_first_plan_evaluates(clock):
+    # What a first plan's schedule evaluates (the arm's inverse dynamics for braking, its
+    # gravity for the hold) is compiled on first use: the warm-up must do it, or an empty
+    # cache costs the first ball its head start (0.3 s, measured).
+    planner = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=0))
+    sup = _supervisor(planner, clock)
+    assert "inverse_dynamics" not in planner.model._numeric
+    line = sup.warm_up()
+    assert "cold solve solved" in line and "update solved" in line
+    assert {"inverse_dynamics", "gravity"} <= set(planner.model._numeric)
+    assert {name for name, _ in planner.model._buffered} >= {"inverse_dynamics", "gravity"}

@@ -364,6 +364,11 @@ class CatchSupervisor:
                 free.reset()
         # numpy's first percentile imports a module (27 ms, measured): not on a ball's time.
         self.latency_budget_s("full")
+        # Every plan's schedule (braking, the hold torque) evaluates the arm's inverse
+        # dynamics and gravity, compiled on first use: on an empty cache that took the first
+        # ball's 0.3 s, and its head start, when it came after the warm-up.
+        if cold.usable:
+            TorqueStream.of(self._schedule(cold)[1], 0)
         if planner.library is not None and self.settings.head_start:
             # A head start's first run pays one-time costs too (26 ms against 7-8 ms after,
             # measured): more than its 10 ms latency, so the first ball after start-up
