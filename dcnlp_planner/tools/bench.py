@@ -279,15 +279,14 @@ def _newton_step_time(planner: InterceptPlanner, repeats: int = 200) -> float:
     """Median time (s) of the compiled Newton step alone, at Case 0's optimum."""
     sol = planner.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))), warm=False)
     planner.update_solver  # builds it
-    step, to_gap = planner._newton
-    gap = planner._gap
+    kernels, gap = planner._newton, planner._gap
     p = planner.parameter_vector(sol.request)
     x = sol.warm_start.w[gap.to_gap]
-    lam = np.asarray(to_gap(x, p, sol.warm_start.lam_g, 0.0)).ravel()
+    (lam,) = kernels.to_gap(x, p, sol.warm_start.lam_g, 0.0)
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        step(x, p, lam, 0.0, 0.0)
+        kernels.step(x, p, lam, 0.0, 0.0)
         times.append(time.perf_counter() - t)
     return statistics.median(times)
 
