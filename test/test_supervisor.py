@@ -430,3 +430,12 @@ def test_the_warm_up_loads_everything_a_first_plan_evaluates(clock):
     assert "cold solve solved" in line and "update solved" in line
     assert {"inverse_dynamics", "gravity"} <= set(planner.model._numeric)
     assert {name for name, _ in planner.model._buffered} >= {"inverse_dynamics", "gravity"}
+
+
+def test_the_budgets_percentile_is_numpys():
+    from dcnlp_planner.supervisor.catch import _percentile
+    rng = np.random.default_rng(0)
+    for count in (1, 2, 3, 20):
+        samples = list(rng.random(count))
+        for q in (50, 90):
+            assert _percentile(samples, q) == pytest.approx(np.percentile(samples, q), abs=1e-15)

@@ -304,9 +304,9 @@ class CatchSupervisor:
         # the slow tail (1.5 x p90). An update that misses costs one estimate's time, and
         # every millisecond of its budget is time the arm runs open loop: 1.2 x p50.
         quantile, factor = (90, 1.5) if kind == "full" else (50, 1.2)
-        expected = factor * float(np.percentile(samples, quantile)) if samples else 0.5
-        return float(np.clip(expected + cfg.latency_margin_s, cfg.min_latency_budget_s,
-                             cfg.max_latency_budget_s))
+        expected = factor * _percentile(samples, quantile) if samples else 0.5
+        return min(max(expected + cfg.latency_margin_s, cfg.min_latency_budget_s),
+                   cfg.max_latency_budget_s)
 
     def warm_up(self) -> str:
         """Solve the paper's case cold, a ball seen 0.1 s later, and one spliced update.
@@ -362,8 +362,6 @@ class CatchSupervisor:
                 note += (f", obstacle-free update {update.status} in "
                          f"{update.solve_time_s * 1e3:.0f} ms")
                 free.reset()
-        # numpy's first percentile imports a module (27 ms, measured): not on a ball's time.
-        self.latency_budget_s("full")
         # Every plan's schedule (braking, the hold torque) evaluates the arm's inverse
         # dynamics and gravity, compiled on first use: on an empty cache that took the first
         # ball's 0.3 s, and its head start, when it came after the warm-up.
@@ -832,6 +830,18 @@ class CatchSupervisor:
             f"release {est.sequence} {what}{note}: catch at t_f = {sol.tf_s:.3f} s, "
             f"J = {sol.cost:.2f}, solved in {sol.solve_time_s * 1e3:.0f} ms, open-loop miss "
             f"{sol.intercept_error_m * 1e3:.3f} mm"), values, plan)
+
+
+def _percentile(samples, q: float) -> float:
+    """``np.percentile(samples, q)`` (linear), in plain Python.
+
+    Every update asks for its budget: numpy's took 0.2-0.3 ms of it for a few dozen samples.
+    """
+    ordered = sorted(samples)
+    pos = (len(ordered) - 1) * q / 100.0
+    lo = int(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return float(ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo))
 
 
 def absorbed_ids(values) -> range:
