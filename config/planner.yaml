@@ -18,6 +18,7 @@
     solver.nlp_solver: ipopt         # (start-up) ipopt | fatrop (falls back to ipopt)
     solver.update_solver: newton     # (start-up) updates: newton (our Newton step; fatrop where it cannot) | fatrop (falls back to ipopt) | ipopt
     solver.update_iterations: 3      # (start-up) Newton steps per update at most (3: usually converged); 0 = converge each update
+    solver.plan_check: rk4           # (start-up) open-loop check of full plans: rk4 (compiled fixed step, ~1 ms) | cvodes (variable step, ~30 ms more)
     solver.obstacle_free_twin: true  # (start-up) plans run on a twin NLP without obstacle slots while no sphere is known
     clearance_m: 0.02                # margin kept from every sphere
     tf_min_s: 0.05

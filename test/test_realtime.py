@@ -348,3 +348,20 @@ def test_the_twin_without_slots_gives_the_same_update_from_the_main_nlps_plan(rt
     assert np.max(np.abs(converged[1].q - converged[0].q)) < 1e-6
     assert twin.cost == pytest.approx(main.cost, rel=1e-9)
     assert np.max(np.abs(twin.q - main.q)) < 1e-9
+
+
+def test_full_plans_checked_by_the_fixed_step_rk4_report_what_cvodes_does():
+    # The node's default (solver.plan_check: rk4): the same plan, the same status, and
+    # figures within the RK4's 1e-6 of CVODES's.
+    req = InterceptRequest(TargetRelease((1.0, 0.5, 0.0)), (Sphere(OBSTACLE.center_m, 0.5),))
+    ref = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=1)).solve(req, warm=False)
+    fast = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=1, plan_check="rk4"))
+    sol = fast.solve(req, warm=False)
+    assert fast.simulator.method == "rk4" and sol.status == ref.status == "solved"
+    assert np.array_equal(sol.tau, ref.tau)
+    assert abs(sol.intercept_error_m - ref.intercept_error_m) < 1e-6
+    assert abs(sol.min_clearance_m - ref.min_clearance_m) < 1e-6
+    fast._build_updates()
+    assert fast._update_check is fast.simulator  # one compiled check for both
+    with pytest.raises(ConfigurationError, match="plan_check"):
+        PlannerConfig(plan_check="euler")

@@ -123,7 +123,9 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
         derivatives=params.get("solver.derivatives", "compiled"),
         nlp_solver=params.get("solver.nlp_solver", "ipopt"),
         update_solver=params.get("solver.update_solver", "fatrop"),
-        update_iterations=params.get("solver.update_iterations", 0)))
+        update_iterations=params.get("solver.update_iterations", 0),
+        # A recording made before the parameter existed was checked by CVODES.
+        plan_check=params.get("solver.plan_check", "cvodes")))
     free = None  # the obstacle-free twin, built when a recorded update used one
     statics = conv.spheres_from_parameter(params.get("static_obstacles") or [])
     obstacles: dict = {}

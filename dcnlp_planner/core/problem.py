@@ -34,6 +34,7 @@ from dcnlp_planner.core.model import STANDARD_GRAVITY_M_S2, ArmModel
 SCHEMES = ("hermite-simpson", "trapezoidal", "euler")
 DYNAMICS_FORMS = ("implicit", "explicit")
 UPDATE_SOLVERS = ("newton", "fatrop", "ipopt")
+PLAN_CHECKS = ("cvodes", "rk4")
 COLLISION_MODELS = ("links", "points")
 DERIVATIVE_MODES = ("compiled", "sx")
 NLP_SOLVERS = ("fatrop", "ipopt")
@@ -175,6 +176,11 @@ class PlannerConfig:
     #: without a gap-closing form (explicit dynamics with trapezoidal or Hermite-Simpson)
     #: use IPOPT.
     update_solver: str = "newton"
+    #: How a full plan's open-loop check integrates its torques: "cvodes" (variable step,
+    #: 1e-12) or "rk4" (compiled fixed step, 16 a segment, within 1e-6 of CVODES on the
+    #: Table 2 motions; what updates always use). CVODES took 33 ms of a 94 ms full solve
+    #: at n = 30, so the node, which plans against a falling ball, checks with "rk4".
+    plan_check: str = "cvodes"
 
     def without_slots(self) -> PlannerConfig:
         """Return this config without obstacle slots: the twin NLP for when none is known.
@@ -192,6 +198,9 @@ class PlannerConfig:
             _require_number("torque_limit_nm", self.torque_limit_nm)
         if self.velocity_limit_rad_s is not None:
             _require_number("velocity_limit_rad_s", self.velocity_limit_rad_s)
+        if self.plan_check not in PLAN_CHECKS:
+            raise ConfigurationError(f"plan_check must be one of {PLAN_CHECKS}, got "
+                                     f"{self.plan_check!r}")
         if self.update_solver not in UPDATE_SOLVERS:
             raise ConfigurationError(f"update_solver must be one of {UPDATE_SOLVERS}, got "
                                      f"{self.update_solver!r}")

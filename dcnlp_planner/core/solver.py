@@ -281,7 +281,9 @@ class InterceptPlanner:
         self.nlp = InterceptNlp(self.config, self.model)
         self.scheme = self.nlp.scheme
         self._build()
-        self.simulator = OpenLoopSimulator(self.model, self.config.segments) if verify else None
+        self.simulator = (OpenLoopSimulator(self.model, self.config.segments,
+                                            method=self.config.plan_check)
+                          if verify else None)
         self.build_time_s = time.perf_counter() - started
         LOG.info("built %s/%s NLP with n=%d in %.2f s", self.config.scheme,
                  self.config.collision, self.config.segments, self.build_time_s)
@@ -329,7 +331,8 @@ class InterceptPlanner:
         # An update's latency is the arm's delay: CVODES took 22 ms of it at n = 50, this
         # fixed-step check about 1 ms, and they agree to 1e-8 (test_realtime.py).
         if self.verify:
-            self._update_check = OpenLoopSimulator(self.model, cfg.segments, method="rk4")
+            self._update_check = (self.simulator if self.simulator.method == "rk4" else
+                                  OpenLoopSimulator(self.model, cfg.segments, method="rk4"))
         if cfg.update_solver == "ipopt":
             return
         if self._gap is None:

@@ -30,7 +30,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 
 from dcnlp_planner.core.execution import HOLD_MODES
 from dcnlp_planner.core.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS,
-                                        PlannerConfig, SCHEMES, UPDATE_SOLVERS)
+                                        PlannerConfig, PLAN_CHECKS, SCHEMES,
+                                        UPDATE_SOLVERS)
 from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.supervisor.catch import SupervisorSettings
 from msg_adapters import conversions as conv
@@ -43,7 +44,7 @@ SHIPPED_MAP = "package://dcnlp_planner/maps/cell_map.npz"
 STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
               "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
               "solver.nlp_solver", "solver.update_solver", "solver.update_iterations",
-              "solver.obstacle_free_twin",
+              "solver.obstacle_free_twin", "solver.plan_check",
               "solution_library", "library_start_tolerance", "record",
               "bag_dir", "bag_name")
 
@@ -106,6 +107,10 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
             "per update, a plan not converged by then sent when its torques pass the "
             "open-loop check; 0 = solve each update to convergence", True,
             integer_range=[IntegerRange(from_value=0, to_value=12, step=1)])),
+        ("solver.plan_check", "rk4", desc(
+            f"open-loop check of full plans: {', '.join(PLAN_CHECKS)} (rk4: compiled fixed "
+            "step, within 1e-6 of CVODES, a millisecond; cvodes: 30 ms more a plan at "
+            "n = 30; updates always use rk4)", True)),
         ("solver.obstacle_free_twin", True, desc(
             "solve full plans and updates on a twin NLP without obstacle slots while no "
             "sphere is known (parked slots cost fatrop half its time; one more NLP in "
@@ -190,6 +195,8 @@ def problem(values: Mapping[str, object]) -> str | None:
         return f"solver.derivatives must be one of {DERIVATIVE_MODES}"
     if values.get("solver.nlp_solver") not in NLP_SOLVERS:
         return f"solver.nlp_solver must be one of {NLP_SOLVERS}"
+    if values.get("solver.plan_check") not in PLAN_CHECKS:
+        return f"solver.plan_check must be one of {PLAN_CHECKS}"
     if values.get("solver.update_solver") not in UPDATE_SOLVERS:
         return f"solver.update_solver must be one of {UPDATE_SOLVERS}"
     if values.get("start_from") not in START_MODES:
@@ -231,6 +238,7 @@ def planner_config(values: Mapping[str, object]) -> PlannerConfig:
         derivatives=values["solver.derivatives"], nlp_solver=values["solver.nlp_solver"],
         update_solver=values["solver.update_solver"],
         update_iterations=values["solver.update_iterations"],
+        plan_check=values["solver.plan_check"],
         max_intercept_error_m=values["max_intercept_error_m"])
 
 
