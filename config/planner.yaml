@@ -41,7 +41,7 @@
     solution_library: package://dcnlp_planner/maps/cell_map.npz  # (start-up) map of `dcnlp map --segments 30 --max-obstacles 4` (a path or package://); "" = none
     library_start_tolerance: 0.01    # (start-up) the library applies to starts this near the map's (rad, rad/s)
     head_start: true                 # with a library: start a new ball's arm on the nearest mapped plan at once
-    head_start_latency_s: 0.01       # from a new ball's estimate to its head start's first command (s)
+    head_start_latency_s: 0.0        # from a new ball's estimate to its head start's first command (s); 0: 1.5 x what head starts take here, at least 20 ms
     record: false
     bag_dir: bags/recordings
     # QoS overrides (start-up), ROS 2's own parameters; e.g. for a tracker that publishes

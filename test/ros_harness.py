@@ -97,6 +97,9 @@ def ahead(node, seconds=1.5):
 
 #: The paper's release point: announced ahead, its 0.6 s catch is accurate at n = 50-60.
 PAPER = (1.0, 0.5, 0.0)
+#: How long a planner_node process may take to subscribe (s): on an empty derivative cache
+#: it compiles its NLPs first, which took 75-85 s on a machine 3x slower than usual.
+NODE_START_S = 240
 
 
 def release_msg(stamp, position, velocity=(0.0, 0.0, 0.0), frame="base_link"):

@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.serialization import deserialize_message
-from ros_harness import ahead, fresh_domain_id, Listener, PAPER, release_msg, Spinner
+from ros_harness import (ahead, fresh_domain_id, Listener, NODE_START_S, PAPER, release_msg,
+                         Spinner)
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 import yaml
@@ -74,7 +75,8 @@ def _start(tmp_path, name, extra=()):
     rclpy.init(context=context, domain_id=domain)
     listener = Listener(context)
     spinner = Spinner(context, listener.node)
-    ok = listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60)
+    ok = listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0,
+                           NODE_START_S)
     assert ok, "planner_node never subscribed"
     time.sleep(0.5)
     return proc, context, listener, spinner

@@ -24,7 +24,8 @@ from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
 import rclpy
-from ros_harness import ahead, fresh_domain_id, Listener, PAPER, release_msg, Spinner
+from ros_harness import (ahead, fresh_domain_id, Listener, NODE_START_S, PAPER, release_msg,
+                         Spinner)
 
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import TargetRelease
@@ -62,7 +63,8 @@ def planner_process():
 def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     proc, listener = planner_process
     # The node subscribes once its NLP is built and warmed up.
-    assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60), (
+    assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0,
+                             NODE_START_S), (
         proc.stdout.read() if proc.poll() is not None else "planner_node never subscribed")
     time.sleep(0.5)
     stamp = ahead(listener.node)
@@ -93,7 +95,8 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
 
 def test_sigterm_mid_stream_ends_with_the_hold_command(planner_process):
     proc, listener = planner_process
-    assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60)
+    assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0,
+                             NODE_START_S)
     time.sleep(0.5)
     listener.release_pub.publish(release_msg(ahead(listener.node), PAPER))
     assert listener.wait_for(lambda lst: len(lst.efforts) >= 1, 30)
@@ -123,7 +126,8 @@ def test_solver_limit_is_reported_and_nothing_is_sent(limit, ipopt_status):
     listener = Listener(context)
     spinner = Spinner(context, listener.node)
     try:
-        assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60)
+        assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0,
+                                 NODE_START_S)
         time.sleep(0.5)
         listener.release_pub.publish(release_msg(listener.node.get_clock().now().to_msg(), HIGH))
         assert listener.wait_for(lambda lst: lst.diagnostics, 30)
@@ -162,7 +166,8 @@ def test_shipped_parameter_file_applies_under_a_namespace(tmp_path):
     listener = Listener(context, namespace="/ns1")
     spinner = Spinner(context, listener.node)
     try:
-        assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0, 60)
+        assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0,
+                                 NODE_START_S)
         client = AsyncParameterClient(listener.node, "/ns1/dcnlp_planner")
         assert client.wait_for_services(timeout_sec=10.0)
         future = client.get_parameters(["segments", "tf_max_s", "joint_names", "scheme"])

@@ -71,7 +71,10 @@ def test_a_single_solve_that_misses_is_never_called_solved():
         assert proc.returncode == 0 and doc["intercept_error_m"] <= 0.01
     else:
         assert proc.returncode == 1
-        assert doc["status"] in ("inaccurate", "infeasible", "max_iterations", "failed")
+        # time_limit: its 408 iterations (2.7 s here) pass the 10 s CPU limit on a machine
+        # three times slower.
+        assert doc["status"] in ("inaccurate", "infeasible", "max_iterations", "time_limit",
+                                 "failed")
     assert doc["strategy"]["name"] == "single"
 
 
@@ -165,11 +168,16 @@ def test_without_obstacles_the_default_finds_the_cheaper_catch_posture():
     assert len(result.minima) >= 2 and result.minima[0].cost == pytest.approx(result.best.cost)
 
 
-def test_the_obstacle_free_strategy_respects_its_budget():
+def test_the_strategys_answer_does_not_depend_on_its_budget():
+    # The budget bounds the fallback only: a slow machine (or a zero budget) gets the same
+    # postures, so the same answer. On a machine 3x slower than usual the 4 s default had
+    # cut two of the four postures, and its case ended unsolved.
     planner = InterceptPlanner(PlannerConfig(segments=40, max_obstacles=0))
-    result = solve_global(planner, InterceptRequest(TargetRelease((1.0, -0.3, 0.0))), 0.0)
-    # The first posture (the single solve's) always runs; the others wait for budget.
-    assert len(result.candidates) == 1 and result.skipped == 3 and result.best.succeeded
+    request = InterceptRequest(TargetRelease((1.0, -0.3, 0.0)))
+    none, ample = solve_global(planner, request, 0.0), solve_global(planner, request, 60.0)
+    assert [c.name for c in none.candidates] == [c.name for c in ample.candidates]
+    assert len(none.candidates) == 4 and none.skipped == 0 and none.best.succeeded
+    assert none.best.cost == pytest.approx(ample.best.cost, rel=1e-9)
 
 
 def test_quality_bench_scores_the_drop_alone_and_refuses_unknown_classes():

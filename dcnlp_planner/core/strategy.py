@@ -34,8 +34,10 @@ distinct minima it met. Each candidate
 is capped at :data:`CANDIDATE_MAX_ITER` iterations: a basin that has not converged by then
 is not the cheap one, and a failing solve would otherwise take 5 s. A capped candidate that
 is feasible and cheaper than every solved plan is let finish. The budget bounds the
-exploration only: the plain cold guess, that finish and the full-limits fallback run past
-it, so the strategy never ends worse than the single solve.
+fallback only (the direct solves from the other postures when nothing converged): the
+postures, the plain cold guess, that finish and the full-limits fallback run whatever it
+is, so the answer does not depend on the machine's speed and never ends worse than the
+single solve.
 
 A request without obstacles has a choice of posture too, and the plain cold guess's own is
 often not the cheapest: on 13 random reachable drops it missed the least-energy catch on
@@ -78,7 +80,7 @@ SCREEN_SEGMENTS = 30
 #: at a default map's edge.
 SCREEN_MAX_ITER = 60
 REFINE_MAX_ITER = 40
-#: Default time budget (s) of :func:`solve_global`: no new candidate starts after it.
+#: Default time budget (s) of :func:`solve_global`: no fallback candidate starts after it.
 DEFAULT_BUDGET_S = 4.0
 #: Two solutions are one local minimum when J agrees to this relative amount, t_f to
 #: TF_TOL_S and every final joint angle to Q_TOL_RAD.
@@ -178,7 +180,8 @@ def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_B
     Invalid requests raise the package's errors before any solve, as
     :meth:`InterceptPlanner.solve` does. Every candidate with the obstacles is capped at
     :data:`CANDIDATE_MAX_ITER` iterations (the plain cold guess :data:`DIRECT_MAX_ITER`).
-    The first candidate always runs, so there is a result even with a zero budget.
+    The postures and the plain cold guess always run, so the answer does not depend on the
+    machine's speed; the budget bounds only the fallback when none of them converged.
     ``screen`` (:func:`screening_planner`) ranks an obstacle-free request's postures on a
     coarse twin; it is not used with obstacles. ``plain=False`` drops, with a twin, the
     plain cold guess at full n (a map's point has its neighbour's plan as a full-n
@@ -219,9 +222,11 @@ def solve_global(planner, request: InterceptRequest, budget_s: float = DEFAULT_B
             request, bounds, elbow=elbow, far_branch=far), 0.0))
     for k, (name, guess, spent) in enumerate(jobs):
         fallback_only = k >= primary and any(p.succeeded for p in plans)
-        # The plain cold guess runs whatever the budget: the strategy must never end
-        # worse than the single solve it replaces.
-        over = time.perf_counter() - began >= budget_s and k != primary - 1
+        # The budget bounds the fallback only: the postures' continuations and the plain
+        # cold guess run whatever it is, so the answer does not depend on how fast the
+        # machine is (on one 3x slower, a 4 s budget cut two of the four postures, and
+        # the issue's case ended unsolved), and never worse than the single solve's.
+        over = time.perf_counter() - began >= budget_s and k >= primary
         if plans and (fallback_only or over):
             skipped += 1
             continue
@@ -266,13 +271,10 @@ def _solve_free(planner, request: InterceptRequest, bounds: tuple[float, float],
         candidates.append(Candidate.of(name, sol))
 
     def postures_on(p, tag, cap):
-        nonlocal skipped
         out = []
         # The twin shares every setting but n, so the request's t_f bounds hold for it.
+        # All four whatever the budget (see solve_global): they are the strategy.
         for far, elbow, label in catch_postures(p, request, bounds):
-            if out and time.perf_counter() - began >= budget_s:
-                skipped += 1
-                continue
             sol = p.solve_capped(request, p.cold_guess(request, bounds, elbow=elbow,
                                                        far_branch=far), cap)
             record(tag + label, sol)

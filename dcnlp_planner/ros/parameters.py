@@ -173,9 +173,10 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("head_start", True, desc(
             "with a solution_library: a new ball's arm starts at once on the nearest mapped "
             "plan (provisional), and the ball's own plan is spliced into it")),
-        ("head_start_latency_s", 0.01, desc(
-            "time from a new ball's estimate to its head start's first command (s)",
-            floating_point_range=_float_range(0.001, 1.0))),
+        ("head_start_latency_s", 0.0, desc(
+            "time from a new ball's estimate to its head start's first command (s); 0: "
+            "1.5 x what head starts take on this machine (90th percentile), at least 20 ms",
+            floating_point_range=_float_range(0.0, 1.0))),
         ("record", False, desc(
             "record every run to an MCAP bag (rosbag2 layout)", True)),
         ("bag_dir", "bags/recordings", desc(

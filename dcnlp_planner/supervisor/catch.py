@@ -45,7 +45,8 @@ A head start
     With a solution library (the node's ``solution_library``) and ``head_start``, a new
     ball is not left waiting for its full solve: the nearest mapped plan (a ball within the
     library's distance, same start state and spheres) is published at once, to start
-    ``head_start_latency_s`` after the step, as a *provisional* plan. The same estimate is
+    ``head_start_latency_s`` after the step (by default what head starts take here, at
+    least 10 ms), as a *provisional* plan. The same estimate is
     then planned again at once, as an update spliced into it, and so on as for any plan in
     force. If no update converges, the full solve starts from the provisional plan's state.
 
@@ -88,6 +89,9 @@ MAX_PLAN_ATTEMPTS = 3
 IPOPT_RETRY_MIN_S = 0.15
 #: Failed updates in a row after which a tracked ball gets a full solve.
 MAX_UPDATE_FAILURES = 3
+#: The least time (s) from a new ball's estimate to its head start's first command when
+#: ``head_start_latency_s`` tracks what head starts take (its default, 0).
+MIN_HEAD_START_LATENCY_S = 0.02
 #: Estimates in a row of a new ball whose path never comes within reach, after which its
 #: further estimates are counted, not planned.
 MAX_NEVER_REACHABLE = 3
@@ -144,8 +148,9 @@ class SupervisorSettings:
     #: With a solution library: a new ball's arm starts at once on the nearest mapped plan,
     #: and the ball's own plan is spliced into it (CatchSupervisor._head_start).
     head_start: bool = True
-    #: Time (s) from a new ball's estimate to its head start's first command.
-    head_start_latency_s: float = 0.01
+    #: Time (s) from a new ball's estimate to its head start's first command; 0: what head
+    #: starts take on this machine, at least MIN_HEAD_START_LATENCY_S.
+    head_start_latency_s: float = 0.0
     braking_duration_s: float = 0.4
     braking_segments: int = 20
 
@@ -216,7 +221,8 @@ class CatchSupervisor:
         self._unreported = -1       # first estimate sequence no outcome has accounted for
         self._in_force: Plan | None = None
         self._joints: JointMeasurement | None = None
-        self._times = {"full": deque(maxlen=20), "update": deque(maxlen=20)}
+        self._times = {"full": deque(maxlen=20), "update": deque(maxlen=20),
+                       "head_start": deque(maxlen=20)}
         # Built here, not on first use: compiling it mid-flight would cost a catch.
         self._predictor = StatePredictor(planner.model)
         self._stream: TorqueStream | None = None
@@ -371,10 +377,16 @@ class CatchSupervisor:
             # A head start's first run pays one-time costs too (26 ms against 7-8 ms after,
             # measured): more than its 10 ms latency, so the first ball after start-up
             # got a head start that began late.
-            began = time.perf_counter()
-            head = planner.library_plan(later)
-            if head is not None:
+            # The paper's drop, or the ball 0.1 s later: whichever a map has a row near.
+            drop = next((r for r in (paper_request(0.0), later)
+                         if planner.library_plan(r) is not None), None)
+            if drop is not None:
+                # The first run above paid the one-time costs; this one is a sample of
+                # what a head start takes here (the head start's latency tracks them).
+                began = time.perf_counter()
+                head = planner.library_plan(drop)
                 TorqueStream.of(self._schedule(head)[1], 0)
+                self.record_solve_time("head_start", time.perf_counter() - began)
                 note += f", head start {(time.perf_counter() - began) * 1e3:.0f} ms"
         planner.reset()
         return (f"cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
@@ -575,8 +587,8 @@ class CatchSupervisor:
         and heads for a catch near this ball's. It is published as a provisional plan, and
         this estimate is planned again at once, as an update spliced into it.
         """
-        cfg = self.settings
-        start_ns = max(self.clock_ns() + int(cfg.head_start_latency_s * 1e9), est.stamp_ns)
+        began = time.perf_counter()
+        start_ns = max(self.clock_ns() + int(self._head_start_latency_s() * 1e9), est.stamp_ns)
         state, source = self._start_state(start_ns, in_force, joints, update=False)
         try:
             request = self._request(est, start_ns, state)
@@ -595,9 +607,26 @@ class CatchSupervisor:
                                 deadline_ns=start_ns)
         if outcome.kind != "publish":
             return late if self.clock_ns() > start_ns else f"none: {outcome.message}"
+        self.record_solve_time("head_start", time.perf_counter() - began)
         with self._lock:
             self._retry = self._retry or self._newest is est
         return outcome
+
+    def _head_start_latency_s(self) -> float:
+        """``head_start_latency_s`` when set, else what head starts take on this machine.
+
+        A head start whose checks end after its start is dropped, so the fixed 10 ms of
+        before, on a machine that needed 15, dropped every one (measured on one 3x slower:
+        each run's first balls waited for their full solves). 1.5 x the 90th percentile of
+        the head starts timed (the warm-up's among them), as the full solve's budget, and
+        never less than MIN_HEAD_START_LATENCY_S.
+        """
+        if self.settings.head_start_latency_s > 0:
+            return self.settings.head_start_latency_s
+        with self._lock:
+            samples = list(self._times["head_start"])
+        need = 1.5 * _percentile(samples, 90) if samples else 0.0
+        return max(MIN_HEAD_START_LATENCY_S, need)
 
     def _full(self, est, target, in_force, joints, values, tracking: bool) -> Outcome:
         # Only a ball already in flight by the time a full plan could start needs it: one
