@@ -380,7 +380,9 @@ def test_a_ball_stamped_now_starts_at_once_on_a_mapped_plan(serial_map):
     path, _ = serial_map
     planner = InterceptPlanner(CONFIG)
     paper = TargetRelease((1.0, 0.5, 0.0))
-    settings = SupervisorSettings(start_from="home", latency_budget_s=0.06)
+    # A fixed head-start latency (its default tracks this machine's head starts).
+    settings = SupervisorSettings(start_from="home", latency_budget_s=0.06,
+                                  head_start_latency_s=0.01)
 
     def first_plans(library, **changes):
         planner.reset()

@@ -439,3 +439,15 @@ def test_the_budgets_percentile_is_numpys():
         samples = list(rng.random(count))
         for q in (50, 90):
             assert _percentile(samples, q) == pytest.approx(np.percentile(samples, q), abs=1e-15)
+
+
+def test_the_head_start_latency_tracks_head_starts_unless_it_is_set(planner, clock):
+    sup = _supervisor(planner, clock)
+    assert sup.settings.head_start_latency_s == 0.0  # the default: tracked
+    assert sup._head_start_latency_s() == 0.02       # no sample yet: the least
+    for seconds in (0.004, 0.05, 0.006):
+        sup.record_solve_time("head_start", seconds)
+    assert sup._head_start_latency_s() == pytest.approx(1.5 * np.percentile(
+        [0.004, 0.05, 0.006], 90))
+    sup.settings = SupervisorSettings(head_start_latency_s=0.01)
+    assert sup._head_start_latency_s() == 0.01       # set: fixed
