@@ -46,7 +46,7 @@ A head start
     ball is not left waiting for its full solve: the nearest mapped plan (a ball within the
     library's distance, same start state and spheres) is published at once, to start
     ``head_start_latency_s`` after the step (by default what head starts take here, at
-    least 10 ms), as a *provisional* plan. The same estimate is
+    least 20 ms), as a *provisional* plan. The same estimate is
     then planned again at once, as an update spliced into it, and so on as for any plan in
     force. If no update converges, the full solve starts from the provisional plan's state.
 
