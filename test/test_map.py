@@ -442,6 +442,43 @@ def test_a_ball_stamped_now_starts_at_once_on_a_mapped_plan(serial_map):
     assert [o.plan.mode for o in outs if o.kind == "publish"][:1] == ["full"]
 
 
+def test_a_late_head_start_is_timed_and_tried_again_with_a_longer_latency(serial_map):
+    """A slow machine's first head start ends late; the next one, a few ms on, begins on time.
+
+    The fake clock jumps 50 ms while the first head start is checked, so it ends after
+    its start (the tracked latency is 20 ms before any sample). It is a sample all the
+    same, and the same estimate gets a head start again at once, not a full solve's wait.
+    The ball rises to its apex at (1.0, 0.6, 0.0) m, a mapped point, between the two tries'
+    start times (40 and 70 ms), so both find the mapped plan. A fixed latency is not
+    retried (the test above).
+    """
+    from test_supervisor import FakeClock, T0
+
+    from dcnlp_planner.supervisor.catch import BallEstimate, CatchSupervisor, SupervisorSettings
+
+    path, _ = serial_map
+    # The node's fast plan check: the retry's latency (1.5 x the first try's wall time, at
+    # least 20 ms) then keeps the ball near its apex on slow machines too.
+    planner = InterceptPlanner(replace(CONFIG, plan_check="rk4"))
+    planner.library = SolutionLibrary.load(path, planner.nlp)
+    clock = FakeClock()
+    sup = CatchSupervisor(planner, clock, SupervisorSettings(start_from="home",
+                                                             latency_budget_s=0.06))
+    sup.warm_up()  # as the node does: no one-time cost in the head starts' times
+    timed = len(sup._times["head_start"])
+    rise_s = 0.015
+    ball = TargetRelease((1.0, 0.6, -0.5 * 9.81 * rise_s ** 2), (0.0, 0.0, 9.81 * rise_s))
+    sup.on_estimate(BallEstimate(0, T0 + 40_000_000, ball, "ball"))
+    # Readings of the step: the full splice, the head start's start, its first check.
+    clock.hooks[clock.readings + 3] = lambda: clock.advance(0.05)
+    out = sup.step()
+    assert out.kind == "replan" and "trying again" in out.message, out.message
+    assert len(sup._times["head_start"]) == timed + 1 and sup.has_work()
+    out = sup.step()
+    assert out.kind == "publish" and out.plan.mode == "head_start", out.message
+    assert out.plan.start_ns >= T0 + 70_000_000  # at least 20 ms after the clock's reading
+
+
 def test_the_shipped_map_fits_the_default_node():
     """The map in maps/ is the default solution_library, and fits the default NLP.
 

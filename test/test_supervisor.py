@@ -451,3 +451,82 @@ def test_the_head_start_latency_tracks_head_starts_unless_it_is_set(planner, clo
         [0.004, 0.05, 0.006], 90))
     sup.settings = SupervisorSettings(head_start_latency_s=0.01)
     assert sup._head_start_latency_s() == 0.01       # set: fixed
+
+
+def test_a_failed_update_whose_full_solve_cannot_start_in_time_keeps_the_plan(clock):
+    """Not a refusal: the arm is on the plan in force either way, and the next update may do."""
+    rti = InterceptPlanner(PlannerConfig(segments=40, max_obstacles=0, update_iterations=1))
+    # Fusion off: the jump is the tracker's correction, not noise to average with.
+    sup = _supervisor(rti, clock, latency_budget_s=0.0, max_latency_budget_s=2.0,
+                      fusion_window_s=0.0)
+    for _ in range(20):
+        sup.record_solve_time("update", 0.01)
+        sup.record_solve_time("full", 0.02)
+    sup.on_estimate(_estimate(0, T0, target_id="ball"))
+    first = sup.step().plan
+    for _ in range(20):
+        sup.record_solve_time("full", 1.0)  # now a full solve's budget is 1.5 s
+    clock.advance(0.1)
+    jumped = _seen_at(PAPER, T0, clock.now_ns, noise=(0.3, 0.0, 0.0))
+    sup.on_estimate(_estimate(1, clock.now_ns, jumped, target_id="ball"))
+    out = sup.step()
+    assert out.kind == "keep" and out.status == "kept", out.message
+    assert out.level == "ERROR" and "missing this estimate's ball by" in out.message
+    assert "real-time iterate" in out.message and "tries an update again" in out.message
+    assert sup.plan_in_force is first and sup.stats["refused"] == 0
+    # The ball is still tracked: the next estimate's update (to convergence this time)
+    # brings the arm onto it.
+    rti.config = replace(rti.config, update_iterations=0)
+    clock.advance(0.01)
+    sup.on_estimate(_estimate(2, clock.now_ns, _seen_at(jumped, clock.now_ns - 10_000_000,
+                                                        clock.now_ns), "ball"))
+    out = sup.step()
+    assert out.kind == "publish" and out.plan.mode == "update", out.message
+
+
+def test_a_new_balls_first_plan_is_sent_provisional_when_a_newer_estimate_moved(
+        planner, clock):
+    """Its re-plan would start a full solve's budget later; an update refines it at once."""
+    sup = _supervisor(planner, clock)
+    sup.on_estimate(_estimate(0, T0, target_id="ball"))
+    moved = _seen_at(PAPER, T0, T0 + 10_000_000, noise=(0.2, 0.0, 0.0))
+    # It arrives while estimate 0 is solved (the clock reading after the solve).
+    clock.hooks[clock.readings + 2] = lambda: sup.on_estimate(
+        _estimate(1, T0 + 10_000_000, moved, "ball"))
+    out = sup.step()
+    assert out.kind == "publish" and out.plan.mode == "full", out.message
+    assert out.status == out.values["status"] == "provisional" and out.level == "WARN"
+    assert "misses estimate 1's ball by" in out.message and out.values["newest_miss_m"] > 0.1
+    assert sup.plan_in_force is out.plan and sup.has_work()
+    update = sup.step()
+    assert update.kind == "publish" and update.plan.mode == "update", update.message
+    assert update.values["request_id"] == 1 and update.status in ("solved", "iterated")
+
+
+def test_fusing_uses_the_trackers_velocities_and_its_sigma_is_the_spread():
+    """A ball's first 30 ms: positions alone leave its velocity 5-7 x less sure than its own."""
+    from dcnlp_planner.supervisor.catch import fuse
+    rng = np.random.default_rng(5)
+    ball = TargetRelease((1.0, 0.5, 0.0), (0.3, -0.2, 1.0))
+    errors = {"both": [], "positions": [], "raw": []}
+    sigmas = []
+    for _ in range(60):
+        both, positions = [], []
+        for k in range(4):
+            seen = ball.advanced(k * 0.01)
+            noisy = TargetRelease(tuple(np.add(seen.position_m, rng.normal(0, 0.002, 3))),
+                                  tuple(np.add(seen.velocity_m_s, rng.normal(0, 0.02, 3))))
+            stamp = T0 + k * 10_000_000
+            both.append(BallEstimate(k, stamp, noisy, "b", 0.002, 0.02))
+            positions.append(BallEstimate(k, stamp, noisy, "b", 0.002, None))
+        truth = np.asarray(ball.advanced(0.03).velocity_m_s)
+        fused = fuse(both, 0.5, 9.81)
+        sigmas.append(fused.velocity_sigma_m_s)
+        errors["both"].append(np.subtract(fused.release.velocity_m_s, truth))
+        errors["positions"].append(np.subtract(
+            fuse(positions, 0.5, 9.81).release.velocity_m_s, truth))
+        errors["raw"].append(np.subtract(both[-1].release.velocity_m_s, truth))
+    spread = {key: float(np.std(np.concatenate(e))) for key, e in errors.items()}
+    assert spread["both"] < spread["positions"] / 4 and spread["both"] < spread["raw"]
+    # The reported standard deviation is the one the errors show (150 samples: +-12 %).
+    assert 0.75 < spread["both"] / sigmas[0] < 1.25 and np.allclose(sigmas, sigmas[0])

@@ -39,7 +39,11 @@ The loop (:meth:`CatchSupervisor.step`, called by a worker whenever there is wor
     and updates run on ``free_planner``, the NLP's twin without obstacle slots. A new
     ball, or an update that fails, gets a *full* solve. A finished plan is published if it is
     ready before ``t_s`` and still catches the newest estimate's prediction within
-    ``max_intercept_error_m``; otherwise the step re-plans at once.
+    ``max_intercept_error_m``; otherwise the step re-plans at once. Two exceptions: a new
+    ball's first plan is published *provisional* even when a newer estimate has moved
+    beyond the gate (an update spliced into it follows at once, as after a head start);
+    and when a failed update's full solve could not start before the ball leaves the
+    reach, the plan in force stays ("kept") and the next estimate tries an update again.
 
 A head start
     With a solution library (the node's ``solution_library``) and ``head_start``, a new
@@ -49,10 +53,13 @@ A head start
     least 20 ms), as a *provisional* plan. The same estimate is
     then planned again at once, as an update spliced into it, and so on as for any plan in
     force. If no update converges, the full solve starts from the provisional plan's state.
+    A head start whose checks end after its start is timed all the same (so the tracked
+    latency grows to what head starts take) and tried again, up to
+    MAX_HEAD_START_ATTEMPTS times, before the ball waits for its full solve.
 
 The latency budget
     By default it tracks what solves take now: 1.5 x the 90th percentile of the last 20
-    full solves, or 1.2 x the median of the last 20 updates, plus ``latency_margin_s``,
+    full solves, or 1.2 x the 90th percentile of the last 20 updates, plus ``latency_margin_s``,
     clamped to
     ``[min_latency_budget_s, max_latency_budget_s]``. A refusal for reach removes the slowest
     sample, so a run of refusals walks the budget back instead of freezing it (the latch-up
@@ -85,6 +92,13 @@ LOG = logging.getLogger(__name__)
 
 #: Full solves of one estimate that may miss their start time before it is refused.
 MAX_PLAN_ATTEMPTS = 3
+
+#: Head starts of one ball that may end after their start time before it waits for its
+#: full solve instead (each late one lengthens the next one's latency).
+MAX_HEAD_START_ATTEMPTS = 3
+#: Why a ball got no head start when its checks ended too late (said in its diagnostic).
+HEAD_START_LATE = "none: its checks ended after its start time (head_start_latency_s)"
+
 #: Time (s) to the splice above which IPOPT retries an update fatrop failed.
 IPOPT_RETRY_MIN_S = 0.15
 #: Failed updates in a row after which a tracked ball gets a full solve.
@@ -216,6 +230,7 @@ class CatchSupervisor:
         self._attempts = 0          # late full solves of the current estimate
         self._update_failures = 0   # failed updates in a row
         self._never = 0             # estimates in a row whose ball never comes within reach
+        self._head_starts_late = 0  # head starts of the current target that ended late
         self._retry = False         # plan the newest estimate again (its plan was late)
         self._lost = 0              # a target lost or past its catch: estimates dropped
         self._unreported = -1       # first estimate sequence no outcome has accounted for
@@ -264,6 +279,7 @@ class CatchSupervisor:
                 self.stats["targets"] += 1
                 self._attempts = 0
                 self._never = 0
+                self._head_starts_late = 0
                 self._history.clear()
             self._history.append(est)
             self._newest = fuse(self._history, cfg.fusion_window_s, cfg.gravity_m_s2)
@@ -307,9 +323,12 @@ class CatchSupervisor:
         with self._lock:
             samples = list(self._times[kind]) or list(self._times["full"])
         # A full solve that misses its start costs a second full solve: its budget covers
-        # the slow tail (1.5 x p90). An update that misses costs one estimate's time, and
-        # every millisecond of its budget is time the arm runs open loop: 1.2 x p50.
-        quantile, factor = (90, 1.5) if kind == "full" else (50, 1.2)
+        # the slow tail (1.5 x p90). An update that misses costs its own time and a re-plan:
+        # 1.2 x p90. (1.2 x p50 had a third of the updates miss on a busy machine, measured
+        # in-process on a clock 4 x faster than this one: 28 updates sent and 44 re-planned
+        # over 9 balls, against 97 and 24; the ball's path is predicted to the splice
+        # either way.)
+        quantile, factor = (90, 1.5) if kind == "full" else (90, 1.2)
         expected = factor * _percentile(samples, quantile) if samples else 0.5
         return min(max(expected + cfg.latency_margin_s, cfg.min_latency_budget_s),
                    cfg.max_latency_budget_s)
@@ -599,15 +618,18 @@ class CatchSupervisor:
             return f"none: {err}"
         if sol is None:
             return f"none: {self.planner.library.why_not(request) or 'its mapped plan fails'}"
-        late = "none: its checks ended after its start time (head_start_latency_s)"
+        late = HEAD_START_LATE
         if self.clock_ns() > start_ns:
+            # A late one is a sample too: without it the latency never grows to what head
+            # starts take here, and every later ball loses its head start the same way.
+            self.record_solve_time("head_start", time.perf_counter() - began)
             return late
         self._plan_values(est, sol, start_ns, source, "head_start", 1, values)
         outcome = self._checked(est, target, sol, start_ns, source, "head_start", values,
                                 deadline_ns=start_ns)
+        self.record_solve_time("head_start", time.perf_counter() - began)
         if outcome.kind != "publish":
             return late if self.clock_ns() > start_ns else f"none: {outcome.message}"
-        self.record_solve_time("head_start", time.perf_counter() - began)
         with self._lock:
             self._retry = self._retry or self._newest is est
         return outcome
@@ -636,6 +658,17 @@ class CatchSupervisor:
             started = self._head_start(est, target, in_force, joints, dict(values))
             if isinstance(started, Outcome):
                 return started
+            if started == HEAD_START_LATE and self.settings.head_start_latency_s <= 0:
+                with self._lock:
+                    self._head_starts_late += 1
+                    again = self._head_starts_late < MAX_HEAD_START_ATTEMPTS
+                    self._retry = self._retry or (again and self._newest is est)
+                if again:
+                    # Another head start, with the latency this one's time lengthened,
+                    # is a few milliseconds away; a full solve starts 0.1-0.5 s later.
+                    return Outcome("replan", "DEBUG", "late", (
+                        f"estimate {est.sequence}: its head start ended after its start "
+                        "time; trying again with a longer head-start latency"), values)
             # Said in the full plan's diagnostic: why this ball waited for it.
             values["head_start"] = started
         began = time.perf_counter()
@@ -662,6 +695,8 @@ class CatchSupervisor:
                 # the measured home posture is off the map's.
                 values["library"] = planner.library.why_not(request) or "fell back cold"
         except UnreachableTargetError:
+            if tracking:
+                return self._keep_unreachable_fallback(est, in_force, values)
             values["status"] = "rejected"
             never = self._never_reachable(est)
             with self._lock:
@@ -693,6 +728,25 @@ class CatchSupervisor:
                            f"release {est.sequence} rejected: {err}", values)
         self.record_solve_time("full", time.perf_counter() - began)
         return self._finish(est, target, sol, start_ns, source, "full", values)
+
+    def _keep_unreachable_fallback(self, est, in_force: Plan, values) -> Outcome:
+        """Keep the plan in force when a failed update's full solve cannot start in time.
+
+        Refusing the ball would leave the arm on the same plan anyway, and the next
+        estimate's update (milliseconds) may still succeed where this one failed; a full
+        solve's budget (0.1-0.5 s) is what made this one too late. Said at ERROR when the
+        plan in force misses this estimate's ball, else at WARN.
+        """
+        cfg = self.settings
+        miss, sigma = self._miss(in_force.solution, in_force.start_ns, est)
+        meets = miss <= cfg.max_intercept_error_m + cfg.gate_sigmas * sigma
+        values.update(status="kept", mode="update", newest_miss_m=miss)
+        return Outcome("keep", "WARN" if meets else "ERROR", "kept", (
+            f"estimate {est.sequence}: {values.get('fallback_reason', 'the update failed')}; "
+            f"a full solve could not start ({values['start_delay_s']:.3f} s after the "
+            "estimate) before the ball leaves the reach, so the plan in force stays "
+            f"({'meeting' if meets else 'missing'} this estimate's ball by "
+            f"{miss * 1e3:.1f} mm) and the next estimate tries an update again"), values)
 
     def _never_reachable(self, est: BallEstimate) -> bool:
         """Whether the ball's path from ``est``'s stamp on misses the reach altogether."""
@@ -738,7 +792,17 @@ class CatchSupervisor:
                 first = self._in_force is None or self._in_force.target != target
             if first:
                 tolerance = max(tolerance, cfg.gate_m)
-            if not miss <= tolerance:
+            if not miss <= tolerance and first:
+                # A new ball's first plan is sent all the same, as a head start is: its
+                # re-plan would start a full solve's budget later (0.1-0.5 s), with the arm
+                # idle, while an update spliced into it refines it in milliseconds. Measured
+                # in-process on a clock 4 x faster than this machine, the re-plans of such
+                # first plans ended refused as out of reach.
+                sol = replace(sol, status="provisional")
+                values["status"] = "provisional"
+                values["provisional"] = (f"it misses estimate {newest.sequence}'s ball by "
+                                         f"{miss * 1e3:.1f} mm; an update follows")
+            elif not miss <= tolerance:
                 self._count("replanned")
                 values["status"] = "replan"
                 return Outcome("replan", "DEBUG", "replan", (
@@ -849,6 +913,8 @@ class CatchSupervisor:
             note += " (warm start failed; solved cold)"
         if "fallback_reason" in values:
             note += f" (full solve: {values['fallback_reason']})"
+        if "provisional" in values:
+            note += f" (provisional: {values['provisional']})"
         if mode == "head_start":
             return Outcome("publish", "OK", sol.status, (
                 f"release {est.sequence} head start: {sol.message}; this ball's own plan "
@@ -885,12 +951,19 @@ def absorbed_ids(values) -> range:
 def fuse(history, window_s: float, gravity_m_s2: float) -> BallEstimate:
     """Return the newest estimate of ``history`` refined by a fit of the ball's flight.
 
-    A ballistic path ``p(t) = p0 + v0 t + g t^2 / 2`` (gravity known) is fitted, by least
-    squares weighted with each estimate's position variance, to the positions of the
-    estimates within ``window_s`` of the newest; position, velocity and their standard
-    deviations at the newest stamp come from the fit. Fewer than 3 estimates, a span under
-    20 ms, or ``window_s`` 0 leave the newest estimate as it is. Trackers that already
-    filter (their estimates are correlated) should set the window to 0.
+    A ballistic path ``p(t) = p0 + v0 t + g t^2 / 2`` (gravity known) is fitted by weighted
+    least squares to the estimates within ``window_s`` of the newest: to their positions,
+    weighted by their position variance, and, when every one of them carries both
+    variances, to their velocities too, weighted by their velocity variance. Position,
+    velocity and their standard deviations at the newest stamp come from the fit. Fewer
+    than 3 estimates, a span under 20 ms, or ``window_s`` 0 leave the newest estimate as it
+    is. Trackers that already filter (their estimates are correlated) should set the
+    window to 0.
+
+    Why the velocities: a fit of positions alone knows the velocity only from the span.
+    Over a ball's first 20-30 ms (2 mm noise) that is 0.1-0.15 m/s of uncertainty, 5-7 x a
+    tracker's own velocity's, and a ball's first plans came from it: measured in-process,
+    an early fused velocity 0.25 m/s off sent the first update 1 m wide of the ball.
     """
     newest = history[-1]
     if window_s <= 0:
@@ -899,13 +972,23 @@ def fuse(history, window_s: float, gravity_m_s2: float) -> BallEstimate:
     if len(used) < 3 or (newest.stamp_ns - used[0].stamp_ns) * 1e-9 < 0.02:
         return newest
     t = np.array([(e.stamp_ns - newest.stamp_ns) * 1e-9 for e in used])
-    sigma = np.array([e.position_sigma_m or 1.0 for e in used])
+    known = all(e.position_sigma_m is not None for e in used)
+    sigma = np.array([e.position_sigma_m if known else 1.0 for e in used])
     p = np.array([e.release.position_m for e in used], dtype=float)
     p[:, 2] += 0.5 * gravity_m_s2 * t ** 2  # what remains is linear in t
     a = np.stack([np.ones_like(t), t], axis=1) / sigma[:, None]
-    solution, *_ = np.linalg.lstsq(a, p / sigma[:, None], rcond=None)
+    b = p / sigma[:, None]
+    if known and all(e.velocity_sigma_m_s for e in used):
+        # Each velocity is v0 + g t: a row [0, 1] per estimate, in the same units of its
+        # own standard deviation.
+        vsigma = np.array([e.velocity_sigma_m_s for e in used])
+        v = np.array([e.release.velocity_m_s for e in used], dtype=float)
+        v[:, 2] += gravity_m_s2 * t
+        a = np.vstack([a, np.stack([np.zeros_like(t), np.ones_like(t)], axis=1)
+                       / vsigma[:, None]])
+        b = np.vstack([b, v / vsigma[:, None]])
+    solution, *_ = np.linalg.lstsq(a, b, rcond=None)
     position, velocity = solution[0], solution[1]
-    known = all(e.position_sigma_m is not None for e in used)
     pos_sigma = vel_sigma = None
     if known:
         cov = np.linalg.inv(a.T @ a)
