@@ -78,17 +78,21 @@ class NodeProcess:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=self.domain)
         self.node = rclpy.create_node("dcnlp_client", context=self.context)
-        self.node.create_subscription(JointTrajectory, "joint_trajectory",
-                                      lambda m: self._keep(self.trajectories, m), DEEP)
-        self.node.create_subscription(Float64MultiArray, "effort_commands",
-                                      lambda m: self._keep(self.efforts, None), DEEP)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics",
-                                      lambda m: self._keep(self.diagnostics, m), DEEP)
+        self._subscriptions = [
+            self.node.create_subscription(JointTrajectory, "joint_trajectory",
+                                          lambda m: self._keep(self.trajectories, m), DEEP),
+            self.node.create_subscription(Float64MultiArray, "effort_commands",
+                                          lambda m: self._keep(self.efforts, None), DEEP),
+            self.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                          lambda m: self._keep(self.diagnostics, m), DEEP)]
         self.releases = self.node.create_publisher(Odometry, "target_release", DEEP)
         self.obstacles = self.node.create_publisher(MarkerArray, "obstacles", LATCHED)
         self._spinner = BackgroundSpinner(self.context, [self.node])
         end = time.monotonic() + 120
-        while self.releases.get_subscription_count() == 0:
+        # Up when the node hears us and we hear it: discovery matches each pair on its
+        # own, and a first plan sent before our subscription matched would be lost.
+        while self.releases.get_subscription_count() == 0 or any(
+                sub.get_publisher_count() == 0 for sub in self._subscriptions):
             if self.proc.poll() is not None or time.monotonic() > end:
                 self._output.seek(0)
                 said = [line for line in self._output.read().decode(errors="replace")
