@@ -40,7 +40,7 @@ from visualization_msgs.msg import MarkerArray
 
 from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.ros.node import LATCHED
-from dcnlp_planner.ros.spinning import BackgroundSpinner
+from dcnlp_planner.ros.spinning import BackgroundSpinner, light_executor
 from dcnlp_planner.supervisor.catch import absorbed_ids
 from msg_adapters.conversions import ball_estimate_odometry
 
@@ -87,7 +87,10 @@ class NodeProcess:
                                           lambda m: self._keep(self.diagnostics, m), DEEP)]
         self.releases = self.node.create_publisher(Odometry, "target_release", DEEP)
         self.obstacles = self.node.create_publisher(MarkerArray, "obstacles", LATCHED)
-        self._spinner = BackgroundSpinner(self.context, [self.node])
+        # The light executor: on two cores, what this client spends dispatching 100 Hz
+        # of its own traffic is taken from the node it measures.
+        self._spinner = BackgroundSpinner(self.context, [self.node],
+                                          executor=light_executor(self.context))
         end = time.monotonic() + 120
         # Up when the node hears us and we hear it: discovery matches each pair on its
         # own, and a first plan sent before our subscription matched would be lost.
