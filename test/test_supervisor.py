@@ -501,6 +501,16 @@ def test_a_new_balls_first_plan_is_sent_provisional_when_a_newer_estimate_moved(
     update = sup.step()
     assert update.kind == "publish" and update.plan.mode == "update", update.message
     assert update.values["request_id"] == 1 and update.status in ("solved", "iterated")
+    # Half a metre off is more than the updates are made to follow: re-planned, not sent.
+    clock = FakeClock()
+    sup = _supervisor(planner, clock)
+    sup.on_estimate(_estimate(0, T0, target_id="far"))
+    gone = _seen_at(PAPER, T0, T0 + 10_000_000, noise=(0.0, 0.5, 0.0))
+    clock.hooks[clock.readings + 2] = lambda: sup.on_estimate(
+        _estimate(1, T0 + 10_000_000, gone, "far"))
+    out = sup.step()
+    assert out.kind == "replan" and "misses estimate 1" in out.message, out.message
+    assert sup.plan_in_force is None
 
 
 def test_fusing_uses_the_trackers_velocities_and_its_sigma_is_the_spread():

@@ -41,7 +41,8 @@ The loop (:meth:`CatchSupervisor.step`, called by a worker whenever there is wor
     ready before ``t_s`` and still catches the newest estimate's prediction within
     ``max_intercept_error_m``; otherwise the step re-plans at once. Two exceptions: a new
     ball's first plan is published *provisional* even when a newer estimate has moved
-    beyond the gate (an update spliced into it follows at once, as after a head start);
+    beyond the gate, by up to PROVISIONAL_MAX_MISS_M (an update spliced into it follows at
+    once, as after a head start);
     and when a failed update's full solve could not start before the ball leaves the
     reach, the plan in force stays ("kept") and the next estimate tries an update again.
 
@@ -98,6 +99,11 @@ MAX_PLAN_ATTEMPTS = 3
 MAX_HEAD_START_ATTEMPTS = 3
 #: Why a ball got no head start when its checks ended too late (said in its diagnostic).
 HEAD_START_LATE = "none: its checks ended after its start time (head_start_latency_s)"
+
+#: A new ball's first plan that misses a newer estimate's ball by more than the gate is
+#: sent provisional up to this miss (m), about a head start's (the library's 0.3 m): the
+#: updates that follow converge from there. Beyond it, it is re-planned.
+PROVISIONAL_MAX_MISS_M = 0.3
 
 #: Time (s) to the splice above which IPOPT retries an update fatrop failed.
 IPOPT_RETRY_MIN_S = 0.15
@@ -792,7 +798,7 @@ class CatchSupervisor:
                 first = self._in_force is None or self._in_force.target != target
             if first:
                 tolerance = max(tolerance, cfg.gate_m)
-            if not miss <= tolerance and first:
+            if not miss <= tolerance and first and miss <= PROVISIONAL_MAX_MISS_M:
                 # A new ball's first plan is sent all the same, as a head start is: its
                 # re-plan would start a full solve's budget later (0.1-0.5 s), with the arm
                 # idle, while an update spliced into it refines it in milliseconds. Measured
