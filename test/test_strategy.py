@@ -15,6 +15,7 @@
 """The global strategy around obstacles, the status rule, generated scenarios, refusals."""
 
 import json
+import math
 import subprocess
 import sys
 import time
@@ -180,12 +181,26 @@ def test_the_strategys_answer_does_not_depend_on_its_budget():
     assert none.best.cost == pytest.approx(ample.best.cost, rel=1e-9)
 
 
+def test_the_default_has_no_time_budget_and_says_so_in_strict_json():
+    # A time budget makes the answer depend on the machine (scenario two-17 ended unsolved
+    # on a slower one); the iteration caps bound the work instead. JSON has no infinity.
+    from dcnlp_planner.core.strategy import DEFAULT_BUDGET_S
+    assert DEFAULT_BUDGET_S == math.inf
+    proc = run("solve", "--release", "1.0", "0.5", "0.0", "--segments", "30", "--json")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout, parse_constant=lambda name: pytest.fail(name))
+    assert doc["strategy"]["name"] == "global" and doc["strategy"]["budget_s"] is None
+    timed = run("solve", "--release", "1.0", "0.5", "0.0", "--segments", "30", "--budget",
+                "2.5", "--json")
+    assert json.loads(timed.stdout)["strategy"]["budget_s"] == 2.5
+
+
 def test_quality_bench_scores_the_drop_alone_and_refuses_unknown_classes():
     proc = run("quality-bench", "--classes", "none", "--scenarios", "2", "--starts", "4",
                "--segments", "40", "--json")
     assert proc.returncode == 0, proc.stderr
-    doc = json.loads(proc.stdout)
-    assert [r["kind"] for r in doc["rows"]] == ["none", "none"]
+    doc = json.loads(proc.stdout, parse_constant=lambda name: pytest.fail(name))
+    assert [r["kind"] for r in doc["rows"]] == ["none", "none"] and doc["budget_s"] is None
     assert all(r["obstacles"] == [] for r in doc["rows"])
     assert set(doc["table"]) == {"none", "all"}
     for r in doc["rows"]:

@@ -33,11 +33,11 @@ It keeps the best plan (solved before inaccurate before failed, then the lower J
 distinct minima it met. Each candidate
 is capped at :data:`CANDIDATE_MAX_ITER` iterations: a basin that has not converged by then
 is not the cheap one, and a failing solve would otherwise take 5 s. A capped candidate that
-is feasible and cheaper than every solved plan is let finish. The budget bounds the
-fallback only (the direct solves from the other postures when nothing converged): the
-postures, the plain cold guess, that finish and the full-limits fallback run whatever it
-is, so the answer does not depend on the machine's speed and never ends worse than the
-single solve.
+is feasible and cheaper than every solved plan is let finish. There is no time budget by
+default (:data:`DEFAULT_BUDGET_S`), so the answer does not depend on the machine's speed
+and never ends worse than the single solve. A budget given bounds the fallback only (the
+direct solves from the other postures when nothing converged): the postures, the plain
+cold guess, that finish and the full-limits fallback run whatever it is.
 
 A request without obstacles has a choice of posture too, and the plain cold guess's own is
 often not the cheapest: on 13 random reachable drops it missed the least-energy catch on
@@ -80,8 +80,13 @@ SCREEN_SEGMENTS = 30
 #: at a default map's edge.
 SCREEN_MAX_ITER = 60
 REFINE_MAX_ITER = 40
-#: Default time budget (s) of :func:`solve_global`: no fallback candidate starts after it.
-DEFAULT_BUDGET_S = 4.0
+#: Default time budget (s) of :func:`solve_global`: none. Every candidate is capped in
+#: iterations, which bounds the work on any machine; a time budget (no fallback candidate
+#: starts after it) makes the answer depend on the machine's speed. Measured on a scenario
+#: (two-17) on a machine 1.8x slower than the day before: the 4 s default skipped the
+#: fallback's direct solves (one converges in 0.7 s, at the reference's J), and the
+#: full-limits solve that runs in their place ended unsolved after 10 s.
+DEFAULT_BUDGET_S = math.inf
 #: Two solutions are one local minimum when J agrees to this relative amount, t_f to
 #: TF_TOL_S and every final joint angle to Q_TOL_RAD.
 COST_RTOL = 1e-5
@@ -159,7 +164,9 @@ class GlobalResult:
 
     def to_dict(self) -> dict:
         """Return the JSON form (``strategy`` of ``solve --json``)."""
-        return {"name": "global", "seconds": self.seconds, "budget_s": self.budget_s,
+        # JSON has no infinity: no budget is null.
+        budget = self.budget_s if math.isfinite(self.budget_s) else None
+        return {"name": "global", "seconds": self.seconds, "budget_s": budget,
                 "skipped_candidates": self.skipped,
                 "candidates": [c.to_dict() for c in self.candidates]}
 

@@ -131,7 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
                             "plan then the obstacles; keep the best) or single (one cold "
                             "solve). With --library and no obstacles: single, from the map")
     solve.add_argument("--budget", type=finite_float, default=None, metavar="S",
-                       help="time budget of the global strategy, s (default 4)")
+                       help="time budget of the global strategy's fallback, s (default: "
+                            "none; a budget makes the answer depend on the machine's speed)")
     solve.add_argument("--library", metavar="FILE",
                        help="a map file ('dcnlp map'): start from its nearest solution when "
                             "one is near (the output's 'start' says: library, warm or cold)")
@@ -253,7 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     quality.add_argument("--clearance", type=finite_float, default=0.02,
                          help="margin kept from every sphere, m (default 0.02, the node's)")
     quality.add_argument("--budget", type=finite_float, default=None, metavar="S",
-                         help="time budget of the global strategy, s (default 4)")
+                         help="time budget of the global strategy's fallback, s (default: "
+                              "none; a budget makes the answer depend on the machine's speed)")
     quality.add_argument("--classes", default="one,two", metavar="LIST",
                          help="scenario classes, comma-separated, taken in turn: none (the "
                               "drop alone), one, two (spheres); default one,two")
@@ -352,7 +354,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
         print(_summary(sol))
         if result is not None:
             print(f"global strategy: {len(result.candidates)} candidates in "
-                  f"{result.seconds:.2f} s (budget {result.budget_s:g} s)")
+                  f"{result.seconds:.2f} s" + (f" (budget {result.budget_s:g} s)"
+                                               if math.isfinite(result.budget_s) else ""))
         if minima is not None:
             where = (f"{args.starts} starts" if result is None
                      else f"{len(result.candidates)} candidates")

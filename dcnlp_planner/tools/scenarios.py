@@ -200,7 +200,8 @@ def summarize(rows: list[dict], seed: int, starts: int, budget_s: float) -> dict
         entry["reference_seconds"] = distribution([r["reference"]["seconds"] for r in sel])
         table[kind] = entry
     default_median = table["all"]["default"]["seconds"].get("median", math.nan) if rows else 0
-    return {"seed": seed, "starts": starts, "budget_s": budget_s,
+    return {"seed": seed, "starts": starts,
+            "budget_s": budget_s if math.isfinite(budget_s) else None,
             "j_tolerance": J_TOLERANCE, "free_cold_median_s": free_median,
             "default_over_free": default_median / free_median if rows else math.nan,
             "table": table, "rows": rows}
