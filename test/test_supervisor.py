@@ -484,16 +484,21 @@ def test_a_failed_update_whose_full_solve_cannot_start_in_time_keeps_the_plan(cl
     assert out.kind == "publish" and out.plan.mode == "update", out.message
 
 
-def test_a_new_balls_first_plan_is_sent_provisional_when_a_newer_estimate_moved(
-        planner, clock):
-    """Its re-plan would start a full solve's budget later; an update refines it at once."""
+def _first_plan_while_it_moved(planner, clock, noise):
+    """A new ball's full solve, during which a newer estimate moves it by ``noise`` (m)."""
     sup = _supervisor(planner, clock)
     sup.on_estimate(_estimate(0, T0, target_id="ball"))
-    moved = _seen_at(PAPER, T0, T0 + 10_000_000, noise=(0.2, 0.0, 0.0))
+    moved = _seen_at(PAPER, T0, T0 + 10_000_000, noise=noise)
     # It arrives while estimate 0 is solved (the clock reading after the solve).
     clock.hooks[clock.readings + 2] = lambda: sup.on_estimate(
         _estimate(1, T0 + 10_000_000, moved, "ball"))
-    out = sup.step()
+    return sup, sup.step()
+
+
+def test_a_new_balls_first_plan_is_sent_provisional_when_a_newer_estimate_moved(
+        planner, clock):
+    """Its re-plan would start a full solve's budget later; an update refines it at once."""
+    sup, out = _first_plan_while_it_moved(planner, clock, (0.2, 0.0, 0.0))
     assert out.kind == "publish" and out.plan.mode == "full", out.message
     assert out.status == out.values["status"] == "provisional" and out.level == "WARN"
     assert "misses estimate 1's ball by" in out.message and out.values["newest_miss_m"] > 0.1
@@ -502,13 +507,7 @@ def test_a_new_balls_first_plan_is_sent_provisional_when_a_newer_estimate_moved(
     assert update.kind == "publish" and update.plan.mode == "update", update.message
     assert update.values["request_id"] == 1 and update.status in ("solved", "iterated")
     # Half a metre off is more than the updates are made to follow: re-planned, not sent.
-    clock = FakeClock()
-    sup = _supervisor(planner, clock)
-    sup.on_estimate(_estimate(0, T0, target_id="far"))
-    gone = _seen_at(PAPER, T0, T0 + 10_000_000, noise=(0.0, 0.5, 0.0))
-    clock.hooks[clock.readings + 2] = lambda: sup.on_estimate(
-        _estimate(1, T0 + 10_000_000, gone, "far"))
-    out = sup.step()
+    sup, out = _first_plan_while_it_moved(planner, FakeClock(), (0.0, 0.5, 0.0))
     assert out.kind == "replan" and "misses estimate 1" in out.message, out.message
     assert sup.plan_in_force is None
 
