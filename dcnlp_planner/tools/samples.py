@@ -16,8 +16,8 @@
 
 ``case0``: the paper's Case 0. ``sweep``: its obstacle sweep, one release per radius with
 the sphere sent as a latched SPHERE marker first, the arm at rest at home for every case
-(``start_from: home``), clearance 0 as in the paper. Releases are stamped 1.5 s ahead, so the
-node starts each plan at the release instant, as the paper's arm does.
+(``start_from: home``), clearance 0 as in the paper. Releases are stamped LEAD_S ahead, so
+the node starts each plan at the release instant, as the paper's arm does.
 """
 
 from __future__ import annotations
@@ -37,7 +37,10 @@ from dcnlp_planner.ros.node import LATCHED, PlannerNode, RELIABLE
 from dcnlp_planner.ros.spinning import BackgroundSpinner
 from dcnlp_planner.core.paper import OBSTACLE_CENTER_M, PAPER_RELEASE_M, SWEEP_RADII_M
 
-LEAD_S = 1.5
+#: How far ahead (s) a release is announced. 1.5 s until 2026-12-17: on a machine 2x
+#: slower than usual, the sweep's full solves with the largest spheres took longer than
+#: that, ended after the release, and their re-plans were refused (3 of 11 releases).
+LEAD_S = 3.0
 
 
 def _release(node) -> Odometry:
