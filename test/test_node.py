@@ -429,23 +429,22 @@ def test_bad_joint_states_get_an_error_and_nothing_is_sent(ros):
     listener.clear()
     pub = listener.node.create_publisher(JointState, "joint_states", 10)
     stamp = listener.node.get_clock().now().to_msg()
-    try:
-        assert listener.wait_for(lambda lst: pub.get_subscription_count() > 0, 10)
-        node._throttled.clear()
-        pub.publish(_joint_state(["joint1", "elbow", "joint3"], [0.0] * 3, [0.0] * 3, stamp))
-        assert listener.wait_for(lambda lst: any(
-            "joint_states ignored" in d.status[0].message and "lacks joint" in d.status[0].message
-            for _, d in lst.diagnostics), 5)
-        node._throttled.clear()
-        pub.publish(_joint_state(["joint1", "joint2", "joint3"], [0.0, math.nan, 0.0],
-                                 [0.0] * 3, stamp))
-        assert listener.wait_for(lambda lst: any(
-            "NaN or infinite" in d.status[0].message for _, d in lst.diagnostics), 5)
-        time.sleep(0.2)
-        assert not listener.trajectories and not listener.efforts
-        assert node.supervisor._joints is None  # nothing bad was taken as the arm's state
-    finally:
-        listener.node.destroy_publisher(pub)
+    # Not destroyed at the end: destroying an entity while the spinning thread builds its
+    # wait set kills that thread (rclpy InvalidHandle), and every later test hears nothing.
+    assert listener.wait_for(lambda lst: pub.get_subscription_count() > 0, 10)
+    node._throttled.clear()
+    pub.publish(_joint_state(["joint1", "elbow", "joint3"], [0.0] * 3, [0.0] * 3, stamp))
+    assert listener.wait_for(lambda lst: any(
+        "joint_states ignored" in d.status[0].message and "lacks joint" in d.status[0].message
+        for _, d in lst.diagnostics), 5)
+    node._throttled.clear()
+    pub.publish(_joint_state(["joint1", "joint2", "joint3"], [0.0, math.nan, 0.0],
+                             [0.0] * 3, stamp))
+    assert listener.wait_for(lambda lst: any(
+        "NaN or infinite" in d.status[0].message for _, d in lst.diagnostics), 5)
+    time.sleep(0.2)
+    assert not listener.trajectories and not listener.efforts
+    assert node.supervisor._joints is None  # nothing bad was taken as the arm's state
 
 
 def test_estimates_going_back_in_time_are_ignored_with_a_warning(ros):
