@@ -479,14 +479,13 @@ class CatchSupervisor:
         the next estimate tries an update again. After MAX_UPDATE_FAILURES in a row the
         full solve goes ahead.
         """
-        cfg = self.settings
         with self._lock:
             self._update_failures += 1
             failures = self._update_failures
         if failures > MAX_UPDATE_FAILURES:
             return None
-        miss, sigma = self._miss(in_force.solution, in_force.start_ns, est)
-        if not miss <= cfg.max_intercept_error_m + cfg.gate_sigmas * sigma:
+        meets, miss = self._still_meets(in_force, est)
+        if not meets:
             return None
         values.update(status="kept", mode="update", newest_miss_m=miss)
         return Outcome("keep", "WARN", "kept", (
@@ -569,8 +568,8 @@ class CatchSupervisor:
                 sol = replace(retry, solve_time_s=retry.solve_time_s + sol.solve_time_s)
         except UnreachableTargetError as err:
             values.update(status="lost", mode="update", start_delay_s=dt)
-            miss, sigma = self._miss(in_force.solution, in_force.start_ns, est)
-            if miss <= cfg.max_intercept_error_m + cfg.gate_sigmas * sigma:
+            meets, miss = self._still_meets(in_force, est)
+            if meets:
                 # No new plan fits any more (the ball leaves the reach right after the
                 # catch), but the one in force still catches it: keep it.
                 values.update(status="final", newest_miss_m=miss)
@@ -743,9 +742,7 @@ class CatchSupervisor:
         solve's budget (0.1-0.5 s) is what made this one too late. Said at ERROR when the
         plan in force misses this estimate's ball, else at WARN.
         """
-        cfg = self.settings
-        miss, sigma = self._miss(in_force.solution, in_force.start_ns, est)
-        meets = miss <= cfg.max_intercept_error_m + cfg.gate_sigmas * sigma
+        meets, miss = self._still_meets(in_force, est)
         values.update(status="kept", mode="update", newest_miss_m=miss)
         return Outcome("keep", "WARN" if meets else "ERROR", "kept", (
             f"estimate {est.sequence}: {values.get('fallback_reason', 'the update failed')}; "
@@ -850,6 +847,12 @@ class CatchSupervisor:
             f"release {est.sequence}: no plan was ready before its start time in "
             f"{MAX_PLAN_ATTEMPTS} attempts; nothing sent (raise latency_margin_s or "
             "latency_budget_s)"), values)
+
+    def _still_meets(self, plan: Plan, est: BallEstimate) -> tuple[bool, float]:
+        """Whether ``plan`` meets ``est``'s ball (the tolerance plus its sigmas); the miss (m)."""
+        miss, sigma = self._miss(plan.solution, plan.start_ns, est)
+        cfg = self.settings
+        return miss <= cfg.max_intercept_error_m + cfg.gate_sigmas * sigma, miss
 
     def _miss(self, sol: Solution, start_ns: int, est: BallEstimate) -> tuple[float, float]:
         """Return the plan's miss (m) of where ``est`` puts the ball at the catch, and its sigma.
