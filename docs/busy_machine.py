@@ -25,7 +25,6 @@ the last plan against the true ball, and the outcomes; then one summary line. Se
 0..RUNS-1 (env RUNS, default 3), BALLS throws each (default 3). Not a test: a measurement.
 """
 
-from collections import deque
 import os
 import re
 import sys
@@ -42,19 +41,6 @@ import dcnlp_planner.supervisor.catch as catch
 from dcnlp_planner.tools.track import throws
 
 
-class _Scaled:
-    """``time`` with ``perf_counter`` running ``factor`` x faster (the supervisor's timings)."""
-
-    def __init__(self, factor: float) -> None:
-        self.factor = factor
-
-    def __getattr__(self, name):
-        return getattr(time, name)
-
-    def perf_counter(self) -> float:
-        return time.perf_counter() * self.factor
-
-
 def run(factor: float, seed: int, balls: int) -> list[str]:
     params = {name: default for name, default, _ in parameters.declarations()}
     params["start_from"] = "home"
@@ -66,51 +52,45 @@ def run(factor: float, seed: int, balls: int) -> list[str]:
 
     def clock() -> int:
         return origin[0] + int((time.perf_counter() - origin[1]) * origin[2] * 1e9)
+    # The solves' durations as that machine would time them, the warm-up's among them.
     sup = catch.CatchSupervisor(planner, clock, parameters.supervisor_settings(params, ()),
-                                free_planner=free)
+                                free_planner=free, timer=lambda: time.perf_counter() * factor)
     sup.warm_up()
-    # The warm-up's samples, as that machine would have timed them.
-    for kind, samples in sup._times.items():
-        sup._times[kind] = deque((v * factor for v in samples), maxlen=samples.maxlen)
     origin[1:] = [time.perf_counter(), factor]
     origin[0] = 10 ** 12
-    catch.time = _Scaled(factor)
     rng = np.random.default_rng(seed)
     seq, lines = 0, []
-    try:
-        for i, ball in enumerate(throws(balls, seed)):
-            t0 = clock() + 50_000_000
-            k, kinds, last, first = 0, {}, None, None
-            while (clock() - t0) * 1e-9 <= 1.5:
-                while t0 + (k + 1) * 10_000_000 <= clock() and k * 0.01 <= 2.0:
-                    seen = ball.advanced(k * 0.01)
-                    seen = TargetRelease(
-                        tuple(np.add(seen.position_m, rng.normal(0, 0.002, 3))),
-                        tuple(np.add(seen.velocity_m_s, rng.normal(0, 0.02, 3))))
-                    sup.on_estimate(catch.BallEstimate(seq, t0 + k * 10_000_000, seen,
-                                                       f"b{i}", 0.002, 0.02))
-                    seq, k = seq + 1, k + 1
-                out = sup.step()
-                if out is None:
-                    time.sleep(0.0005)
-                    continue
-                key = f"{out.kind}/{out.values.get('mode')}/{out.values.get('status')}"
-                kinds[key] = kinds.get(key, 0) + 1
-                if out.kind == "publish":
-                    first = first if first is not None else (out.plan.start_ns - t0) * 1e-9
-                    last = out.plan
-            if last is None:
-                lines.append(f"ball {i}: no plan {kinds}")
-            else:
-                catch_s = (last.start_ns - t0) * 1e-9 + last.solution.tf_s
-                miss = np.linalg.norm(planner.model.end_effector(last.solution.q[-1])
-                                      - np.asarray(ball.position_at(catch_s)))
-                lines.append(f"ball {i}: first command {first * 1e3:.0f} ms, miss "
-                             f"{miss * 1e3:.2f} mm {kinds}")
-            print(lines[-1], flush=True)
-            origin[0] += 3_000_000_000  # the arm brakes to rest between throws
-    finally:
-        catch.time = time
+    for i, ball in enumerate(throws(balls, seed)):
+        t0 = clock() + 50_000_000
+        k, kinds, last, first = 0, {}, None, None
+        while (clock() - t0) * 1e-9 <= 1.5:
+            while t0 + (k + 1) * 10_000_000 <= clock() and k * 0.01 <= 2.0:
+                seen = ball.advanced(k * 0.01)
+                seen = TargetRelease(
+                    tuple(np.add(seen.position_m, rng.normal(0, 0.002, 3))),
+                    tuple(np.add(seen.velocity_m_s, rng.normal(0, 0.02, 3))))
+                sup.on_estimate(catch.BallEstimate(seq, t0 + k * 10_000_000, seen,
+                                                   f"b{i}", 0.002, 0.02))
+                seq, k = seq + 1, k + 1
+            out = sup.step()
+            if out is None:
+                time.sleep(0.0005)
+                continue
+            key = f"{out.kind}/{out.values.get('mode')}/{out.values.get('status')}"
+            kinds[key] = kinds.get(key, 0) + 1
+            if out.kind == "publish":
+                first = first if first is not None else (out.plan.start_ns - t0) * 1e-9
+                last = out.plan
+        if last is None:
+            lines.append(f"ball {i}: no plan {kinds}")
+        else:
+            catch_s = (last.start_ns - t0) * 1e-9 + last.solution.tf_s
+            miss = np.linalg.norm(planner.model.end_effector(last.solution.q[-1])
+                                  - np.asarray(ball.position_at(catch_s)))
+            lines.append(f"ball {i}: first command {first * 1e3:.0f} ms, miss "
+                         f"{miss * 1e3:.2f} mm {kinds}")
+        print(lines[-1], flush=True)
+        origin[0] += 3_000_000_000  # the arm brakes to rest between throws
     return lines
 
 

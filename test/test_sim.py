@@ -260,9 +260,11 @@ def test_the_catch_loop_closed_around_mujoco_catches_tracked_lobs():
     The estimates stream at 100 Hz with 10 ms latency, the plans come from the real
     planner and are executed by MuJoCo's 1 kHz effort controller, and the joint states it
     publishes correct every update. Three seeded lobs: on this machine each is caught within
-    2 cm (3-6 mm); the loop's clock is the wall clock during a solve, so a loaded machine
-    may cost one throw its catch (once in a full suite run: 14 cm). Before the state
-    predictor every throw missed by 5-70 cm, so two precise catches are the test.
+    2 cm (3-6 mm). The loop's clock runs during a solve, at half the wall clock's speed
+    here (``time_scale``, a machine twice as fast): at full speed a loaded CI machine cost
+    two of the three throws their catch (5 and 14 cm), and what this test checks is the
+    loop, not the machine (docs/busy_machine.py measures that). Before the state predictor
+    every throw missed by 5-70 cm, so two precise catches are the test.
     """
     from dcnlp_planner.core.problem import PlannerConfig
     from dcnlp_planner.core.solver import InterceptPlanner
@@ -270,12 +272,21 @@ def test_the_catch_loop_closed_around_mujoco_catches_tracked_lobs():
     planner = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=4))
     chosen = [t for t in throws(4, "lobs", seed=0) if t.catchable]
     assert len(chosen) == 3
-    cell, plans = run_loop(chosen, planner, CellSettings(noise_m=0.002), seed=0)
+    cell, plans = run_loop(chosen, planner, CellSettings(noise_m=0.002), seed=0,
+                           time_scale=0.5)
     assert sum(r.caught for r in cell.results) >= 2, cell.results
     assert sorted(r.miss_m for r in cell.results)[1] < 0.02, cell.results
     updates = [p for p in plans if p.mode == "update"]
     assert len(updates) >= 3 * 3, "each throw is refined by updates"
     assert all(p.start_source == "joint_states" for p in updates)
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0, float("nan"), float("inf")])
+def test_the_loops_time_scale_must_be_a_positive_number(scale):
+    from dcnlp_planner.errors import ConfigurationError
+    from dcnlp_planner.sim.loop import run_loop
+    with pytest.raises(ConfigurationError, match="time_scale must be a positive number"):
+        run_loop([], None, time_scale=scale)
 
 
 def test_a_head_start_catches_the_paper_drop_in_mujoco_for_less(tmp_path):

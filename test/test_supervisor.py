@@ -20,6 +20,7 @@ supervisor decides does not depend on how fast this machine solves.
 """
 
 from dataclasses import replace
+import time
 
 import numpy as np
 import pytest
@@ -129,6 +130,20 @@ def test_first_estimate_gets_a_full_plan_starting_at_an_announced_release(planne
     assert plan.mode == "full" and plan.start_ns == T0 + 10 ** 9
     assert plan.start_source == "home" and out.values["start_delay_s"] == 0.0
     assert sup.step() is None and not sup.has_work()
+
+
+def test_solve_times_are_measured_on_the_timer_passed_in(planner, clock):
+    """A simulation's clock that runs slower than the machine needs its budgets to agree."""
+    real = time.perf_counter()
+    sup = _supervisor(planner, clock, latency_budget_s=0.0, max_latency_budget_s=1e6,
+                      latency_margin_s=0.0)
+    sup.timer = lambda: time.perf_counter() * 1000.0  # a machine 1000 x slower
+    sup.on_estimate(_estimate(0, T0, target_id="ball"))
+    sup.step()
+    took_s = time.perf_counter() - real
+    # Its one full solve, timed on that machine: 1000 x what it took here, to within the
+    # time the test itself spent around it.
+    assert 1000.0 * 0.5 * took_s < sup.latency_budget_s("full") / 1.5 < 1000.0 * took_s
 
 
 def _thrown_and_planned(planner, clock, **settings):

@@ -19,8 +19,9 @@ The pure parts of the node, wired as the node wires them: the cell's estimates a
 states go to a :class:`CatchSupervisor`, its plans' torque schedules go back to the cell as
 a TorqueStreamer sends them (each command at its time, a new plan replacing the stream from
 its own start), arriving ``transport_s`` later. Time is the cell's: it stands still while
-nothing happens and runs at wall-clock speed during a solve, so the supervisor pays for its
-solves exactly as in the node, but no other process competes for the machine. What the
+nothing happens and runs at wall-clock speed during a solve (``time_scale`` times it: 0.5
+is a machine twice as fast, 3 one three times slower), so the supervisor pays for its
+solves as in the node, but no other process competes for the machine. What the
 node adds on top (DDS, its threads, a second process beside it) is what ``dcnlp
 catch-bench`` measures; the difference between the two is the cost of the cell's plumbing.
 """
@@ -34,6 +35,7 @@ import numpy as np
 
 from dcnlp_planner.core.execution import TorqueStream
 from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.errors import ConfigurationError
 from dcnlp_planner.sim.cell import CellRun, CellSettings
 from dcnlp_planner.sim.throws import Throw
 from dcnlp_planner.supervisor.catch import (BallEstimate, CatchSupervisor, JointMeasurement,
@@ -47,18 +49,23 @@ def run_loop(throws: list[Throw], planner: InterceptPlanner,
              settings: CellSettings | None = None,
              supervisor_settings: SupervisorSettings | None = None, seed: int = 0,
              transport_s: float = 0.001, on_outcome: Callable | None = None,
-             keep_paths: bool = False) -> tuple[CellRun, list]:
+             keep_paths: bool = False, time_scale: float = 1.0) -> tuple[CellRun, list]:
     """Throw ``throws`` at the supervisor; return the finished cell and the published plans."""
+    if not time_scale > 0 or not np.isfinite(time_scale):
+        raise ConfigurationError(f"time_scale must be a positive number, got {time_scale!r}")
     cell = CellRun(throws, settings, seed, start_s=0.5, keep_paths=keep_paths)
     sup_settings = supervisor_settings or SupervisorSettings(latency_margin_s=0.02)
     clock = {"base_ns": 0, "wall": time.perf_counter(), "running": False}
 
     def now_ns() -> int:
         if clock["running"]:
-            return clock["base_ns"] + int((time.perf_counter() - clock["wall"]) * 1e9)
+            return clock["base_ns"] + int((time.perf_counter() - clock["wall"])
+                                          * time_scale * 1e9)
         return clock["base_ns"]
 
-    sup = CatchSupervisor(planner, now_ns, sup_settings)
+    # The budgets' solve times scaled as the clock is, or they would not match it.
+    sup = CatchSupervisor(planner, now_ns, sup_settings,
+                          timer=lambda: time.perf_counter() * time_scale)
     sup.warm_up()
     pending: list[tuple[int, np.ndarray]] = []  # (ns, torque), as the streamer sends them
     plans, sequence = [], 0

@@ -219,8 +219,13 @@ class CatchSupervisor:
 
     def __init__(self, planner: InterceptPlanner, clock_ns: Callable[[], int],
                  settings: SupervisorSettings | None = None,
-                 free_planner: InterceptPlanner | None = None) -> None:
+                 free_planner: InterceptPlanner | None = None,
+                 timer: Callable[[], float] = time.perf_counter) -> None:
         self.planner = planner
+        #: Seconds of a monotonic wall clock; the solves' durations (the budgets' samples)
+        #: are measured on it. A simulation whose ``clock_ns`` runs faster or slower than the
+        #: machine passes a timer scaled the same way, so budget and clock agree.
+        self.timer = timer
         #: The same NLP without obstacle slots (``max_obstacles`` 0), or None: it solves the
         #: full solves and updates while no sphere is known (head starts stay on the main
         #: NLP, whose map they come from). Parked slots are not free: at n = 30, four of
@@ -377,9 +382,9 @@ class CatchSupervisor:
             # Counted, it put the update budget at its 0.5 s bound, so no update could
             # splice in before the catch and a ball was caught, or missed, by one plan.
             planner.solve_from_start(spliced, guess, warm=True, update=True)
-            began = time.perf_counter()
+            began = self.timer()
             update = planner.solve_from_start(spliced, guess, warm=True, update=True)
-            self.record_solve_time("update", time.perf_counter() - began)
+            self.record_solve_time("update", self.timer() - began)
             note = f", update {update.status} in {update.solve_time_s * 1e3:.0f} ms"
             if self.free_planner is not None:
                 # The twin's update solver too, from the main NLP's plan (as a ball's
@@ -387,9 +392,9 @@ class CatchSupervisor:
                 free = self.free_planner
                 guess = shifted_guess(free.nlp, again, dt)
                 free.solve_from_start(spliced, guess, warm=True, update=True)
-                began = time.perf_counter()
+                began = self.timer()
                 update = free.solve_from_start(spliced, guess, warm=True, update=True)
-                self.record_solve_time("update", time.perf_counter() - began)
+                self.record_solve_time("update", self.timer() - began)
                 note += (f", obstacle-free update {update.status} in "
                          f"{update.solve_time_s * 1e3:.0f} ms")
                 free.reset()
@@ -408,11 +413,11 @@ class CatchSupervisor:
             if drop is not None:
                 # The first run above paid the one-time costs; this one is a sample of
                 # what a head start takes here (the head start's latency tracks them).
-                began = time.perf_counter()
+                began = self.timer()
                 head = planner.library_plan(drop)
                 TorqueStream.of(self._schedule(head)[1], 0)
-                self.record_solve_time("head_start", time.perf_counter() - began)
-                note += f", head start {(time.perf_counter() - began) * 1e3:.0f} ms"
+                self.record_solve_time("head_start", self.timer() - began)
+                note += f", head start {(self.timer() - began) * 1e3:.0f} ms"
         planner.reset()
         return (f"cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
                 f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}")
@@ -533,7 +538,7 @@ class CatchSupervisor:
     def _update(self, est, target, in_force: Plan, joints, values) -> Outcome | None:
         """Splice into the plan in force; None when a full solve should be tried instead."""
         cfg = self.settings
-        began = time.perf_counter()
+        began = self.timer()
         # A plan that has not started yet (a full solve's budget is longer than an
         # update's) is replaced from its own start: the arm waits at its first state.
         start_ns = max(self._splice("update", est), in_force.start_ns)
@@ -586,7 +591,7 @@ class CatchSupervisor:
         except DcnlpError as err:
             values["fallback_reason"] = str(err)
             return None
-        self.record_solve_time("update", time.perf_counter() - began)
+        self.record_solve_time("update", self.timer() - began)
         with self._lock:
             self._update_failures = 0 if sol.usable else self._update_failures
         if not sol.usable:
@@ -611,7 +616,7 @@ class CatchSupervisor:
         and heads for a catch near this ball's. It is published as a provisional plan, and
         this estimate is planned again at once, as an update spliced into it.
         """
-        began = time.perf_counter()
+        began = self.timer()
         start_ns = max(self.clock_ns() + int(self._head_start_latency_s() * 1e9), est.stamp_ns)
         state, source = self._start_state(start_ns, in_force, joints, update=False)
         try:
@@ -627,12 +632,12 @@ class CatchSupervisor:
         if self.clock_ns() > start_ns:
             # A late one is a sample too: without it the latency never grows to what head
             # starts take here, and every later ball loses its head start the same way.
-            self.record_solve_time("head_start", time.perf_counter() - began)
+            self.record_solve_time("head_start", self.timer() - began)
             return late
         self._plan_values(est, sol, start_ns, source, "head_start", 1, values)
         outcome = self._checked(est, target, sol, start_ns, source, "head_start", values,
                                 deadline_ns=start_ns)
-        self.record_solve_time("head_start", time.perf_counter() - began)
+        self.record_solve_time("head_start", self.timer() - began)
         if outcome.kind != "publish":
             return late if self.clock_ns() > start_ns else f"none: {outcome.message}"
         with self._lock:
@@ -676,7 +681,7 @@ class CatchSupervisor:
                         "time; trying again with a longer head-start latency"), values)
             # Said in the full plan's diagnostic: why this ball waited for it.
             values["head_start"] = started
-        began = time.perf_counter()
+        began = self.timer()
         start_ns = self._splice("full", est)
         # Still the same ball: splice into the plan in force even when start_from is home.
         # The newest measurement: a failed update before this can have made the step's
@@ -731,7 +736,7 @@ class CatchSupervisor:
             self._count("refused")
             return Outcome("refuse", "ERROR", "rejected",
                            f"release {est.sequence} rejected: {err}", values)
-        self.record_solve_time("full", time.perf_counter() - began)
+        self.record_solve_time("full", self.timer() - began)
         return self._finish(est, target, sol, start_ns, source, "full", values)
 
     def _keep_unreachable_fallback(self, est, in_force: Plan, values) -> Outcome:
