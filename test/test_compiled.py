@@ -24,7 +24,10 @@ from dcnlp_planner.core.paper import paper_request
 from dcnlp_planner.core.problem import PlannerConfig, validate_request
 from dcnlp_planner.core.solver import InterceptPlanner
 
-FORMULATIONS = [dict(max_obstacles=2), dict(scheme="euler", collision="points", max_obstacles=1),
+# The compiled code is one segment's, whatever n; a short horizon keeps CasADi's SX twin of
+# the whole NLP (the reference) cheap to build.
+FORMULATIONS = [dict(max_obstacles=2, segments=30),
+                dict(scheme="euler", collision="points", max_obstacles=1, segments=30),
                 dict(scheme="trapezoidal", dynamics="explicit", max_obstacles=1, segments=20)]
 
 
@@ -59,7 +62,7 @@ def test_compiled_derivatives_equal_casadis_sx_derivatives(tmp_path, monkeypatch
 
 
 def test_compiled_and_sx_planners_find_the_same_plan(tmp_path, monkeypatch):
-    sx, compiled = _pair(tmp_path, monkeypatch, max_obstacles=1)
+    sx, compiled = _pair(tmp_path, monkeypatch, max_obstacles=1, segments=40)
     for rs in (0.0, 0.5):
         a = sx.solve(paper_request(rs), warm=False)
         b = compiled.solve(paper_request(rs), warm=False)
@@ -223,3 +226,15 @@ def test_the_arms_stacked_evaluations_equal_its_symbolic_functions():
     assert np.allclose(model.points(q), want, atol=1e-14)
     assert model.end_effectors(np.vstack([q, 2 * q])).shape == (2, 3)
     assert ("forward_dynamics", 40) in model._buffered
+
+
+def test_the_cache_key_tells_functions_apart_that_share_names_and_patterns():
+    from dcnlp_planner.core.compiled import fingerprint
+    x = ca.SX.sym("x", 3)
+
+    def build(gain):
+        return ca.Function("f", [x], [gain * ca.sin(x) + ca.dot(x, x)])
+    assert fingerprint([build(2.0)]) == fingerprint([build(2.0)])  # rebuilt: the same key
+    # Same name, sparsity and instruction count; only a constant differs.
+    assert fingerprint([build(2.0)]) != fingerprint([build(2.0 + 1e-12)])
+    assert fingerprint([build(2.0)]) != fingerprint([build(2.0), build(3.0)])

@@ -17,11 +17,11 @@
 Every segment of the transcription has the same residual function of its own variables
 ``v_k = (x_k, u_k, z_k, x_{k+1}, t_f)``. Its value, Jacobian and Lagrangian Hessian are
 generated once as C (a few thousand lines, whatever ``n``), compiled with the system's C
-compiler and cached on disk under a hash of the source, so a second start-up only loads a
-shared library. The NLP's functions are then thin MX graphs: one mapped call per
-derivative over all segments and a constant sparse gather (Jacobian) or sum (Hessian,
-where neighbouring segments share ``x_{k+1}`` and all share ``t_f``) into the global
-pattern. Expanding the whole NLP into one SX graph instead costs about 10x more per
+compiler and cached on disk under a fingerprint of the functions (below), so a second
+start-up only loads a shared library. The NLP's functions are then thin MX graphs: one
+mapped call per derivative over all segments and a constant sparse gather (Jacobian) or
+sum (Hessian, where neighbouring segments share ``x_{k+1}`` and all share ``t_f``) into
+the global pattern. Expanding the whole NLP into one SX graph instead costs about 10x more per
 evaluation in CasADi's virtual machine, and as C it is too large to compile.
 """
 
@@ -63,27 +63,57 @@ def compiler() -> str | None:
     return None
 
 
+def fingerprint(functions: list[ca.Function]) -> str:
+    """Return a digest that tells ``functions`` apart from any others: the cache's key.
+
+    Their names, sparsity patterns, instruction counts, and their outputs at one fixed
+    pseudo-random input. Generating their C only to hash it took 0.6-0.7 s for each
+    gap-closing NLP at n = 30, most of a node's start-up when the library was cached; this
+    takes a few ms. Two different functions agreeing in all of it would have to give the
+    same outputs, bit for bit, at a random point.
+    """
+    digest = hashlib.sha256()
+    rng = np.random.default_rng(20261217)
+    for f in functions:
+        digest.update(f"{f.name()}|{f.n_instructions()}|{f.n_in()}|{f.n_out()}".encode())
+        args = []
+        for i in range(f.n_in()):
+            sp = f.sparsity_in(i)
+            digest.update(_pattern(sp))
+            args.append(ca.DM(sp, rng.uniform(-1.0, 1.0, sp.nnz())))
+        for i, out in enumerate(f.call(args)):
+            digest.update(_pattern(f.sparsity_out(i)))
+            digest.update(np.asarray(out.nonzeros(), dtype=float).tobytes())
+    return digest.hexdigest()
+
+
+def _pattern(sp: ca.Sparsity) -> bytes:
+    return (f"{sp.size1()}x{sp.size2()}:".encode() + np.asarray(sp.colind(), np.int64).tobytes()
+            + np.asarray(sp.row(), np.int64).tobytes())
+
+
 def compile_functions(name: str, functions: list[ca.Function],
                       optimization: str = "-O2") -> tuple[dict, bool]:
-    """Generate C for ``functions``, compile it (or reuse the cached library) and load it.
+    """Compile ``functions`` to C (or reuse the cached library) and load it.
 
     ``optimization``: gcc's level. Returns ({name: external Function}, whether the library
     came from the cache). Raises :class:`ConfigurationError` when no C compiler works.
     """
-    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-    for f in functions:
-        gen.add(f)
-    source = gen.dump()
     cc = compiler()
     if cc is None:
         raise ConfigurationError("no C compiler (cc or gcc, or $CC) found to compile the NLP's "
                                  "derivatives: install gcc, or set derivatives to 'sx'")
     flags = (optimization, *_FLAGS)
-    key = hashlib.sha256((source + cc + " ".join(flags) + ca.__version__).encode())
+    key = hashlib.sha256((fingerprint(functions) + cc + " ".join(flags)
+                          + ca.__version__).encode())
     directory = cache_dir()
     library = directory / f"{name}_{key.hexdigest()[:20]}.so"
     cached = library.is_file()
     if not cached:
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        for f in functions:
+            gen.add(f)
+        source = gen.dump()
         try:
             directory.mkdir(parents=True, exist_ok=True)
         except OSError as err:
