@@ -109,7 +109,8 @@ def test_a_plan_that_misses_when_executed_is_inaccurate_with_exit_1():
 
 
 def test_the_papers_formulation_sweeps_inaccurate_and_exits_0_only_when_accepted():
-    plain = run("sweep", "--paper", "--json")
+    # At n = 40 every case misses too (0.22-0.63 m), in 11 s where n = 100 took 26.
+    plain = run("sweep", "--paper", "--segments", "40", "--json")
     assert plain.returncode == 1
     statuses = {c["status"] for c in json.loads(plain.stdout)["cases"]}
     assert statuses == {"inaccurate"}, statuses
