@@ -47,13 +47,16 @@ class Listener:
         self.node = rclpy.create_node("test_listener", namespace=namespace, context=context)
         self.lock = threading.Lock()
         self.trajectories, self.efforts, self.diagnostics, self.markers = [], [], [], []
+        #: When each effort command was sent (s, the publisher's DDS source timestamp). The
+        #: arrival times in ``efforts`` bunch up whenever this node's executor falls behind
+        #: on a loaded machine, and then time the listener instead of the sender.
+        self.effort_sent_s: list[float] = []
         n = self.node
         n.create_subscription(JointTrajectory, "joint_trajectory",
                               lambda m: self._keep(self.trajectories, m), RELIABLE)
         # A deep history: a burst of commands must not overwrite unread ones.
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        n.create_subscription(Float64MultiArray, "effort_commands",
-                              lambda m: self._keep(self.efforts, m), deep)
+        n.create_subscription(Float64MultiArray, "effort_commands", self._keep_effort, deep)
         n.create_subscription(DiagnosticArray, "/diagnostics",
                               lambda m: self._keep(self.diagnostics, m), RELIABLE)
         n.create_subscription(MarkerArray, "dcnlp_planner/markers",
@@ -61,13 +64,19 @@ class Listener:
         self.release_pub = n.create_publisher(Odometry, "target_release", RELIABLE)
         self.obstacle_pub = n.create_publisher(MarkerArray, "obstacles", LATCHED)
 
+    def _keep_effort(self, msg, info):
+        with self.lock:
+            self.efforts.append((time.monotonic(), msg))
+            self.effort_sent_s.append(info["source_timestamp"] * 1e-9)
+
     def _keep(self, where, msg):
         with self.lock:
             where.append((time.monotonic(), msg))
 
     def clear(self):
         with self.lock:
-            for lst in (self.trajectories, self.efforts, self.diagnostics, self.markers):
+            for lst in (self.trajectories, self.efforts, self.diagnostics, self.markers,
+                        self.effort_sent_s):
                 lst.clear()
 
     def wait_for(self, predicate, timeout=20.0):

@@ -304,16 +304,17 @@ def test_publish_republishes_with_original_timing():
     recorded = [m for m in read_bag(ROOT / "bags" / "case0").messages
                 if m.topic == "/effort_commands"]
     span_recorded = (recorded[-1].log_time_ns - recorded[0].log_time_ns) * 1e-9
-    arrivals = [t for t, _ in listener.efforts]
-    assert len(listener.efforts) == len(recorded)
-    # Half speed: commands about 12 ms apart, which a Python subscriber keeps up with (at
-    # 4 ms its executor falls behind and the arrival times measure the listener, not
-    # replay). The median gap is immune to one scheduler stall on a loaded machine; the span
-    # still tells half speed (2 s) from full speed (1 s) or from all at once.
+    # When replay sent them (their source timestamps): the arrival times measured the
+    # listener whenever its executor fell behind (a median gap of 3.6 ms once on CI,
+    # against 12 ms sent).
+    sent = np.asarray(listener.effort_sent_s)
+    assert len(listener.efforts) == len(sent) == len(recorded)
+    # Half speed: commands about 12 ms apart. The median gap is immune to one scheduler
+    # stall of replay's own; the span still tells half speed (2 s) from full speed (1 s) or
+    # from all at once.
     gaps_recorded = np.diff([m.log_time_ns * 1e-9 for m in recorded])
-    assert np.median(np.diff(arrivals)) == pytest.approx(np.median(gaps_recorded) / 0.5,
-                                                         rel=0.2)
-    assert arrivals[-1] - arrivals[0] == pytest.approx(span_recorded / 0.5, abs=0.5)
+    assert np.median(np.diff(sent)) == pytest.approx(np.median(gaps_recorded) / 0.5, rel=0.2)
+    assert sent[-1] - sent[0] == pytest.approx(span_recorded / 0.5, abs=0.5)
     assert listener.trajectories[0][1].points[-1].positions.tolist() == pytest.approx(
         deserialize_message(next(m for m in read_bag(ROOT / "bags" / "case0").messages
                                  if m.topic == "/joint_trajectory").data,

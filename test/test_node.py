@@ -123,8 +123,8 @@ def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     assert np.allclose(traj.points[-1].velocities, 0.0, atol=1e-9)
     count = SEGMENTS + 10 + 1
     assert listener.wait_for(lambda lst: len(lst.efforts) >= count, times[-1] + 3.0)
-    arrivals = np.array([t for t, _ in listener.efforts[:count]])
-    span = arrivals[-1] - arrivals[0]
+    sent = np.array(listener.effort_sent_s[:count])
+    span = sent[-1] - sent[0]
     assert span == pytest.approx(times[-1], abs=0.25)
     hold = listener.efforts[count - 1][1].data
     expected = np.asarray(MODEL.gravity(traj.points[-1].positions, 9.81)).ravel()

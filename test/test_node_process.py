@@ -86,8 +86,7 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     assert np.linalg.norm(ArmModel().end_effector(traj.points[k].positions) - ball) < 1e-3
     count = 30 + 5 + 1
     assert listener.wait_for(lambda lst: len(lst.efforts) >= count, times[-1] + 5)
-    arrivals = np.array([t for t, _ in listener.efforts])
-    gaps = np.diff(arrivals[:30])
+    gaps = np.diff(listener.effort_sent_s[:30])
     assert np.median(gaps) == pytest.approx(tf / 30, rel=0.25)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=20) == 0
