@@ -71,6 +71,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field, replace
+import itertools
 import json
 import logging
 import math
@@ -982,7 +983,11 @@ def fuse(history, window_s: float, gravity_m_s2: float) -> BallEstimate:
     newest = history[-1]
     if window_s <= 0:
         return newest
-    used = [e for e in history if (newest.stamp_ns - e.stamp_ns) * 1e-9 <= window_s]
+    # From the newest back: the history holds up to 500 estimates, the window a few dozen,
+    # and this runs in the subscription callback of every estimate.
+    horizon_ns = newest.stamp_ns - window_s * 1e9
+    used = list(itertools.takewhile(lambda e: e.stamp_ns >= horizon_ns, reversed(history)))
+    used.reverse()
     if len(used) < 3 or (newest.stamp_ns - used[0].stamp_ns) * 1e-9 < 0.02:
         return newest
     t = np.array([(e.stamp_ns - newest.stamp_ns) * 1e-9 for e in used])
