@@ -417,8 +417,9 @@ class CatchSupervisor:
                 began = self.timer()
                 head = planner.library_plan(drop)
                 TorqueStream.of(self._schedule(head)[1], 0)
-                self.record_solve_time("head_start", self.timer() - began)
-                note += f", head start {(self.timer() - began) * 1e3:.0f} ms"
+                took_s = self.timer() - began
+                self.record_solve_time("head_start", took_s)
+                note += f", head start {took_s * 1e3:.0f} ms"
         planner.reset()
         return (f"cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
                 f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}")
@@ -796,7 +797,7 @@ class CatchSupervisor:
             # updates that follow refine it in a few milliseconds each.
             miss, sigma = self._miss(sol, start_ns, newest)
             values["newest_miss_m"] = miss
-            tolerance = cfg.max_intercept_error_m + cfg.gate_sigmas * sigma
+            tolerance = self._meet_tolerance_m(sigma)
             with self._lock:
                 first = self._in_force is None or self._in_force.target != target
             if first:
@@ -857,8 +858,12 @@ class CatchSupervisor:
     def _still_meets(self, plan: Plan, est: BallEstimate) -> tuple[bool, float]:
         """Whether ``plan`` meets ``est``'s ball (the tolerance plus its sigmas); the miss (m)."""
         miss, sigma = self._miss(plan.solution, plan.start_ns, est)
+        return miss <= self._meet_tolerance_m(sigma), miss
+
+    def _meet_tolerance_m(self, sigma_m: float) -> float:
+        """How far (m) a plan may miss an estimate's ball whose catch-time sigma is given."""
         cfg = self.settings
-        return miss <= cfg.max_intercept_error_m + cfg.gate_sigmas * sigma, miss
+        return cfg.max_intercept_error_m + cfg.gate_sigmas * sigma_m
 
     def _miss(self, sol: Solution, start_ns: int, est: BallEstimate) -> tuple[float, float]:
         """Return the plan's miss (m) of where ``est`` puts the ball at the catch, and its sigma.
