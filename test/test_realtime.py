@@ -24,6 +24,7 @@ from dcnlp_planner.core.guess import shifted_guess
 from dcnlp_planner.core.paper import paper_request
 from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
                                         validate_request)
+from dcnlp_planner.core.rti import END_PENALTY
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.core.verification import OpenLoopSimulator
 from dcnlp_planner.errors import ConfigurationError
@@ -187,15 +188,17 @@ def test_a_newton_step_keeps_an_optimum_and_its_multipliers(newton50):
     lam = np.asarray(to_gap(x, p, sol.warm_start.lam_g, 0.0)).ravel()
     back = np.asarray(gap.multipliers(x, p, lam)).ravel()
     assert np.max(np.abs(back - sol.warm_start.lam_g)) < 1e-9 * np.max(np.abs(back))
+    # t_f free, no regularisation, the updates' end penalty: the Newton step.
+    plain = (0.0, 0.0, 0.0, END_PENALTY)
     x_next, lam_next, _, pivot, inf_pr = (np.asarray(a).ravel() for a in
-                                          step(x, p, lam, 0.0, 0.0))
+                                          step(x, p, lam, *plain))
     assert pivot.item() > 0 and inf_pr.item() < 1e-8
     # IPOPT stopped at its tolerance; one step takes that point to the exact one, and the
     # next stays put.
     scale = np.max(np.abs(x))
     assert np.max(np.abs(x_next - x)) < 1e-7 * scale
     assert np.max(np.abs(lam_next - lam)) < 1e-5 * np.max(np.abs(lam))
-    again, lam_again = (np.asarray(a).ravel() for a in step(x_next, p, lam_next, 0.0, 0.0)[:2])
+    again, lam_again = (np.asarray(a).ravel() for a in step(x_next, p, lam_next, *plain)[:2])
     assert np.max(np.abs(again - x_next)) < 1e-10 * scale  # rounding (KKT cond. ~1e7)
     assert np.max(np.abs(lam_again - lam_next)) < 1e-8 * np.max(np.abs(lam))
 
@@ -210,7 +213,8 @@ def test_newton_converges_quadratically(newton50):
     lam = np.asarray(to_gap(x, p, guess.lam_g, 0.0)).ravel()
     residuals = []
     for _ in range(5):
-        x, lam, _, _, inf_pr = (np.asarray(a).ravel() for a in step(x, p, lam, 0.0, 0.0))
+        x, lam, _, _, inf_pr = (np.asarray(a).ravel() for a in
+                                step(x, p, lam, 0.0, 0.0, 0.0, END_PENALTY))
         residuals.append(inf_pr.item())
     # Measured: 0.30 (the shifted plan), 0.17, 4.5e-4, 4.2e-9, then rounding.
     assert residuals[-1] < 1e-11

@@ -37,7 +37,7 @@ UPDATE_SOLVERS = ("newton", "fatrop", "ipopt")
 PLAN_CHECKS = ("cvodes", "rk4")
 COLLISION_MODELS = ("links", "points")
 DERIVATIVE_MODES = ("compiled", "sx")
-NLP_SOLVERS = ("fatrop", "ipopt")
+NLP_SOLVERS = ("fatrop", "ipopt", "sqp")
 # Time step (s) used to find when the ball is inside the workspace.
 _REACH_SCAN_STEP_S = 5e-4
 

@@ -99,6 +99,7 @@ def _condense(e: StageExpressions) -> ca.Function:
     jac = ca.SX.sym("jac", fns["jac"].sparsity_out(0))
     hess = ca.SX.sym("hess", fns["hess"].sparsity_out(0))
     grad = ca.SX.sym("grad", n_v)
+    reg = ca.SX.sym("reg")
     d_f = -jac[0:6, :]
     d_path = jac[6:6 + n_eq, :]
     p_z = d_path[:, 10:]
@@ -106,12 +107,14 @@ def _condense(e: StageExpressions) -> ca.Function:
     zc = -ca.solve(p_z, ca.horzcat(d_path[:, :10], path_eq))
     t_mat = ca.vertcat(ca.SX.eye(10), zc[:, :10])
     t_vec = ca.vertcat(ca.SX.zeros(10), zc[:, 10])
-    h_y = ca.mtimes([t_mat.T, hess, t_mat])
-    g_y = ca.mtimes(t_mat.T, ca.mtimes(hess, t_vec) + grad)
+    # reg adds reg |dv|^2 / 2 to the stage's QP (a cold solve's inertia correction; 0 for an
+    # update): on the full stage, so that the condensed step is the regularised QP's.
+    h_y = ca.mtimes([t_mat.T, hess, t_mat]) + reg * ca.mtimes(t_mat.T, t_mat)
+    g_y = ca.mtimes(t_mat.T, ca.mtimes(hess, t_vec) + reg * t_vec + grad)
     ab = ca.vertcat(ca.mtimes(d_f, t_mat), ca.horzcat(ca.SX.zeros(1, 6), 1, ca.SX.zeros(1, 3)))
     b = ca.vertcat(f_next + ca.mtimes(d_f, t_vec) - x_next[:6], v[6] - x_next[6])
     return ca.Function(
-        "rti_condense", [v, f_next, path_eq, x_next, jac, hess, grad],
+        "rti_condense", [v, f_next, path_eq, x_next, jac, hess, grad, reg],
         [ab[:, :7], ab[:, 7:], b, h_y[:7, :7], h_y[7:, :7], h_y[7:, 7:], g_y[:7], g_y[7:],
          t_mat, t_vec, d_f[:, 10:], p_z,
          ca.vertcat(ca.mmax(ca.fabs(f_next - x_next[:6])), ca.mmax(ca.fabs(path_eq)))])
@@ -161,9 +164,11 @@ def _recover(condense: ca.Function, hess_sparsity: ca.Sparsity) -> ca.Function:
     dy, t_mat, t_vec = ca.SX.sym("dy", 10), sym("T", 8), sym("t", 9)
     hess, grad = ca.SX.sym("H", hess_sparsity), ca.SX.sym("g", n_v)
     d_fz, p_z, costate = sym("DFz", 10), sym("Pz", 11), ca.SX.sym("lam", 6)
+    reg = ca.SX.sym("reg")
     dv = ca.mtimes(t_mat, dy) + t_vec
-    stat_z = ca.mtimes(hess, dv)[10:] + grad[10:] + ca.mtimes(d_fz.T, costate)
-    return ca.Function("rti_recover", [dy, t_mat, t_vec, hess, grad, d_fz, p_z, costate],
+    stat_z = (ca.mtimes(hess, dv)[10:] + reg * dv[10:] + grad[10:]
+              + ca.mtimes(d_fz.T, costate))
+    return ca.Function("rti_recover", [dy, t_mat, t_vec, hess, grad, d_fz, p_z, costate, reg],
                        [dv, -ca.solve(p_z.T, stat_z)])
 
 
@@ -177,10 +182,11 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
                       w: ca.MX, pm: ca.MX, lam_g: ca.MX) -> list[ca.Function]:
     """Return ``newton_step`` and ``to_gap_multipliers`` over the gap-closing vectors.
 
-    ``newton_step(x, p, lam_g, tf_fixed, tf_value) -> (x', lam_g', lam_tf, pivot, inf_pr)``:
-    one SQP step of the equality-constrained problem (obstacle rows and bounds left out;
-    their multipliers come back zero), with ``t_f`` free or, for ``tf_fixed`` = 1, held at
-    ``tf_value`` (s) with ``lam_tf`` its bound's multiplier; ``inf_pr`` the largest equality
+    ``newton_step(x, p, lam_g, tf_fixed, tf_value, reg) -> (x', lam_g', lam_tf, pivot,
+    inf_pr)``: one SQP step of the equality-constrained problem (obstacle rows and bounds
+    left out; their multipliers come back zero), with ``t_f`` free or, for ``tf_fixed`` = 1,
+    held at ``tf_value`` (s) with ``lam_tf`` its bound's multiplier; ``reg`` >= 0 adds
+    ``reg |dx|^2 / 2`` to the QP (0 is the Newton step); ``inf_pr`` the largest equality
     residual before the step.
     ``to_gap_multipliers(x, p, lam_std, lam_tf) -> lam_g``: the standard layout's row
     multipliers (and ``t_f``'s bound multiplier) as the gap-closing rows'.
@@ -202,7 +208,8 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
     h_all = fns["hess"].map(n)(big_v, p_stage, lam_gaps, lam_paths, 1.0)
     g_all = ca.Function("rti_grad", [e.v], [ca.gradient(e.cost, e.v)]).map(n)(big_v)
     condense = _condense(e)
-    cond = condense.map(n)(big_v, f_all, path_all[:n_eq, :], nxt, jac_all, h_all, g_all)
+    reg = ca.MX.sym("reg")
+    cond = condense.map(n)(big_v, f_all, path_all[:n_eq, :], nxt, jac_all, h_all, g_all, reg)
     a_all, b_all, bv_all, q_all, s_all, r_all, qv_all, rv_all = cond[:8]
     t_all, tv_all, dfz_all, pz_all, resid = cond[8:]
 
@@ -213,8 +220,9 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
                          [e.intercept, ca.jacobian(e.intercept, e.end),
                           ca.hessian(ca.dot(lc, e.intercept), e.end)[0]])
     c_val, c_jac, c_hess = end_fn(w_end, pm, lam_c)
-    p_end = c_hess + END_PENALTY * ca.mtimes(c_jac.T, c_jac)
-    p_rhs_end = ca.horzcat(END_PENALTY * ca.mtimes(c_jac.T, c_val), c_jac.T)
+    rho = ca.MX.sym("rho")
+    p_end = c_hess + rho * ca.mtimes(c_jac.T, c_jac) + reg * ca.MX.eye(7)
+    p_rhs_end = ca.horzcat(rho * ca.mtimes(c_jac.T, c_val), c_jac.T)
 
     # Backward over the stages in reverse order: mapaccum folds left to right.
     def reverse(mx: ca.MX) -> ca.MX:
@@ -251,7 +259,7 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
     costate_all = ca.horzcat(*costates)
     recover = _recover(condense, fns["hess"].sparsity_out(0))
     dv_all, lam_eq_new = recover.map(n)(dy_all, t_all, tv_all, h_all, g_all, dfz_all, pz_all,
-                                        costate_all[:6, :])
+                                        costate_all[:6, :], reg)
 
     # Stage 0's stationarity in x_0 gives the start rows' multipliers.
     ab0 = ca.horzcat(_columns(a_all, n)[0], _columns(b_all, n)[0])
@@ -275,9 +283,9 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
     pivot = ca.fmin(ca.mmin(pivots), ca.if_else(tf_fixed > 0.5, 1.0, p0[6, 6]))
     inf_pr = ca.fmax(ca.mmax(resid), ca.mmax(ca.fabs(c_val)))
     inf_pr = ca.fmax(inf_pr, ca.mmax(ca.fabs(w[0:6] - pm[0:6])))
-    newton = ca.Function("newton_step", [w, pm, lam_g, tf_fixed, tf_value],
+    newton = ca.Function("newton_step", [w, pm, lam_g, tf_fixed, tf_value, reg, rho],
                          [w_new, lam_new, lam_tf, pivot, inf_pr],
-                         ["x", "p", "lam_g", "tf_fixed", "tf_value"],
+                         ["x", "p", "lam_g", "tf_fixed", "tf_value", "reg", "rho"],
                          ["x_next", "lam_g_next", "lam_tf", "pivot", "inf_pr"])
     return [newton, _to_gap_multipliers(e, lay, n, w, pm)]
 

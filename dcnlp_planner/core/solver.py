@@ -37,6 +37,7 @@ from dcnlp_planner.core.library import SolutionLibrary
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
 from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, validate_request
+from dcnlp_planner.core.rti import END_PENALTY
 from dcnlp_planner.core.verification import min_clearance_along, OpenLoopSimulator
 from dcnlp_planner.errors import ConfigurationError
 
@@ -59,6 +60,25 @@ NEWTON_STEP_TOL = 1.0e-9
 #: A last step at most this (relative) that ends feasible to the solver tolerance is
 #: converged too: Newton's KKT residual after a step is of the order of the step squared.
 NEWTON_FINAL_STEP = 1.0e-4
+
+#: Iteration cap of the SQP (``nlp_solver: sqp``): from the cold guess it converged in 14-27
+#: iterations on Case 0 and random lobs (measured 2026-12-17); one still going after this
+#: many is left to IPOPT.
+SQP_MAX_ITER = 40
+#: The SQP's filter line search (Waechter and Biegler's rules, IPOPT's constants): the
+#: sufficient decrease of the infeasibility or of J, the Armijo factor, the switching
+#: exponents, and the smallest step before it gives up.
+_SQP_GAMMA, _SQP_ETA, _SQP_S_PHI, _SQP_S_THETA, _SQP_MIN_STEP = 1e-5, 1e-4, 2.3, 1.1, 1e-6
+#: Its first primal regularisation where the step's recursion is not positive definite, and
+#: the largest: past that it gives up (IPOPT's inertia correction has the same shape).
+_SQP_FIRST_REG, _SQP_MAX_REG = 1e-4, 1e10
+#: The end penalty's largest value (END_PENALTY is the first): a large multiplier of the
+#: catch makes the end stage's curvature indefinite across the intercept rows, which the
+#: penalty covers without changing the step.
+_SQP_MAX_RHO = 1e7
+#: A free t_f step that leaves the reach window moves t_f this share of the way to the
+#: bound, or onto it when it is within _SQP_TF_SNAP_S, as a fraction-to-boundary rule does.
+_SQP_TF_SHARE, _SQP_TF_SNAP_S = 0.9, 1e-3
 
 #: Statuses of a plan that may be sent (:attr:`Solution.usable`): solved, or a real-time
 #: iterate that passed the open-loop check.
@@ -317,6 +337,32 @@ class InterceptPlanner:
         self._updates_built = False
         self._fatrop_update = None
         self._newton: NewtonKernels | None = None
+        self._kernels: NewtonKernels | None = None
+        self._sqp = False
+        if cfg.nlp_solver == "sqp":
+            # Built now, not on the first solve: its library compiles in 9-13 s on an empty
+            # cache, which belongs to start-up, not to a plan's latency.
+            self._sqp = self._newton_kernels() is not None
+            if self._sqp:
+                self.nlp_solver = "sqp"
+                self.derivatives_cached = self.derivatives_cached and self._gap.cached
+            else:
+                LOG.warning("nlp_solver sqp needs the gap-closing form (implicit dynamics, "
+                            "compiled derivatives); solving with IPOPT")
+
+    def _newton_kernels(self) -> NewtonKernels | None:
+        """Return the compiled Newton step and its helpers (None: no gap-closing form)."""
+        if self._kernels is None:
+            if self._gap is None:
+                self._gap = self.nlp.gap_closing()
+            if self._gap is not None:
+                fns = self._gap.functions
+                self._kernels = NewtonKernels(
+                    BufferedFunction(fns["newton_step"]),
+                    BufferedFunction(fns["to_gap_multipliers"]),
+                    BufferedFunction(self.nlp.constraints),
+                    BufferedFunction(self._gap.multipliers))
+        return self._kernels
 
     def _build_updates(self) -> None:
         """Build the update solver on first use.
@@ -343,12 +389,7 @@ class InterceptPlanner:
                 "dcnlp_fatrop_update", "fatrop", self._gap.nlp,
                 {**self._gap.options, **_fatrop_options(cfg, True, self._update_cap)})
             if cfg.update_solver == "newton":
-                fns = self._gap.functions
-                self._newton = NewtonKernels(
-                    BufferedFunction(fns["newton_step"]),
-                    BufferedFunction(fns["to_gap_multipliers"]),
-                    BufferedFunction(self.nlp.constraints),
-                    BufferedFunction(self._gap.multipliers))
+                self._newton = self._newton_kernels()
 
     @property
     def _update_cap(self) -> int:
@@ -601,6 +642,17 @@ class InterceptPlanner:
                 if done.usable:
                     return done
                 LOG.debug("the Newton update ended %s; solving it with fatrop", done.status)
+        if self._sqp and not dual and not capped:
+            # IPOPT below is the fallback, from the same start: the SQP's point is refused
+            # where it did not converge or ends outside a bound or inside a sphere.
+            run = self._run_sqp(w0, p, lbw, ubw)
+            if run is not None:
+                done = self._finish(request, *run, warm_started, p, lbw, ubw, tf_bounds,
+                                    start, check)
+                if done.succeeded:
+                    return done
+                LOG.debug("the SQP's plan is %s; solving with IPOPT", done.status)
+            spent += run[2] if run is not None else 0.0
         if fatrop_update or (self._fatrop_all and not capped):
             result, stats, took = self._run_fatrop(w0, p, lbw, ubw, warm_started,
                                                    fatrop_update)
@@ -697,7 +749,8 @@ class InterceptPlanner:
         for done in range(1, max_iter + 1):
             for _ in range(2):  # at most one change of t_f's active set per step
                 x_new, lam_new, out_tf, out_pivot, out_inf = step(
-                    x, p, lam, 0.0 if held is None else 1.0, 0.0 if held is None else held)
+                    x, p, lam, 0.0 if held is None else 1.0, 0.0 if held is None else held,
+                    0.0, END_PENALTY)
                 new_lam_tf, pivot, inf_pr = (float(v[0]) for v in (out_tf, out_pivot, out_inf))
                 tf_new = float(x_new[6])
                 if held is None and not tf_lo <= tf_new <= tf_hi:
@@ -747,6 +800,139 @@ class InterceptPlanner:
                  "return_status": ("Solve_Succeeded" if converged
                                    else "Maximum_Iterations_Exceeded")}
         return result, stats, elapsed
+
+    def _run_sqp(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
+                 max_iter: int = SQP_MAX_ITER) -> tuple[dict, dict, float] | None:
+        """Solve from the primal point ``w0`` by our SQP; None where it does not converge.
+
+        Each iteration is one compiled Newton step (:mod:`dcnlp_planner.core.rti`), made a
+        descent step where it is not one by a primal regularisation (IPOPT's inertia
+        correction: the step's recursion must be positive definite) and accepted by a
+        filter line search on J and the equality rows' l1 violation (IPOPT's rules, without
+        its restoration phase). ``t_f`` keeps to its reach window as in :meth:`_run_newton`,
+        approaching a bound by :data:`_SQP_TF_SHARE` of the way. The step leaves the other
+        inequalities out, so a result that crosses a bound or enters a sphere is refused
+        (None): its caller solves with IPOPT instead, as it does when the line search or the
+        regularisation gives up or :data:`SQP_MAX_ITER` is reached.
+        """
+        kernels, gap, nlp = self._kernels, self._gap, self.nlp
+        cfg = self.config
+        eq = nlp.lbg == nlp.ubg
+        n = cfg.segments
+        tf_lo, tf_hi = float(lbw[-1]), float(ubw[-1])
+        tau_cols = nlp.torque_columns
+
+        def cost(x: np.ndarray) -> float:
+            tau = x[gap.from_gap][tau_cols]
+            return 0.5 * float(x[6]) / n * float(tau @ tau)
+
+        def theta(x: np.ndarray) -> float:
+            (g,) = kernels.constraints(x[gap.from_gap], p)
+            return float(np.abs(g[eq] - nlp.lbg[eq]).sum())
+
+        began = time.perf_counter()
+        x = w0[gap.to_gap]
+        lam = np.zeros(gap.lbg.size)
+        theta_x, cost_x = theta(x), cost(x)
+        theta_max = 1e4 * max(1.0, theta_x)
+        filter_pts: list[tuple[float, float]] = []
+        # A closed window (solve_fixed_time) holds t_f from the start, for good.
+        held = tf_lo if tf_lo == tf_hi else None
+        reg_last, rho, lam_tf = 0.0, END_PENALTY, 0.0
+        converged, done = False, 0
+        for done in range(1, max_iter + 1):
+            reg = reg_last / 3.0 if reg_last / 3.0 >= 1e-8 else 0.0
+            target, changes = None, 0
+            while True:
+                fixed = held if held is not None else target
+                x_new, lam_new, out_tf, out_pivot, out_inf = kernels.step(
+                    x, p, lam, 0.0 if fixed is None else 1.0, 0.0 if fixed is None else fixed,
+                    reg, rho)
+                pivot, inf_pr = float(out_pivot[0]), float(out_inf[0])
+                if not (pivot > 0.0 and np.all(np.isfinite(x_new))):
+                    if rho < _SQP_MAX_RHO:
+                        rho *= 100.0
+                        continue
+                    reg = (_SQP_FIRST_REG if reg_last == 0.0 else max(1e-8, reg_last / 3.0)
+                           ) if reg == 0.0 else reg * (100.0 if reg_last == 0.0 else 8.0)
+                    if reg > _SQP_MAX_REG:
+                        LOG.debug("SQP: no descent step after %d iterations", done)
+                        return None
+                    continue
+                tf_new, new_lam_tf = float(x_new[6]), float(out_tf[0])
+                if changes < 2 and fixed is None and not tf_lo <= tf_new <= tf_hi:
+                    bound = tf_lo if tf_new < tf_lo else tf_hi
+                    if abs(x[6] - bound) <= _SQP_TF_SNAP_S:
+                        held = bound
+                    else:
+                        target = x[6] + _SQP_TF_SHARE * (bound - x[6])
+                    changes += 1
+                elif (changes < 2 and held is not None and tf_lo < tf_hi
+                      and new_lam_tf * (1.0 if held == tf_hi else -1.0) < 0.0):
+                    held = None  # the multiplier says t_f wants back inside
+                    changes += 1
+                else:
+                    break
+            reg_last = reg
+            d = x_new - x
+            tau = x[gap.from_gap][tau_cols]
+            d_w = d[gap.from_gap]
+            d_cost = (float(x[6]) / n * float(tau @ d_w[tau_cols])
+                      + 0.5 / n * float(tau @ tau) * float(d[6]))
+            alpha, accepted, f_type = 1.0, False, False
+            while alpha >= _SQP_MIN_STEP:
+                trial = x + alpha * d
+                theta_t, cost_t = theta(trial), cost(trial)
+                if theta_t <= theta_max and not any(
+                        theta_t >= ft and cost_t >= fc for ft, fc in filter_pts):
+                    f_type = (d_cost < 0.0 and alpha * (-d_cost) ** _SQP_S_PHI
+                              > theta_x ** _SQP_S_THETA)
+                    accepted = (cost_t <= cost_x + _SQP_ETA * alpha * d_cost if f_type else
+                                theta_t <= (1.0 - _SQP_GAMMA) * theta_x
+                                or cost_t <= cost_x - _SQP_GAMMA * theta_x)
+                if accepted:
+                    break
+                alpha *= 0.5
+            if not accepted:
+                LOG.debug("SQP: the line search found no acceptable step at iteration %d", done)
+                return None
+            if not f_type:
+                filter_pts.append(((1.0 - _SQP_GAMMA) * theta_x, cost_x - _SQP_GAMMA * theta_x))
+            moved = float(np.max(np.abs(alpha * d)))
+            x, lam, theta_x, cost_x = trial, lam_new, theta_t, cost_t
+            lam_tf = float(out_tf[0]) if held is not None else 0.0
+            scale = 1.0 + float(np.max(np.abs(x)))
+            # A full, unregularised step this small from a point this feasible is Newton's
+            # last: its KKT residual is of the order of the step squared.
+            if (alpha == 1.0 and reg == 0.0 and inf_pr <= 1e2 * cfg.tol
+                    and moved <= NEWTON_FINAL_STEP * scale):
+                (g,) = kernels.constraints(x[gap.from_gap], p)
+                if _row_violation(nlp, g) <= cfg.tol:
+                    converged = True
+                    break
+        if not converged:
+            LOG.debug("SQP: not converged after %d iterations", done)
+            return None
+        w = x[gap.from_gap]
+        if np.any(w < lbw - _FEASIBILITY_TOL) or np.any(w > ubw + _FEASIBILITY_TOL):
+            LOG.debug("SQP: its result crosses a bound (variable %d)",
+                      int(np.argmax(np.maximum(lbw - w, w - ubw))))
+            return None
+        (g,) = kernels.constraints(w, p)
+        g = np.array(g, copy=True)
+        obstacle_rows = (np.concatenate(nlp.obstacle_rows) if nlp.obstacle_rows
+                         else np.zeros(0, dtype=int))
+        if obstacle_rows.size and np.any(g[obstacle_rows] < -_FEASIBILITY_TOL):
+            LOG.debug("SQP: its result enters a sphere")
+            return None
+        (lam_g,) = kernels.to_standard(x, p, lam)
+        lam_w = np.zeros_like(w)
+        lam_w[-1] = lam_tf
+        result = {"x": w, "f": cost_x, "lam_x": lam_w, "lam_g": np.array(lam_g, copy=True),
+                  "g_std": g}
+        stats = {"success": True, "iter_count": done, "solver": "sqp",
+                 "return_status": "Solve_Succeeded"}
+        return result, stats, time.perf_counter() - began
 
     def _run_fatrop(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
                     warm: bool, update: bool = False, solver=None,
@@ -825,7 +1011,8 @@ class InterceptPlanner:
             2.0 * (o.radius_m + cfg.clearance_m) * float(obstacle_mult[:, j].sum())
             for j, o in enumerate(request.obstacles))
         iterations = int(stats.get("iter_count", 0))
-        solver_name = {"fatrop": "fatrop", "newton": "Newton"}.get(stats.get("solver"), "IPOPT")
+        solver_name = {"fatrop": "fatrop", "newton": "Newton", "sqp": "SQP"}.get(
+            stats.get("solver"), "IPOPT")
         point = WarmStart(w, lam_w, lam_g, p, tuple(tf_bounds))
         if status == "solved" and simulator is not None and not (
                 error <= cfg.max_intercept_error_m):

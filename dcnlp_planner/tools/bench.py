@@ -45,6 +45,7 @@ from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.paper import paper_request, run_sweep
 from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, TargetRelease,
                                         validate_request)
+from dcnlp_planner.core.rti import END_PENALTY
 from dcnlp_planner.core.solver import InterceptPlanner, Solution
 from dcnlp_planner.core.verification import OpenLoopSimulator
 from dcnlp_planner.tools import peer_rows
@@ -286,7 +287,7 @@ def _newton_step_time(planner: InterceptPlanner, repeats: int = 200) -> float:
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        kernels.step(x, p, lam, 0.0, 0.0)
+        kernels.step(x, p, lam, 0.0, 0.0, 0.0, END_PENALTY)
         times.append(time.perf_counter() - t)
     return statistics.median(times)
 

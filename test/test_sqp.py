@@ -1,0 +1,140 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Cold solves by our SQP (``nlp_solver: sqp``), checked against IPOPT's answers."""
+
+from dataclasses import replace
+import logging
+
+import numpy as np
+import pytest
+
+from dcnlp_planner.core.paper import paper_request
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
+from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.sim.throws import throws
+
+
+@pytest.fixture(scope="module")
+def sqp50():
+    return InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1, nlp_solver="sqp"))
+
+
+@pytest.fixture(scope="module")
+def ipopt50():
+    return InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1))
+
+
+def test_the_sqp_reaches_ipopts_answer_on_case_0(sqp50, ipopt50):
+    sqp50.reset()
+    ipopt50.reset()
+    sol = sqp50.solve(paper_request(), warm=False)
+    ref = ipopt50.solve(paper_request(), warm=False)
+    assert sqp50.nlp_solver == "sqp"
+    assert sol.status == ref.status == "solved" and sol.nlp_solver == "sqp"
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-7)
+    assert sol.tf_s == pytest.approx(ref.tf_s, abs=1e-6)
+    assert np.max(np.abs(sol.q - ref.q)) < 1e-5
+    assert np.max(np.abs(sol.costates - ref.costates)) < 1e-3 * np.max(np.abs(ref.costates))
+    assert sol.max_constraint_violation < 1e-8 and sol.intercept_error_m < 1e-3
+
+
+def test_the_sqps_plans_are_optima_that_ipopt_keeps(sqp50, ipopt50):
+    # Independent of the SQP's own test of convergence: IPOPT started from its primal-dual
+    # point stops there at once (its KKT conditions hold), on lobs the SQP solved itself,
+    # with t_f free or held at the reach window's end.
+    lobs = [t.release for t in throws(12, "lobs", seed=3) if t.catchable]
+    solved = 0
+    for release in lobs:
+        req = InterceptRequest(release)
+        sqp50.reset()
+        sol = sqp50.solve(req, warm=False)
+        if sol.nlp_solver != "sqp":
+            continue
+        solved += 1
+        assert sol.status == "solved"
+        ref = ipopt50.solve_from_start(req, sol.warm_start, warm=True, fatrop=False)
+        assert ref.status == "solved" and ref.iterations <= 3
+        assert ref.cost == pytest.approx(sol.cost, rel=1e-6)
+        assert ref.tf_s == pytest.approx(sol.tf_s, abs=1e-6)
+    assert solved >= len(lobs) // 2
+
+
+def test_the_sqp_holds_tf_at_the_window_bound_with_ipopts_multiplier():
+    # tf_max below the free optimum (0.61 s): t_f ends on its bound.
+    sqp = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1, tf_max_s=0.55,
+                                         nlp_solver="sqp"))
+    ref = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1, tf_max_s=0.55)
+                           ).solve(paper_request(), warm=False)
+    sol = sqp.solve(paper_request(), warm=False)
+    assert sol.status == ref.status == "solved" and sol.nlp_solver == "sqp"
+    assert sol.tf_s == 0.55 and ref.tf_s == pytest.approx(0.55, abs=1e-7)
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-7)
+    assert sol.warm_start.lam_w[-1] == pytest.approx(ref.warm_start.lam_w[-1], rel=1e-4)
+    assert sol.warm_start.lam_w[-1] > 0  # IPOPT's sign: an upper bound
+
+
+def test_the_sqp_leaves_an_active_sphere_to_ipopt(sqp50, ipopt50, caplog):
+    # Rs = 0.5 lies across the unobstructed optimum: the SQP, which has no inequalities,
+    # does not end outside it (at n = 100 it ends inside; at n = 50 its line search gives
+    # up first), and IPOPT solves from the same cold guess.
+    sqp50.reset()
+    ipopt50.reset()
+    with caplog.at_level(logging.DEBUG, logger="dcnlp_planner.core.solver"):
+        sol = sqp50.solve(paper_request(0.5), warm=False)
+    ref = ipopt50.solve(paper_request(0.5), warm=False)
+    assert "SQP: " in caplog.text
+    assert sol.status == ref.status == "solved" and sol.nlp_solver == "ipopt"
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-9)
+    assert sol.min_clearance_m >= -1e-6
+
+
+def test_a_sphere_away_from_the_sqps_plan_keeps_it(sqp50):
+    # Rs = 0.2 does not reach the unobstructed optimum: that plan is the optimum with the
+    # sphere too (its rows inactive), and the open-loop check says it stays clear.
+    sqp50.reset()
+    free = sqp50.solve(paper_request(), warm=False)
+    sqp50.reset()
+    sol = sqp50.solve(paper_request(0.2), warm=False)
+    assert sol.status == "solved" and sol.nlp_solver == "sqp"
+    assert sol.cost == pytest.approx(free.cost, rel=1e-9)
+    assert sol.min_clearance_m > 0.0
+
+
+def test_the_sqp_leaves_an_active_torque_limit_to_ipopt():
+    # The unlimited optimum needs 14 N m: the SQP's result crosses a 12 N m bound.
+    cfg = PlannerConfig(segments=50, max_obstacles=1, torque_limit_nm=12.0)
+    sol = InterceptPlanner(replace(cfg, nlp_solver="sqp")).solve(paper_request(), warm=False)
+    ref = InterceptPlanner(cfg).solve(paper_request(), warm=False)
+    assert sol.status == ref.status == "solved" and sol.nlp_solver == "ipopt"
+    assert np.max(np.abs(sol.tau)) == pytest.approx(12.0, abs=1e-5)
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-9)
+
+
+def test_a_fixed_final_time_by_the_sqp_is_ipopts(sqp50, ipopt50):
+    sol = sqp50.solve_fixed_time(paper_request(), 0.6)
+    ref = ipopt50.solve_fixed_time(paper_request(), 0.6)
+    assert sol.status == ref.status == "solved" and sol.nlp_solver == "sqp"
+    assert sol.tf_s == 0.6
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-7)
+
+
+def test_sqp_without_a_gap_closing_form_solves_with_ipopt(caplog):
+    with caplog.at_level(logging.WARNING, logger="dcnlp_planner.core.solver"):
+        planner = InterceptPlanner(PlannerConfig(segments=20, scheme="trapezoidal",
+                                                 dynamics="explicit", nlp_solver="sqp"))
+    assert "nlp_solver sqp needs the gap-closing form" in caplog.text
+    assert planner.nlp_solver == "ipopt"
+    sol = planner.solve(paper_request(), warm=False)
+    assert sol.converged and sol.nlp_solver == "ipopt"  # n = 20 misses by a few cm
