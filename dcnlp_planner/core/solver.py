@@ -464,10 +464,12 @@ class InterceptPlanner:
         if start is None:
             start = self.cold_guess(request, tf_bounds)
         sol = replace(self._solve_from(request, tf_bounds, start, warm_started,
-                                       newton=kind == "warm"), start=kind)
+                                       newton=kind == "warm", library=kind == "library"),
+                      start=kind)
         if match is not None and match.alternative is not None and not (
                 sol.succeeded and sol.cost <= LIBRARY_RETRY_FACTOR * match.alternative_cost):
-            other = self._solve_from(request, tf_bounds, match.alternative, True)
+            other = self._solve_from(request, tf_bounds, match.alternative, True,
+                                     library=True)
             spent = sol.solve_time_s + other.solve_time_s
             if (rank(other), other.cost) < (rank(sol), sol.cost):
                 sol = replace(other, start=kind)
@@ -600,7 +602,7 @@ class InterceptPlanner:
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool, update: bool = False,
                     fallback: bool = True, fatrop: bool = True, solver=None,
-                    newton: bool = False) -> Solution:
+                    newton: bool = False, library: bool = False) -> Solution:
         # Without multipliers a warm start is primal only: IPOPT's default barrier start.
         dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
         # A capped solver given is IPOPT's, by design (solve_capped).
@@ -642,10 +644,10 @@ class InterceptPlanner:
                 if done.usable:
                     return done
                 LOG.debug("the Newton update ended %s; solving it with fatrop", done.status)
-        if self._sqp and not dual and not capped:
+        if self._sqp and not capped and not update and (not dual or library):
             # IPOPT below is the fallback, from the same start: the SQP's point is refused
             # where it did not converge or ends outside a bound or inside a sphere.
-            run = self._run_sqp(w0, p, lbw, ubw)
+            run = self._run_sqp(w0, p, lbw, ubw, start if dual else None)
             if run is not None:
                 done = self._finish(request, *run, warm_started, p, lbw, ubw, tf_bounds,
                                     start, check)
@@ -802,8 +804,11 @@ class InterceptPlanner:
         return result, stats, elapsed
 
     def _run_sqp(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
+                 start: WarmStart | None = None,
                  max_iter: int = SQP_MAX_ITER) -> tuple[dict, dict, float] | None:
-        """Solve from the primal point ``w0`` by our SQP; None where it does not converge.
+        """Solve from ``w0`` by our SQP; None where it does not converge.
+
+        Its multipliers start at zero, or at ``start``'s (a mapped plan's) where given.
 
         Each iteration is one compiled Newton step (:mod:`dcnlp_planner.core.rti`), made a
         descent step where it is not one by a primal regularisation (IPOPT's inertia
@@ -832,7 +837,10 @@ class InterceptPlanner:
 
         began = time.perf_counter()
         x = w0[gap.to_gap]
-        lam = np.zeros(gap.lbg.size)
+        if start is not None and start.lam_g.shape == (nlp.n_g,):
+            (lam,) = kernels.to_gap(x, p, start.lam_g, float(start.lam_w[-1]))
+        else:
+            lam = np.zeros(gap.lbg.size)
         theta_x, cost_x = theta(x), cost(x)
         theta_max = 1e4 * max(1.0, theta_x)
         filter_pts: list[tuple[float, float]] = []
