@@ -170,7 +170,7 @@ def test_track_scores_update_latency_apart_from_a_balls_first_plan():
         paper_request(0.0), warm=False)
     t0_ns = 1_000_000_000
     traj = joint_trajectory(sol, ["a", "b", "c"], t0_ns, "base_link")
-    sends = [(t0_ns + k * 10_000_000, 1.0 + 0.01 * k) for k in range(3)]
+    sends = [(t0_ns + k * 10_000_000, 1.0 + 0.01 * k) for k in range(4)]
     said = [(0, "full", "solved", 1.080), (1, "update", "iterated", 1.025),
             (2, "update", "solved", 1.032)]
     words = {"full": "planned", "update": "updated"}
@@ -179,7 +179,13 @@ def test_track_scores_update_latency_apart_from_a_balls_first_plan():
                                    "tf_s": sol.tf_s, "cost": sol.cost}, 0))
              for seq, mode, status, arrival in said]
     trajs = [(arrival, traj) for *_, arrival in said]
+    # A refusal that says "planned" is not a plan (it has no t_f: this raised KeyError).
+    diags.append((1.04, diagnostic("ERROR", "release 3 rejected: the ball's path never comes "
+                                   "within the arm's reach (3 estimates in a row); its later "
+                                   "estimates are counted, not planned",
+                                   {"request_id": 3, "mode": "update"}, 0)))
     got = _score(TargetRelease((1.0, 0.5, 0.0)), t0_ns, 0, trajs, diags, sends, ArmModel())
+    assert got["refusals"] == 1
     # Updates only in the update latency; the full solve's 80 ms apart.
     assert got["latencies_s"] == pytest.approx([0.015, 0.012])
     assert got["first_latencies_s"] == pytest.approx([0.080])
