@@ -15,7 +15,7 @@
     solver.max_iter: 200             # (start-up)
     solver.max_cpu_time_s: 2.0       # (start-up)
     solver.derivatives: compiled     # (start-up) compiled C cached on disk, or sx
-    solver.nlp_solver: ipopt         # (start-up) ipopt | fatrop (falls back to ipopt)
+    solver.nlp_solver: sqp           # (start-up) sqp | ipopt | fatrop (sqp, fatrop fall back to ipopt)
     solver.update_solver: newton     # (start-up) updates: newton (our Newton step; fatrop where it cannot) | fatrop (falls back to ipopt) | ipopt
     solver.update_iterations: 3      # (start-up) Newton steps per update at most (3: usually converged); 0 = converge each update
     solver.plan_check: rk4           # (start-up) open-loop check of full plans: rk4 (compiled fixed step, ~1 ms) | cvodes (variable step, ~30 ms more)

@@ -71,7 +71,14 @@ def test_table_reports_every_figure():
            "crocoddyl_iterations": 23, "crocoddyl_success": False,
            "crocoddyl_status": "not converged", "node_update_hz": 95.0,
            "node_update_p50_s": 0.011, "node_update_p99_s": 0.023,
-           "node_update_within_1cm": 3, "node_update_throws": 3}
+           "node_update_within_1cm": 3, "node_update_throws": 3,
+           "cold_sqp_s": 0.05, "cold_sqp_s_p99": 0.06, "cold_sqp_ipopt_s": 0.15,
+           "cold_sqp_cost": 31.0651, "cold_sqp_tf_s": 0.6087,
+           "cold_sqp_intercept_error_m": 1e-6, "cold_sqp_iterations": 16,
+           "cold_sqp_solver": "sqp", "fixed_tf_sqp_s": 0.04, "fixed_tf_sqp_cost": 31.0651,
+           "fixed_tf_sqp_iterations": 13, "lobs_sqp_count": 12, "lobs_sqp_by_sqp": 10,
+           "lobs_sqp_solved": 12, "lobs_ipopt_solved": 11, "lobs_sqp_lower": 4,
+           "lobs_sqp_higher": 1, "lobs_sqp_s": 0.06, "lobs_ipopt_s": None}
     text = table(res)
     assert "ours 20.0x faster (100 ms)" in text and "J = 38.3000, t_f = 0.5870 s" in text
     assert "ours 1.3x slower (80 ms)" in text and "23 iterations (not converged)" in text
@@ -88,6 +95,10 @@ def test_table_reports_every_figure():
     assert "50.0x" in text and "200.0x" in text and "n/a" in text and "400.00 MB" in text
     assert "25.0x" in text  # the SX-derivative variant against the same baseline
     assert "95.00 Hz / 11.0 ms / 23.0 ms | 3 of 3 throws within 1 cm" in text
+    assert "| 50.0 ms | J = 31.0651, t_f = 0.6087 s, miss 0.0010 mm, 16 iterations (sqp) | " \
+        "200.0x; 3.0x IPOPT's 150 ms interleaved |" in text
+    assert "| 60.0 ms / n/a | 10 solved by the SQP itself; solved 12 / 11; SQP's J lower on " \
+        "4, higher on 1 |" in text
 
 
 def test_update_stream_reports_what_each_update_used():

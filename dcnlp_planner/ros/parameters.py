@@ -95,9 +95,10 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("solver.derivatives", "compiled", desc(
             f"derivative evaluation: {', '.join(DERIVATIVE_MODES)} (compiled C, cached "
             "on disk; falls back to sx without a C compiler)", True)),
-        ("solver.nlp_solver", "ipopt", desc(
-            f"NLP solver: {', '.join(NLP_SOLVERS)} (fatrop falls back to IPOPT on failure)",
-            True)),
+        ("solver.nlp_solver", "sqp", desc(
+            f"NLP solver of full plans: {', '.join(NLP_SOLVERS)} (sqp: our compiled SQP, "
+            "IPOPT where it does not converge or a bound or sphere is active; fatrop falls "
+            "back to IPOPT on failure)", True)),
         ("solver.update_solver", "newton", desc(
             f"solver of updates spliced into a plan in force: {', '.join(UPDATE_SOLVERS)} "
             "(newton: our compiled Newton step, fatrop where an inequality is active or "

@@ -261,6 +261,36 @@ def peer_figures(planner: InterceptPlanner, request: InterceptRequest, ours: Sol
     return out
 
 
+def sqp_lobs(sqp: InterceptPlanner, ipopt: InterceptPlanner, count: int, progress) -> dict:
+    """Cold solves of seeded lobs by the SQP and by IPOPT: who solved, the J, the time.
+
+    Both are local solvers from the same cold guess, so they can end in different minima;
+    the figures say how often the SQP solved a lob itself, and whose J was lower.
+    """
+    from dcnlp_planner.sim.throws import throws
+    progress(f"ours, cold on {count} seeded lobs: the SQP and IPOPT ...")
+    rows = []
+    for throw in throws(count, "lobs", seed=3):
+        if not throw.catchable:
+            continue
+        req = InterceptRequest(throw.release)
+        sqp.reset()
+        ipopt.reset()
+        a, b = sqp.solve(req, warm=False), ipopt.solve(req, warm=False)
+        rows.append((a, b))
+    both = [(a, b) for a, b in rows if a.succeeded and b.succeeded]
+    return {
+        "lobs_sqp_count": len(rows),
+        "lobs_sqp_by_sqp": sum(a.nlp_solver == "sqp" for a, _ in rows),
+        "lobs_sqp_solved": sum(a.succeeded for a, _ in rows),
+        "lobs_ipopt_solved": sum(b.succeeded for _, b in rows),
+        "lobs_sqp_lower": sum(a.cost < b.cost * (1 - 1e-6) for a, b in both),
+        "lobs_sqp_higher": sum(a.cost > b.cost * (1 + 1e-6) for a, b in both),
+        "lobs_sqp_s": statistics.median(a.solve_time_s for a, _ in rows) if rows else None,
+        "lobs_ipopt_s": statistics.median(b.solve_time_s for _, b in rows) if rows else None,
+    }
+
+
 def _warm_replans(planner: InterceptPlanner, case0: InterceptRequest,
                   count: int) -> list[Solution]:
     """Solve Case 0 cold, then warm for its release moved 1-5 cm in y, ``count`` times.
@@ -396,7 +426,29 @@ def run(quick: bool = False, progress=print) -> dict:
     out["fixed_tf_cost"] = fixed[0].cost
     out["fixed_tf_intercept_error_m"] = fixed[0].intercept_error_m
     out["fixed_tf_iterations"] = fixed[0].iterations
-    out.update(peer_figures(planner, case0, colds[0], quick, progress))
+    progress("ours, cold by our SQP (nlp_solver: sqp), interleaved with IPOPT ...")
+    sqp = InterceptPlanner(replace(planner.config, nlp_solver="sqp"), model)
+    sqp_colds, ipopt_colds = [], []
+    for _ in range(3 if quick else 10):
+        sqp.reset()
+        planner.reset()
+        sqp_colds.append(sqp.solve(case0, warm=False))
+        ipopt_colds.append(planner.solve(case0, warm=False))
+    out["cold_sqp_s"], out["cold_sqp_s_p99"], _ = _median_p99(
+        [s.solve_time_s for s in sqp_colds])
+    out["cold_sqp_ipopt_s"] = statistics.median(s.solve_time_s for s in ipopt_colds)
+    out["cold_sqp_cost"] = sqp_colds[0].cost
+    out["cold_sqp_tf_s"] = sqp_colds[0].tf_s
+    out["cold_sqp_intercept_error_m"] = sqp_colds[0].intercept_error_m
+    out["cold_sqp_iterations"] = sqp_colds[0].iterations
+    out["cold_sqp_solver"] = sqp_colds[0].nlp_solver
+    fixed_sqp = [sqp.solve_fixed_time(case0, colds[0].tf_s) for _ in range(3 if quick else 10)]
+    out["fixed_tf_sqp_s"] = statistics.median(s.solve_time_s for s in fixed_sqp)
+    out["fixed_tf_sqp_cost"] = fixed_sqp[0].cost
+    out["fixed_tf_sqp_iterations"] = fixed_sqp[0].iterations
+    out.update(sqp_lobs(sqp, planner, 4 if quick else 16, progress))
+    # The peers race our fastest cold path, the SQP (the node's default).
+    out.update(peer_figures(sqp, case0, sqp_colds[0], quick, progress))
     active = planner.solve(paper_request(0.5), warm=False)
     out["cold_active_obstacle_s"] = active.solve_time_s
     out["cold_active_obstacle_cost"] = active.cost
@@ -521,7 +573,7 @@ def node_update_figures(throws: int) -> dict:
             "node_update_within_1cm": res["within_1cm"], "node_update_throws": res["throws"]}
 
 
-TARGETS = (("cold_s", 0.030), ("warm_s", 0.003), ("rti_s", 0.001), ("rti_s_p99", 0.002),
+TARGETS = (("cold_sqp_s", 0.030), ("warm_s", 0.003), ("rti_s", 0.001), ("rti_s_p99", 0.002),
            ("sweep_s", 0.3), ("node_p99_s", 0.020), ("node_update_p99_s", 0.010),
            ("node_rss_mb", 300.0), ("startup_s", 10.0), ("startup_cached_s", 2.0))
 #: Figures to reach at least: against the peers (issue 12), and updates a second (issue 11).
@@ -585,6 +637,22 @@ def table(res: dict) -> str:
         ("ours cold, derivatives in CasADi's SX VM (the previous default)", fmt("cold_sx_s"),
          f"J = {res['cold_sx_cost']:.4f}, {res['cold_sx_iterations']} iterations",
          f"{res['baseline_cold_s'] / res['cold_sx_s']:.1f}x"),
+        ("ours cold by our SQP (nlp_solver: sqp, the node's default), Case 0",
+         fmt("cold_sqp_s"),
+         f"J = {res['cold_sqp_cost']:.4f}, t_f = {res['cold_sqp_tf_s']:.4f} s, miss "
+         f"{res['cold_sqp_intercept_error_m'] * 1e3:.4f} mm, {res['cold_sqp_iterations']} "
+         f"iterations ({res['cold_sqp_solver']})",
+         f"{res['baseline_cold_s'] / res['cold_sqp_s']:.1f}x; "
+         f"{res['cold_sqp_ipopt_s'] / res['cold_sqp_s']:.1f}x IPOPT's "
+         f"{res['cold_sqp_ipopt_s'] * 1e3:.0f} ms interleaved"),
+        ("ours, t_f fixed at the optimum, by the SQP", fmt("fixed_tf_sqp_s"),
+         f"J = {res['fixed_tf_sqp_cost']:.4f}, {res['fixed_tf_sqp_iterations']} iterations",
+         ""),
+        (f"ours cold on {res['lobs_sqp_count']} seeded lobs, SQP / IPOPT (median)",
+         f"{fmt('lobs_sqp_s')} / {fmt('lobs_ipopt_s')}",
+         f"{res['lobs_sqp_by_sqp']} solved by the SQP itself; solved {res['lobs_sqp_solved']}"
+         f" / {res['lobs_ipopt_solved']}; SQP's J lower on {res['lobs_sqp_lower']}, higher "
+         f"on {res['lobs_sqp_higher']}", ""),
         *_peer_rows(res, fmt),
         ("ours cold, Rs = 0.5 (active obstacle)", fmt("cold_active_obstacle_s"),
          f"J = {res['cold_active_obstacle_cost']:.4f}", ""),
