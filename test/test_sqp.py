@@ -138,3 +138,11 @@ def test_sqp_without_a_gap_closing_form_solves_with_ipopt(caplog):
     assert planner.nlp_solver == "ipopt"
     sol = planner.solve(paper_request(), warm=False)
     assert sol.converged and sol.nlp_solver == "ipopt"  # n = 20 misses by a few cm
+
+
+def test_the_solver_limits_bind_the_sqp_and_ipopt_reports_them():
+    # Two iterations are not enough for either: IPOPT, solving after the SQP, says so.
+    sol = InterceptPlanner(PlannerConfig(segments=50, max_obstacles=1, nlp_solver="sqp",
+                                         max_iter=2)).solve(paper_request(), warm=False)
+    assert sol.status == "max_iterations" and sol.nlp_solver == "ipopt"
+    assert "Maximum_Iterations_Exceeded" in sol.message

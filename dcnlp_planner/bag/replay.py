@@ -180,9 +180,12 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
                     if free is None:
                         free = InterceptPlanner(planner.config.without_slots())
                     solver = free
+                # As the node solved it: a mapped plan is a start with multipliers.
+                kind = values.get("start")
                 sol = solver.solve_from_start(request, last_start,
-                                              warm=values.get("start") == "warm",
-                                              update=values.get("mode") == "update")
+                                              warm=kind in ("warm", "library"),
+                                              update=values.get("mode") == "update",
+                                              library=kind == "library")
             else:
                 sol = planner.solve(request)
             row = _compare(rid, values, last_traj, sol)

@@ -165,9 +165,12 @@ class PlannerConfig:
     #: How the NLP's derivatives are evaluated: "compiled" (stage-wise C, cached on disk;
     #: falls back to "sx" without a C compiler) or "sx" (CasADi's virtual machine).
     derivatives: str = "compiled"
-    #: The NLP solver: "ipopt" (sparse LDL^T with MUMPS) or "fatrop" (stage-wise Riccati on
-    #: the gap-closing form, IPOPT as its fallback). fatrop halves Case 0 but needs more
-    #: iterations, and can end in another local minimum, when obstacles are active.
+    #: The NLP solver of full plans: "ipopt" (sparse LDL^T with MUMPS), "sqp" (our compiled
+    #: Newton step globalised by a filter line search, InterceptPlanner._run_sqp; IPOPT
+    #: where it does not converge or a bound or sphere is active at its result; about 3x
+    #: faster than IPOPT on Case 0, and its library compiles at construction, 9-27 s on an
+    #: empty cache) or "fatrop" (stage-wise Riccati on the gap-closing form, IPOPT as its
+    #: fallback; it can end in another local minimum when obstacles are active).
     nlp_solver: str = "ipopt"
     #: How an update spliced into a plan in force is solved: "newton" (our own exact-Hessian
     #: SQP step, condensed and compiled, :mod:`dcnlp_planner.core.rti`; fatrop where an

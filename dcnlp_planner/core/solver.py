@@ -564,7 +564,7 @@ class InterceptPlanner:
 
     def solve_from_start(self, request: InterceptRequest, start: WarmStart, *,
                          warm: bool, update: bool = False, fallback: bool = True,
-                         fatrop: bool = True) -> Solution:
+                         fatrop: bool = True, library: bool = False) -> Solution:
         """Solve from exactly ``start`` with the warm (or cold) solver options, no fallback.
 
         Given a plan's ``initial`` and ``warm_started``, this repeats its solve step for
@@ -573,6 +573,8 @@ class InterceptPlanner:
         cap of an update spliced into a plan in force (``update_max_iter``). ``fallback``:
         when fatrop fails, solve again with IPOPT; without it, fatrop's failure is returned.
         ``fatrop=False``: IPOPT only, even for an update that fatrop would solve.
+        ``library``: ``start`` is a mapped plan, as :meth:`solve` takes it (with ``warm``,
+        its multipliers start the SQP under ``nlp_solver: sqp``).
         """
         bounds = validate_request(self.model, self.config, request)
         fitted = self.fit_start(start)
@@ -582,7 +584,8 @@ class InterceptPlanner:
                 f"not fit this NLP ({self.nlp.n_w} and {self.nlp.n_g}): it was recorded with "
                 "another structure (segments, scheme or collision)")
         return replace(self._solve_from(request, bounds, fitted, warm, update, fallback,
-                                        fatrop), start="warm" if warm else "cold")
+                                        fatrop, library=library),
+                       start="library" if library else "warm" if warm else "cold")
 
     def fit_start(self, start: WarmStart) -> WarmStart | None:
         """Return ``start`` in this NLP's layout, or None when it cannot be put there.
@@ -818,7 +821,8 @@ class InterceptPlanner:
         approaching a bound by :data:`_SQP_TF_SHARE` of the way. The step leaves the other
         inequalities out, so a result that crosses a bound or enters a sphere is refused
         (None): its caller solves with IPOPT instead, as it does when the line search or the
-        regularisation gives up or :data:`SQP_MAX_ITER` is reached.
+        regularisation gives up, or :data:`SQP_MAX_ITER` or the config's ``max_iter`` or
+        ``max_cpu_time_s`` is reached.
         """
         kernels, gap, nlp = self._kernels, self._gap, self.nlp
         cfg = self.config
@@ -835,7 +839,9 @@ class InterceptPlanner:
             (g,) = kernels.constraints(x[gap.from_gap], p)
             return float(np.abs(g[eq] - nlp.lbg[eq]).sum())
 
-        began = time.perf_counter()
+        began, cpu = time.perf_counter(), time.process_time()
+        # The solver limits bind it as they bind IPOPT (which then reports them).
+        max_iter = min(max_iter, cfg.max_iter)
         x = w0[gap.to_gap]
         if start is not None and start.lam_g.shape == (nlp.n_g,):
             (lam,) = kernels.to_gap(x, p, start.lam_g, float(start.lam_w[-1]))
@@ -849,6 +855,10 @@ class InterceptPlanner:
         reg_last, rho, lam_tf = 0.0, END_PENALTY, 0.0
         converged, done = False, 0
         for done in range(1, max_iter + 1):
+            if time.process_time() - cpu > cfg.max_cpu_time_s:
+                LOG.debug("SQP: out of CPU time (%g s) after %d iterations",
+                          cfg.max_cpu_time_s, done - 1)
+                return None
             reg = reg_last / 3.0 if reg_last / 3.0 >= 1e-8 else 0.0
             target, changes = None, 0
             while True:

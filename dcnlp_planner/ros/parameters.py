@@ -88,10 +88,11 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("solver.tol", 1e-8, desc(
             "IPOPT tolerance", True, floating_point_range=_float_range(1e-12, 1e-2))),
         ("solver.max_iter", 200, desc(
-            "IPOPT iteration limit", True,
+            "iteration limit of a full solve (IPOPT's; the SQP stops at 40 or this)", True,
             integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)])),
         ("solver.max_cpu_time_s", 2.0, desc(
-            "IPOPT CPU time limit (s)", True, floating_point_range=_float_range(0.001, 600.0))),
+            "CPU time limit (s) of a full solve's IPOPT, and of its SQP before IPOPT", True,
+            floating_point_range=_float_range(0.001, 600.0))),
         ("solver.derivatives", "compiled", desc(
             f"derivative evaluation: {', '.join(DERIVATIVE_MODES)} (compiled C, cached "
             "on disk; falls back to sx without a C compiler)", True)),
