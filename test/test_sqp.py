@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from dcnlp_planner.core.paper import paper_request
-from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, validate_request
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.sim.throws import throws
 
@@ -146,3 +146,15 @@ def test_the_solver_limits_bind_the_sqp_and_ipopt_reports_them():
                                          max_iter=2)).solve(paper_request(), warm=False)
     assert sol.status == "max_iterations" and sol.nlp_solver == "ipopt"
     assert "Maximum_Iterations_Exceeded" in sol.message
+
+
+def test_capped_candidates_try_the_sqp_first_capped_alike(sqp50, ipopt50):
+    # The global strategy's candidates (solve_capped): the SQP within the cap, else IPOPT.
+    req = paper_request()
+    guess = sqp50.cold_guess(req, validate_request(sqp50.model, sqp50.config, req))
+    sol = sqp50.solve_capped(req, guess, 40)
+    ref = ipopt50.solve_capped(req, guess, 40)
+    assert sol.nlp_solver == "sqp" and ref.nlp_solver == "ipopt"
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-7)
+    short = sqp50.solve_capped(req, guess, 3)
+    assert short.nlp_solver == "ipopt" and short.status == "max_iterations"

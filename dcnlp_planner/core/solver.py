@@ -504,7 +504,8 @@ class InterceptPlanner:
         """Solve from ``guess``'s primal point with the cold options and ``max_iter`` at most.
 
         The global strategy's candidates use it: one that has not converged within the cap
-        is not the cheap basin, and is given up rather than run to the full limit.
+        is not the cheap basin, and is given up rather than run to the full limit. Under
+        ``nlp_solver: sqp`` the SQP tries first, capped alike.
         """
         bounds = validate_request(self.model, self.config, request)
         solver = self._capped.get(max_iter)
@@ -514,7 +515,7 @@ class InterceptPlanner:
                                 **self.nlp.solver_options})
             self._capped[max_iter] = solver
         return self._solve_from(request, bounds, self.nlp.zero_multipliers(guess.w), False,
-                                solver=solver)
+                                solver=solver, sqp_max_iter=min(max_iter, SQP_MAX_ITER))
 
     def library_plan(self, request: InterceptRequest) -> Solution | None:
         """Return the nearest mapped plan as solved for its own ball, without a solve (~1 ms).
@@ -605,7 +606,8 @@ class InterceptPlanner:
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool, update: bool = False,
                     fallback: bool = True, fatrop: bool = True, solver=None,
-                    newton: bool = False, library: bool = False) -> Solution:
+                    newton: bool = False, library: bool = False,
+                    sqp_max_iter: int = SQP_MAX_ITER) -> Solution:
         # Without multipliers a warm start is primal only: IPOPT's default barrier start.
         dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
         # A capped solver given is IPOPT's, by design (solve_capped).
@@ -647,10 +649,11 @@ class InterceptPlanner:
                 if done.usable:
                     return done
                 LOG.debug("the Newton update ended %s; solving it with fatrop", done.status)
-        if self._sqp and not capped and not update and (not dual or library):
+        if self._sqp and not update and (not dual or library):
             # IPOPT below is the fallback, from the same start: the SQP's point is refused
-            # where it did not converge or ends outside a bound or inside a sphere.
-            run = self._run_sqp(w0, p, lbw, ubw, start if dual else None)
+            # where it did not converge or ends outside a bound or inside a sphere. A
+            # capped candidate (solve_capped) caps the SQP too.
+            run = self._run_sqp(w0, p, lbw, ubw, start if dual else None, sqp_max_iter)
             if run is not None:
                 done = self._finish(request, *run, warm_started, p, lbw, ubw, tf_bounds,
                                     start, check)
