@@ -338,9 +338,12 @@ class InterceptPlanner:
         self._fatrop_update = None
         self._newton: NewtonKernels | None = None
         self._kernels: NewtonKernels | None = None
+        # Every obstacle row's index in g: the steps leave these out and check them after.
+        self._obstacle_rows = (np.concatenate(nlp.obstacle_rows) if nlp.obstacle_rows
+                               else np.zeros(0, dtype=int))
         self._sqp = False
         if cfg.nlp_solver == "sqp":
-            # Built now, not on the first solve: its library compiles in 9-13 s on an empty
+            # Built now, not on the first solve: its library compiles in 9-27 s on an empty
             # cache, which belongs to start-up, not to a plan's latency.
             self._sqp = self._newton_kernels() is not None
             if self._sqp:
@@ -735,8 +738,7 @@ class InterceptPlanner:
         step, to_gap, constraints = kernels.step, kernels.to_gap, kernels.constraints
         gap, nlp = self._gap, self.nlp
         inactive = NEWTON_INACTIVE_MULTIPLIER
-        obstacle_rows = (np.concatenate(nlp.obstacle_rows) if nlp.obstacle_rows
-                         else np.zeros(0, dtype=int))
+        obstacle_rows = self._obstacle_rows
         # Only a finite bound can be active: fatrop leaves 1e-5-1e-3 on some free variables
         # (the start state's), which sent a twentieth of the updates to fatrop.
         bounded = np.isfinite(lbw[:-1]) | np.isfinite(ubw[:-1])
@@ -787,27 +789,40 @@ class InterceptPlanner:
                 if _row_violation(nlp, g) <= self.config.tol:
                     converged = True
                     break
-        w = x[gap.from_gap]
-        if np.any(w < lbw - _FEASIBILITY_TOL) or np.any(w > ubw + _FEASIBILITY_TOL):
-            LOG.debug("no Newton update: its result crosses a bound (variable %d)",
-                      int(np.argmax(np.maximum(lbw - w, w - ubw))))
+        result = self._step_result(x, lam, lam_tf, p, lbw, ubw, g, "no Newton update")
+        if result is None:
             return None
-        if g is None:
-            (g,) = constraints(w, p)
-        if obstacle_rows.size and np.any(g[obstacle_rows] < -_FEASIBILITY_TOL):
-            LOG.debug("no Newton update: its result enters a sphere")
-            return None
-        (lam_g,) = kernels.to_standard(x, p, lam)
-        elapsed = time.perf_counter() - began
-        tau, tf = w[nlp.torque_columns], w[-1]
-        lam_w = np.zeros_like(w)
-        lam_w[-1] = lam_tf
-        result = {"x": w, "f": 0.5 * tf / self.config.segments * float(tau @ tau),
-                  "lam_x": lam_w, "lam_g": lam_g, "g_std": g}
         stats = {"success": converged, "iter_count": done, "solver": "newton",
                  "return_status": ("Solve_Succeeded" if converged
                                    else "Maximum_Iterations_Exceeded")}
-        return result, stats, elapsed
+        return result, stats, time.perf_counter() - began
+
+    def _step_result(self, x: np.ndarray, lam: np.ndarray, lam_tf: float, p: np.ndarray,
+                     lbw: np.ndarray, ubw: np.ndarray, g: np.ndarray | None,
+                     who: str) -> dict | None:
+        """Return the Newton steps' point ``x`` (gap layout) as a result in the planner's layout.
+
+        None where it crosses a bound or enters a sphere, which the steps leave out (``who``
+        starts the log line saying so). ``g``: its constraint values, where known already.
+        """
+        kernels, nlp = self._kernels, self.nlp
+        w = x[self._gap.from_gap]
+        if np.any(w < lbw - _FEASIBILITY_TOL) or np.any(w > ubw + _FEASIBILITY_TOL):
+            LOG.debug("%s: its result crosses a bound (variable %d)", who,
+                      int(np.argmax(np.maximum(lbw - w, w - ubw))))
+            return None
+        if g is None:
+            (g,) = kernels.constraints(w, p)
+        rows = self._obstacle_rows
+        if rows.size and np.any(g[rows] < -_FEASIBILITY_TOL):
+            LOG.debug("%s: its result enters a sphere", who)
+            return None
+        (lam_g,) = kernels.to_standard(x, p, lam)
+        tau = w[nlp.torque_columns]
+        lam_w = np.zeros_like(w)
+        lam_w[-1] = lam_tf
+        return {"x": w, "f": 0.5 * w[-1] / self.config.segments * float(tau @ tau),
+                "lam_x": lam_w, "lam_g": lam_g, "g_std": g}
 
     def _run_sqp(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
                  start: WarmStart | None = None,
@@ -838,9 +853,10 @@ class InterceptPlanner:
             tau = x[gap.from_gap][tau_cols]
             return 0.5 * float(x[6]) / n * float(tau @ tau)
 
-        def theta(x: np.ndarray) -> float:
+        def theta(x: np.ndarray) -> tuple[float, np.ndarray]:
+            """Return the equality rows' l1 violation at ``x`` and every row's value there."""
             (g,) = kernels.constraints(x[gap.from_gap], p)
-            return float(np.abs(g[eq] - nlp.lbg[eq]).sum())
+            return float(np.abs(g[eq] - nlp.lbg[eq]).sum()), g
 
         began, cpu = time.perf_counter(), time.process_time()
         # The solver limits bind it as they bind IPOPT (which then reports them).
@@ -850,7 +866,7 @@ class InterceptPlanner:
             (lam,) = kernels.to_gap(x, p, start.lam_g, float(start.lam_w[-1]))
         else:
             lam = np.zeros(gap.lbg.size)
-        theta_x, cost_x = theta(x), cost(x)
+        (theta_x, g_x), cost_x = theta(x), cost(x)
         theta_max = 1e4 * max(1.0, theta_x)
         filter_pts: list[tuple[float, float]] = []
         # A closed window (solve_fixed_time) holds t_f from the start, for good.
@@ -903,7 +919,7 @@ class InterceptPlanner:
             alpha, accepted, f_type = 1.0, False, False
             while alpha >= _SQP_MIN_STEP:
                 trial = x + alpha * d
-                theta_t, cost_t = theta(trial), cost(trial)
+                (theta_t, g_t), cost_t = theta(trial), cost(trial)
                 if theta_t <= theta_max and not any(
                         theta_t >= ft and cost_t >= fc for ft, fc in filter_pts):
                     f_type = (d_cost < 0.0 and alpha * (-d_cost) ** _SQP_S_PHI
@@ -920,37 +936,22 @@ class InterceptPlanner:
             if not f_type:
                 filter_pts.append(((1.0 - _SQP_GAMMA) * theta_x, cost_x - _SQP_GAMMA * theta_x))
             moved = float(np.max(np.abs(alpha * d)))
-            x, lam, theta_x, cost_x = trial, lam_new, theta_t, cost_t
+            x, lam, theta_x, g_x, cost_x = trial, lam_new, theta_t, g_t, cost_t
             lam_tf = float(out_tf[0]) if held is not None else 0.0
             scale = 1.0 + float(np.max(np.abs(x)))
             # A full, unregularised step this small from a point this feasible is Newton's
             # last: its KKT residual is of the order of the step squared.
             if (alpha == 1.0 and reg == 0.0 and inf_pr <= 1e2 * cfg.tol
-                    and moved <= NEWTON_FINAL_STEP * scale):
-                (g,) = kernels.constraints(x[gap.from_gap], p)
-                if _row_violation(nlp, g) <= cfg.tol:
-                    converged = True
-                    break
+                    and moved <= NEWTON_FINAL_STEP * scale
+                    and _row_violation(nlp, g_x) <= cfg.tol):
+                converged = True
+                break
         if not converged:
             LOG.debug("SQP: not converged after %d iterations", done)
             return None
-        w = x[gap.from_gap]
-        if np.any(w < lbw - _FEASIBILITY_TOL) or np.any(w > ubw + _FEASIBILITY_TOL):
-            LOG.debug("SQP: its result crosses a bound (variable %d)",
-                      int(np.argmax(np.maximum(lbw - w, w - ubw))))
+        result = self._step_result(x, lam, lam_tf, p, lbw, ubw, g_x, "SQP")
+        if result is None:
             return None
-        (g,) = kernels.constraints(w, p)
-        g = np.array(g, copy=True)
-        obstacle_rows = (np.concatenate(nlp.obstacle_rows) if nlp.obstacle_rows
-                         else np.zeros(0, dtype=int))
-        if obstacle_rows.size and np.any(g[obstacle_rows] < -_FEASIBILITY_TOL):
-            LOG.debug("SQP: its result enters a sphere")
-            return None
-        (lam_g,) = kernels.to_standard(x, p, lam)
-        lam_w = np.zeros_like(w)
-        lam_w[-1] = lam_tf
-        result = {"x": w, "f": cost_x, "lam_x": lam_w, "lam_g": np.array(lam_g, copy=True),
-                  "g_std": g}
         stats = {"success": True, "iter_count": done, "solver": "sqp",
                  "return_status": "Solve_Succeeded"}
         return result, stats, time.perf_counter() - began
