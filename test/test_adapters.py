@@ -114,3 +114,42 @@ def test_a_solver_start_round_trips_and_another_layout_is_refused():
     msg.layout.dim[0].label = "x"
     with pytest.raises(InvalidInputError, match="dimensions"):
         solver_start_from(msg)
+
+
+def test_trajectory_points_built_in_their_slots_equal_the_constructors_and_serialise_alike():
+    """joint_trajectory fills each point's slots directly (for speed): the same message.
+
+    Compared with points from the generated constructor, field by field and as the bytes
+    rclpy serialises, so a change of the generated classes' layout fails here.
+    """
+    from types import SimpleNamespace
+
+    import numpy as np
+    from rclpy.serialization import serialize_message
+    from trajectory_msgs.msg import JointTrajectoryPoint
+
+    from msg_adapters.conversions import joint_trajectory, seconds_to_duration
+    rng = np.random.default_rng(4)
+    n = 7
+    t = np.linspace(0.0, 0.6123456789, n + 1)
+    sol = SimpleNamespace(segments=n, tf_s=float(t[-1]), t_s=t, q=rng.normal(size=(n + 1, 3)),
+                          qd=rng.normal(size=(n + 1, 3)), tau=rng.normal(size=(n, 3)))
+    k = 4
+    braking = SimpleNamespace(t_s=np.linspace(0.0, 0.4, k + 1), q=rng.normal(size=(k + 1, 3)),
+                              qd=rng.normal(size=(k + 1, 3)), qdd=rng.normal(size=(k + 1, 3)),
+                              tau=rng.normal(size=(k, 3)))
+    msg = joint_trajectory(sol, ["a", "b", "c"], 1_500_000_123, "base_link", braking)
+    assert len(msg.points) == n + 1 + k
+    expected = []
+    for p in msg.points:
+        seconds = p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+        expected.append(JointTrajectoryPoint(
+            positions=list(p.positions), velocities=list(p.velocities),
+            accelerations=list(p.accelerations), effort=list(p.effort),
+            time_from_start=seconds_to_duration(seconds)))
+    assert msg.points == expected
+    stamps = [seconds_to_duration(v) for v in t]
+    assert [p.time_from_start for p in msg.points[:n + 1]] == stamps
+    assert np.allclose([p.positions for p in msg.points[:n + 1]], sol.q, rtol=0, atol=0)
+    rebuilt = type(msg)(header=msg.header, joint_names=msg.joint_names, points=expected)
+    assert serialize_message(msg) == serialize_message(rebuilt)

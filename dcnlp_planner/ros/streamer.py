@@ -25,6 +25,12 @@ import numpy as np
 from dcnlp_planner.core.execution import TorqueStream
 
 
+#: How long (s) before a command's due time the streamer wakes to sleep the rest exactly.
+WAKE_AHEAD_S = 0.002
+#: The longest (s) it sleeps at once while a command is pending.
+MAX_SLEEP_S = 0.02
+
+
 class TorqueStreamer:
     """Send timed effort commands from a thread of its own.
 
@@ -62,8 +68,13 @@ class TorqueStreamer:
                 due, torques = self._events[0]
                 wait_s = (due - self._now_ns()) * 1e-9
                 if wait_s > 0:
-                    # Sleep at most 2 ms at a time: a new schedule may arrive meanwhile.
-                    self._cv.wait(min(wait_s, 0.002))
+                    # A new schedule wakes this wait (start notifies). Far from the due time
+                    # it wakes once WAKE_AHEAD_S before it (at most every MAX_SLEEP_S, for a
+                    # clock that is not the wall's, such as sim time), then sleeps the rest:
+                    # waking every 2 ms, as it did, took the GIL from the solver 500 times
+                    # a second during a flight.
+                    self._cv.wait(wait_s if wait_s <= 2 * WAKE_AHEAD_S
+                                  else min(wait_s - WAKE_AHEAD_S, MAX_SLEEP_S))
                     continue
                 self._events.pop(0)
             self._publish(torques)
