@@ -158,3 +158,25 @@ def test_capped_candidates_try_the_sqp_first_capped_alike(sqp50, ipopt50):
     assert sol.cost == pytest.approx(ref.cost, rel=1e-7)
     short = sqp50.solve_capped(req, guess, 3)
     assert short.nlp_solver == "ipopt" and short.status == "max_iterations"
+
+
+def test_a_catch_on_the_edge_of_the_reach_leaves_the_sqp_early_for_ipopt(caplog):
+    """An unmapped lob of ``dcnlp track`` seen 0.09 s into its flight, at the node's n = 30.
+
+    It leaves the reach 0.35 s later, and its least-energy catch is there, t_f on its
+    bound with the arm stretched out. The SQP regularised every step by 0.01-0.2 there and
+    ran to its 40th iteration (30-50 ms) before IPOPT solved it; it now gives up at the
+    15th, and IPOPT's answer is the same.
+    """
+    from dcnlp_planner.tools.track import throws as track_throws
+    cfg = PlannerConfig(segments=30, max_obstacles=0)
+    sqp, ref = InterceptPlanner(replace(cfg, nlp_solver="sqp")), InterceptPlanner(cfg)
+    request = InterceptRequest(track_throws(4, 0)[3].advanced(0.09))
+    with caplog.at_level(logging.DEBUG, logger="dcnlp_planner.core.solver"):
+        sol = sqp.solve(request, warm=False, library=False)
+    assert "a degenerate catch" in caplog.text
+    expected = ref.solve(request, warm=False, library=False)
+    assert sol.status == expected.status == "solved" and sol.nlp_solver == "ipopt"
+    assert sol.cost == pytest.approx(expected.cost, rel=1e-9)
+    _, tf_hi = validate_request(sqp.model, sqp.config, request)
+    assert sol.tf_s == pytest.approx(tf_hi, abs=1e-6)

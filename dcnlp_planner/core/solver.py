@@ -72,6 +72,22 @@ _SQP_GAMMA, _SQP_ETA, _SQP_S_PHI, _SQP_S_THETA, _SQP_MIN_STEP = 1e-5, 1e-4, 2.3,
 #: Its first primal regularisation where the step's recursion is not positive definite, and
 #: the largest: past that it gives up (IPOPT's inertia correction has the same shape).
 _SQP_FIRST_REG, _SQP_MAX_REG = 1e-4, 1e10
+#: Each iteration starts from a third of the last regularisation, or from none (the Newton
+#: step) below this. Measured on Case 0, 23 seeded lobs and an unmapped lob seen at three
+#: delays (n = 30, 2026-12-19): with 1e-8 the regularisation lingered for 10-15 iterations
+#: after the last that needed it, and 7 of the 27 went on to IPOPT; with 1e-5, 5 of 27,
+#: 5 % fewer steps and 22 % fewer IPOPT iterations, at the same J on every one. Halving
+#: instead of a third ended one lob in a minimum of J = 14.6 where IPOPT's is 2.25; trying
+#: the Newton step first every iteration (IPOPT's rule) lost the lobs whose t_f is held on
+#: a bound to IPOPT.
+_SQP_REG_FLOOR = 1e-5
+#: It gives up (to IPOPT) from iteration _SQP_STALL_FROM on once the last _SQP_STALL_RUN
+#: iterations all held t_f on a bound with a regularisation of _SQP_STALL_REG or more: a
+#: catch on the edge of the reach, the arm stretched out, which IPOPT's barrier approaches
+#: from inside. Measured (the set above): such lobs regularised by 0.01-0.2 to the 40th
+#: iteration without converging, 30-50 ms before IPOPT began; the held lobs the SQP
+#: solves needed 1e-3 (median) and no such run after iteration 14.
+_SQP_STALL_FROM, _SQP_STALL_RUN, _SQP_STALL_REG = 15, 5, 5e-3
 #: The end penalty's largest value (END_PENALTY is the first): a large multiplier of the
 #: catch makes the end stage's curvature indefinite across the intercept rows, which the
 #: penalty covers without changing the step.
@@ -872,13 +888,13 @@ class InterceptPlanner:
         # A closed window (solve_fixed_time) holds t_f from the start, for good.
         held = tf_lo if tf_lo == tf_hi else None
         reg_last, rho, lam_tf = 0.0, END_PENALTY, 0.0
-        converged, done = False, 0
+        converged, done, stalled = False, 0, 0
         for done in range(1, max_iter + 1):
             if time.process_time() - cpu > cfg.max_cpu_time_s:
                 LOG.debug("SQP: out of CPU time (%g s) after %d iterations",
                           cfg.max_cpu_time_s, done - 1)
                 return None
-            reg = reg_last / 3.0 if reg_last / 3.0 >= 1e-8 else 0.0
+            reg = reg_last / 3.0 if reg_last / 3.0 >= _SQP_REG_FLOOR else 0.0
             target, changes = None, 0
             while True:
                 fixed = held if held is not None else target
@@ -911,6 +927,12 @@ class InterceptPlanner:
                 else:
                     break
             reg_last = reg
+            stalled = stalled + 1 if held is not None and reg >= _SQP_STALL_REG else 0
+            if done >= _SQP_STALL_FROM and stalled >= _SQP_STALL_RUN:
+                LOG.debug("SQP: t_f held on its bound needs a regularisation of %.2g or more "
+                          "for %d iterations (a degenerate catch): left to IPOPT", _SQP_STALL_REG,
+                          stalled)
+                return None
             d = x_new - x
             tau = x[gap.from_gap][tau_cols]
             d_w = d[gap.from_gap]
