@@ -511,6 +511,27 @@ def test_the_shipped_map_fits_the_default_node():
     assert sum(near) >= 12
 
 
+def test_the_warm_up_times_a_cold_solve_even_where_the_map_covers_its_ball():
+    """The full plans' budget starts from cold solves: the shipped map covers the warm-up's
+    ball (the paper's drop), and from the map it took 6 ms where an unmapped ball took
+    155 ms, so the first unmapped ball's plan came late (in-process, a lob of ``dcnlp
+    track``) and its re-plan started 0.37 s into a 0.44 s window.
+    """
+    from test_supervisor import FakeClock
+
+    from dcnlp_planner.ros import parameters
+    from dcnlp_planner.share import resolve
+    from dcnlp_planner.supervisor.catch import CatchSupervisor, SupervisorSettings
+
+    defaults = {name: value for name, value, _ in parameters.declarations()}
+    planner = InterceptPlanner(parameters.planner_config(defaults))
+    planner.library = SolutionLibrary.load(resolve(parameters.SHIPPED_MAP), planner.nlp)
+    sup = CatchSupervisor(planner, FakeClock(), SupervisorSettings(start_from="home"))
+    line = sup.warm_up()
+    assert "cold solve solved from a cold start" in line, line
+    assert "head start" in line  # the map is used where it belongs: head starts
+
+
 @pytest.mark.parametrize("name, words", [
     ("package://no_such_package/maps/x.npz", "'no_such_package' is not in the ament index"),
     ("package://dcnlp_planner/maps/none.npz", "does not exist"),

@@ -306,6 +306,47 @@ def test_a_late_plan_is_replanned_and_after_three_late_full_solves_refused(plann
     assert "3 attempts" in out.message and not sup.has_work()
 
 
+def test_a_new_balls_late_plan_from_rest_starts_late_as_a_head_start_and_is_updated(
+        planner, clock):
+    """Ready 10 ms after its start, a new ball's plan from rest is started later as it is.
+
+    The arm is still where the plan starts, so the plan is sent provisional (a head start)
+    a head-start latency from now, and this estimate is planned again as an update spliced
+    into it; solved again from scratch it would start a full solve's budget later. Without
+    ``head_start``, or from an arm in motion, it is re-planned as before.
+    """
+    sup = _supervisor(planner, clock, latency_budget_s=0.02)
+    sup.on_estimate(_estimate(0, T0, target_id="ball"))
+    readings = clock.readings
+    clock.hooks[readings + 2] = lambda: clock.advance(0.03)  # the solve "takes" 30 ms
+    out = sup.step()
+    assert out.kind == "publish" and out.status == "provisional", out.message
+    assert out.plan.mode == "head_start" and "ready 10.0 ms after its start time" in out.message
+    assert out.plan.start_ns == clock.now_ns + 20_000_000  # MIN_HEAD_START_LATENCY_S
+    assert out.values["retimed_ms"] == pytest.approx(30.0)
+    assert sup.has_work()  # the same estimate again, as an update
+    update = sup.step()
+    assert update.kind == "publish" and update.plan.mode == "update", update.message
+    assert update.plan.solution.intercept_error_m <= 0.02
+
+    sup = _supervisor(planner, clock, latency_budget_s=0.02, head_start=False)
+    sup.on_estimate(_estimate(1, clock.now_ns, target_id="other"))
+    readings = clock.readings
+    clock.hooks[readings + 2] = lambda: clock.advance(0.03)
+    out = sup.step()
+    assert out.kind == "replan" and out.status == "late", out.message
+
+    sup = _supervisor(planner, clock, latency_budget_s=0.02)
+    # Measured now: joint 1 turning at 0.5 rad/s (a fresh measurement is the start state).
+    sup.on_joint_state(JointMeasurement(clock.now_ns, (0.0, 0.5, 0.0, 0.0, 0.0, 0.0)))
+    sup.on_estimate(_estimate(2, clock.now_ns, target_id="third"))
+    readings = clock.readings
+    clock.hooks[readings + 2] = lambda: clock.advance(0.03)
+    out = sup.step()
+    assert out.kind == "replan" and out.status == "late", out.message
+    assert out.values["start_source"] == "joint_states"
+
+
 def test_the_latency_budget_tracks_solves_is_bounded_and_can_be_fixed(planner, clock):
     sup = _supervisor(planner, clock, latency_budget_s=0.0, max_latency_budget_s=0.3,
                       latency_margin_s=0.005)
@@ -442,7 +483,7 @@ def test_the_warm_up_loads_everything_a_first_plan_evaluates(clock):
     sup = _supervisor(planner, clock)
     assert "inverse_dynamics" not in planner.model._numeric
     line = sup.warm_up()
-    assert "cold solve solved" in line and "update solved" in line
+    assert "cold solve solved from a cold start" in line and "update solved" in line
     assert {"inverse_dynamics", "gravity"} <= set(planner.model._numeric)
     assert {name for name, _ in planner.model._buffered} >= {"inverse_dynamics", "gravity"}
 

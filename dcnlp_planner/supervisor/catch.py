@@ -57,6 +57,10 @@ A head start
     A head start whose checks end after its start is timed all the same (so the tracked
     latency grows to what head starts take) and tried again, up to
     MAX_HEAD_START_ATTEMPTS times, before the ball waits for its full solve.
+    A new ball's full plan that is ready after its start time, from an arm at rest, is a
+    head start too, with or without a library: the arm is still where the plan starts, so
+    the plan is started as it is, a head-start latency from now, provisional (it catches
+    the ball it was made for, the lateness too late), and updates spliced into it follow.
 
 The latency budget
     By default it tracks what solves take now: 1.5 x the 90th percentile of the last 20
@@ -105,6 +109,10 @@ HEAD_START_LATE = "none: its checks ended after its start time (head_start_laten
 #: sent provisional up to this miss (m), about a head start's (the library's 0.3 m): the
 #: updates that follow converge from there. Beyond it, it is re-planned.
 PROVISIONAL_MAX_MISS_M = 0.3
+
+#: The fastest joint rate (rad/s) of a start state "at rest": a late full plan from there
+#: is started late as it is (a head start) instead of solved again.
+RETIME_MAX_RATE_RAD_S = 1e-2
 
 #: Time (s) to the splice above which IPOPT retries an update fatrop failed.
 IPOPT_RETRY_MIN_S = 0.15
@@ -356,8 +364,12 @@ class CatchSupervisor:
         planner = self.planner
         # The first solve of a process pays one-time costs (memory, the solver's set-up):
         # it is not a sample of what the next one takes.
-        planner.solve(paper_request(0.0), warm=False)
-        cold = planner.solve(paper_request(0.0), warm=False)
+        # Cold is cold: not from the solution library, whose plan of the paper's drop took
+        # 6 ms where an unmapped ball's solve took 155 ms (in-process, a lob of `dcnlp
+        # track`). That sample had put a full plan's budget at 87 ms, so an unmapped ball's
+        # first plan was late, and its re-plan started 0.37 s into a 0.44 s window.
+        planner.solve(paper_request(0.0), warm=False, library=False)
+        cold = planner.solve(paper_request(0.0), warm=False, library=False)
         later = paper_request(0.0)
         later = replace(later, release=later.release.advanced(0.1))
         again = planner.solve(later)
@@ -366,8 +378,9 @@ class CatchSupervisor:
             # Full solves run on the twin while no sphere is known: its times are the
             # budget's samples then (its first solve is not one either).
             free = self.free_planner
-            free.solve(paper_request(0.0), warm=False)
-            twin = [free.solve(paper_request(0.0), warm=False), free.solve(later)]
+            free.solve(paper_request(0.0), warm=False, library=False)
+            twin = [free.solve(paper_request(0.0), warm=False, library=False),
+                    free.solve(later)]
             if self._planner_now() is free:
                 samples = tuple(t.solve_time_s for t in twin)
             free.reset()
@@ -421,7 +434,8 @@ class CatchSupervisor:
                 self.record_solve_time("head_start", took_s)
                 note += f", head start {took_s * 1e3:.0f} ms"
         planner.reset()
-        return (f"cold solve {cold.status} in {cold.solve_time_s * 1e3:.0f} ms, new ball "
+        return (f"cold solve {cold.status} from a {cold.start} start in "
+                f"{cold.solve_time_s * 1e3:.0f} ms, new ball "
                 f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}")
 
     def record_solve_time(self, kind: str, seconds: float) -> None:
@@ -786,6 +800,11 @@ class CatchSupervisor:
                            f"release {est.sequence} failed: {sol.message}", values)
         late_ms = (self.clock_ns() - start_ns) * 1e-6
         if late_ms > 0:
+            if mode == "full":
+                started = self._late_head_start(est, target, sol, start_ns, source, late_ms,
+                                                values)
+                if started is not None:
+                    return started
             return self._late(est, mode, late_ms, attempts, values)
         with self._lock:
             newest = self._newest
@@ -838,6 +857,49 @@ class CatchSupervisor:
             # The ball as planned from (fused), at the estimate's stamp: position, velocity.
             "ball": json.dumps([*map(float, est.release.position_m),
                                 *map(float, est.release.velocity_m_s)])})
+
+    def _late_head_start(self, est, target, sol: Solution, start_ns: int, source: str,
+                         late_ms: float, values: dict) -> Outcome | None:
+        """Start a new ball's late full plan as it is, later; None where it cannot be.
+
+        Solved again from a later start, as a late plan was, it started one more full
+        solve's budget later: in-process, an unmapped lob of ``dcnlp track`` (a 0.44 s
+        window) was planned 20 ms late at J = 370, then re-planned to start 0.26-0.37 s
+        into its window at J = 2,400-55,700. From an arm at rest the plan is as good a head
+        start as a mapped plan: it misses this ball by the lateness only, and the updates
+        spliced into it take a few milliseconds each. Not for a ball with a plan in force,
+        an arm in motion at the start, a miss beyond PROVISIONAL_MAX_MISS_M or a check that
+        ends after the new start; nor without ``head_start``.
+        """
+        if not self.settings.head_start:
+            return None
+        with self._lock:
+            in_force = self._in_force
+        rates = np.abs(np.asarray(sol.request.start_state, dtype=float)[1::2])
+        if ((in_force is not None and in_force.target == target)
+                or not float(rates.max()) <= RETIME_MAX_RATE_RAD_S):
+            return None
+        began = self.timer()
+        new_start = max(self.clock_ns() + int(self._head_start_latency_s() * 1e9),
+                        est.stamp_ns)
+        miss, _ = self._miss(sol, new_start, est)
+        if not miss <= PROVISIONAL_MAX_MISS_M:
+            return None
+        later_ms = (new_start - start_ns) * 1e-6
+        sol = replace(sol, status="provisional", message=(
+            f"its own full plan, ready {late_ms:.1f} ms after its start time, started "
+            f"{later_ms:.1f} ms later as it is (it misses the ball by {miss * 1e3:.1f} mm): "
+            "a head start, not a catch"))
+        values["retimed_ms"] = later_ms
+        self._plan_values(est, sol, new_start, source, "head_start", 1, values)
+        outcome = self._checked(est, target, sol, new_start, source, "head_start", values,
+                                deadline_ns=new_start)
+        self.record_solve_time("head_start", self.timer() - began)
+        if outcome.kind != "publish":
+            return None
+        with self._lock:
+            self._retry = self._retry or self._newest is est
+        return outcome
 
     def _late(self, est, mode: str, late_ms: float, attempts: int, values: dict) -> Outcome:
         retry = mode == "update" or attempts < MAX_PLAN_ATTEMPTS
