@@ -119,13 +119,14 @@ def test_a_solver_start_round_trips_and_another_layout_is_refused():
 def test_trajectory_points_built_in_their_slots_equal_the_constructors_and_serialise_alike():
     """joint_trajectory fills each point's slots directly (for speed): the same message.
 
-    Compared with points from the generated constructor, field by field and as the bytes
-    rclpy serialises, so a change of the generated classes' layout fails here.
+    Compared with points from the generated constructor, field by field and after a round
+    trip through rclpy's serialisation, so a change of the generated classes' layout fails
+    here.
     """
     from types import SimpleNamespace
 
     import numpy as np
-    from rclpy.serialization import serialize_message
+    from rclpy.serialization import deserialize_message, serialize_message
     from trajectory_msgs.msg import JointTrajectoryPoint
 
     from msg_adapters.conversions import joint_trajectory, seconds_to_duration
@@ -151,5 +152,7 @@ def test_trajectory_points_built_in_their_slots_equal_the_constructors_and_seria
     stamps = [seconds_to_duration(v) for v in t]
     assert [p.time_from_start for p in msg.points[:n + 1]] == stamps
     assert np.allclose([p.positions for p in msg.points[:n + 1]], sol.q, rtol=0, atol=0)
-    rebuilt = type(msg)(header=msg.header, joint_names=msg.joint_names, points=expected)
-    assert serialize_message(msg) == serialize_message(rebuilt)
+    # Through rclpy's C conversion and back (the bytes themselves differ in their
+    # alignment padding, which CDR leaves uninitialised).
+    back = deserialize_message(serialize_message(msg), type(msg))
+    assert back.points == expected and back.header == msg.header
