@@ -369,3 +369,31 @@ def test_full_plans_checked_by_the_fixed_step_rk4_report_what_cvodes_does():
     assert fast._update_check is fast.simulator  # one compiled check for both
     with pytest.raises(ConfigurationError, match="plan_check"):
         PlannerConfig(plan_check="euler")
+
+
+@pytest.mark.parametrize("factor", [1e2, 1e4, 1e5])
+def test_a_newton_update_with_large_catch_multipliers_raises_the_end_penalty(factor):
+    """The catch's multipliers 100-100,000 times larger make the end stage indefinite.
+
+    As on the edge of the reach, where the catch's multipliers are large: there the step's
+    pivot was negative (-1e5 to -2e6, in-process along an unmapped lob of ``dcnlp track``)
+    and every update went to fatrop (15-20 ms). The end penalty, which does not change the
+    step, is raised until the pivots are positive: the same Newton update, the same J.
+    """
+    planner = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=0))
+    request = paper_request(0.0)
+    plan = planner.solve(request, warm=False)
+    dt = 0.02
+    spliced = replace(request, release=request.release.advanced(dt),
+                      start_state=tuple(state_at(plan, dt)))
+    guess = shifted_guess(planner.nlp, plan, dt)
+    expected = planner.solve_from_start(spliced, guess, warm=True, update=True,
+                                        fallback=False)
+    assert expected.nlp_solver == "newton" and expected.status == "solved"
+    lam_g = guess.lam_g.copy()
+    lam_g[-3:] *= factor  # the intercept rows, the last three
+    sol = planner.solve_from_start(spliced, replace(guess, lam_g=lam_g), warm=True,
+                                   update=True, fallback=False)
+    assert sol.nlp_solver == "newton" and sol.status == "solved", sol.message
+    assert sol.cost == pytest.approx(expected.cost, rel=1e-10)
+    assert np.allclose(sol.q, expected.q, atol=1e-8)

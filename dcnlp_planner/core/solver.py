@@ -772,12 +772,22 @@ class InterceptPlanner:
         x = w0[gap.to_gap]
         (lam,) = to_gap(x, p, start.lam_g, lam_tf)
         converged, done, moved, g = False, 0, math.inf, None
+        rho = END_PENALTY
         for done in range(1, max_iter + 1):
             for _ in range(2):  # at most one change of t_f's active set per step
-                x_new, lam_new, out_tf, out_pivot, out_inf = step(
-                    x, p, lam, 0.0 if held is None else 1.0, 0.0 if held is None else held,
-                    0.0, END_PENALTY)
-                new_lam_tf, pivot, inf_pr = (float(v[0]) for v in (out_tf, out_pivot, out_inf))
+                while True:
+                    x_new, lam_new, out_tf, out_pivot, out_inf = step(
+                        x, p, lam, 0.0 if held is None else 1.0,
+                        0.0 if held is None else held, 0.0, rho)
+                    new_lam_tf, pivot, inf_pr = (float(v[0])
+                                                 for v in (out_tf, out_pivot, out_inf))
+                    if pivot > 0.0 or rho >= _SQP_MAX_RHO:
+                        break
+                    # The end penalty convexifies the end stage across the intercept rows
+                    # without changing the step (it is zero on them): a catch with a large
+                    # multiplier (on the edge of the reach) needed it, and went to fatrop
+                    # (15-20 ms an update) without.
+                    rho *= 100.0
                 tf_new = float(x_new[6])
                 if held is None and not tf_lo <= tf_new <= tf_hi:
                     held = tf_lo if tf_new < tf_lo else tf_hi
