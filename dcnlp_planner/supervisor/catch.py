@@ -650,14 +650,25 @@ class CatchSupervisor:
             # starts take here, and every later ball loses its head start the same way.
             self.record_solve_time("head_start", self.timer() - began)
             return late
+        outcome = self._send_head_start(est, target, sol, start_ns, source, values, began)
+        if outcome.kind != "publish":
+            return late if self.clock_ns() > start_ns else f"none: {outcome.message}"
+        return outcome
+
+    def _send_head_start(self, est, target, sol: Solution, start_ns: int, source: str,
+                         values: dict, began: float) -> Outcome:
+        """Check a head start and put it in force, or say why not (a "replan" or "refuse").
+
+        Timed as a head start from ``began`` (the ``timer``'s reading). Once it is in force,
+        ``est`` is planned again at once, as an update spliced into it.
+        """
         self._plan_values(est, sol, start_ns, source, "head_start", 1, values)
         outcome = self._checked(est, target, sol, start_ns, source, "head_start", values,
                                 deadline_ns=start_ns)
         self.record_solve_time("head_start", self.timer() - began)
-        if outcome.kind != "publish":
-            return late if self.clock_ns() > start_ns else f"none: {outcome.message}"
-        with self._lock:
-            self._retry = self._retry or self._newest is est
+        if outcome.kind == "publish":
+            with self._lock:
+                self._retry = self._retry or self._newest is est
         return outcome
 
     def _head_start_latency_s(self) -> float:
@@ -891,15 +902,8 @@ class CatchSupervisor:
             f"{later_ms:.1f} ms later as it is (it misses the ball by {miss * 1e3:.1f} mm): "
             "a head start, not a catch"))
         values["retimed_ms"] = later_ms
-        self._plan_values(est, sol, new_start, source, "head_start", 1, values)
-        outcome = self._checked(est, target, sol, new_start, source, "head_start", values,
-                                deadline_ns=new_start)
-        self.record_solve_time("head_start", self.timer() - began)
-        if outcome.kind != "publish":
-            return None
-        with self._lock:
-            self._retry = self._retry or self._newest is est
-        return outcome
+        outcome = self._send_head_start(est, target, sol, new_start, source, values, began)
+        return outcome if outcome.kind == "publish" else None
 
     def _late(self, est, mode: str, late_ms: float, attempts: int, values: dict) -> Outcome:
         retry = mode == "update" or attempts < MAX_PLAN_ATTEMPTS
