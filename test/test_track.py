@@ -94,12 +94,28 @@ def tracked(tmp_path_factory):
         spinner.stop()
 
 
+def _published(diags) -> list[dict]:
+    """The values of every diagnostic that came with a trajectory, in order.
+
+    A plan ("planned", "updated"), or a late first plan started later as it is: a head
+    start (on a loaded machine the ball's first full plan can be ready a few ms late).
+    """
+    out = []
+    for _, d in diags:
+        values, text = diagnostic_values(d), d.status[0].message
+        if ("planned" in text or "updated" in text
+                or (values.get("mode") == "head_start" and "retimed_ms" in values)):
+            out.append(values)
+    return out
+
+
 def test_the_stream_is_planned_once_and_then_updated(tracked):
     node, trajs, diags, sent, _, _ = tracked
     assert node.stats["received"] == sent and node.stats["rejected"] == 0
-    modes = [diagnostic_values(d).get("mode") for _, d in diags
-             if "planned" in d.status[0].message or "updated" in d.status[0].message]
-    assert modes[0] == "full" and modes.count("full") == 1, modes
+    modes = [v.get("mode") for v in _published(diags)]
+    # The ball's one full plan, sent late as a head start where it was ready late.
+    assert modes[0] in ("full", "head_start") and modes.count(modes[0]) == 1, modes
+    assert "full" not in modes[1:] and "head_start" not in modes[1:], modes
     # Usually 4-6; at least one splice is what the continuity test below needs. (From the
     # other local minimum of the first plan, a catch at t_f = 1.3 s, later updates can
     # fail to converge within update_max_iter: issue 11 keeps that open.)
@@ -107,10 +123,8 @@ def test_the_stream_is_planned_once_and_then_updated(tracked):
     assert len(trajs) == len(modes)
     # Updates come from our Newton step (the default update solver), full plans from
     # IPOPT; a diagnostic names which.
-    solvers = [(diagnostic_values(d).get("mode"), diagnostic_values(d).get("nlp_solver"))
-               for _, d in diags
-               if "planned" in d.status[0].message or "updated" in d.status[0].message]
-    assert solvers[0] == ("full", "ipopt")
+    solvers = [(v.get("mode"), v.get("nlp_solver")) for v in _published(diags)]
+    assert solvers[0][1] == "ipopt", solvers
     assert ("update", "newton") in solvers, solvers
     # Each update comes from a newer estimate and starts later.
     stamps = [time_to_ns(t.header.stamp) for _, t in trajs]
@@ -126,8 +140,7 @@ def test_every_update_splices_continuously_into_the_trajectory_in_force(tracked)
 
 def test_the_plan_in_force_at_the_catch_meets_the_true_ball(tracked):
     node, trajs, diags, _, release_ns, _ = tracked
-    final = [diagnostic_values(d) for _, d in diags
-             if "planned" in d.status[0].message or "updated" in d.status[0].message][-1]
+    final = _published(diags)[-1]
     traj = trajs[-1][1]
     tf = float(final["tf_s"])
     times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
@@ -158,6 +171,74 @@ def test_the_recorded_stream_replays_every_plan_update_exactly(tracked, capsys):
     bad = [r for r in rows if not (r["ok"] and r["start"] == "recorded"
                                    and r["max_dq_rad"] == 0.0)]
     assert not bad, bad
+
+
+def test_a_late_first_plan_sent_as_a_head_start_is_recorded_and_replays_exactly(
+        tmp_path, capsys):
+    """A new ball's full plan ready just after its start goes out later as a head start.
+
+    The first solve is made to end 5 ms after the announced release (as on a loaded
+    machine), so the supervisor starts that plan later as it is and splices an update into
+    it. The bag holds both plans, and the replay repeats both solves: the head start's from
+    the start it was solved for (``solved_start_ns``), not the later one it was sent with.
+    """
+    import json
+    from dcnlp_planner.bag.replay import main as replay_main
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=fresh_domain_id())
+    node = PlannerNode(context=context, parameter_overrides=[
+        Parameter("segments", value=30), Parameter("gravity_m_s2", value=G),
+        Parameter("start_from", value="home"), Parameter("latency_budget_s", value=0.2),
+        Parameter("tf_max_s", value=3.0), Parameter("record", value=True),
+        Parameter("bag_dir", value=str(tmp_path)), Parameter("bag_name", value="late")])
+    listener = Listener(context)
+    spinner = Spinner(context, node, listener.node)
+    time.sleep(1.0)  # discovery
+    release_ns = node.get_clock().now().nanoseconds + int(0.5e9)
+    planners = [p for p in (node.planner, node.free_planner) if p is not None]
+    real = {id(p): p.solve for p in planners}
+
+    def late(planner):
+        def solve(request, *args, **kwargs):
+            sol = real[id(planner)](request, *args, **kwargs)
+            for p in planners:
+                p.solve = real[id(p)]  # the first full solve only
+            while node.get_clock().now().nanoseconds < release_ns + 5_000_000:
+                time.sleep(0.001)
+            return sol
+        return solve
+
+    try:
+        for p in planners:
+            p.solve = late(p)
+        listener.release_pub.publish(release_msg(ns_to_time(release_ns), BALL.position_m,
+                                                 BALL.velocity_m_s))
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            with listener.lock:
+                if len(listener.trajectories) >= 2:
+                    break
+            time.sleep(0.05)
+        time.sleep(0.5)
+        with listener.lock:
+            trajs, diags = list(listener.trajectories), list(listener.diagnostics)
+    finally:
+        node.shutdown()  # finalizes the bag
+        spinner.stop()
+    plans = _published(diags)
+    assert [v["mode"] for v in plans][:2] == ["head_start", "update"], [
+        d.status[0].message for _, d in diags]
+    head = plans[0]
+    assert head["status"] == "provisional" and float(head["retimed_ms"]) > 5.0
+    assert int(head["start_ns"]) - int(head["solved_start_ns"]) == pytest.approx(
+        float(head["retimed_ms"]) * 1e6, abs=1.0)
+    assert len(trajs) == len(plans)
+    capsys.readouterr()
+    assert replay_main([str(tmp_path / "late"), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["requests"]
+    assert len(rows) == len(trajs)
+    assert all(r["ok"] and r["start"] == "recorded" and r["max_dq_rad"] == 0.0
+               for r in rows), rows
 
 
 def test_track_scores_update_latency_apart_from_a_balls_first_plan():

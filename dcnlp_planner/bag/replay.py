@@ -153,8 +153,11 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
             diag = _decode(m)
             values = conv.diagnostic_values(diag)
             text = diag.status[0].message
-            if ("planned" not in text and "updated" not in text) or values.get(
-                    "status") not in USABLE_STATUSES:
+            # A late full plan started later as it is (a head start): its solve is replayed.
+            # A mapped head start is a library plan, not a solve, and has nothing to repeat.
+            retimed = values.get("mode") == "head_start" and "solved_start_ns" in values
+            if not retimed and (("planned" not in text and "updated" not in text)
+                                or values.get("status") not in USABLE_STATUSES):
                 continue
             rid = int(values["request_id"])
             if not 0 <= rid < len(releases):
@@ -168,6 +171,8 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
             if "start_ns" in values and "release_ns" in values:
                 # Exact: the diagnostic's seconds carry 9 significant digits only.
                 delay = (int(values["start_ns"]) - int(values["release_ns"])) * 1e-9
+            if retimed:
+                delay = (int(values["solved_start_ns"]) - int(values["release_ns"])) * 1e-9
             start_state = tuple(json.loads(values["start_state"]))
             used = (conv.spheres_from_json(values["obstacles"]) if "obstacles" in values
                     else obstacles_at_traj)

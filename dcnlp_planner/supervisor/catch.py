@@ -902,6 +902,8 @@ class CatchSupervisor:
             f"{later_ms:.1f} ms later as it is (it misses the ball by {miss * 1e3:.1f} mm): "
             "a head start, not a catch"))
         values["retimed_ms"] = later_ms
+        # The start it was solved for, exactly: a replay repeats that solve.
+        values["solved_start_ns"] = start_ns
         outcome = self._send_head_start(est, target, sol, new_start, source, values, began)
         return outcome if outcome.kind == "publish" else None
 
