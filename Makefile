@@ -38,8 +38,11 @@ demo: venv
 	$(BIN)/dcnlp map --quick --out $(OUT)/map/quick_map.npz --plot $(OUT)/map
 	@echo "results, figures and recordings in $(OUT)/"
 
+# One worker per core, at most 4 (each module on one worker, so its fixtures are built once;
+# every worker has ROS domains of its own, test/ros_harness.py). PYTEST_WORKERS=0: one process.
+PYTEST_WORKERS ?= auto
 test: venv
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --maxprocesses 4 --dist loadfile
 
 bench: venv
 	$(BIN)/dcnlp bench

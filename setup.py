@@ -48,8 +48,8 @@ setup(
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
         "plots": ["matplotlib"],
-        "test": ["pytest", "flake8", "pydocstyle", "mcap-ros2-support", "rosbags",
-                 "hypothesis", "matplotlib"],
+        "test": ["pytest", "pytest-xdist", "flake8", "pydocstyle", "mcap-ros2-support",
+                 "rosbags", "hypothesis", "matplotlib"],
     },
     zip_safe=True,
     maintainer="dcnlp_planner maintainers",

@@ -32,12 +32,31 @@ from visualization_msgs.msg import MarkerArray
 from dcnlp_planner.ros.node import LATCHED, RELIABLE
 from dcnlp_planner.ros.spinning import BackgroundSpinner
 
-_DOMAINS = itertools.count((os.getpid() % 40) * 2 + 10)
+
+def _domain_block() -> tuple[int, int]:
+    """Return the first ROS_DOMAIN_ID and the count of them this test process may use.
+
+    Under pytest-xdist every worker gets a block of its own (``PYTEST_XDIST_WORKER`` is
+    ``gw0``, ``gw1``, ...), so two workers never share a domain and hear each other. A run
+    of one process has the whole range 10..79, starting where its pid says, so that two
+    runs side by side are unlikely to collide. 80..99 are left to the tools' own planner
+    processes (:class:`dcnlp_planner.tools.harness.NodeProcess`), which some tests run.
+    """
+    workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or "1"))
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    size = 70 // workers
+    if worker.startswith("gw") and worker[2:].isdigit():
+        return 10 + (int(worker[2:]) % workers) * size, size
+    return 10, 70
+
+
+_FIRST, _SIZE = _domain_block()
+_DOMAINS = itertools.count(os.getpid() % _SIZE)
 
 
 def fresh_domain_id() -> int:
-    """Return a ROS_DOMAIN_ID no other test of this run uses (10..99)."""
-    return 10 + (next(_DOMAINS) - 10) % 90
+    """Return a ROS_DOMAIN_ID no other test of this run uses (10..79)."""
+    return _FIRST + next(_DOMAINS) % _SIZE
 
 
 class Listener:
