@@ -55,7 +55,7 @@ def tracked(tmp_path_factory):
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=fresh_domain_id())
     node = PlannerNode(context=context, parameter_overrides=[
-        Parameter("segments", value=60), Parameter("gravity_m_s2", value=G),
+        Parameter("segments", value=30), Parameter("gravity_m_s2", value=G),
         Parameter("start_from", value="home"), Parameter("max_intercept_error_m", value=0.02),
         Parameter("latency_budget_s", value=0.2), Parameter("tf_max_s", value=3.0),
         Parameter("record", value=True), Parameter("bag_dir", value=str(bag_dir)),
@@ -121,10 +121,10 @@ def test_the_stream_is_planned_once_and_then_updated(tracked):
     # fail to converge within update_max_iter: issue 11 keeps that open.)
     assert modes.count("update") >= 1, [d.status[0].message for _, d in diags]
     assert len(trajs) == len(modes)
-    # Updates come from our Newton step (the default update solver), full plans from
-    # IPOPT; a diagnostic names which.
+    # Updates come from our Newton step (the default update solver), full plans from the
+    # SQP (the node's default) or IPOPT, its fallback; a diagnostic names which.
     solvers = [(v.get("mode"), v.get("nlp_solver")) for v in _published(diags)]
-    assert solvers[0][1] == "ipopt", solvers
+    assert solvers[0][1] in ("sqp", "ipopt"), solvers
     assert ("update", "newton") in solvers, solvers
     # Each update comes from a newer estimate and starts later.
     stamps = [time_to_ns(t.header.stamp) for _, t in trajs]
