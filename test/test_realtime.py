@@ -397,3 +397,40 @@ def test_a_newton_update_with_large_catch_multipliers_raises_the_end_penalty(fac
     assert sol.nlp_solver == "newton" and sol.status == "solved", sol.message
     assert sol.cost == pytest.approx(expected.cost, rel=1e-10)
     assert np.allclose(sol.q, expected.q, atol=1e-8)
+
+
+def test_an_update_on_the_edge_of_the_reach_is_a_regularised_newton_iterate(monkeypatch):
+    """Catches with t_f on the window's upper bound, the arm stretched out.
+
+    There the step's recursion is a little short of positive definite even with the end
+    penalty raised. Unregularised, every such update went to fatrop, and fatrop's capped
+    iterations missed the ball (in-process along the unmapped lob of ``dcnlp track``: 25 of
+    26 updates, 21-26 ms each). A small primal regularisation makes the step a descent
+    step: three of them give a plan that passes its check, with IPOPT's J and t_f.
+    """
+    from dcnlp_planner.core import solver as solver_module
+    from dcnlp_planner.core.model import ArmModel
+    from dcnlp_planner.core.problem import validate_request
+    from dcnlp_planner.tools.track import throws
+    cfg = dict(segments=30, max_obstacles=0)
+    planner = InterceptPlanner(PlannerConfig(**cfg, update_iterations=3))
+    request = InterceptRequest(throws(4, 0)[3].advanced(0.28))
+    plan = planner.solve(request, warm=False, library=False)
+    window = validate_request(ArmModel(), planner.config, request)
+    assert plan.status == "solved" and plan.tf_s == pytest.approx(window[1], abs=1e-6)
+    dt = 0.02
+    spliced = replace(request, release=request.release.advanced(dt),
+                      start_state=tuple(state_at(plan, dt)))
+    guess = shifted_guess(planner.nlp, plan, dt)
+    update = planner.solve_from_start(spliced, guess, warm=True, update=True, fallback=False)
+    assert update.nlp_solver == "newton" and update.status == "iterated", update.message
+    assert update.usable and update.intercept_error_m < 1e-4
+    reference = InterceptPlanner(PlannerConfig(**cfg, update_solver="ipopt")).solve_from_start(
+        spliced, guess, warm=True, update=True)
+    assert reference.status == "solved"
+    assert update.cost == pytest.approx(reference.cost, rel=2e-3)
+    assert update.tf_s == pytest.approx(reference.tf_s, abs=1e-4)
+    # Without the regularisation the same update is not a Newton step.
+    monkeypatch.setattr(solver_module, "NEWTON_MAX_REG", 0.0)
+    plain = planner.solve_from_start(spliced, guess, warm=True, update=True, fallback=False)
+    assert plain.nlp_solver != "newton"

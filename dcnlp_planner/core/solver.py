@@ -61,6 +61,10 @@ NEWTON_STEP_TOL = 1.0e-9
 #: converged too: Newton's KKT residual after a step is of the order of the step squared.
 NEWTON_FINAL_STEP = 1.0e-4
 
+#: The largest primal regularisation of an update's Newton step (the SQP's first one times
+#: 1000), where its recursion is not positive definite; past it the update goes to fatrop.
+NEWTON_MAX_REG = 1.0e-1
+
 #: Iteration cap of the SQP (``nlp_solver: sqp``): from the cold guess it converged in 14-27
 #: iterations on Case 0 and random lobs (measured 2026-12-17); one still going after this
 #: many is left to IPOPT.
@@ -652,7 +656,8 @@ class InterceptPlanner:
             # parameters within 5 cm) starts next to an optimum, as an update does: Newton
             # steps to convergence, checked as every full plan is (CVODES), where the
             # planner has built its update solvers (the node does at start-up).
-            run = self._run_newton(w0, p, lbw, ubw, start, self.config.update_max_iter)
+            run = self._run_newton(w0, p, lbw, ubw, start, self.config.update_max_iter,
+                                   regularise=False)
             if run is not None and run[1]["success"]:
                 done = self._finish(request, *run, warm_started, p, lbw, ubw, tf_bounds,
                                     start)
@@ -660,7 +665,9 @@ class InterceptPlanner:
                     return done
             spent = run[2] if run is not None else 0.0
         if fatrop_update and self._newton is not None:
-            run = self._run_newton(w0, p, lbw, ubw, start, self._update_cap)
+            # Regularised steps converge linearly: only where a checked iterate may be sent.
+            run = self._run_newton(w0, p, lbw, ubw, start, self._update_cap,
+                                   regularise=iterate)
             if run is not None:
                 result, stats, spent = run
                 done = self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
@@ -739,16 +746,20 @@ class InterceptPlanner:
                        start="warm")
 
     def _run_newton(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
-                    start: WarmStart, max_iter: int) -> tuple[dict, dict, float] | None:
+                    start: WarmStart, max_iter: int,
+                    regularise: bool = True) -> tuple[dict, dict, float] | None:
         """At most ``max_iter`` of our Newton steps from ``start``; None where they do not apply.
 
         They apply from a primal-dual start with no inequality active (see
         :data:`NEWTON_INACTIVE_MULTIPLIER`) but ``t_f``'s bounds, while every step's
-        factorisation is positive definite, and when the result satisfies every bound and
-        obstacle row: otherwise the caller solves with fatrop. ``t_f`` is an active set of
-        one: held at the bound its multiplier says is active, released when the multiplier
-        changes sign, and held at a bound that a free step would cross. The result is in the
-        planner's layout, as fatrop's.
+        factorisation is positive definite (with ``regularise``, a step whose
+        factorisation is not is regularised into a descent step, up to
+        :data:`NEWTON_MAX_REG`: for updates whose checked iterates may be sent; where the
+        steps must converge, regularised ones would do so only linearly), and when the result
+        satisfies every bound and obstacle row: otherwise the caller solves with fatrop.
+        ``t_f`` is an active set of one: held at the bound its multiplier says is active,
+        released when the multiplier changes sign, and held at a bound that a free step
+        would cross. The result is in the planner's layout, as fatrop's.
         """
         kernels = self._newton
         step, to_gap, constraints = kernels.step, kernels.to_gap, kernels.constraints
@@ -772,22 +783,31 @@ class InterceptPlanner:
         x = w0[gap.to_gap]
         (lam,) = to_gap(x, p, start.lam_g, lam_tf)
         converged, done, moved, g = False, 0, math.inf, None
-        rho = END_PENALTY
+        rho, reg, reg_last = END_PENALTY, 0.0, 0.0
         for done in range(1, max_iter + 1):
+            reg = reg_last / 3.0 if reg_last / 3.0 >= _SQP_REG_FLOOR else 0.0
             for _ in range(2):  # at most one change of t_f's active set per step
                 while True:
                     x_new, lam_new, out_tf, out_pivot, out_inf = step(
                         x, p, lam, 0.0 if held is None else 1.0,
-                        0.0 if held is None else held, 0.0, rho)
+                        0.0 if held is None else held, reg, rho)
                     new_lam_tf, pivot, inf_pr = (float(v[0])
                                                  for v in (out_tf, out_pivot, out_inf))
-                    if pivot > 0.0 or rho >= _SQP_MAX_RHO:
+                    if pivot > 0.0:
                         break
-                    # The end penalty convexifies the end stage across the intercept rows
-                    # without changing the step (it is zero on them): a catch with a large
-                    # multiplier (on the edge of the reach) needed it, and went to fatrop
-                    # (15-20 ms an update) without.
-                    rho *= 100.0
+                    if rho < _SQP_MAX_RHO:
+                        # The end penalty convexifies the end stage across the intercept
+                        # rows without changing the step (it is zero on them): a catch
+                        # with a large multiplier (on the edge of the reach) needed it,
+                        # and went to fatrop (15-20 ms an update) without.
+                        rho *= 100.0
+                        continue
+                    if not regularise or reg >= NEWTON_MAX_REG:
+                        break
+                    # What is left is a stage curvature a little short of positive (the
+                    # arm stretched out at the catch): a small primal regularisation makes
+                    # the step a descent step, as the SQP's does.
+                    reg = _SQP_FIRST_REG if reg == 0.0 else 10.0 * reg
                 tf_new = float(x_new[6])
                 if held is None and not tf_lo <= tf_new <= tf_hi:
                     held = tf_lo if tf_new < tf_lo else tf_hi
@@ -803,14 +823,15 @@ class InterceptPlanner:
                           done, pivot)
                 return None  # fatrop's inertia correction is
             moved = float(np.max(np.abs(x_new - x)))
-            x, lam, g = x_new, lam_new, None
+            x, lam, g, reg_last = x_new, lam_new, None, reg
             lam_tf = new_lam_tf if held is not None else 0.0
             scale = 1.0 + float(np.max(np.abs(x)))
             if moved <= NEWTON_STEP_TOL * scale and inf_pr <= self.config.tol:
                 converged = True
                 break
-            if moved <= NEWTON_FINAL_STEP * scale:
-                # Converged already if feasible: a further step would move it by ~moved^2.
+            if reg == 0.0 and moved <= NEWTON_FINAL_STEP * scale:
+                # Converged already if feasible: a further step would move it by ~moved^2
+                # (a Newton step's; a regularised one converges linearly).
                 (g,) = constraints(x[gap.from_gap], p)
                 if _row_violation(nlp, g) <= self.config.tol:
                     converged = True
