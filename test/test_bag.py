@@ -355,6 +355,17 @@ def _forge(src: Path, dst: Path, topic: str, *, name=None, text=None, data=None)
     return dst
 
 
+def _malformed_delay(raw: bytes) -> bytes:
+    """A recorded diagnostic with its ``start_delay_s`` value replaced by a word."""
+    from rclpy.serialization import serialize_message
+    msg = deserialize_message(raw, message_class("diagnostic_msgs/msg/DiagnosticArray"))
+    for status in msg.status:
+        for pair in status.values:
+            if pair.key == "start_delay_s":
+                pair.value = "soon"
+    return serialize_message(msg)
+
+
 def test_bags_whose_schema_lies_are_refused_with_what_lies(tmp_path):
     sample = ROOT / "bags" / "case0"
     odometry_text = message_definition("nav_msgs/msg/Odometry")
@@ -377,6 +388,9 @@ def test_bags_whose_schema_lies_are_refused_with_what_lies(tmp_path):
         # An honest schema over bytes it does not describe.
         "data": (_forge(sample, tmp_path / "data", "/target_release",
                         data=lambda raw: raw[:20]), "does not decode"),
+        # A plan's diagnostic whose start delay is not a number.
+        "value": (_forge(sample, tmp_path / "value", "/diagnostics", data=_malformed_delay),
+                  "missing or malformed value"),
     }
     for what, (bag, message) in forged.items():
         proc = _run_replay(str(bag))

@@ -159,25 +159,8 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
             if not retimed and (("planned" not in text and "updated" not in text)
                                 or values.get("status") not in USABLE_STATUSES):
                 continue
-            rid = int(values["request_id"])
-            if not 0 <= rid < len(releases):
-                raise BagError(f"a diagnostic names request {rid}, but the bag holds "
-                               f"{len(releases)} releases before it: the bag is damaged")
-            release, _ = conv.release_from_odometry(releases[rid], base_frame)
-            if "ball" in values:  # the (fused) ball state the plan was made from
-                ball = json.loads(values["ball"])
-                release = TargetRelease(tuple(ball[:3]), tuple(ball[3:]))
-            delay = float(values["start_delay_s"])
-            if "start_ns" in values and "release_ns" in values:
-                # Exact: the diagnostic's seconds carry 9 significant digits only.
-                delay = (int(values["start_ns"]) - int(values["release_ns"])) * 1e-9
-            if retimed:
-                delay = (int(values["solved_start_ns"]) - int(values["release_ns"])) * 1e-9
-            start_state = tuple(json.loads(values["start_state"]))
-            used = (conv.spheres_from_json(values["obstacles"]) if "obstacles" in values
-                    else obstacles_at_traj)
-            request = InterceptRequest(release.advanced(max(0.0, delay), g), used,
-                                       start_state, g)
+            rid, request = _recorded_request(values, releases, base_frame, g,
+                                             obstacles_at_traj, retimed)
             if last_start is not None:
                 solver = planner
                 if values.get("obstacle_slots") == "0" and planner.config.max_obstacles:
@@ -197,6 +180,42 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
             rows.append(row if last_start is not None else replace(row, start="own"))
             last_traj, last_start = None, None
     return rows, contents
+
+
+def _recorded_request(values: dict, releases: list, base_frame: str, g: float,
+                      obstacles_at_traj: tuple, retimed: bool) -> tuple[int, InterceptRequest]:
+    """Return the request id and the request a recorded plan's diagnostic says was solved.
+
+    Raises :class:`BagError` for a diagnostic whose values are missing or not numbers (a
+    damaged or forged bag), instead of a traceback.
+    """
+    from msg_adapters import conversions as conv
+
+    try:
+        rid = int(values["request_id"])
+        if not 0 <= rid < len(releases):
+            raise BagError(f"a diagnostic names request {rid}, but the bag holds "
+                           f"{len(releases)} releases before it: the bag is damaged")
+        release, _ = conv.release_from_odometry(releases[rid], base_frame)
+        if "ball" in values:  # the (fused) ball state the plan was made from
+            ball = json.loads(values["ball"])
+            release = TargetRelease(tuple(ball[:3]), tuple(ball[3:]))
+        delay = float(values["start_delay_s"])
+        if "start_ns" in values and "release_ns" in values:
+            # Exact: the diagnostic's seconds carry 9 significant digits only.
+            delay = (int(values["start_ns"]) - int(values["release_ns"])) * 1e-9
+        if retimed:
+            # A late plan started later as it is: solved for the start it had before.
+            delay = (int(values["solved_start_ns"]) - int(values["release_ns"])) * 1e-9
+        start_state = tuple(json.loads(values["start_state"]))
+        used = (conv.spheres_from_json(values["obstacles"]) if "obstacles" in values
+                else obstacles_at_traj)
+        return rid, InterceptRequest(release.advanced(max(0.0, delay), g), used,
+                                     start_state, g)
+    except (KeyError, ValueError, TypeError, IndexError) as err:
+        raise BagError(f"a plan's diagnostic (request {values.get('request_id', '?')}) has a "
+                       f"missing or malformed value ({type(err).__name__}: {err}): the bag is "
+                       "damaged") from err
 
 
 def _compare(rid: int, values: dict, traj, sol) -> ReplayRow:
