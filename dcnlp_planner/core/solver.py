@@ -85,6 +85,8 @@ _SQP_FIRST_REG, _SQP_MAX_REG = 1e-4, 1e10
 #: the Newton step first every iteration (IPOPT's rule) lost the lobs whose t_f is held on
 #: a bound to IPOPT.
 _SQP_REG_FLOOR = 1e-5
+
+
 #: It gives up (to IPOPT) from iteration _SQP_STALL_FROM on once the last _SQP_STALL_RUN
 #: iterations all held t_f on a bound with a regularisation of _SQP_STALL_REG or more: a
 #: catch on the edge of the reach, the arm stretched out, which IPOPT's barrier approaches
@@ -238,6 +240,12 @@ class NewtonKernels:
     to_gap: BufferedFunction       # the standard layout's multipliers as the gap rows'
     constraints: BufferedFunction  # the planner's g(w, p)
     to_standard: BufferedFunction  # the gap rows' multipliers as the standard layout's
+
+
+def _decayed_reg(last: float) -> float:
+    """Return an iteration's first regularisation after ``last`` (the SQP's and updates')."""
+    # A third of the last; none (the Newton step) below _SQP_REG_FLOOR.
+    return last / 3.0 if last / 3.0 >= _SQP_REG_FLOOR else 0.0
 
 
 def _row_violation(nlp: InterceptNlp, g: np.ndarray) -> float:
@@ -783,9 +791,9 @@ class InterceptPlanner:
         x = w0[gap.to_gap]
         (lam,) = to_gap(x, p, start.lam_g, lam_tf)
         converged, done, moved, g = False, 0, math.inf, None
-        rho, reg, reg_last = END_PENALTY, 0.0, 0.0
+        rho, reg_last = END_PENALTY, 0.0
         for done in range(1, max_iter + 1):
-            reg = reg_last / 3.0 if reg_last / 3.0 >= _SQP_REG_FLOOR else 0.0
+            reg = _decayed_reg(reg_last)
             for _ in range(2):  # at most one change of t_f's active set per step
                 while True:
                     x_new, lam_new, out_tf, out_pivot, out_inf = step(
@@ -925,7 +933,7 @@ class InterceptPlanner:
                 LOG.debug("SQP: out of CPU time (%g s) after %d iterations",
                           cfg.max_cpu_time_s, done - 1)
                 return None
-            reg = reg_last / 3.0 if reg_last / 3.0 >= _SQP_REG_FLOOR else 0.0
+            reg = _decayed_reg(reg_last)
             target, changes = None, 0
             while True:
                 fixed = held if held is not None else target
