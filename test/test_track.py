@@ -33,6 +33,7 @@ from ros_harness import fresh_domain_id, Listener, release_msg, Spinner
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import TargetRelease
 from dcnlp_planner.ros.node import PlannerNode
+from dcnlp_planner.supervisor.catch import published_as
 from msg_adapters.conversions import diagnostic_values, ns_to_time, time_to_ns
 
 G = 2.5
@@ -97,16 +98,10 @@ def tracked(tmp_path_factory):
 def _published(diags) -> list[dict]:
     """The values of every diagnostic that came with a trajectory, in order.
 
-    A plan ("planned", "updated"), or a late first plan started later as it is: a head
-    start (on a loaded machine the ball's first full plan can be ready a few ms late).
+    A plan ("planned", "updated") or a head start: here a late first plan started later as
+    it is (on a loaded machine the ball's first full plan can be ready a few ms late).
     """
-    out = []
-    for _, d in diags:
-        values, text = diagnostic_values(d), d.status[0].message
-        if ("planned" in text or "updated" in text
-                or (values.get("mode") == "head_start" and "retimed_ms" in values)):
-            out.append(values)
-    return out
+    return [diagnostic_values(d) for _, d in diags if published_as(d.status[0].message)]
 
 
 def test_the_stream_is_planned_once_and_then_updated(tracked):
@@ -213,12 +208,7 @@ def test_a_late_first_plan_sent_as_a_head_start_is_recorded_and_replays_exactly(
             p.solve = late(p)
         listener.release_pub.publish(release_msg(ns_to_time(release_ns), BALL.position_m,
                                                  BALL.velocity_m_s))
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline:
-            with listener.lock:
-                if len(listener.trajectories) >= 2:
-                    break
-            time.sleep(0.05)
+        listener.wait_for(lambda lst: len(lst.trajectories) >= 2, 30.0)
         time.sleep(0.5)
         with listener.lock:
             trajs, diags = list(listener.trajectories), list(listener.diagnostics)

@@ -102,6 +102,7 @@ def _params(contents) -> dict:
 def replay_offline(path) -> tuple[list[ReplayRow], object]:
     """Plan every recorded request again and compare (rows, bag contents)."""
     from dcnlp_planner.core.solver import InterceptPlanner, USABLE_STATUSES
+    from dcnlp_planner.supervisor.catch import published_as
     from msg_adapters import conversions as conv
 
     contents = read_bag(path)
@@ -152,11 +153,11 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
         elif name == "diagnostics" and last_traj is not None:
             diag = _decode(m)
             values = conv.diagnostic_values(diag)
-            text = diag.status[0].message
+            kind = published_as(diag.status[0].message)
             # A late full plan started later as it is (a head start): its solve is replayed.
             # A mapped head start is a library plan, not a solve, and has nothing to repeat.
-            retimed = values.get("mode") == "head_start" and "solved_start_ns" in values
-            if not retimed and (("planned" not in text and "updated" not in text)
+            retimed = kind == "head start" and "solved_start_ns" in values
+            if not retimed and (kind not in ("planned", "updated")
                                 or values.get("status") not in USABLE_STATUSES):
                 continue
             rid, request = _recorded_request(values, releases, base_frame, g,

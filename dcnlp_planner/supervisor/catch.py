@@ -79,6 +79,7 @@ import itertools
 import json
 import logging
 import math
+import re
 import threading
 import time
 from typing import Callable
@@ -124,6 +125,22 @@ MIN_HEAD_START_LATENCY_S = 0.02
 #: Estimates in a row of a new ball whose path never comes within reach, after which its
 #: further estimates are counted, not planned.
 MAX_NEVER_REACHABLE = 3
+
+#: How the diagnostic of a published plan begins (see :meth:`CatchSupervisor._checked`'s
+#: messages): "release N planned ...", "release N updated ..." or "release N head start:".
+#: A refusal has other words after its number, though it may say "planned" later on
+#: ("counted, not planned").
+_PUBLISHED = re.compile(r"release \d+ (planned|updated|head start)\b")
+
+
+def published_as(message: str) -> str | None:
+    """Return "planned", "updated" or "head start" for a published plan's message, else None.
+
+    The one reading of the supervisor's words, for the tools that score or replay what the
+    node said (``dcnlp track``, ``replay``) and for the tests.
+    """
+    match = _PUBLISHED.match(message)
+    return match.group(1) if match else None
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import time
 
 import numpy as np
@@ -158,12 +157,10 @@ def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
             "first_plan_latency_p50_s": first["p50"], "per_throw": results}
 
 
-_PUBLISHED = re.compile(r"release \d+ (planned|updated)\b")
-
-
 def _score(ball: TargetRelease, t0_ns: int, first_seq: int, trajs, diags, sends,
            model: ArmModel) -> dict:
     """Figures of one throw; the node numbered its estimates ``first_seq`` on."""
+    from dcnlp_planner.supervisor.catch import published_as
     from msg_adapters.conversions import diagnostic_values
     plans = {}
     refusals = []
@@ -174,11 +171,10 @@ def _score(ball: TargetRelease, t0_ns: int, first_seq: int, trajs, diags, sends,
         if not first_seq <= seq < first_seq + len(sends):
             continue
         text = d.status[0].message
-        # A published plan's own words (CatchSupervisor): "release N planned ..." or
-        # "... updated ...". A refusal may say "planned" too ("counted, not planned").
-        if _PUBLISHED.match(text):
+        kind = published_as(text)
+        if kind in ("planned", "updated"):
             plans.setdefault(seq, (arrival, values))
-        elif values.get("mode") == "head_start" and values.get("status") == "provisional":
+        elif kind == "head start":
             # A ball's first plan, though not planned for it: its latency is the first's.
             head_starts.append(arrival - sends[seq - first_seq][1])
         else:
