@@ -189,9 +189,10 @@ def test_a_newton_step_keeps_an_optimum_and_its_multipliers(newton50):
     back = np.asarray(gap.multipliers(x, p, lam)).ravel()
     assert np.max(np.abs(back - sol.warm_start.lam_g)) < 1e-9 * np.max(np.abs(back))
     # t_f free, no regularisation, the updates' end penalty: the Newton step.
-    plain = (0.0, 0.0, 0.0, END_PENALTY)
-    x_next, lam_next, _, pivot, inf_pr = (np.asarray(a).ravel() for a in
-                                          step(x, p, lam, *plain))
+    none = np.zeros(newton50._newton.obstacle_rows.size)  # no barrier on the spheres
+    plain = (0.0, 0.0, 0.0, END_PENALTY, none, none)
+    x_next, lam_next, _, pivot, inf_pr, _ = (np.asarray(a).ravel() for a in
+                                             step(x, p, lam, *plain))
     assert pivot.item() > 0 and inf_pr.item() < 1e-8
     # IPOPT stopped at its tolerance; one step takes that point to the exact one, and the
     # next stays put.
@@ -211,10 +212,11 @@ def test_newton_converges_quadratically(newton50):
     p = newton50.parameter_vector(req)
     x = guess.w[gap.to_gap]
     lam = np.asarray(to_gap(x, p, guess.lam_g, 0.0)).ravel()
+    none = np.zeros(newton50._newton.obstacle_rows.size)
     residuals = []
     for _ in range(5):
-        x, lam, _, _, inf_pr = (np.asarray(a).ravel() for a in
-                                step(x, p, lam, 0.0, 0.0, 0.0, END_PENALTY))
+        x, lam, _, _, inf_pr, _ = (np.asarray(a).ravel() for a in
+                                   step(x, p, lam, 0.0, 0.0, 0.0, END_PENALTY, none, none))
         residuals.append(inf_pr.item())
     # Measured: 0.30 (the shifted plan), 0.17, 4.5e-4, 4.2e-9, then rounding.
     assert residuals[-1] < 1e-11

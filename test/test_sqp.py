@@ -48,6 +48,8 @@ def test_the_sqp_reaches_ipopts_answer_on_case_0(sqp50, ipopt50):
     assert np.max(np.abs(sol.q - ref.q)) < 1e-5
     assert np.max(np.abs(sol.costates - ref.costates)) < 1e-3 * np.max(np.abs(ref.costates))
     assert sol.max_constraint_violation < 1e-8 and sol.intercept_error_m < 1e-3
+    # No sphere in the request: its parked slot has no barrier, and no multiplier.
+    assert not np.any(sol.obstacle_multipliers)
 
 
 def test_the_sqps_plans_are_optima_that_ipopt_keeps(sqp50, ipopt50):
@@ -85,19 +87,43 @@ def test_the_sqp_holds_tf_at_the_window_bound_with_ipopts_multiplier():
     assert sol.warm_start.lam_w[-1] > 0  # IPOPT's sign: an upper bound
 
 
-def test_the_sqp_leaves_an_active_sphere_to_ipopt(sqp50, ipopt50, caplog):
-    # Rs = 0.5 lies across the unobstructed optimum: the SQP, which has no inequalities,
-    # does not end outside it (at n = 100 it ends inside; at n = 50 its line search gives
-    # up first), and IPOPT solves from the same cold guess.
+def test_a_cold_guess_through_a_sphere_is_solved_by_the_sqps_barrier(sqp50, ipopt50):
+    # Rs = 0.5 lies across the cold guess's path and the unobstructed optimum. The SQP
+    # left spheres out and gave this to IPOPT; its barrier on their rows now ends where
+    # IPOPT does, from the same cold guess.
     sqp50.reset()
     ipopt50.reset()
-    with caplog.at_level(logging.DEBUG, logger="dcnlp_planner.core.solver"):
-        sol = sqp50.solve(paper_request(0.5), warm=False)
+    sol = sqp50.solve(paper_request(0.5), warm=False)
     ref = ipopt50.solve(paper_request(0.5), warm=False)
-    assert "SQP: " in caplog.text
-    assert sol.status == ref.status == "solved" and sol.nlp_solver == "ipopt"
-    assert sol.cost == pytest.approx(ref.cost, rel=1e-9)
+    assert sol.status == ref.status == "solved" and sol.nlp_solver == "sqp"
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-7)
+    assert sol.tf_s == pytest.approx(ref.tf_s, abs=1e-6)
     assert sol.min_clearance_m >= -1e-6
+
+
+def test_an_active_sphere_is_kept_by_the_sqps_barrier_at_ipopts_optimum(sqp50, ipopt50):
+    # Table 2's continuation from Rs = 0 to 0.4 and 0.5: the sphere grows into the last
+    # optimum, so the start is inside it and the new optimum presses on it. IPOPT's warm
+    # barrier took 20-31 iterations here (88-92 at n = 100).
+    ipopt50.reset()
+    previous = ipopt50.solve(paper_request(), warm=False)
+    for radius in (0.4, 0.5):
+        req = paper_request(radius)
+        sol = sqp50.solve_from_start(req, previous.warm_start, warm=True)
+        ref = ipopt50.solve_from_start(req, previous.warm_start, warm=True, fatrop=False)
+        assert sol.status == ref.status == "solved" and sol.nlp_solver == "sqp"
+        assert ref.dcost_dradius[0] > 10.0  # active: J rises with the radius
+        assert sol.cost == pytest.approx(ref.cost, rel=1e-7)
+        assert sol.tf_s == pytest.approx(ref.tf_s, abs=1e-6)
+        assert np.max(np.abs(sol.q - ref.q)) < 1e-5
+        # Its sphere's multipliers are IPOPT's: dJ/dR from them agrees.
+        assert sol.dcost_dradius[0] == pytest.approx(ref.dcost_dradius[0], rel=1e-4)
+        # Independent of the SQP's own test of convergence: IPOPT from its primal-dual
+        # point (the sphere's multipliers included) stops there at once.
+        again = ipopt50.solve_from_start(req, sol.warm_start, warm=True, fatrop=False)
+        assert again.status == "solved" and again.iterations <= 3
+        assert again.cost == pytest.approx(sol.cost, rel=1e-7)
+        previous = ref
 
 
 def test_a_sphere_away_from_the_sqps_plan_keeps_it(sqp50):

@@ -32,6 +32,10 @@ the step of the equality-constrained QP is the SQP step, and it needs no interio
    collocation rows' follow from stationarity in ``z``, the start rows' from stationarity
    in ``x_0``. They are full-step SQP multipliers, so the next step uses the right Hessian.
 
+The obstacle rows are the caller's: its primal-dual barrier (slacks, multipliers, the
+barrier parameter; ``InterceptPlanner._run_sqp``) passes their eliminated Newton terms in
+per stage, which keeps the recursion's structure (``_barrier``), and gets ``J_c dx`` back.
+
 Everything is built from the same stage expressions as the gap-closing NLP and compiled
 with it, so a step is one C call (``newton_step``). Its ``pivot`` output is the smallest
 pivot of the recursion's 3x3 (and ``t_f``) factorisations: not positive means the step is
@@ -86,6 +90,20 @@ class StageLayout:
     n_g: int
 
 
+def _barrier(j_c: ca.SX, hess: ca.SX, grad: ca.SX, sig: ca.SX, r_c: ca.SX
+             ) -> tuple[ca.SX, ca.SX]:
+    """Return a stage's Hessian and gradient with its obstacle rows' barrier terms.
+
+    For rows ``c(v) - s = 0``, ``s >= 0`` with multipliers ``z`` (the primal-dual barrier
+    of IPOPT), eliminating ``ds`` and ``dz`` from the Newton system leaves
+    ``H + J_c^T diag(sig) J_c`` and ``grad - J_c^T r_c`` with ``sig = z / s`` and
+    ``r_c = mu / s - sig (c - s)``; the caller keeps ``s``, ``z`` and ``mu``. Zero ``sig``
+    and ``r_c`` leave the step as it was (no obstacle row in it).
+    """
+    return (hess + ca.mtimes([j_c.T, ca.diag(sig), j_c]),
+            grad - ca.mtimes(j_c.T, r_c))
+
+
 def _condense(e: StageExpressions) -> ca.Function:
     """Stage k's condensed QP data from its values and derivatives: A, B, b, Q, S, R, q, r.
 
@@ -97,11 +115,16 @@ def _condense(e: StageExpressions) -> ca.Function:
     v, f_next = ca.SX.sym("v", n_v), ca.SX.sym("F", 6)
     path_eq, x_next = ca.SX.sym("path_eq", n_eq), ca.SX.sym("x_next", 7)
     jac = ca.SX.sym("jac", fns["jac"].sparsity_out(0))
-    hess = ca.SX.sym("hess", fns["hess"].sparsity_out(0))
-    grad = ca.SX.sym("grad", n_v)
+    hess_in = hess = ca.SX.sym("hess", fns["hess"].sparsity_out(0))
+    grad_in = grad = ca.SX.sym("grad", n_v)
     reg = ca.SX.sym("reg")
+    n_ineq = e.path.shape[0] - n_eq
+    sig, r_c = ca.SX.sym("sig", n_ineq), ca.SX.sym("r_c", n_ineq)
     d_f = -jac[0:6, :]
     d_path = jac[6:6 + n_eq, :]
+    # The obstacle rows' barrier (see _barrier): their Newton terms, after the slacks and
+    # their multipliers are eliminated, are a stage Hessian and gradient term.
+    hess, grad = _barrier(jac[6 + n_eq:, :], hess, grad, sig, r_c)
     p_z = d_path[:, 10:]
     # dz = Z dy + c: the collocation rows of the linearised stage, solved for z.
     zc = -ca.solve(p_z, ca.horzcat(d_path[:, :10], path_eq))
@@ -114,7 +137,7 @@ def _condense(e: StageExpressions) -> ca.Function:
     ab = ca.vertcat(ca.mtimes(d_f, t_mat), ca.horzcat(ca.SX.zeros(1, 6), 1, ca.SX.zeros(1, 3)))
     b = ca.vertcat(f_next + ca.mtimes(d_f, t_vec) - x_next[:6], v[6] - x_next[6])
     return ca.Function(
-        "rti_condense", [v, f_next, path_eq, x_next, jac, hess, grad, reg],
+        "rti_condense", [v, f_next, path_eq, x_next, jac, hess_in, grad_in, reg, sig, r_c],
         [ab[:, :7], ab[:, 7:], b, h_y[:7, :7], h_y[7:, :7], h_y[7:, 7:], g_y[:7], g_y[7:],
          t_mat, t_vec, d_f[:, 10:], p_z,
          ca.vertcat(ca.mmax(ca.fabs(f_next - x_next[:6])), ca.mmax(ca.fabs(path_eq)))])
@@ -155,21 +178,30 @@ def _forward() -> ca.Function:
     return ca.Function("rti_forward", [dx, k_mat, k_rhs, a, b_mat, b], [dx_next, du])
 
 
-def _recover(condense: ca.Function, hess_sparsity: ca.Sparsity) -> ca.Function:
-    """Stage k's full step and its collocation rows' multipliers, from the condensed step."""
+def _recover(e: StageExpressions, condense: ca.Function) -> ca.Function:
+    """Stage k's full step, its collocation rows' multipliers and its obstacle rows' change.
+
+    From the condensed step; the change ``J_c dv`` is what the caller's slacks need.
+    """
     def sym(name: str, output: int) -> ca.SX:
         # The condensing's own sparsity: the solve below is generated for it alone.
         return ca.SX.sym(name, condense.sparsity_out(output))
-    n_v = hess_sparsity.size1()
+    fns, n_eq = e.functions, e.n_path_eq
+    n_v, n_ineq = e.v.shape[0], e.path.shape[0] - e.n_path_eq
     dy, t_mat, t_vec = ca.SX.sym("dy", 10), sym("T", 8), sym("t", 9)
-    hess, grad = ca.SX.sym("H", hess_sparsity), ca.SX.sym("g", n_v)
+    hess, grad = ca.SX.sym("H", fns["hess"].sparsity_out(0)), ca.SX.sym("g", n_v)
+    jac = ca.SX.sym("jac", fns["jac"].sparsity_out(0))
+    sig, r_c = ca.SX.sym("sig", n_ineq), ca.SX.sym("r_c", n_ineq)
     d_fz, p_z, costate = sym("DFz", 10), sym("Pz", 11), ca.SX.sym("lam", 6)
     reg = ca.SX.sym("reg")
+    j_c = jac[6 + n_eq:, :]
+    hess_b, grad_b = _barrier(j_c, hess, grad, sig, r_c)
     dv = ca.mtimes(t_mat, dy) + t_vec
-    stat_z = (ca.mtimes(hess, dv)[10:] + reg * dv[10:] + grad[10:]
+    stat_z = (ca.mtimes(hess_b, dv)[10:] + reg * dv[10:] + grad_b[10:]
               + ca.mtimes(d_fz.T, costate))
-    return ca.Function("rti_recover", [dy, t_mat, t_vec, hess, grad, d_fz, p_z, costate, reg],
-                       [dv, -ca.solve(p_z.T, stat_z)])
+    return ca.Function("rti_recover",
+                       [dy, t_mat, t_vec, hess, grad, jac, sig, r_c, d_fz, p_z, costate, reg],
+                       [dv, -ca.solve(p_z.T, stat_z), ca.mtimes(j_c, dv)])
 
 
 def _columns(mx: ca.MX, n: int) -> list[ca.MX]:
@@ -182,12 +214,15 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
                       w: ca.MX, pm: ca.MX, lam_g: ca.MX) -> list[ca.Function]:
     """Return ``newton_step`` and ``to_gap_multipliers`` over the gap-closing vectors.
 
-    ``newton_step(x, p, lam_g, tf_fixed, tf_value, reg) -> (x', lam_g', lam_tf, pivot,
-    inf_pr)``: one SQP step of the equality-constrained problem (obstacle rows and bounds
-    left out; their multipliers come back zero), with ``t_f`` free or, for ``tf_fixed`` = 1,
-    held at ``tf_value`` (s) with ``lam_tf`` its bound's multiplier; ``reg`` >= 0 adds
-    ``reg |dx|^2 / 2`` to the QP (0 is the Newton step); ``inf_pr`` the largest equality
-    residual before the step.
+    ``newton_step(x, p, lam_g, tf_fixed, tf_value, reg, rho, sig, r_c) -> (x', lam_g',
+    lam_tf, pivot, inf_pr, dc)``: one SQP step of the equality-constrained problem (bounds
+    left out), with ``t_f`` free or, for ``tf_fixed`` = 1, held at ``tf_value`` (s) with
+    ``lam_tf`` its bound's multiplier; ``reg`` >= 0 adds ``reg |dx|^2 / 2`` to the QP (0 is
+    the Newton step); ``rho`` the end penalty; ``inf_pr`` the largest equality residual
+    before the step. The obstacle rows enter through a caller's barrier (see
+    :func:`_barrier`): ``sig`` and ``r_c`` (one column per stage, the rows in stage
+    order), their multipliers in ``lam_g`` (returned unchanged), and ``dc = J_c dx`` their
+    linearised change. Zero ``sig``, ``r_c`` and multipliers leave them out.
     ``to_gap_multipliers(x, p, lam_std, lam_tf) -> lam_g``: the standard layout's row
     multipliers (and ``t_f``'s bound multiplier) as the gap-closing rows'.
     """
@@ -199,8 +234,13 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
     p_stage = pm[12:]
     lam_gaps = ca.reshape(lam_g[lay.gap_rows[0:6, :].ravel(order="F").tolist()], 6, n)
     lam_eqs = ca.reshape(lam_g[lay.path_rows[:n_eq, :].ravel(order="F").tolist()], n_eq, n)
-    # Obstacle rows are inactive where the step is taken: their multipliers are zero.
-    lam_paths = ca.vertcat(lam_eqs, ca.MX.zeros(n_path - n_eq, n))
+    # The obstacle rows' multipliers are the caller's (-z of its barrier; zero for a step
+    # that leaves them out): they enter the Hessian and come back unchanged.
+    obstacle_rows = lay.path_rows[n_eq:, :].ravel(order="F").tolist()
+    lam_obs = ca.reshape(lam_g[obstacle_rows], n_path - n_eq, n)
+    lam_paths = ca.vertcat(lam_eqs, lam_obs)
+    sig = ca.MX.sym("sig", n_path - n_eq, n)
+    r_c = ca.MX.sym("r_c", n_path - n_eq, n)
     fns = e.functions
     f_all = fns["F"].map(n)(big_v, p_stage)
     path_all = fns["path"].map(n)(big_v, p_stage)
@@ -209,7 +249,8 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
     g_all = ca.Function("rti_grad", [e.v], [ca.gradient(e.cost, e.v)]).map(n)(big_v)
     condense = _condense(e)
     reg = ca.MX.sym("reg")
-    cond = condense.map(n)(big_v, f_all, path_all[:n_eq, :], nxt, jac_all, h_all, g_all, reg)
+    cond = condense.map(n)(big_v, f_all, path_all[:n_eq, :], nxt, jac_all, h_all, g_all, reg,
+                           sig, r_c)
     a_all, b_all, bv_all, q_all, s_all, r_all, qv_all, rv_all = cond[:8]
     t_all, tv_all, dfz_all, pz_all, resid = cond[8:]
 
@@ -257,9 +298,10 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
                 for k in range(n)]
     dy_all = ca.horzcat(*[ca.vertcat(dxs[k], dus[k]) for k in range(n)])
     costate_all = ca.horzcat(*costates)
-    recover = _recover(condense, fns["hess"].sparsity_out(0))
-    dv_all, lam_eq_new = recover.map(n)(dy_all, t_all, tv_all, h_all, g_all, dfz_all, pz_all,
-                                        costate_all[:6, :], reg)
+    recover = _recover(e, condense)
+    dv_all, lam_eq_new, dc_all = recover.map(n)(dy_all, t_all, tv_all, h_all, g_all, jac_all,
+                                                sig, r_c, dfz_all, pz_all, costate_all[:6, :],
+                                                reg)
 
     # Stage 0's stationarity in x_0 gives the start rows' multipliers.
     ab0 = ca.horzcat(_columns(a_all, n)[0], _columns(b_all, n)[0])
@@ -278,15 +320,17 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
     lam_new[lay.gap_rows.ravel(order="F").tolist()] = -ca.vec(costate_all)
     lam_new[lay.path_rows[:n_eq, :].ravel(order="F").tolist()] = ca.vec(lam_eq_new)
     lam_new[lay.end_rows.tolist()] = nu
+    if obstacle_rows:
+        lam_new[obstacle_rows] = lam_g[obstacle_rows]
     lam_new[lay.start_rows.tolist()] = -stat0[:6]
     lam_tf = -(ca.mtimes(p0[6, :], dxs[0]) + ca.mtimes(prhs0[6, :], mix))
     pivot = ca.fmin(ca.mmin(pivots), ca.if_else(tf_fixed > 0.5, 1.0, p0[6, 6]))
     inf_pr = ca.fmax(ca.mmax(resid), ca.mmax(ca.fabs(c_val)))
     inf_pr = ca.fmax(inf_pr, ca.mmax(ca.fabs(w[0:6] - pm[0:6])))
-    newton = ca.Function("newton_step", [w, pm, lam_g, tf_fixed, tf_value, reg, rho],
-                         [w_new, lam_new, lam_tf, pivot, inf_pr],
-                         ["x", "p", "lam_g", "tf_fixed", "tf_value", "reg", "rho"],
-                         ["x_next", "lam_g_next", "lam_tf", "pivot", "inf_pr"])
+    newton = ca.Function("newton_step", [w, pm, lam_g, tf_fixed, tf_value, reg, rho, sig, r_c],
+                         [w_new, lam_new, lam_tf, pivot, inf_pr, dc_all],
+                         ["x", "p", "lam_g", "tf_fixed", "tf_value", "reg", "rho", "sig", "r_c"],
+                         ["x_next", "lam_g_next", "lam_tf", "pivot", "inf_pr", "dc"])
     return [newton, _to_gap_multipliers(e, lay, n, w, pm)]
 
 

@@ -69,6 +69,10 @@ NEWTON_MAX_REG = 1.0e-1
 #: iterations on Case 0 and random lobs (measured 2026-12-17); one still going after this
 #: many is left to IPOPT.
 SQP_MAX_ITER = 40
+#: Its cap where the request has spheres (their rows kept by a barrier, see _run_sqp): on
+#: the Table 2 cases it converged in 23-58 iterations from cold guesses and continuations
+#: (measured 2026-12-19), 4-7 ms each at n = 100.
+SQP_BARRIER_MAX_ITER = 60
 #: The SQP's filter line search (Waechter and Biegler's rules, IPOPT's constants): the
 #: sufficient decrease of the infeasibility or of J, the Armijo factor, the switching
 #: exponents, and the smallest step before it gives up.
@@ -101,6 +105,14 @@ _SQP_MAX_RHO = 1e7
 #: A free t_f step that leaves the reach window moves t_f this share of the way to the
 #: bound, or onto it when it is within _SQP_TF_SNAP_S, as a fraction-to-boundary rule does.
 _SQP_TF_SHARE, _SQP_TF_SNAP_S = 0.9, 1e-3
+
+#: The SQP's barrier on the obstacle rows of the request's spheres (IPOPT's monotone rule,
+#: its constants): the first barrier parameter, the slacks' push off zero, the
+#: fraction-to-boundary floor, the barrier decrease (mu <- min(KAPPA mu, mu^THETA)) once the
+#: barrier problem's error is below EPS times mu, and the dual safeguard's factor.
+_BARRIER_MU0, _BARRIER_PUSH, _BARRIER_TAU = 0.1, 1e-2, 0.99
+_BARRIER_MU0_WARM = 1e-5
+_BARRIER_KAPPA, _BARRIER_THETA, _BARRIER_EPS, _BARRIER_SIGMA = 0.2, 1.5, 10.0, 1e10
 
 #: Statuses of a plan that may be sent (:attr:`Solution.usable`): solved, or a real-time
 #: iterate that passed the open-loop check.
@@ -240,12 +252,29 @@ class NewtonKernels:
     to_gap: BufferedFunction       # the standard layout's multipliers as the gap rows'
     constraints: BufferedFunction  # the planner's g(w, p)
     to_standard: BufferedFunction  # the gap rows' multipliers as the standard layout's
+    gap_constraints: BufferedFunction  # the gap-closing form's g(w_gap, p)
+    #: The gap form's obstacle rows (stage by stage, each stage's ordered (path point,
+    #: slot, body part)) and each one's obstacle slot.
+    obstacle_rows: np.ndarray
+    obstacle_slots: np.ndarray
 
 
 def _decayed_reg(last: float) -> float:
     """Return an iteration's first regularisation after ``last`` (the SQP's and updates')."""
     # A third of the last; none (the Newton step) below _SQP_REG_FLOOR.
     return last / 3.0 if last / 3.0 >= _SQP_REG_FLOOR else 0.0
+
+
+def _to_boundary(value: np.ndarray, step: np.ndarray, share: float) -> float:
+    """Return the largest step length in (0, 1] that keeps ``value`` above its share.
+
+    That is ``value + a step >= (1 - share) value`` for the barrier's positive slacks or
+    multipliers (the fraction-to-boundary rule).
+    """
+    falling = step < 0.0
+    if not np.any(falling):
+        return 1.0
+    return float(min(1.0, np.min(-share * value[falling] / step[falling])))
 
 
 def _row_violation(nlp: InterceptNlp, g: np.ndarray) -> float:
@@ -388,11 +417,16 @@ class InterceptPlanner:
                 self._gap = self.nlp.gap_closing()
             if self._gap is not None:
                 fns = self._gap.functions
+                rows = np.flatnonzero(np.isinf(self._gap.ubg))
+                per_stage = rows.size // self.config.segments
+                slots = (np.arange(per_stage) // 3) % max(1, self.config.max_obstacles)
                 self._kernels = NewtonKernels(
                     BufferedFunction(fns["newton_step"]),
                     BufferedFunction(fns["to_gap_multipliers"]),
                     BufferedFunction(self.nlp.constraints),
-                    BufferedFunction(self._gap.multipliers))
+                    BufferedFunction(self._gap.multipliers),
+                    BufferedFunction(fns["nlp_g"]), rows,
+                    np.tile(slots, self.config.segments))
         return self._kernels
 
     def _build_updates(self) -> None:
@@ -546,7 +580,9 @@ class InterceptPlanner:
                                 **self.nlp.solver_options})
             self._capped[max_iter] = solver
         return self._solve_from(request, bounds, self.nlp.zero_multipliers(guess.w), False,
-                                solver=solver, sqp_max_iter=min(max_iter, SQP_MAX_ITER))
+                                solver=solver, sqp_max_iter=min(max_iter, (
+                                    SQP_BARRIER_MAX_ITER if request.obstacles
+                                    else SQP_MAX_ITER)))
 
     def library_plan(self, request: InterceptRequest) -> Solution | None:
         """Return the nearest mapped plan as solved for its own ball, without a solve (~1 ms).
@@ -638,7 +674,7 @@ class InterceptPlanner:
                     start: WarmStart, warm_started: bool, update: bool = False,
                     fallback: bool = True, fatrop: bool = True, solver=None,
                     newton: bool = False, library: bool = False,
-                    sqp_max_iter: int = SQP_MAX_ITER) -> Solution:
+                    sqp_max_iter: int | None = None) -> Solution:
         # Without multipliers a warm start is primal only: IPOPT's default barrier start.
         dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
         # A capped solver given is IPOPT's, by design (solve_capped).
@@ -664,6 +700,7 @@ class InterceptPlanner:
             # parameters within 5 cm) starts next to an optimum, as an update does: Newton
             # steps to convergence, checked as every full plan is (CVODES), where the
             # planner has built its update solvers (the node does at start-up).
+            tried = time.perf_counter()
             run = self._run_newton(w0, p, lbw, ubw, start, self.config.update_max_iter,
                                    regularise=False)
             if run is not None and run[1]["success"]:
@@ -671,30 +708,40 @@ class InterceptPlanner:
                                     start)
                 if done.succeeded:
                     return done
-            spent = run[2] if run is not None else 0.0
+            # A refused try's time is the plan's too (solve_time_s says what it cost).
+            spent = run[2] if run is not None else time.perf_counter() - tried
         if fatrop_update and self._newton is not None:
             # Regularised steps converge linearly: only where a checked iterate may be sent.
+            tried = time.perf_counter()
             run = self._run_newton(w0, p, lbw, ubw, start, self._update_cap,
                                    regularise=iterate)
-            if run is not None:
+            if run is None:
+                spent = time.perf_counter() - tried
+            else:
                 result, stats, spent = run
                 done = self._finish(request, result, stats, spent, warm_started, p, lbw, ubw,
                                     tf_bounds, start, check, accept_iterate=iterate)
                 if done.usable:
                     return done
                 LOG.debug("the Newton update ended %s; solving it with fatrop", done.status)
-        if self._sqp and not update and (not dual or library):
+        if self._sqp and not update and (not dual or library or request.obstacles):
             # IPOPT below is the fallback, from the same start: the SQP's point is refused
             # where it did not converge or ends outside a bound or inside a sphere. A
-            # capped candidate (solve_capped) caps the SQP too.
-            run = self._run_sqp(w0, p, lbw, ubw, start if dual else None, sqp_max_iter)
+            # capped candidate (solve_capped) caps the SQP too. A primal-dual start with
+            # spheres (a continuation, a re-plan beside one) is the SQP's as well: IPOPT's
+            # small warm barrier took 88-92 iterations where a growing sphere became active.
+            cap = (sqp_max_iter if sqp_max_iter is not None else
+                   SQP_BARRIER_MAX_ITER if request.obstacles else SQP_MAX_ITER)
+            tried = time.perf_counter()
+            run = self._run_sqp(w0, p, lbw, ubw, start if dual else None, cap,
+                                len(request.obstacles))
             if run is not None:
                 done = self._finish(request, *run, warm_started, p, lbw, ubw, tf_bounds,
                                     start, check)
                 if done.succeeded:
                     return done
                 LOG.debug("the SQP's plan is %s; solving with IPOPT", done.status)
-            spent += run[2] if run is not None else 0.0
+            spent += run[2] if run is not None else time.perf_counter() - tried
         if fatrop_update or (self._fatrop_all and not capped):
             result, stats, took = self._run_fatrop(w0, p, lbw, ubw, warm_started,
                                                    fatrop_update)
@@ -790,15 +837,18 @@ class InterceptPlanner:
         held = None if abs(lam_tf) <= inactive else (tf_lo if lam_tf < 0 else tf_hi)
         x = w0[gap.to_gap]
         (lam,) = to_gap(x, p, start.lam_g, lam_tf)
+        # The steps leave the obstacle rows out: no barrier, and no curvature of theirs.
+        no_barrier = np.zeros(kernels.obstacle_rows.size)
+        lam[kernels.obstacle_rows] = 0.0
         converged, done, moved, g = False, 0, math.inf, None
         rho, reg_last = END_PENALTY, 0.0
         for done in range(1, max_iter + 1):
             reg = _decayed_reg(reg_last)
             for _ in range(2):  # at most one change of t_f's active set per step
                 while True:
-                    x_new, lam_new, out_tf, out_pivot, out_inf = step(
+                    x_new, lam_new, out_tf, out_pivot, out_inf, _ = step(
                         x, p, lam, 0.0 if held is None else 1.0,
-                        0.0 if held is None else held, reg, rho)
+                        0.0 if held is None else held, reg, rho, no_barrier, no_barrier)
                     new_lam_tf, pivot, inf_pr = (float(v[0])
                                                  for v in (out_tf, out_pivot, out_inf))
                     if pivot > 0.0:
@@ -880,11 +930,18 @@ class InterceptPlanner:
                 "lam_x": lam_w, "lam_g": lam_g, "g_std": g}
 
     def _run_sqp(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
-                 start: WarmStart | None = None,
-                 max_iter: int = SQP_MAX_ITER) -> tuple[dict, dict, float] | None:
+                 start: WarmStart | None = None, max_iter: int = SQP_MAX_ITER,
+                 obstacles: int = 0) -> tuple[dict, dict, float] | None:
         """Solve from ``w0`` by our SQP; None where it does not converge.
 
         Its multipliers start at zero, or at ``start``'s (a mapped plan's) where given.
+        ``obstacles``: how many of the NLP's slots hold the request's spheres. Their rows
+        ``c >= 0`` are kept by IPOPT's primal-dual barrier: slacks ``s`` and multipliers
+        ``z`` held here, their Newton terms eliminated into each stage's Hessian and
+        gradient inside the step (:func:`dcnlp_planner.core.rti._barrier`), the slacks kept
+        positive by a fraction-to-boundary rule, the filter on the barrier objective, and
+        the barrier parameter decreased by IPOPT's monotone rule. The parked slots' rows
+        are left out, so a request without spheres takes the same steps as before.
 
         Each iteration is one compiled Newton step (:mod:`dcnlp_planner.core.rti`), made a
         descent step where it is not one by a primal regularisation (IPOPT's inertia
@@ -892,7 +949,7 @@ class InterceptPlanner:
         filter line search on J and the equality rows' l1 violation (IPOPT's rules, without
         its restoration phase). ``t_f`` keeps to its reach window as in :meth:`_run_newton`,
         approaching a bound by :data:`_SQP_TF_SHARE` of the way. The step leaves the other
-        inequalities out, so a result that crosses a bound or enters a sphere is refused
+        other inequalities out, so a result that crosses a bound is refused
         (None): its caller solves with IPOPT instead, as it does when the line search or the
         regularisation gives up, or :data:`SQP_MAX_ITER` or the config's ``max_iter`` or
         ``max_cpu_time_s`` is reached.
@@ -913,6 +970,15 @@ class InterceptPlanner:
             (g,) = kernels.constraints(x[gap.from_gap], p)
             return float(np.abs(g[eq] - nlp.lbg[eq]).sum()), g
 
+        # The barrier's rows (gap layout) and their place among all the obstacle rows.
+        chosen = np.flatnonzero(kernels.obstacle_slots < obstacles)
+        rows_c = kernels.obstacle_rows[chosen]
+        sig_all, r_all = (np.zeros(kernels.obstacle_rows.size) for _ in range(2))
+
+        def rows_at(x: np.ndarray) -> np.ndarray:
+            """Return the barrier's rows c(x) (m^2), of the gap form the step linearises."""
+            return kernels.gap_constraints(x, p)[0][rows_c] if rows_c.size else rows_c
+
         began, cpu = time.perf_counter(), time.process_time()
         # The solver limits bind it as they bind IPOPT (which then reports them).
         max_iter = min(max_iter, cfg.max_iter)
@@ -922,6 +988,19 @@ class InterceptPlanner:
         else:
             lam = np.zeros(gap.lbg.size)
         (theta_x, g_x), cost_x = theta(x), cost(x)
+        # Barrier: slacks pushed off zero as IPOPT pushes them, and its first multipliers
+        # (1). From a primal-dual start that clears every sphere (an optimum's neighbour):
+        # IPOPT's warm barrier and multipliers on its central path. A primal-dual start
+        # keeps its own multipliers (z = -lam) where they are larger.
+        c_x = rows_at(x)
+        s_x = np.maximum(c_x, _BARRIER_PUSH * np.maximum(1.0, np.abs(c_x)))
+        warm = start is not None and rows_c.size > 0 and float(np.min(c_x)) > 0.0
+        mu = 0.0 if not rows_c.size else _BARRIER_MU0_WARM if warm else _BARRIER_MU0
+        z_x = mu / s_x if warm else np.ones(rows_c.size)
+        if start is not None:
+            z_x = np.maximum(z_x, -lam[rows_c])
+        theta_x += float(np.abs(c_x - s_x).sum())
+        phi_x = cost_x - mu * float(np.log(s_x).sum())
         theta_max = 1e4 * max(1.0, theta_x)
         filter_pts: list[tuple[float, float]] = []
         # A closed window (solve_fixed_time) holds t_f from the start, for good.
@@ -935,11 +1014,16 @@ class InterceptPlanner:
                 return None
             reg = _decayed_reg(reg_last)
             target, changes = None, 0
+            if rows_c.size:
+                sig = z_x / s_x
+                sig_all[chosen] = sig
+                r_all[chosen] = mu / s_x - sig * (c_x - s_x)
+                lam[rows_c] = -z_x
             while True:
                 fixed = held if held is not None else target
-                x_new, lam_new, out_tf, out_pivot, out_inf = kernels.step(
+                x_new, lam_new, out_tf, out_pivot, out_inf, dc = kernels.step(
                     x, p, lam, 0.0 if fixed is None else 1.0, 0.0 if fixed is None else fixed,
-                    reg, rho)
+                    reg, rho, sig_all, r_all)
                 pivot, inf_pr = float(out_pivot[0]), float(out_inf[0])
                 if not (pivot > 0.0 and np.all(np.isfinite(x_new))):
                     if rho < _SQP_MAX_RHO:
@@ -977,17 +1061,32 @@ class InterceptPlanner:
             d_w = d[gap.from_gap]
             d_cost = (float(x[6]) / n * float(tau @ d_w[tau_cols])
                       + 0.5 / n * float(tau @ tau) * float(d[6]))
-            alpha, accepted, f_type = 1.0, False, False
+            alpha_max, alpha_z = 1.0, 1.0
+            if rows_c.size:
+                ds = dc[chosen] + (c_x - s_x)
+                dz = mu / s_x - z_x - sig * ds
+                d_cost -= mu * float((ds / s_x).sum())
+                # Fraction to the boundary: the slacks and multipliers stay positive.
+                share = max(_BARRIER_TAU, 1.0 - mu)
+                alpha_max = _to_boundary(s_x, ds, share)
+                alpha_z = _to_boundary(z_x, dz, share)
+            alpha, accepted, f_type = alpha_max, False, False
             while alpha >= _SQP_MIN_STEP:
                 trial = x + alpha * d
                 (theta_t, g_t), cost_t = theta(trial), cost(trial)
+                phi_t = cost_t
+                if rows_c.size:
+                    s_t = s_x + alpha * ds
+                    c_t = rows_at(trial)
+                    theta_t += float(np.abs(c_t - s_t).sum())
+                    phi_t -= mu * float(np.log(s_t).sum())
                 if theta_t <= theta_max and not any(
-                        theta_t >= ft and cost_t >= fc for ft, fc in filter_pts):
+                        theta_t >= ft and phi_t >= fc for ft, fc in filter_pts):
                     f_type = (d_cost < 0.0 and alpha * (-d_cost) ** _SQP_S_PHI
                               > theta_x ** _SQP_S_THETA)
-                    accepted = (cost_t <= cost_x + _SQP_ETA * alpha * d_cost if f_type else
+                    accepted = (phi_t <= phi_x + _SQP_ETA * alpha * d_cost if f_type else
                                 theta_t <= (1.0 - _SQP_GAMMA) * theta_x
-                                or cost_t <= cost_x - _SQP_GAMMA * theta_x)
+                                or phi_t <= phi_x - _SQP_GAMMA * theta_x)
                 if accepted:
                     break
                 alpha *= 0.5
@@ -995,14 +1094,33 @@ class InterceptPlanner:
                 LOG.debug("SQP: the line search found no acceptable step at iteration %d", done)
                 return None
             if not f_type:
-                filter_pts.append(((1.0 - _SQP_GAMMA) * theta_x, cost_x - _SQP_GAMMA * theta_x))
+                filter_pts.append(((1.0 - _SQP_GAMMA) * theta_x, phi_x - _SQP_GAMMA * theta_x))
             moved = float(np.max(np.abs(alpha * d)))
-            x, lam, theta_x, g_x, cost_x = trial, lam_new, theta_t, g_t, cost_t
+            x, lam, theta_x, g_x, cost_x, phi_x = trial, lam_new, theta_t, g_t, cost_t, phi_t
             lam_tf = float(out_tf[0]) if held is not None else 0.0
             scale = 1.0 + float(np.max(np.abs(x)))
+            if rows_c.size:
+                s_x, c_x = s_t, c_t
+                # IPOPT's safeguard keeps each multiplier within a factor of mu / s.
+                z_x = np.clip(z_x + alpha_z * dz, mu / (_BARRIER_SIGMA * s_x),
+                              _BARRIER_SIGMA * mu / s_x)
+                mu_floor = cfg.tol / (_BARRIER_EPS + 1.0)
+                # IPOPT's error of the barrier problem, with the step for its dual part
+                # (a Newton step's length is of the order of the stationarity residual).
+                error = max(float(np.max(np.abs(d))) / scale,
+                            float(np.max(np.abs(g_x[eq] - nlp.lbg[eq]))),
+                            float(np.max(np.abs(c_x - s_x))),
+                            float(np.max(np.abs(s_x * z_x - mu))))
+                if mu > mu_floor and error <= _BARRIER_EPS * mu and alpha == 1.0:
+                    mu = max(mu_floor, min(_BARRIER_KAPPA * mu, mu ** _BARRIER_THETA))
+                    phi_x = cost_x - mu * float(np.log(s_x).sum())
+                    filter_pts = []
+                    continue
+                if mu > mu_floor:
+                    continue
             # A full, unregularised step this small from a point this feasible is Newton's
             # last: its KKT residual is of the order of the step squared.
-            if (alpha == 1.0 and reg == 0.0 and inf_pr <= 1e2 * cfg.tol
+            if (alpha == alpha_max and reg == 0.0 and inf_pr <= 1e2 * cfg.tol
                     and moved <= NEWTON_FINAL_STEP * scale
                     and _row_violation(nlp, g_x) <= cfg.tol):
                 converged = True
@@ -1010,6 +1128,8 @@ class InterceptPlanner:
         if not converged:
             LOG.debug("SQP: not converged after %d iterations", done)
             return None
+        if rows_c.size:
+            lam[rows_c] = -z_x
         result = self._step_result(x, lam, lam_tf, p, lbw, ubw, g_x, "SQP")
         if result is None:
             return None

@@ -314,10 +314,11 @@ def _newton_step_time(planner: InterceptPlanner, repeats: int = 200) -> float:
     p = planner.parameter_vector(sol.request)
     x = sol.warm_start.w[gap.to_gap]
     (lam,) = kernels.to_gap(x, p, sol.warm_start.lam_g, 0.0)
+    no_barrier = np.zeros(kernels.obstacle_rows.size)
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        kernels.step(x, p, lam, 0.0, 0.0, 0.0, END_PENALTY)
+        kernels.step(x, p, lam, 0.0, 0.0, 0.0, END_PENALTY, no_barrier, no_barrier)
         times.append(time.perf_counter() - t)
     return statistics.median(times)
 
