@@ -78,8 +78,14 @@ def test_table_reports_every_figure():
            "cold_sqp_solver": "sqp", "fixed_tf_sqp_s": 0.04, "fixed_tf_sqp_cost": 31.0651,
            "fixed_tf_sqp_iterations": 13, "lobs_sqp_count": 12, "lobs_sqp_by_sqp": 10,
            "lobs_sqp_solved": 12, "lobs_ipopt_solved": 11, "lobs_sqp_lower": 4,
-           "lobs_sqp_higher": 1, "lobs_sqp_s": 0.06, "lobs_ipopt_s": None}
+           "lobs_sqp_higher": 1, "lobs_sqp_s": 0.06, "lobs_ipopt_s": None,
+           "sweep_sqp_s": 4.0, "sweep_sqp_all_solved": True, "sweep_sqp_by_sqp": 7,
+           "sweep_sqp_cost_gap_max": 2e-9, "cold_active_obstacle_sqp_s": 0.2,
+           "cold_active_obstacle_sqp_cost": 38.3055, "cold_active_obstacle_sqp_solver": "sqp"}
     text = table(res)
+    assert "| Table 2 sweep by the SQP (spheres by its barrier) | 4000.0 ms | all solved: True, " \
+        "7 of 11 by the SQP, J within 2.0e-09 of IPOPT's |" in text
+    assert "| ours cold by the SQP, Rs = 0.5 | 200.0 ms | J = 38.3055 (sqp) |" in text
     assert "ours 20.0x faster (100 ms)" in text and "J = 38.3000, t_f = 0.5870 s" in text
     assert "ours 1.3x slower (80 ms)" in text and "23 iterations (not converged)" in text
     assert "| peer: Drake, started from our optimum | n/a | drake failed (exit 1): boom |" in text

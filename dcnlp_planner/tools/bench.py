@@ -454,6 +454,11 @@ def run(quick: bool = False, progress=print) -> dict:
     out["cold_active_obstacle_s"] = active.solve_time_s
     out["cold_active_obstacle_cost"] = active.cost
     out["cold_active_obstacle_intercept_error_m"] = active.intercept_error_m
+    # The same by the SQP, whose barrier keeps the sphere (IPOPT where it gives up).
+    active_sqp = sqp.solve(paper_request(0.5), warm=False)
+    out["cold_active_obstacle_sqp_s"] = active_sqp.solve_time_s
+    out["cold_active_obstacle_sqp_cost"] = active_sqp.cost
+    out["cold_active_obstacle_sqp_solver"] = active_sqp.nlp_solver
 
     progress("ours, warm re-plans (release moved 1-5 cm) ...")
     warms = _warm_replans(planner, case0, 5 if quick else 40)
@@ -540,6 +545,14 @@ def run(quick: bool = False, progress=print) -> dict:
     out["sweep_all_solved"] = all(c.solution.succeeded for c in cases)
     steps = [c.solution.solve_time_s for c in cases[1:]]
     out["warm_next_rs_s"] = statistics.median(steps)
+    progress("ours, Table 2 sweep end to end by the SQP (the node's solver) ...")
+    t = time.perf_counter()
+    cases_sqp = run_sweep(sqp.config, planner=sqp)
+    out["sweep_sqp_s"] = time.perf_counter() - t
+    out["sweep_sqp_all_solved"] = all(c.solution.succeeded for c in cases_sqp)
+    out["sweep_sqp_by_sqp"] = sum(c.solution.nlp_solver == "sqp" for c in cases_sqp)
+    out["sweep_sqp_cost_gap_max"] = max(abs(a.solution.cost - b.solution.cost)
+                                        for a, b in zip(cases, cases_sqp))
 
     progress("node: release -> JointTrajectory through planner_node ...")
     try:
@@ -575,7 +588,7 @@ def node_update_figures(throws: int) -> dict:
 
 
 TARGETS = (("cold_sqp_s", 0.030), ("warm_s", 0.003), ("rti_s", 0.001), ("rti_s_p99", 0.002),
-           ("sweep_s", 0.3), ("node_p99_s", 0.020), ("node_update_p99_s", 0.010),
+           ("sweep_sqp_s", 0.3), ("node_p99_s", 0.020), ("node_update_p99_s", 0.010),
            ("node_rss_mb", 300.0), ("startup_s", 10.0), ("startup_cached_s", 2.0))
 #: Figures to reach at least: against the peers (issue 12), and updates a second (issue 11).
 MIN_TARGETS = (("speedup_vs_drake", 50.0), ("speedup_vs_crocoddyl", 1.0),
@@ -660,6 +673,9 @@ def table(res: dict) -> str:
         ("lever: fatrop cold, Case 0", fmt("fatrop_cold_s"),
          f"J = {res['fatrop_cold_cost']:.4f}, {res['fatrop_cold_iterations']} iterations",
          f"{res['baseline_cold_s'] / res['fatrop_cold_s']:.1f}x"),
+        ("ours cold by the SQP, Rs = 0.5", fmt("cold_active_obstacle_sqp_s"),
+         f"J = {res.get('cold_active_obstacle_sqp_cost', math.nan):.4f} "
+         f"({res.get('cold_active_obstacle_sqp_solver')})", ""),
         ("lever: fatrop cold, Rs = 0.5", fmt("fatrop_cold_active_obstacle_s"),
          f"J = {res['fatrop_cold_active_obstacle_cost']:.4f}", ""),
         ("lever: fatrop warm, release moved 1-5 cm", fmt("fatrop_warm_s"), "", ""),
@@ -691,6 +707,10 @@ def table(res: dict) -> str:
         ("open-loop check, n = 100: CVODES / fixed-step RK4 (updates)",
          f"{fmt('check_cvodes_s')} / {fmt('check_rk4_s')}", "", ""),
         ("Table 2 sweep, 11 cases", fmt("sweep_s"), f"all solved: {res['sweep_all_solved']}",
+         ""),
+        ("Table 2 sweep by the SQP (spheres by its barrier)", fmt("sweep_sqp_s"),
+         f"all solved: {res.get('sweep_sqp_all_solved')}, {res.get('sweep_sqp_by_sqp')} of 11 "
+         f"by the SQP, J within {res.get('sweep_sqp_cost_gap_max', math.nan):.1e} of IPOPT's",
          ""),
         ("node release -> trajectory p50 / p99",
          f"{fmt('node_p50_s')} / {fmt('node_p99_s')}", "", ""),
