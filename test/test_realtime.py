@@ -436,3 +436,39 @@ def test_an_update_on_the_edge_of_the_reach_is_a_regularised_newton_iterate(monk
     monkeypatch.setattr(solver_module, "NEWTON_MAX_REG", 0.0)
     plain = planner.solve_from_start(spliced, guess, warm=True, update=True, fallback=False)
     assert plain.nlp_solver != "newton"
+
+
+@pytest.mark.parametrize("iterations", [3, 0])
+def test_an_update_beside_an_active_sphere_is_newtons_kept_clear_by_its_barrier(iterations):
+    """The paper's drop at n = 30 with Table 2's Rs = 0.5 sphere, seen 10 ms later.
+
+    The plan in force presses on the sphere (dJ/dR = 51), so the update's start has an
+    active sphere row. Those went to fatrop (or IPOPT); the Newton steps now keep the rows
+    by the SQP's barrier: with the node's 3 steps an iterate within 1 % of IPOPT's J that
+    clears the sphere by about its margin, converged (``update_iterations`` 0) IPOPT's
+    optimum, the sphere's multipliers included (measured 2026-12-19: 0.19 % and 1.4e-8).
+    """
+    cfg = PlannerConfig(segments=30, max_obstacles=1, clearance_m=0.02,
+                        update_iterations=iterations)
+    planner = InterceptPlanner(cfg)
+    free = planner.solve(paper_request(), warm=False)
+    first = planner.solve_from_start(paper_request(0.5), free.warm_start, warm=True)
+    assert first.status == "solved" and first.dcost_dradius[0] > 10.0
+    ball = paper_request().release.advanced(0.01)
+    req = InterceptRequest(ball, paper_request(0.5).obstacles, tuple(state_at(first, 0.01)))
+    guess = shifted_guess(planner.nlp, first, 0.01)
+    upd = planner.solve_from_start(req, guess, warm=True, update=True)
+    ref = planner.solve_from_start(req, guess, warm=True, fatrop=False)  # IPOPT converged
+    assert ref.status == "solved" and ref.nlp_solver == "ipopt"
+    assert upd.nlp_solver == "newton"
+    assert upd.min_clearance_m > 0.01  # the 0.02 m margin, less the discretisation's
+    if iterations:
+        assert upd.status == "iterated" and upd.iterations == 3
+        assert upd.cost == pytest.approx(ref.cost, rel=1e-2)
+        assert upd.dcost_dradius[0] == pytest.approx(ref.dcost_dradius[0], rel=0.2)
+    else:
+        assert upd.status == "solved"
+        assert upd.cost == pytest.approx(ref.cost, rel=1e-7)
+        assert upd.tf_s == pytest.approx(ref.tf_s, abs=1e-6)
+        assert np.max(np.abs(upd.q - ref.q)) < 1e-6
+        assert upd.dcost_dradius[0] == pytest.approx(ref.dcost_dradius[0], rel=1e-5)

@@ -31,6 +31,7 @@ import time
 import casadi as ca
 import numpy as np
 
+from dcnlp_planner.core.barrier import ObstacleBarrier
 from dcnlp_planner.core.compiled import BufferedFunction
 from dcnlp_planner.core.guess import cold_guess
 from dcnlp_planner.core.library import SolutionLibrary
@@ -105,14 +106,6 @@ _SQP_MAX_RHO = 1e7
 #: A free t_f step that leaves the reach window moves t_f this share of the way to the
 #: bound, or onto it when it is within _SQP_TF_SNAP_S, as a fraction-to-boundary rule does.
 _SQP_TF_SHARE, _SQP_TF_SNAP_S = 0.9, 1e-3
-
-#: The SQP's barrier on the obstacle rows of the request's spheres (IPOPT's monotone rule,
-#: its constants): the first barrier parameter, the slacks' push off zero, the
-#: fraction-to-boundary floor, the barrier decrease (mu <- min(KAPPA mu, mu^THETA)) once the
-#: barrier problem's error is below EPS times mu, and the dual safeguard's factor.
-_BARRIER_MU0, _BARRIER_PUSH, _BARRIER_TAU = 0.1, 1e-2, 0.99
-_BARRIER_MU0_WARM = 1e-5
-_BARRIER_KAPPA, _BARRIER_THETA, _BARRIER_EPS, _BARRIER_SIGMA = 0.2, 1.5, 10.0, 1e10
 
 #: Statuses of a plan that may be sent (:attr:`Solution.usable`): solved, or a real-time
 #: iterate that passed the open-loop check.
@@ -263,18 +256,6 @@ def _decayed_reg(last: float) -> float:
     """Return an iteration's first regularisation after ``last`` (the SQP's and updates')."""
     # A third of the last; none (the Newton step) below _SQP_REG_FLOOR.
     return last / 3.0 if last / 3.0 >= _SQP_REG_FLOOR else 0.0
-
-
-def _to_boundary(value: np.ndarray, step: np.ndarray, share: float) -> float:
-    """Return the largest step length in (0, 1] that keeps ``value`` above its share.
-
-    That is ``value + a step >= (1 - share) value`` for the barrier's positive slacks or
-    multipliers (the fraction-to-boundary rule).
-    """
-    falling = step < 0.0
-    if not np.any(falling):
-        return 1.0
-    return float(min(1.0, np.min(-share * value[falling] / step[falling])))
 
 
 def _row_violation(nlp: InterceptNlp, g: np.ndarray) -> float:
@@ -702,7 +683,7 @@ class InterceptPlanner:
             # planner has built its update solvers (the node does at start-up).
             tried = time.perf_counter()
             run = self._run_newton(w0, p, lbw, ubw, start, self.config.update_max_iter,
-                                   regularise=False)
+                                   regularise=False, obstacles=len(request.obstacles))
             if run is not None and run[1]["success"]:
                 done = self._finish(request, *run, warm_started, p, lbw, ubw, tf_bounds,
                                     start)
@@ -714,7 +695,7 @@ class InterceptPlanner:
             # Regularised steps converge linearly: only where a checked iterate may be sent.
             tried = time.perf_counter()
             run = self._run_newton(w0, p, lbw, ubw, start, self._update_cap,
-                                   regularise=iterate)
+                                   regularise=iterate, obstacles=len(request.obstacles))
             if run is None:
                 spent = time.perf_counter() - tried
             else:
@@ -791,7 +772,8 @@ class InterceptPlanner:
         lbw, ubw = self.nlp.bounds(bounds, self.config.torque_limit_nm,
                                    self.config.velocity_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
-        run = (self._run_newton(w0, p, lbw, ubw, start, iterations)
+        run = (self._run_newton(w0, p, lbw, ubw, start, iterations,
+                                obstacles=len(request.obstacles))
                if self._newton is not None else None)
         if run is None:
             run = self._run_fatrop(w0, p, lbw, ubw, True, solver=solver, max_iter=iterations)
@@ -801,12 +783,12 @@ class InterceptPlanner:
                        start="warm")
 
     def _run_newton(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
-                    start: WarmStart, max_iter: int,
-                    regularise: bool = True) -> tuple[dict, dict, float] | None:
+                    start: WarmStart, max_iter: int, regularise: bool = True,
+                    obstacles: int = 0) -> tuple[dict, dict, float] | None:
         """At most ``max_iter`` of our Newton steps from ``start``; None where they do not apply.
 
-        They apply from a primal-dual start with no inequality active (see
-        :data:`NEWTON_INACTIVE_MULTIPLIER`) but ``t_f``'s bounds, while every step's
+        They apply from a primal-dual start with no bound active (see
+        :data:`NEWTON_INACTIVE_MULTIPLIER`) but ``t_f``'s, while every step's
         factorisation is positive definite (with ``regularise``, a step whose
         factorisation is not is regularised into a descent step, up to
         :data:`NEWTON_MAX_REG`: for updates whose checked iterates may be sent; where the
@@ -815,6 +797,11 @@ class InterceptPlanner:
         ``t_f`` is an active set of one: held at the bound its multiplier says is active,
         released when the multiplier changes sign, and held at a bound that a free step
         would cross. The result is in the planner's layout, as fatrop's.
+
+        A start with an active sphere (of the ``obstacles`` occupied slots) keeps the
+        spheres' rows by the SQP's barrier (:mod:`dcnlp_planner.core.barrier`) from its own
+        multipliers and a warm barrier parameter, each step cut to the fraction-to-boundary
+        length; without one they are left out, and the result is checked against them.
         """
         kernels = self._newton
         step, to_gap, constraints = kernels.step, kernels.to_gap, kernels.constraints
@@ -825,11 +812,11 @@ class InterceptPlanner:
         # (the start state's), which sent a twentieth of the updates to fatrop.
         bounded = np.isfinite(lbw[:-1]) | np.isfinite(ubw[:-1])
         if (start.lam_g.shape != (nlp.n_g,)
-                or np.max(np.abs(start.lam_w[:-1][bounded]), initial=0.0) > inactive
-                or (obstacle_rows.size and np.max(np.abs(start.lam_g[obstacle_rows]))
-                    > inactive)):
-            LOG.debug("no Newton update: the start has an active bound or sphere")
+                or np.max(np.abs(start.lam_w[:-1][bounded]), initial=0.0) > inactive):
+            LOG.debug("no Newton update: the start has an active bound")
             return None
+        sphere = bool(obstacle_rows.size) and float(
+            np.max(np.abs(start.lam_g[obstacle_rows]))) > inactive
         began = time.perf_counter()
         tf_lo, tf_hi = float(lbw[-1]), float(ubw[-1])
         lam_tf = float(start.lam_w[-1])
@@ -837,18 +824,23 @@ class InterceptPlanner:
         held = None if abs(lam_tf) <= inactive else (tf_lo if lam_tf < 0 else tf_hi)
         x = w0[gap.to_gap]
         (lam,) = to_gap(x, p, start.lam_g, lam_tf)
-        # The steps leave the obstacle rows out: no barrier, and no curvature of theirs.
-        no_barrier = np.zeros(kernels.obstacle_rows.size)
+        barrier = ObstacleBarrier(kernels, p, obstacles if sphere else 0, x, lam, True,
+                                  self.config.tol)
+        if sphere and not barrier.on:
+            LOG.debug("no Newton update: the start has an active sphere in no occupied slot")
+            return None
+        # Rows the steps leave out have no multiplier, and no curvature of theirs.
         lam[kernels.obstacle_rows] = 0.0
         converged, done, moved, g = False, 0, math.inf, None
         rho, reg_last = END_PENALTY, 0.0
         for done in range(1, max_iter + 1):
             reg = _decayed_reg(reg_last)
+            sig_all, r_all = barrier.terms(lam)
             for _ in range(2):  # at most one change of t_f's active set per step
                 while True:
-                    x_new, lam_new, out_tf, out_pivot, out_inf, _ = step(
+                    x_new, lam_new, out_tf, out_pivot, out_inf, dc = step(
                         x, p, lam, 0.0 if held is None else 1.0,
-                        0.0 if held is None else held, reg, rho, no_barrier, no_barrier)
+                        0.0 if held is None else held, reg, rho, sig_all, r_all)
                     new_lam_tf, pivot, inf_pr = (float(v[0])
                                                  for v in (out_tf, out_pivot, out_inf))
                     if pivot > 0.0:
@@ -880,10 +872,18 @@ class InterceptPlanner:
                 LOG.debug("no Newton update: step %d is not one toward a minimum (pivot %.3g)",
                           done, pivot)
                 return None  # fatrop's inertia correction is
+            # The slacks stay positive: a step cut short moves the multipliers as far.
+            alpha, _ = barrier.direction(dc)
+            if alpha < 1.0:
+                x_new = x + alpha * (x_new - x)
+                lam_new = lam + alpha * (lam_new - lam)
+            barrier.accept(barrier.trial(alpha, x_new)[2])
             moved = float(np.max(np.abs(x_new - x)))
             x, lam, g, reg_last = x_new, lam_new, None, reg
             lam_tf = new_lam_tf if held is not None else 0.0
             scale = 1.0 + float(np.max(np.abs(x)))
+            if barrier.lower(moved / scale, inf_pr, alpha == 1.0) or not barrier.settled:
+                continue
             if moved <= NEWTON_STEP_TOL * scale and inf_pr <= self.config.tol:
                 converged = True
                 break
@@ -894,7 +894,8 @@ class InterceptPlanner:
                 if _row_violation(nlp, g) <= self.config.tol:
                     converged = True
                     break
-        result = self._step_result(x, lam, lam_tf, p, lbw, ubw, g, "no Newton update")
+        result = self._step_result(x, barrier.multipliers(lam), lam_tf, p, lbw, ubw, g,
+                                   "no Newton update")
         if result is None:
             return None
         stats = {"success": converged, "iter_count": done, "solver": "newton",
@@ -948,7 +949,7 @@ class InterceptPlanner:
         correction: the step's recursion must be positive definite) and accepted by a
         filter line search on J and the equality rows' l1 violation (IPOPT's rules, without
         its restoration phase). ``t_f`` keeps to its reach window as in :meth:`_run_newton`,
-        approaching a bound by :data:`_SQP_TF_SHARE` of the way. The step leaves the other
+        approaching a bound by :data:`_SQP_TF_SHARE` of the way. The step leaves the
         other inequalities out, so a result that crosses a bound is refused
         (None): its caller solves with IPOPT instead, as it does when the line search or the
         regularisation gives up, or :data:`SQP_MAX_ITER` or the config's ``max_iter`` or
@@ -970,15 +971,6 @@ class InterceptPlanner:
             (g,) = kernels.constraints(x[gap.from_gap], p)
             return float(np.abs(g[eq] - nlp.lbg[eq]).sum()), g
 
-        # The barrier's rows (gap layout) and their place among all the obstacle rows.
-        chosen = np.flatnonzero(kernels.obstacle_slots < obstacles)
-        rows_c = kernels.obstacle_rows[chosen]
-        sig_all, r_all = (np.zeros(kernels.obstacle_rows.size) for _ in range(2))
-
-        def rows_at(x: np.ndarray) -> np.ndarray:
-            """Return the barrier's rows c(x) (m^2), of the gap form the step linearises."""
-            return kernels.gap_constraints(x, p)[0][rows_c] if rows_c.size else rows_c
-
         began, cpu = time.perf_counter(), time.process_time()
         # The solver limits bind it as they bind IPOPT (which then reports them).
         max_iter = min(max_iter, cfg.max_iter)
@@ -988,19 +980,9 @@ class InterceptPlanner:
         else:
             lam = np.zeros(gap.lbg.size)
         (theta_x, g_x), cost_x = theta(x), cost(x)
-        # Barrier: slacks pushed off zero as IPOPT pushes them, and its first multipliers
-        # (1). From a primal-dual start that clears every sphere (an optimum's neighbour):
-        # IPOPT's warm barrier and multipliers on its central path. A primal-dual start
-        # keeps its own multipliers (z = -lam) where they are larger.
-        c_x = rows_at(x)
-        s_x = np.maximum(c_x, _BARRIER_PUSH * np.maximum(1.0, np.abs(c_x)))
-        warm = start is not None and rows_c.size > 0 and float(np.min(c_x)) > 0.0
-        mu = 0.0 if not rows_c.size else _BARRIER_MU0_WARM if warm else _BARRIER_MU0
-        z_x = mu / s_x if warm else np.ones(rows_c.size)
-        if start is not None:
-            z_x = np.maximum(z_x, -lam[rows_c])
-        theta_x += float(np.abs(c_x - s_x).sum())
-        phi_x = cost_x - mu * float(np.log(s_x).sum())
+        barrier = ObstacleBarrier(kernels, p, obstacles, x, lam, start is not None, cfg.tol)
+        theta_x += float(np.abs(barrier.c - barrier.s).sum())
+        phi_x = cost_x + barrier.objective()
         theta_max = 1e4 * max(1.0, theta_x)
         filter_pts: list[tuple[float, float]] = []
         # A closed window (solve_fixed_time) holds t_f from the start, for good.
@@ -1014,11 +996,7 @@ class InterceptPlanner:
                 return None
             reg = _decayed_reg(reg_last)
             target, changes = None, 0
-            if rows_c.size:
-                sig = z_x / s_x
-                sig_all[chosen] = sig
-                r_all[chosen] = mu / s_x - sig * (c_x - s_x)
-                lam[rows_c] = -z_x
+            sig_all, r_all = barrier.terms(lam)
             while True:
                 fixed = held if held is not None else target
                 x_new, lam_new, out_tf, out_pivot, out_inf, dc = kernels.step(
@@ -1061,25 +1039,16 @@ class InterceptPlanner:
             d_w = d[gap.from_gap]
             d_cost = (float(x[6]) / n * float(tau @ d_w[tau_cols])
                       + 0.5 / n * float(tau @ tau) * float(d[6]))
-            alpha_max, alpha_z = 1.0, 1.0
-            if rows_c.size:
-                ds = dc[chosen] + (c_x - s_x)
-                dz = mu / s_x - z_x - sig * ds
-                d_cost -= mu * float((ds / s_x).sum())
-                # Fraction to the boundary: the slacks and multipliers stay positive.
-                share = max(_BARRIER_TAU, 1.0 - mu)
-                alpha_max = _to_boundary(s_x, ds, share)
-                alpha_z = _to_boundary(z_x, dz, share)
+            # Fraction to the boundary: the slacks stay positive.
+            alpha_max, d_barrier = barrier.direction(dc)
+            d_cost += d_barrier
             alpha, accepted, f_type = alpha_max, False, False
             while alpha >= _SQP_MIN_STEP:
                 trial = x + alpha * d
                 (theta_t, g_t), cost_t = theta(trial), cost(trial)
-                phi_t = cost_t
-                if rows_c.size:
-                    s_t = s_x + alpha * ds
-                    c_t = rows_at(trial)
-                    theta_t += float(np.abs(c_t - s_t).sum())
-                    phi_t -= mu * float(np.log(s_t).sum())
+                slack_gap, barrier_t, taken = barrier.trial(alpha, trial)
+                theta_t += slack_gap
+                phi_t = cost_t + barrier_t
                 if theta_t <= theta_max and not any(
                         theta_t >= ft and phi_t >= fc for ft, fc in filter_pts):
                     f_type = (d_cost < 0.0 and alpha * (-d_cost) ** _SQP_S_PHI
@@ -1099,25 +1068,15 @@ class InterceptPlanner:
             x, lam, theta_x, g_x, cost_x, phi_x = trial, lam_new, theta_t, g_t, cost_t, phi_t
             lam_tf = float(out_tf[0]) if held is not None else 0.0
             scale = 1.0 + float(np.max(np.abs(x)))
-            if rows_c.size:
-                s_x, c_x = s_t, c_t
-                # IPOPT's safeguard keeps each multiplier within a factor of mu / s.
-                z_x = np.clip(z_x + alpha_z * dz, mu / (_BARRIER_SIGMA * s_x),
-                              _BARRIER_SIGMA * mu / s_x)
-                mu_floor = cfg.tol / (_BARRIER_EPS + 1.0)
-                # IPOPT's error of the barrier problem, with the step for its dual part
-                # (a Newton step's length is of the order of the stationarity residual).
-                error = max(float(np.max(np.abs(d))) / scale,
-                            float(np.max(np.abs(g_x[eq] - nlp.lbg[eq]))),
-                            float(np.max(np.abs(c_x - s_x))),
-                            float(np.max(np.abs(s_x * z_x - mu))))
-                if mu > mu_floor and error <= _BARRIER_EPS * mu and alpha == 1.0:
-                    mu = max(mu_floor, min(_BARRIER_KAPPA * mu, mu ** _BARRIER_THETA))
-                    phi_x = cost_x - mu * float(np.log(s_x).sum())
-                    filter_pts = []
-                    continue
-                if mu > mu_floor:
-                    continue
+            barrier.accept(taken)
+            if barrier.lower(float(np.max(np.abs(d))) / scale,
+                             float(np.max(np.abs(g_x[eq] - nlp.lbg[eq]))), alpha == 1.0):
+                # A new barrier problem: its own objective, and a new filter.
+                phi_x = cost_x + barrier.objective()
+                filter_pts = []
+                continue
+            if not barrier.settled:
+                continue
             # A full, unregularised step this small from a point this feasible is Newton's
             # last: its KKT residual is of the order of the step squared.
             if (alpha == alpha_max and reg == 0.0 and inf_pr <= 1e2 * cfg.tol
@@ -1128,9 +1087,8 @@ class InterceptPlanner:
         if not converged:
             LOG.debug("SQP: not converged after %d iterations", done)
             return None
-        if rows_c.size:
-            lam[rows_c] = -z_x
-        result = self._step_result(x, lam, lam_tf, p, lbw, ubw, g_x, "SQP")
+        result = self._step_result(x, barrier.multipliers(lam), lam_tf, p, lbw, ubw, g_x,
+                                   "SQP")
         if result is None:
             return None
         stats = {"success": True, "iter_count": done, "solver": "sqp",

@@ -1,0 +1,168 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The primal-dual barrier on the spheres' rows of our SQP and Newton steps.
+
+IPOPT's kind: each obstacle row ``c(x) >= 0`` (m^2) of an occupied slot gets a slack
+``s > 0`` with ``c(x) - s = 0`` and a multiplier ``z > 0``. The compiled step
+(:mod:`dcnlp_planner.core.rti`) takes their Newton terms, ``sig = z / s`` and
+``r = mu / s - sig (c - s)``, one column per stage, and returns ``J_c dx``; from it this
+module forms ``ds`` and ``dz``, keeps both positive by the fraction-to-boundary rule, and
+lowers the barrier parameter ``mu`` by IPOPT's monotone rule. The parked slots' rows are
+left out: a request without spheres has no barrier.
+
+One :class:`ObstacleBarrier` is one solve's iterate, changed in place as the solve goes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: The first barrier parameter of a start inside a sphere or without multipliers (IPOPT's
+#: mu_init), and of a primal-dual start that clears every sphere (IPOPT's warm one here).
+MU0, MU0_WARM = 0.1, 1e-5
+#: A primal-dual start is warm while no row is below this (m^2; d^2 - r^2, so about 1 mm
+#: inside a sphere of 0.5 m): a shifted plan's rows are a little inside where its ball
+#: moved, and pushing their slacks off zero cost three steps of an update its accuracy.
+WARM_ROW_M2 = -1e-3
+#: The slacks' push off zero (IPOPT's bound_push), the fraction-to-boundary floor (tau_min),
+#: the barrier decrease mu <- min(KAPPA mu, mu^THETA) once the barrier problem's error is
+#: below EPS mu, and the dual safeguard's factor (kappa_sigma): IPOPT's constants.
+PUSH, TAU, KAPPA, THETA, EPS, SIGMA = 1e-2, 0.99, 0.2, 1.5, 10.0, 1e10
+
+
+def to_boundary(value: np.ndarray, step: np.ndarray, share: float) -> float:
+    """Return the largest step length in (0, 1] that keeps ``value`` above its share.
+
+    That is ``value + a step >= (1 - share) value`` for positive slacks or multipliers
+    (the fraction-to-boundary rule).
+    """
+    falling = step < 0.0
+    if not np.any(falling):
+        return 1.0
+    return float(min(1.0, np.min(-share * value[falling] / step[falling])))
+
+
+class ObstacleBarrier:
+    """The barrier's slacks, multipliers and parameter over one solve.
+
+    ``kernels``: the planner's compiled step and its helpers (``gap_constraints``,
+    ``obstacle_rows``, ``obstacle_slots``); ``obstacles``: how many slots hold spheres;
+    ``x``, ``lam``: the start (gap layout) and its multipliers, ``dual`` when they are a
+    solve's (a warm start). ``tol``: the solver tolerance, which sets the last ``mu``.
+    """
+
+    def __init__(self, kernels, p: np.ndarray, obstacles: int, x: np.ndarray,
+                 lam: np.ndarray, dual: bool, tol: float) -> None:
+        self._g, self._p = kernels.gap_constraints, p
+        self.chosen = np.flatnonzero(kernels.obstacle_slots < obstacles)
+        self.rows = kernels.obstacle_rows[self.chosen]
+        self.on = self.rows.size > 0
+        self.sig_all = np.zeros(kernels.obstacle_rows.size)
+        self.r_all = np.zeros(kernels.obstacle_rows.size)
+        self.floor = tol / (EPS + 1.0)
+        self.c = self.at(x)
+        # A primal-dual start within WARM_ROW_M2 of every sphere is an optimum's neighbour
+        # (a shifted plan, a close re-plan): IPOPT's warm barrier, with slacks and
+        # multipliers on its central path (s z = mu) from the start's own multipliers
+        # (IPOPT's sign: -z). Otherwise (a sphere grown into the start, a cold guess through
+        # one) IPOPT's cold start: slacks pushed off zero, multipliers 1 or the start's.
+        warm = dual and self.on and float(np.min(self.c)) > WARM_ROW_M2
+        self.mu = 0.0 if not self.on else MU0_WARM if warm else MU0
+        own = -lam[self.rows] if dual else np.zeros(self.rows.size)
+        if warm:
+            self.s = np.maximum(self.c, self.mu / np.maximum(own, 1.0))
+            self.z = np.maximum(self.mu / self.s, own)
+        else:
+            self.s = np.maximum(self.c, PUSH * np.maximum(1.0, np.abs(self.c)))
+            self.z = np.maximum(1.0, own)
+        self.ds = self.dz = np.zeros(self.rows.size)
+        self.alpha_z = 1.0
+
+    def at(self, x: np.ndarray) -> np.ndarray:
+        """Return the barrier's rows ``c(x)`` (m^2), of the gap form the step linearises."""
+        return self._g(x, self._p)[0][self.rows] if self.on else self.rows.astype(float)
+
+    def terms(self, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return the step's ``sig`` and ``r_c`` inputs, and put ``-z`` into ``lam``."""
+        if self.on:
+            sig = self.z / self.s
+            self.sig_all[self.chosen] = sig
+            self.r_all[self.chosen] = self.mu / self.s - sig * (self.c - self.s)
+            lam[self.rows] = -self.z
+        return self.sig_all, self.r_all
+
+    def direction(self, dc: np.ndarray) -> tuple[float, float]:
+        """Take the step's ``J_c dx`` (all obstacle rows); return the largest primal step.
+
+        Also the barrier's share of the barrier objective's directional derivative.
+        """
+        if not self.on:
+            return 1.0, 0.0
+        self.ds = dc[self.chosen] + (self.c - self.s)
+        self.dz = self.mu / self.s - self.z - self.sig_all[self.chosen] * self.ds
+        share = max(TAU, 1.0 - self.mu)
+        self.alpha_z = to_boundary(self.z, self.dz, share)
+        return (to_boundary(self.s, self.ds, share),
+                -self.mu * float((self.ds / self.s).sum()))
+
+    def trial(self, alpha: float, x: np.ndarray) -> tuple[float, float, tuple]:
+        """Return the infeasibility ``|c - s|_1`` and the barrier term at a trial point.
+
+        The third item goes to :meth:`accept` if the trial is taken.
+        """
+        if not self.on:
+            return 0.0, 0.0, ()
+        s, c = self.s + alpha * self.ds, self.at(x)
+        return (float(np.abs(c - s).sum()), -self.mu * float(np.log(s).sum()), (s, c))
+
+    def accept(self, taken: tuple) -> None:
+        """Move the slacks to a taken trial, and the multipliers by their own step."""
+        if not self.on:
+            return
+        self.s, self.c = taken
+        # IPOPT's safeguard keeps each multiplier within a factor of mu / s.
+        self.z = np.clip(self.z + self.alpha_z * self.dz, self.mu / (SIGMA * self.s),
+                         SIGMA * self.mu / self.s)
+
+    def objective(self) -> float:
+        """Return the barrier term ``-mu sum(log s)`` at the current slacks."""
+        return -self.mu * float(np.log(self.s).sum()) if self.on else 0.0
+
+    def lower(self, step_scaled: float, eq_max: float, full_step: bool) -> bool:
+        """Lower ``mu`` where the barrier problem is solved to EPS mu; True if it was.
+
+        Its error: the last step's length (relative, for the dual infeasibility: a Newton
+        step's length is of its order), the largest equality and slack residuals, and the
+        largest complementarity error. Only after a full step.
+        """
+        if not self.on or self.mu <= self.floor or not full_step:
+            return False
+        error = max(step_scaled, eq_max, float(np.max(np.abs(self.c - self.s))),
+                    float(np.max(np.abs(self.s * self.z - self.mu))))
+        if error > EPS * self.mu:
+            return False
+        self.mu = max(self.floor, min(KAPPA * self.mu, self.mu ** THETA))
+        return True
+
+    @property
+    def settled(self) -> bool:
+        """True when ``mu`` is at its last value (or there is no barrier)."""
+        return not self.on or self.mu <= self.floor
+
+    def multipliers(self, lam: np.ndarray) -> np.ndarray:
+        """Write the spheres' multipliers into ``lam`` (``-z``, IPOPT's sign); return it."""
+        if self.on:
+            lam[self.rows] = -self.z
+        return lam
