@@ -14,6 +14,7 @@
 
 """The installed ``planner_node`` executable in its own process, over real DDS."""
 
+import json
 import os
 import signal
 import subprocess
@@ -90,6 +91,47 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     assert np.median(gaps) == pytest.approx(tf / 30, rel=0.25)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=20) == 0
+
+
+def test_static_obstacles_given_at_start_up_are_planned_around():
+    """``-p static_obstacles:=[...]``, as a user starts the node in a cell.
+
+    rclpy typed the parameter by its empty default, a byte array, and refused any list of
+    doubles: the node did not come up. Table 2's Rs = 0.5 sphere lies across the paper's
+    obstacle-free catch, so the plan must go around it.
+    """
+    domain = fresh_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    proc = subprocess.Popen(
+        [EXECUTABLE, "--ros-args", "-p", "segments:=30", "-p", "latency_margin_s:=0.3",
+         "-p", "max_intercept_error_m:=0.05", "-p", "braking.segments:=5",
+         "-p", "static_obstacles:=[0.761, -1.058, -1.486, 0.5]"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    listener = Listener(context)
+    spinner = Spinner(context, listener.node)
+    try:
+        assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0,
+                                 NODE_START_S), (
+            proc.stdout.read() if proc.poll() is not None else "planner_node never subscribed")
+        time.sleep(0.5)
+        listener.release_pub.publish(release_msg(ahead(listener.node), PAPER))
+        assert listener.wait_for(lambda lst: lst.trajectories and lst.diagnostics, 30)
+        status = listener.diagnostics[-1][1].status[0]
+        assert status.level == DiagnosticStatus.OK, status.message
+        values = {kv.key: kv.value for kv in status.values}
+        assert json.loads(values["obstacles"]) == [[0.761, -1.058, -1.486, 0.5]]
+        assert int(values["obstacle_slots"]) >= 1
+        # Clear by the 0.02 m margin at least (less the discretisation's): the sphere
+        # took it out of the obstacle-free catch (J = 31.07).
+        assert float(values["min_clearance_m"]) > 0.01
+        assert float(values["cost"]) > 31.1
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=20)
+        spinner.stop()
 
 
 def test_sigterm_mid_stream_ends_with_the_hold_command(planner_process):

@@ -45,6 +45,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSPolicyKind, QoSProfile,
                        ReliabilityPolicy)
@@ -225,6 +226,11 @@ class PlannerNode(Node):
 
     def _declare_parameters(self) -> None:
         for name, default, descriptor in parameters.declarations():
+            if isinstance(default, list) and not default:
+                # rclpy types a parameter by its default and ignores the descriptor's type;
+                # an empty list is a BYTE_ARRAY, which refused every list of doubles given
+                # at start-up. Declared by its type instead: unset (None) until given.
+                default = Parameter.Type(descriptor.type)
             self.declare_parameter(name, default, descriptor)
         # Values declared above are checked once here; later changes go through the callback.
         reason = parameters.problem(self._parameters_as_dict())
@@ -341,7 +347,7 @@ class PlannerNode(Node):
         self._record("obstacles", msg)
         try:
             with self._lock:
-                statics = len(self._param("static_obstacles")) // 4
+                statics = len(self._param("static_obstacles") or []) // 4
                 self._obstacles = conv.apply_marker_array(
                     self._obstacles, msg, self._param("base_frame"),
                     self._param("max_obstacles") - statics)
