@@ -257,7 +257,9 @@ class PlannerNode(Node):
         return result
 
     def _param(self, name: str):
-        return self.get_parameter(name).value
+        # As _parameters_as_dict reads them: get_parameter raises for a typed parameter
+        # that was never given a value (static_obstacles), which is None here.
+        return self._parameters[name].value
 
     def _planner_config(self) -> PlannerConfig:
         return parameters.planner_config(self._parameters_as_dict())
