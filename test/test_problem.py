@@ -22,8 +22,11 @@ import pytest
 from dcnlp_planner.errors import (ConfigurationError, InvalidInputError, ObstacleConflictError,
                                   UnreachableTargetError)
 from dcnlp_planner.core.model import ArmModel
-from dcnlp_planner.core.problem import (InterceptRequest, PlannerConfig, Sphere, TargetRelease,
-                                        reach_window, validate_request)
+from dcnlp_planner.core.problem import (arm_clearances, arm_clearances_along, InterceptRequest,
+                                        PlannerConfig, Sphere, TargetRelease, reach_window,
+                                        validate_request)
+
+from reference_dynamics import chain_points
 
 MODEL = ArmModel()
 PAPER = TargetRelease((1.0, 0.5, 0.0))
@@ -100,3 +103,35 @@ def test_too_many_obstacles():
 def test_config_rejects_bad_values(bad):
     with pytest.raises(ConfigurationError):
         PlannerConfig(**bad)
+
+
+def _brute_clearances(q, spheres, collision):
+    """The arm's points from the tests' own kinematics (reference_dynamics, eq. 9), each
+    link sampled at 2001 points for ``links``: the clearance of the nearest point."""
+    base, j2, j3, ee = chain_points(q, MODEL.params.link_lengths_m)
+    if collision == "points":
+        samples = np.array([j2, j3, ee])
+    else:
+        u = np.linspace(0.0, 1.0, 2001)[:, None]
+        samples = np.vstack([a + u * (b - a) for a, b in ((base, j2), (j2, j3), (j3, ee))])
+    return np.array([np.linalg.norm(samples - np.asarray(s.center_m), axis=1).min() - s.radius_m
+                     for s in spheres])
+
+
+@pytest.mark.parametrize("collision", ["links", "points"])
+def test_clearances_of_many_configurations_agree_with_a_brute_force(collision):
+    rng = np.random.default_rng(4)
+    qs = rng.uniform(-math.pi, math.pi, (40, 3))
+    spheres = tuple(Sphere(tuple(rng.uniform(-1.5, 1.5, 3)), float(rng.uniform(0.1, 0.6)))
+                    for _ in range(3))
+    many = arm_clearances_along(MODEL, qs, spheres, collision)
+    assert many.shape == (40, 3)
+    brute = np.array([_brute_clearances(q, spheres, collision) for q in qs])
+    if collision == "points":
+        assert np.max(np.abs(many - brute)) < 1e-12
+    else:
+        # Samples 0.5 mm apart on links of 1 m overestimate a distance by at most 0.25 mm.
+        assert np.all(many <= brute + 1e-12) and np.max(brute - many) < 2.5e-4
+    one = np.array([arm_clearances(MODEL, q, spheres, collision) for q in qs])
+    assert np.allclose(one, many, rtol=0.0, atol=1e-14)
+    assert arm_clearances_along(MODEL, qs, (), collision).shape == (40, 0)

@@ -294,13 +294,6 @@ def reach_window(model: ArmModel, release: TargetRelease, gravity_m_s2: float,
     return float(times[first]), float(min(times[last], tf_max_s))
 
 
-def distance_point_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """Euclidean distance (m) from point ``p`` to the segment ``a``-``b``."""
-    d = b - a
-    s = float(np.clip(np.dot(p - a, d) / max(np.dot(d, d), 1e-300), 0.0, 1.0))
-    return float(np.linalg.norm(a + s * d - p))
-
-
 def arm_clearances(model: ArmModel, q: Sequence[float], spheres: Sequence[Sphere],
                    collision: str) -> np.ndarray:
     """Clearance (m) of the arm at angles ``q`` from each sphere's surface (negative inside).
@@ -308,18 +301,35 @@ def arm_clearances(model: ArmModel, q: Sequence[float], spheres: Sequence[Sphere
     ``points`` measures joint 2, joint 3 and the end effector (eq. 8); ``links`` the three
     link segments, base to joint 2 included.
     """
-    pts = model.points(q)
-    base = np.zeros(3)
-    out = []
-    for s in spheres:
-        c = np.asarray(s.center_m)
-        if collision == "points":
-            d = min(float(np.linalg.norm(p - c)) for p in pts)
-        else:
-            chain = [base, pts[0], pts[1], pts[2]]
-            d = min(distance_point_to_segment(c, chain[i], chain[i + 1]) for i in range(3))
-        out.append(d - s.radius_m)
-    return np.array(out)
+    return arm_clearances_along(model, np.asarray(q, dtype=float).reshape(1, 3), spheres,
+                                collision)[0]
+
+
+def arm_clearances_along(model: ArmModel, q_rows, spheres: Sequence[Sphere],
+                         collision: str) -> np.ndarray:
+    """Clearances (m, N x spheres) of the arm at the N configurations in rows ``q_rows``.
+
+    As :func:`arm_clearances` for each row, in one forward-kinematics call and array
+    arithmetic: a Python loop over an update's 121 checked states took 16 ms, which each
+    update with a sphere paid (its open-loop check).
+    """
+    q_rows = np.asarray(q_rows, dtype=float).reshape(-1, 3)
+    if not spheres:
+        return np.zeros((q_rows.shape[0], 0))
+    pts = np.stack([p.T for p in model.evaluate("fk", q_rows.T)], axis=1)  # (N, 3, 3)
+    centres = np.array([s.center_m for s in spheres], dtype=float)           # (S, 3)
+    radii = np.array([s.radius_m for s in spheres], dtype=float)
+    if collision == "points":
+        d = np.linalg.norm(pts[:, :, None, :] - centres[None, None], axis=-1).min(axis=1)
+        return d - radii
+    chain = np.concatenate([np.zeros((q_rows.shape[0], 1, 3)), pts], axis=1)  # (N, 4, 3)
+    a, seg = chain[:, :3], chain[:, 1:] - chain[:, :3]                        # (N, 3, 3)
+    rel = centres[None, None] - a[:, :, None]                                 # (N, 3, S, 3)
+    length2 = np.maximum(np.einsum("nij,nij->ni", seg, seg), 1e-300)[:, :, None]
+    share = np.clip(np.einsum("nisj,nij->nis", rel, seg) / length2, 0.0, 1.0)
+    nearest = a[:, :, None] + share[..., None] * seg[:, :, None]
+    d = np.linalg.norm(nearest - centres[None, None], axis=-1).min(axis=1)     # (N, S)
+    return d - radii
 
 
 def validate_request(model: ArmModel, config: PlannerConfig,

@@ -30,7 +30,7 @@ import numpy as np
 
 from dcnlp_planner.core.compiled import BufferedFunction, compiled_or_virtual
 from dcnlp_planner.core.model import ArmModel
-from dcnlp_planner.core.problem import Sphere, arm_clearances
+from dcnlp_planner.core.problem import arm_clearances_along, Sphere
 from dcnlp_planner.errors import ConfigurationError
 
 _SIM_TOL = 1e-12
@@ -147,7 +147,5 @@ def min_clearance_along(model: ArmModel, states: np.ndarray, spheres: tuple[Sphe
     """Smallest clearance (m) from each sphere over all sampled states (inf if no spheres)."""
     if not spheres:
         return np.zeros(0)
-    out = np.full(len(spheres), np.inf)
-    for x in states:
-        out = np.minimum(out, arm_clearances(model, x[0::2], spheres, collision))
-    return out
+    states = np.asarray(states, dtype=float).reshape(-1, 6)
+    return arm_clearances_along(model, states[:, 0::2], spheres, collision).min(axis=0)
