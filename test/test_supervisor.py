@@ -488,6 +488,35 @@ def test_the_warm_up_loads_everything_a_first_plan_evaluates(clock):
     assert {name for name, _ in planner.model._buffered} >= {"inverse_dynamics", "gravity"}
 
 
+@pytest.mark.parametrize("spheres", [(), (Sphere((0.761, -1.058, -1.486), 0.5),)],
+                         ids=["none", "static"])
+def test_the_warm_up_times_the_planner_that_will_plan(clock, spheres):
+    """With static spheres the main NLP plans, around them; without, the twin.
+
+    The warm-up solved the obstacle-free case only, and while no sphere is known its times
+    are the twin's: with a static sphere every full plan then took 2-4x its budget (cold
+    110-190 ms against the twin's 30-50 ms at n = 30), so a ball's first plan was late
+    and re-planned, its first command 0.3-0.5 s after the release (planner_node, measured).
+    """
+    main = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=1, update_iterations=3))
+    twin = InterceptPlanner(main.config.without_slots())
+    sup = CatchSupervisor(main, clock, SupervisorSettings(obstacles=spheres),
+                          free_planner=twin)
+    line = sup.warm_up()
+    # The paper's drop, around the sphere where there is one (J = 31.07 without).
+    cost = float(line.split("(J = ")[1].split(")")[0])
+    if spheres:
+        assert "cold solve around 1 static sphere(s) solved from a cold start" in line, line
+        assert cost > 31.2
+    else:
+        assert "cold solve solved from a cold start" in line, line
+        assert cost == pytest.approx(31.07, abs=0.01)
+    # The budget's samples: two full solves and one update of the planner that will plan
+    # (the twin's update sample only where the twin plans).
+    assert len(sup._times["full"]) == 2
+    assert len(sup._times["update"]) == (1 if spheres else 2)
+
+
 def test_the_budgets_percentile_is_numpys():
     from dcnlp_planner.supervisor.catch import _percentile
     rng = np.random.default_rng(0)

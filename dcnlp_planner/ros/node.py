@@ -129,9 +129,12 @@ class PlannerNode(Node):
             self.free_planner.library = self.planner.library
         self.supervisor = CatchSupervisor(self.planner, self._now_ns,
                                           free_planner=self.free_planner)
+        self._obstacles: dict = {}
+        # The warm-up samples the solve times of the planner that will plan: the one with
+        # slots when static obstacles are set, the twin otherwise.
+        self.supervisor.settings = self._settings(self._parameters_as_dict())
         self._warm_up()
 
-        self._obstacles: dict = {}
         self._markers_ns: int | None = None  # when the last plan markers went out
         self._next_id = 0
         self._throttled: dict[str, int] = {}

@@ -379,25 +379,30 @@ class CatchSupervisor:
         """
         from dcnlp_planner.core.paper import paper_request
         planner = self.planner
+        # With the settings' spheres (static obstacles): a new ball's plan keeps clear of
+        # them, which took a cold solve 110-190 ms at n = 30 against 30-50 ms for the
+        # obstacle-free twin whose times had set the budget, so every first plan was late
+        # (re-planned after a missed start, its first command 0.3-0.5 s after the release).
+        case = replace(paper_request(0.0), obstacles=self.settings.obstacles)
         # The first solve of a process pays one-time costs (memory, the solver's set-up):
         # it is not a sample of what the next one takes.
         # Cold is cold: not from the solution library, whose plan of the paper's drop took
         # 6 ms where an unmapped ball's solve took 155 ms (in-process, a lob of `dcnlp
         # track`). That sample had put a full plan's budget at 87 ms, so an unmapped ball's
         # first plan was late, and its re-plan started 0.37 s into a 0.44 s window.
-        planner.solve(paper_request(0.0), warm=False, library=False)
-        cold = planner.solve(paper_request(0.0), warm=False, library=False)
-        later = paper_request(0.0)
-        later = replace(later, release=later.release.advanced(0.1))
+        planner.solve(case, warm=False, library=False)
+        cold = planner.solve(case, warm=False, library=False)
+        later = replace(case, release=case.release.advanced(0.1))
         again = planner.solve(later)
         samples = (cold.solve_time_s, again.solve_time_s)
         if self.free_planner is not None:
             # Full solves run on the twin while no sphere is known: its times are the
             # budget's samples then (its first solve is not one either).
             free = self.free_planner
-            free.solve(paper_request(0.0), warm=False, library=False)
-            twin = [free.solve(paper_request(0.0), warm=False, library=False),
-                    free.solve(later)]
+            bare = paper_request(0.0)
+            free.solve(bare, warm=False, library=False)
+            twin = [free.solve(bare, warm=False, library=False),
+                    free.solve(replace(bare, release=bare.release.advanced(0.1)))]
             if self._planner_now() is free:
                 samples = tuple(t.solve_time_s for t in twin)
             free.reset()
@@ -422,10 +427,12 @@ class CatchSupervisor:
                 # first update is): loaded now, not on a ball's time.
                 free = self.free_planner
                 guess = shifted_guess(free.nlp, again, dt)
-                free.solve_from_start(spliced, guess, warm=True, update=True)
+                bare = replace(spliced, obstacles=())
+                free.solve_from_start(bare, guess, warm=True, update=True)
                 began = self.timer()
-                update = free.solve_from_start(spliced, guess, warm=True, update=True)
-                self.record_solve_time("update", self.timer() - began)
+                update = free.solve_from_start(bare, guess, warm=True, update=True)
+                if self._planner_now() is free:  # its times are the budget's then
+                    self.record_solve_time("update", self.timer() - began)
                 note += (f", obstacle-free update {update.status} in "
                          f"{update.solve_time_s * 1e3:.0f} ms")
                 free.reset()
@@ -451,8 +458,10 @@ class CatchSupervisor:
                 self.record_solve_time("head_start", took_s)
                 note += f", head start {took_s * 1e3:.0f} ms"
         planner.reset()
-        return (f"cold solve {cold.status} from a {cold.start} start in "
-                f"{cold.solve_time_s * 1e3:.0f} ms, new ball "
+        spheres = (f" around {len(case.obstacles)} static sphere(s)" if case.obstacles
+                   else "")
+        return (f"cold solve{spheres} {cold.status} from a {cold.start} start in "
+                f"{cold.solve_time_s * 1e3:.0f} ms (J = {cold.cost:.2f}), new ball "
                 f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}")
 
     def record_solve_time(self, kind: str, seconds: float) -> None:
