@@ -93,6 +93,25 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     assert proc.wait(timeout=20) == 0
 
 
+def _planner(ros_args, namespace=None, **popen):
+    """Start planner_node with ``ros_args`` in a domain of its own, and a listener beside it."""
+    domain = fresh_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    proc = subprocess.Popen([EXECUTABLE, "--ros-args", *ros_args], env=env, **popen)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    listener = Listener(context) if namespace is None else Listener(context, namespace=namespace)
+    return proc, listener, Spinner(context, listener.node)
+
+
+def _stop(proc, spinner) -> None:
+    """Stop the node as a user does (SIGINT), then the listener."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+    spinner.stop()
+
+
 def test_static_obstacles_given_at_start_up_are_planned_around():
     """``-p static_obstacles:=[...]``, as a user starts the node in a cell.
 
@@ -100,17 +119,10 @@ def test_static_obstacles_given_at_start_up_are_planned_around():
     doubles: the node did not come up. Table 2's Rs = 0.5 sphere lies across the paper's
     obstacle-free catch, so the plan must go around it.
     """
-    domain = fresh_domain_id()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    proc = subprocess.Popen(
-        [EXECUTABLE, "--ros-args", "-p", "segments:=30", "-p", "latency_margin_s:=0.3",
-         "-p", "max_intercept_error_m:=0.05", "-p", "braking.segments:=5",
-         "-p", "static_obstacles:=[0.761, -1.058, -1.486, 0.5]"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    listener = Listener(context)
-    spinner = Spinner(context, listener.node)
+    proc, listener, spinner = _planner(
+        ["-p", "segments:=30", "-p", "latency_margin_s:=0.3", "-p", "max_intercept_error_m:=0.05",
+         "-p", "braking.segments:=5", "-p", "static_obstacles:=[0.761, -1.058, -1.486, 0.5]"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0,
                                  NODE_START_S), (
@@ -128,10 +140,7 @@ def test_static_obstacles_given_at_start_up_are_planned_around():
         assert float(values["min_clearance_m"]) > 0.01
         assert float(values["cost"]) > 31.1
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=20)
-        spinner.stop()
+        _stop(proc, spinner)
 
 
 def test_sigterm_mid_stream_ends_with_the_hold_command(planner_process):
@@ -157,15 +166,9 @@ def test_sigterm_mid_stream_ends_with_the_hold_command(planner_process):
     # 1 ms of CPU is less than one IPOPT iteration of this problem takes.
     ("solver.max_cpu_time_s:=0.001", "Maximum_CpuTime_Exceeded")], ids=["iterations", "cpu"])
 def test_solver_limit_is_reported_and_nothing_is_sent(limit, ipopt_status):
-    domain = fresh_domain_id()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    proc = subprocess.Popen([EXECUTABLE, "--ros-args", "-p", "segments:=30",
-                             "-p", limit, "-p", "latency_margin_s:=0.3"],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    listener = Listener(context)
-    spinner = Spinner(context, listener.node)
+    proc, listener, spinner = _planner(
+        ["-p", "segments:=30", "-p", limit, "-p", "latency_margin_s:=0.3"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0,
                                  NODE_START_S)
@@ -178,10 +181,7 @@ def test_solver_limit_is_reported_and_nothing_is_sent(limit, ipopt_status):
         time.sleep(0.5)
         assert not listener.trajectories and not listener.efforts
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=20)
-        spinner.stop()
+        _stop(proc, spinner)
 
 
 def test_shipped_parameter_file_applies_under_a_namespace(tmp_path):
@@ -197,15 +197,9 @@ def test_shipped_parameter_file_applies_under_a_namespace(tmp_path):
     params.update({"segments": 30, "tf_max_s": 1.75, "joint_names": ["a1", "a2", "a3"]})
     path = tmp_path / "planner.yaml"
     path.write_text(yaml.safe_dump(doc))
-    domain = fresh_domain_id()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    proc = subprocess.Popen([EXECUTABLE, "--ros-args", "--params-file", str(path),
-                             "-r", "__ns:=/ns1"], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    listener = Listener(context, namespace="/ns1")
-    spinner = Spinner(context, listener.node)
+    proc, listener, spinner = _planner(
+        ["--params-file", str(path), "-r", "__ns:=/ns1"], namespace="/ns1",
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0,
                                  NODE_START_S)
@@ -221,10 +215,7 @@ def test_shipped_parameter_file_applies_under_a_namespace(tmp_path):
         assert list(values[2].string_array_value) == ["a1", "a2", "a3"]
         assert values[3].string_value == params["scheme"]
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=20)
-        spinner.stop()
+        _stop(proc, spinner)
 
 
 @pytest.mark.parametrize("param", ["solver.update_iterations:=20", "segments:=1",
