@@ -81,11 +81,15 @@ def test_table_reports_every_figure():
            "lobs_sqp_higher": 1, "lobs_sqp_s": 0.06, "lobs_ipopt_s": None,
            "sweep_sqp_s": 4.0, "sweep_sqp_all_solved": True, "sweep_sqp_by_sqp": 7,
            "sweep_sqp_cost_gap_max": 2e-9, "cold_active_obstacle_sqp_s": 0.2,
-           "cold_active_obstacle_sqp_cost": 38.3055, "cold_active_obstacle_sqp_solver": "sqp"}
+           "cold_active_obstacle_sqp_cost": 38.3055, "cold_active_obstacle_sqp_solver": "sqp",
+           "update_sphere_s": 0.0075, "update_sphere_s_p99": 0.011,
+           "update_sphere_share": {"newton": 1.0}, "update_sphere_cost_gap_max": 0.005}
     text = table(res)
     assert "| Table 2 sweep by the SQP (spheres by its barrier) | 4000.0 ms | all solved: True, " \
         "7 of 11 by the SQP, J within 2.0e-09 of IPOPT's |" in text
     assert "| ours cold by the SQP, Rs = 0.5 | 200.0 ms | J = 38.3055 (sqp) |" in text
+    assert "3 Newton steps (the node's) p50 / p99 | 7.5 ms / 11.0 ms | J within 0.500% of " \
+        "IPOPT's; newton 100% |" in text
     assert "ours 20.0x faster (100 ms)" in text and "J = 38.3000, t_f = 0.5870 s" in text
     assert "ours 1.3x slower (80 ms)" in text and "23 iterations (not converged)" in text
     assert "| peer: Drake, started from our optimum | n/a | drake failed (exit 1): boom |" in text

@@ -170,27 +170,34 @@ def _splice(planner: InterceptPlanner, sol: Solution, true: TargetRelease, now_s
             splice_s: float, rng, noise_m: float, noise_m_s: float):
     """Return the request and start of a plan spliced into ``sol`` at ``splice_s`` (s).
 
-    The ball is the estimate at ``now_s`` of the ``true`` ball, with Gaussian noise.
+    The ball is the estimate at ``now_s`` of the ``true`` ball, with Gaussian noise; the
+    spheres are ``sol``'s.
     """
     ball = true.advanced(now_s)
     ball = TargetRelease(tuple(np.add(ball.position_m, rng.normal(0, noise_m, 3))),
                          tuple(np.add(ball.velocity_m_s, rng.normal(0, noise_m_s, 3))))
-    return (InterceptRequest(ball, (), tuple(state_at(sol, splice_s))),
+    return (InterceptRequest(ball, sol.request.obstacles, tuple(state_at(sol, splice_s))),
             shifted_guess(planner.nlp, sol, splice_s))
 
 
-def update_stream(planner: InterceptPlanner, count: int, seed: int = 3) -> dict:
+def update_stream(planner: InterceptPlanner, count: int, seed: int = 3,
+                  sphere_m: float = 0.0) -> dict:
     """Splice ``count`` updates into a plan of Case 0, one per 10 ms of a tracked fall.
 
     Each update plans from the state the plan in force commands at the splice, for the ball
     estimate then (2 mm and 1 cm/s noise, seeded), from the shifted plan, as the catch
     supervisor does. Returns the update times (s) with the open-loop check included, the
     solver each came from, and the largest relative J gap to IPOPT converged from the same
-    start.
+    start. ``sphere_m`` > 0: Table 2's sphere of that radius (m) is there, and the plan
+    presses on it (the continuation's minimum from the obstacle-free plan, J = 34.3 at
+    0.5 m), so every update starts with it active.
     """
     rng = np.random.default_rng(seed)
     true = TargetRelease((1.0, 0.5, 0.0))
     sol = planner.solve(InterceptRequest(true), warm=False)
+    if sphere_m > 0.0:
+        sol = planner.solve_from_start(InterceptRequest(true, paper_request(sphere_m).obstacles),
+                                       sol.warm_start, warm=True)
     planner.update_solver  # built on first use: as in the node's warm-up, not timed here
     planned_at, times, solvers, gaps = 0.0, [], [], []
     for i in range(1, count + 1):
@@ -204,7 +211,8 @@ def update_stream(planner: InterceptPlanner, count: int, seed: int = 3) -> dict:
         times.append(time.perf_counter() - t)
         solvers.append(new.nlp_solver)
         ref = planner.solve_from_start(req, guess, warm=True)
-        if new.succeeded and ref.succeeded:
+        # A checked real-time iterate is sent as a converged plan is (the node's 3 steps).
+        if new.usable and ref.succeeded:
             gaps.append(abs(new.cost - ref.cost) / ref.cost)
             sol, planned_at = new, now
     p50, p99, _ = _median_p99(times)
@@ -513,6 +521,13 @@ def run(quick: bool = False, progress=print) -> dict:
         stream = update_stream(InterceptPlanner(cfg, model), count)
         out[f"{key}_s"], out[f"{key}_s_p99"] = stream["s"], stream["s_p99"]
         out[f"{key}_share"], out[f"{key}_cost_gap_max"] = stream["share"], stream["cost_gap_max"]
+    progress("updates beside an active sphere, n = 30, three Newton steps (the node's) ...")
+    stream = update_stream(InterceptPlanner(PlannerConfig(
+        segments=30, max_obstacles=1, clearance_m=0.02, update_iterations=3), model), count,
+        sphere_m=0.5)
+    out["update_sphere_s"], out["update_sphere_s_p99"] = stream["s"], stream["s_p99"]
+    out["update_sphere_share"] = stream["share"]
+    out["update_sphere_cost_gap_max"] = stream["cost_gap_max"]
     progress("real-time iterations (one Newton step per estimate; one fatrop iteration), "
              "n = 50 ...")
     for prefix, solver in (("rti", "newton"), ("rti_fatrop", "fatrop")):
@@ -693,6 +708,9 @@ def table(res: dict) -> str:
          f"{fmt('update_fatrop_s_p99')}", _gap(res, "update_fatrop"), ""),
         ("the same updates with IPOPT", f"{fmt('update_ipopt_s')} / "
          f"{fmt('update_ipopt_s_p99')}", _gap(res, "update_ipopt"), ""),
+        ("updates beside Table 2's Rs = 0.5 sphere, pressed on, n = 30, 3 Newton steps (the "
+         "node's) p50 / p99", f"{fmt('update_sphere_s')} / {fmt('update_sphere_s_p99')}",
+         _gap(res, "update_sphere"), ""),
         *[(f"real-time iteration ({what}), same stream, with its check, p50 / p99",
            f"{fmt(f'{key}_s')} / {fmt(f'{key}_s_p99')}",
            f"J within {res[f'{key}_cost_gap_max']:.3%} of the converged update's (median "
