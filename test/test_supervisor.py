@@ -517,6 +517,17 @@ def test_the_warm_up_times_the_planner_that_will_plan(clock, spheres):
     assert len(sup._times["update"]) == (1 if spheres else 2)
 
 
+def test_a_static_sphere_on_the_warm_ups_own_catch_does_not_stop_the_warm_up(clock):
+    # A sphere around the home posture blocks the warm-up's own start, not the cell's balls
+    # (the arm starts from joint_states): it warms up without it, and says so.
+    planner = InterceptPlanner(PlannerConfig(segments=30, max_obstacles=1))
+    sup = CatchSupervisor(planner, clock, SupervisorSettings(
+        obstacles=(Sphere((0.0, 0.0, 0.0), 0.5),)))
+    line = sup.warm_up()
+    assert "cold solve solved" in line and "the static spheres block the warm-up's own " \
+        "catch, so it ran without them: obstacle 0" in line, line
+
+
 def test_the_budgets_percentile_is_numpys():
     from dcnlp_planner.supervisor.catch import _percentile
     rng = np.random.default_rng(0)

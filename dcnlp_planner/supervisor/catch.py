@@ -384,6 +384,15 @@ class CatchSupervisor:
         # obstacle-free twin whose times had set the budget, so every first plan was late
         # (re-planned after a missed start, its first command 0.3-0.5 s after the release).
         case = replace(paper_request(0.0), obstacles=self.settings.obstacles)
+        blocked = ""
+        try:
+            validate_request(planner.model, planner.config, case)
+        except DcnlpError as err:
+            # The warm-up's own ball and start (home) are not the cell's: a sphere that
+            # blocks them says nothing about the balls to come, and must not stop the node.
+            blocked = (f" (the static spheres block the warm-up's own catch, so it ran "
+                       f"without them: {err})")
+            case = paper_request(0.0)
         # The first solve of a process pays one-time costs (memory, the solver's set-up):
         # it is not a sample of what the next one takes.
         # Cold is cold: not from the solution library, whose plan of the paper's drop took
@@ -462,7 +471,7 @@ class CatchSupervisor:
                    else "")
         return (f"cold solve{spheres} {cold.status} from a {cold.start} start in "
                 f"{cold.solve_time_s * 1e3:.0f} ms (J = {cold.cost:.2f}), new ball "
-                f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}")
+                f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}{blocked}")
 
     def record_solve_time(self, kind: str, seconds: float) -> None:
         """Add a sample to the latency estimate of ``kind`` (e.g. a warm-up solve)."""
