@@ -307,7 +307,10 @@ def test_a_head_start_catches_the_paper_drop_in_mujoco_for_less(tmp_path):
     planner = InterceptPlanner(TINY.config)
     drop = throws(1, "paper")
     waited, plans = run_loop(drop, planner, CellSettings(noise_m=0.002), seed=0)
-    assert not any(p.mode == "head_start" for p in plans)  # no library, no head start
+    # No library, no head start from it. (A first plan ready after its start time may
+    # still go out late as a head start of its own solve: that happened under the
+    # parallel suite's load, and is the supervisor's rule, not the library's.)
+    assert not any(p.mode == "head_start" and p.solution.start == "library" for p in plans)
     planner.library = SolutionLibrary.load(tmp_path / "map.npz", planner.nlp)
     started, plans = run_loop(drop, planner, CellSettings(noise_m=0.002), seed=0)
     assert [p.mode for p in plans[:2]] == ["head_start", "update"]

@@ -71,8 +71,8 @@ NEWTON_MAX_REG = 1.0e-1
 #: many is left to IPOPT.
 SQP_MAX_ITER = 40
 #: Its cap where the request has spheres (their rows kept by a barrier, see _run_sqp): on
-#: the Table 2 cases it converged in 23-58 iterations from cold guesses and continuations
-#: (measured 2026-12-19), 4-7 ms each at n = 100.
+#: the Table 2 cases it converged in 28-47 iterations from cold guesses and 5-58 on the
+#: continuation (measured 2026-12-19), 4-7 ms each at n = 100.
 SQP_BARRIER_MAX_ITER = 60
 #: The SQP's filter line search (Waechter and Biegler's rules, IPOPT's constants): the
 #: sufficient decrease of the infeasibility or of J, the Armijo factor, the switching
