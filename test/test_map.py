@@ -273,6 +273,7 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
     from ros_harness import ahead, fresh_domain_id, Listener, release_msg, Spinner, tear_down
 
     from dcnlp_planner.ros.node import PlannerNode
+    from dcnlp_planner.supervisor.catch import HEAD_START_LATE
 
     path, _ = serial_map
     broken = tmp_path / "broken.npz"
@@ -327,7 +328,13 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
         assert there.wait_for(lambda lst: lst.diag_by_request(), 20)
         assert there.wait_for(lambda lst: len(lst.trajectories) >= 2, 20)
         first = [v for d in there.diag_by_request().values() for _, _, v in d][0]
-        assert first["mode"] == "head_start" and first["status"] == "provisional"
+        # The map's plan goes out as a head start; under the parallel suite's load it can
+        # be ready after its start time (seen twice in 2026-12-20's runs), and then the
+        # full plan says that was the reason, and starts from the map itself.
+        if first["mode"] != "head_start":
+            assert first["mode"] == "full" and first["head_start"] == HEAD_START_LATE, first
+        else:
+            assert first["status"] == "provisional", first
         assert first["start"] == "library"
     finally:
         tear_down(context, nodes, spinner)
