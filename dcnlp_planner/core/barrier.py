@@ -92,7 +92,7 @@ class ObstacleBarrier:
 
     def at(self, x: np.ndarray) -> np.ndarray:
         """Return the barrier's rows ``c(x)`` (m^2), of the gap form the step linearises."""
-        return self._g(x, self._p)[0][self.rows] if self.on else self.rows.astype(float)
+        return self._g(x, self._p)[0][self.rows] if self.on else np.zeros(0)
 
     def terms(self, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Return the step's ``sig`` and ``r_c`` inputs, and put ``-z`` into ``lam``."""

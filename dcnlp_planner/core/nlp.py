@@ -333,6 +333,15 @@ class InterceptNlp:
             ubw[self.rate_columns] = velocity_limit_rad_s
         return lbw, ubw
 
+    def obstacle_row_slots(self) -> np.ndarray:
+        """Return the obstacle slot of each row of one stage's obstacle block.
+
+        The block is ordered (path state, slot, body part), three body parts a slot (joint
+        2, joint 3 and the end effector, or links 1-3), as :meth:`obstacle_terms` writes it.
+        """
+        slots = self.config.max_obstacles
+        return np.tile(np.repeat(np.arange(slots), 3), self.path_points_per_stage)
+
     def adopt_multipliers(self, lam_g: np.ndarray) -> np.ndarray | None:
         """Return constraint multipliers of this NLP or of a twin in this NLP's layout, or None.
 

@@ -399,15 +399,13 @@ class InterceptPlanner:
             if self._gap is not None:
                 fns = self._gap.functions
                 rows = np.flatnonzero(np.isinf(self._gap.ubg))
-                per_stage = rows.size // self.config.segments
-                slots = (np.arange(per_stage) // 3) % max(1, self.config.max_obstacles)
                 self._kernels = NewtonKernels(
                     BufferedFunction(fns["newton_step"]),
                     BufferedFunction(fns["to_gap_multipliers"]),
                     BufferedFunction(self.nlp.constraints),
                     BufferedFunction(self._gap.multipliers),
                     BufferedFunction(fns["nlp_g"]), rows,
-                    np.tile(slots, self.config.segments))
+                    np.tile(self.nlp.obstacle_row_slots(), self.config.segments))
         return self._kernels
 
     def _build_updates(self) -> None:
