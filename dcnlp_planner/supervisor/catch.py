@@ -408,10 +408,11 @@ class CatchSupervisor:
             # Full solves run on the twin while no sphere is known: its times are the
             # budget's samples then (its first solve is not one either).
             free = self.free_planner
-            bare = paper_request(0.0)
+            # The twin has no slots: the same balls without the spheres.
+            bare = replace(case, obstacles=())
             free.solve(bare, warm=False, library=False)
             twin = [free.solve(bare, warm=False, library=False),
-                    free.solve(replace(bare, release=bare.release.advanced(0.1)))]
+                    free.solve(replace(later, obstacles=()))]
             if self._planner_now() is free:
                 samples = tuple(t.solve_time_s for t in twin)
             free.reset()
