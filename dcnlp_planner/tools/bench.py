@@ -511,23 +511,19 @@ def run(quick: bool = False, progress=print) -> dict:
     del fat
 
     progress("updates spliced into a plan, n = 50: our Newton steps (the default), fatrop, "
-             "IPOPT ...")
+             "IPOPT; then beside an active sphere, n = 30, three Newton steps (the node's) ...")
     count = 10 if quick else 40
-    for key, cfg in (("update", PlannerConfig(segments=50, max_obstacles=1)),
-                     ("update_fatrop", PlannerConfig(segments=50, max_obstacles=1,
-                                                     update_solver="fatrop")),
-                     ("update_ipopt", PlannerConfig(segments=50, max_obstacles=1,
-                                                    update_solver="ipopt"))):
-        stream = update_stream(InterceptPlanner(cfg, model), count)
+    for key, cfg, sphere_m in (
+            ("update", PlannerConfig(segments=50, max_obstacles=1), 0.0),
+            ("update_fatrop", PlannerConfig(segments=50, max_obstacles=1,
+                                            update_solver="fatrop"), 0.0),
+            ("update_ipopt", PlannerConfig(segments=50, max_obstacles=1,
+                                           update_solver="ipopt"), 0.0),
+            ("update_sphere", PlannerConfig(segments=30, max_obstacles=1, clearance_m=0.02,
+                                            update_iterations=3), 0.5)):
+        stream = update_stream(InterceptPlanner(cfg, model), count, sphere_m=sphere_m)
         out[f"{key}_s"], out[f"{key}_s_p99"] = stream["s"], stream["s_p99"]
         out[f"{key}_share"], out[f"{key}_cost_gap_max"] = stream["share"], stream["cost_gap_max"]
-    progress("updates beside an active sphere, n = 30, three Newton steps (the node's) ...")
-    stream = update_stream(InterceptPlanner(PlannerConfig(
-        segments=30, max_obstacles=1, clearance_m=0.02, update_iterations=3), model), count,
-        sphere_m=0.5)
-    out["update_sphere_s"], out["update_sphere_s_p99"] = stream["s"], stream["s_p99"]
-    out["update_sphere_share"] = stream["share"]
-    out["update_sphere_cost_gap_max"] = stream["cost_gap_max"]
     progress("real-time iterations (one Newton step per estimate; one fatrop iteration), "
              "n = 50 ...")
     for prefix, solver in (("rti", "newton"), ("rti_fatrop", "fatrop")):
