@@ -449,6 +449,100 @@ def test_a_ball_stamped_now_starts_at_once_on_a_mapped_plan(serial_map):
     assert [o.plan.mode for o in outs if o.kind == "publish"][:1] == ["full"]
 
 
+def _independent_clearance(q_rows, sphere) -> float:
+    """Least distance (m) of the arm's links to ``sphere``'s surface, at each of ``q_rows``.
+
+    The tests' own kinematics (reference_dynamics, eq. 9) and segment geometry.
+    """
+    from reference_dynamics import chain_points
+    centre = np.asarray(sphere.center_m)
+    least = np.inf
+    for q in q_rows:
+        pts = chain_points(q)
+        for a, b in zip(pts[:-1], pts[1:]):
+            t = np.clip(np.dot(centre - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+            least = min(least, float(np.linalg.norm(a + t * (b - a) - centre)))
+    return least - sphere.radius_m
+
+
+def test_a_map_without_spheres_starts_a_request_with_spheres_from_plans_that_clear_them(
+        serial_map):
+    """A cell's static spheres are its own; the shipped map has none.
+
+    Its rows serve a request with spheres where their plans clear them, as a solve's start
+    and as a head start; a row whose plan runs into one is passed over. Before, such a
+    request got nothing from the map ("the obstacles differ from the map's"), and a ball
+    in flight waited 0.18-0.20 s for its first command instead of 33 ms (dcnlp track).
+    """
+    from test_supervisor import FakeClock, T0
+
+    from dcnlp_planner.core.problem import Sphere
+    from dcnlp_planner.supervisor.catch import BallEstimate, CatchSupervisor, SupervisorSettings
+
+    path, _ = serial_map
+    planner = InterceptPlanner(CONFIG)
+    library = planner.library = SolutionLibrary.load(path, planner.nlp)
+    bare = InterceptRequest(TargetRelease((1.05, 0.45, 0.02)))
+    nearest = library.lookup(bare).index
+    q_of = {k: planner.nlp.unpack(library.data.rows["w"][k])[0][:, 0::2]
+            for k in np.flatnonzero(library.data.catchable)}
+    # Off to one side, behind the base: every mapped plan clears it by far.
+    aside = Sphere((-1.0, 1.0, 1.0), 0.3)
+    assert all(_independent_clearance(q, aside) > 0.5 for q in q_of.values())
+    request = replace(bare, obstacles=(aside,))
+    assert library.applies_to(request) is None
+    assert library.extra_spheres(request) == (aside,)
+    # Without a check of the rows against the spheres, nothing is offered.
+    assert library.lookup(request) is None
+    assert "no check of its plans" in library.why_not(request)
+    assert planner.library_why_not(request) is None
+    assert library.lookup(request, planner.library_rows_clear).index == nearest
+    head = planner.library_plan(request)
+    assert head is not None and head.status == "provisional"
+    assert head.request.obstacles == (aside,) and head.min_clearance_m > 0.5
+    sol = planner.solve(request, warm=False)
+    assert sol.succeeded and sol.start == "library" and sol.min_clearance_m > 0.0
+    # Across the nearest plan's end effector at mid-flight: that row is passed over for
+    # the next nearest whose plan clears the sphere.
+    mid = q_of[nearest][len(q_of[nearest]) // 2]
+    across = Sphere(tuple(planner.model.end_effector(mid)), 0.045)
+    margins = {k: _independent_clearance(q, across) for k, q in q_of.items()}
+    assert margins[nearest] < -0.04 and sum(m > 0.005 for m in margins.values()) >= 1
+    blocked = replace(bare, obstacles=(across,))
+    rows = np.array(sorted(q_of))
+    clear = planner.library_rows_clear(blocked, rows)
+    assert all(c == (margins[k] > 0.0) for k, c in zip(rows, clear) if abs(margins[k]) > 0.005)
+    match = library.lookup(blocked, planner.library_rows_clear)
+    assert match.index != nearest and margins[match.index] > 0.0
+    assert match.distance_m == min(d for k, d in zip(rows, library.distances(blocked))
+                                   if margins[k] > 0.005)
+    head = planner.library_plan(blocked)
+    assert head.status == "provisional" and _independent_clearance(head.q, across) > 0.0
+    # Spheres that block every mapped plan near: none, and why.
+    wall = replace(bare, obstacles=(Sphere(across.center_m, 0.1),))
+    assert planner.library_plan(wall) is None
+    assert "run into this request's 1 sphere(s)" in planner.library_why_not(wall)
+    # A map made with spheres still serves only requests with the same ones.
+    walled = SolutionLibrary(replace(library.data, obstacles=np.array([[-1.0, 1.0, 1.0, 0.3]])))
+    assert walled.applies_to(request) is None and walled.extra_spheres(request) == ()
+    other = replace(bare, obstacles=(Sphere((-1.0, 1.0, 1.0), 0.35),))
+    assert walled.applies_to(other) == "the obstacles differ from the map's"
+    # The node's way: a static sphere aside, and a ball stamped now gets its head start.
+    planner.reset()
+    settings = SupervisorSettings(start_from="home", latency_budget_s=0.06,
+                                  head_start_latency_s=0.01, obstacles=(aside,))
+    sup = CatchSupervisor(planner, FakeClock(), settings)
+    sup.on_estimate(BallEstimate(0, T0, TargetRelease((1.0, 0.5, 0.0)), "ball"))
+    outs = [sup.step()]
+    while sup.has_work():
+        outs.append(sup.step())
+    first, second = [o for o in outs if o.kind == "publish"][:2]
+    assert first.plan.mode == "head_start" and first.values["start"] == "library"
+    assert first.plan.start_ns == T0 + 10_000_000
+    assert second.plan.mode == "update" and second.status == "solved"
+    assert second.plan.solution.request.obstacles == (aside,)
+
+
 def test_a_late_head_start_is_timed_and_tried_again_with_a_longer_latency(serial_map):
     """A slow machine's first head start ends late; the next one, a few ms on, begins on time.
 

@@ -48,6 +48,11 @@ The library (:class:`SolutionLibrary`) applies to a request with the map's start
 obstacles and gravity. It picks the catchable row whose ball passes nearest the request's
 ball at that row's catch time, ``|dp + dv t_f| + TAU_S |dv|``, and gives its primal-dual
 point when that distance is at most ``max_distance_m``.
+
+A map without spheres (the shipped one) applies to requests with spheres too: a cell's
+static spheres are its own, and most mapped plans clear a sphere off to one side. Those
+spheres are :meth:`SolutionLibrary.extra_spheres`, and the caller says which rows clear
+them (``clear``, the planner's check on each row's path); only those are candidates.
 """
 
 from __future__ import annotations
@@ -296,12 +301,22 @@ class SolutionLibrary:
                     f"rad/s; start tolerance {self.start_tolerance:g})")
         if abs(request.gravity_m_s2 - data.gravity_m_s2) > GRAVITY_TOL:
             return "gravity differs from the map's"
+        if self.extra_spheres(request):
+            return None  # the rows are checked against them (lookup's ``clear``)
         spheres = np.array(sorted((*o.center_m, o.radius_m) for o in request.obstacles))
         spheres = spheres.reshape(-1, 4)
         if spheres.shape != self._obstacles.shape or (
                 spheres.size and np.max(np.abs(spheres - self._obstacles)) > OBSTACLE_TOL_M):
             return "the obstacles differ from the map's"
         return None
+
+    def extra_spheres(self, request: InterceptRequest) -> tuple[Sphere, ...]:
+        """Return ``request``'s spheres the map's plans were not solved around.
+
+        All of them for a map without spheres, else none: a map with spheres applies only
+        to requests with the same ones, since its rows' multipliers belong to their slots.
+        """
+        return tuple(request.obstacles) if self._obstacles.size == 0 else ()
 
     def distances(self, request: InterceptRequest) -> np.ndarray:
         """Library distance (m) from ``request``'s ball to every catchable row's ball."""
@@ -310,12 +325,16 @@ class SolutionLibrary:
         at_catch = np.linalg.norm(dp + dv * self._tf[:, None], axis=1)
         return at_catch + TAU_S * np.linalg.norm(dv, axis=1)
 
-    def why_not(self, request: InterceptRequest) -> str | None:
+    def why_not(self, request: InterceptRequest, clear=None) -> str | None:
         """Return None when :meth:`lookup` finds a start for ``request``, else why not."""
-        return self._nearest(request)[0]
+        return self._nearest(request, clear)[0]
 
-    def _nearest(self, request: InterceptRequest) -> tuple[str | None, np.ndarray | None]:
-        """Apply the rule of :meth:`lookup` and :meth:`why_not`: (why not or None, distances)."""
+    def _nearest(self, request: InterceptRequest, clear=None
+                 ) -> tuple[str | None, np.ndarray | None]:
+        """Apply the rule of :meth:`lookup` and :meth:`why_not`: (why not or None, distances).
+
+        Rows that do not clear :meth:`extra_spheres` are at an infinite distance.
+        """
         reason = self.applies_to(request) if len(self) else "the map has no catchable row"
         if reason is not None:
             return reason, None
@@ -324,11 +343,28 @@ class SolutionLibrary:
         if not nearest <= self.max_distance_m:
             return (f"no mapped ball within {self.max_distance_m:g} m (library distance; the "
                     f"nearest is {nearest:.3g} m)"), d
+        extra = self.extra_spheres(request)
+        if extra:
+            near = np.flatnonzero(d <= self.max_distance_m)
+            if clear is None:
+                return ("the map has no spheres and no check of its plans against this "
+                        "request's was given"), d
+            blocked = near[~np.asarray(clear(request, self._index[near]), dtype=bool)]
+            if blocked.size == near.size:
+                return (f"all {near.size} mapped plans within {self.max_distance_m:g} m run "
+                        f"into this request's {len(extra)} sphere(s), which the map was not "
+                        "solved around"), d
+            d = d.copy()
+            d[blocked] = math.inf
         return None, d
 
-    def lookup(self, request: InterceptRequest) -> LibraryMatch | None:
-        """Return the nearest catchable row's primal-dual point, or None when none is near."""
-        reason, d = self._nearest(request)
+    def lookup(self, request: InterceptRequest, clear=None) -> LibraryMatch | None:
+        """Return the nearest catchable row's primal-dual point, or None when none is near.
+
+        ``clear(request, rows)``: which of the map's ``rows`` (indices) keep clear of
+        :meth:`extra_spheres`; required when there are any (else None is returned).
+        """
+        reason, d = self._nearest(request, clear)
         if reason is not None:
             return None
         best = int(np.argmin(d))

@@ -496,7 +496,7 @@ class InterceptPlanner:
         kind = "warm" if warm_started else "cold"
         match = None
         if start is None and library and self.library is not None:
-            match = self.library.lookup(request)
+            match = self.library.lookup(request, self.library_rows_clear)
             fitted = None if match is None else self.fit_start(match.start)
             match = None if fitted is None else replace(
                 match, start=fitted, alternative=(None if match.alternative is None
@@ -572,10 +572,14 @@ class InterceptPlanner:
         ``request``'s; its message says how far apart the two are. None when the library
         has nothing near (see :meth:`SolutionLibrary.lookup`).
         """
-        match = self.library.lookup(request) if self.library is not None else None
+        match = (self.library.lookup(request, self.library_rows_clear)
+                 if self.library is not None else None)
         if match is None:
             return None
         own = self.library.row_request(match.index)
+        if self.library.extra_spheres(request):
+            # Checked against the cell's spheres, which the map was not solved around.
+            own = replace(own, obstacles=request.obstacles)
         self._build_updates()
         start = match.start
         p = self.parameter_vector(own)
@@ -594,6 +598,29 @@ class InterceptPlanner:
             f"the mapped plan of a ball {match.distance_m:.3f} m away (library distance), "
             f"catching it at t_f = {sol.tf_s:.4f} s with J = {sol.cost:.4f}: a head start, "
             "not a catch of this ball"))
+
+    def library_why_not(self, request: InterceptRequest) -> str | None:
+        """Return None when the library has a start for ``request``, else why not."""
+        if self.library is None:
+            return "no solution library is loaded"
+        return self.library.why_not(request, self.library_rows_clear)
+
+    def library_rows_clear(self, request: InterceptRequest, rows: np.ndarray) -> np.ndarray:
+        """Return which of the library's ``rows`` keep clear of ``request``'s spheres.
+
+        Judged by this NLP's own obstacle rows (the clearance included) at each row's
+        point, as a solve's feasibility is: a head start from a row that fails here would
+        be refused by its own check. About 0.1 ms a row at n = 30.
+        """
+        rows = np.asarray(rows, dtype=int)
+        if not request.obstacles or not self.nlp.obstacle_rows:
+            return np.ones(rows.size, dtype=bool)
+        p = self.parameter_vector(request)
+        obstacle = np.concatenate(self.nlp.obstacle_rows)
+        w_all = self.library.data.rows["w"]
+        return np.array([float(np.min(np.asarray(self.nlp.constraints(w_all[k], p)).ravel()
+                                      [obstacle] - self.nlp.lbg[obstacle])) >= 0.0
+                         for k in rows], dtype=bool)
 
     def solve_fixed_time(self, request: InterceptRequest, tf_s: float) -> Solution:
         """Solve cold with the final time fixed at ``tf_s`` (s), inside the reach window.

@@ -679,7 +679,7 @@ class CatchSupervisor:
         except DcnlpError as err:
             return f"none: {err}"
         if sol is None:
-            return f"none: {self.planner.library.why_not(request) or 'its mapped plan fails'}"
+            return f"none: {self.planner.library_why_not(request) or 'its mapped plan fails'}"
         late = HEAD_START_LATE
         if self.clock_ns() > start_ns:
             # A late one is a sample too: without it the latency never grows to what head
@@ -766,7 +766,7 @@ class CatchSupervisor:
             if sol.start == "cold" and planner.library is not None:
                 # Why the map did not start it: a cell's engineer sees at once that, say,
                 # the measured home posture is off the map's.
-                values["library"] = planner.library.why_not(request) or "fell back cold"
+                values["library"] = planner.library_why_not(request) or "fell back cold"
         except UnreachableTargetError:
             if tracking:
                 return self._keep_unreachable_fallback(est, in_force, values)
