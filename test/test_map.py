@@ -543,6 +543,47 @@ def test_a_map_without_spheres_starts_a_request_with_spheres_from_plans_that_cle
     assert second.plan.solution.request.obstacles == (aside,)
 
 
+def test_a_map_around_a_sphere_keeps_the_nodes_clearance_or_says_it_does_not(tmp_path):
+    """``dcnlp map --clearance``: a map for a node's library keeps the node's margin.
+
+    Least-energy plans press on a sphere, so a map made with no margin (the only kind
+    before) gave a node keeping 0.02 m no head start for the paper's drop around Table 2's
+    Rs = 0.5 sphere: every row near failed the node's check.
+    """
+    from dcnlp_planner.core.paper import paper_request
+
+    out = tmp_path / "sphere.npz"
+    grid = ("--x", "1.0", "1.0", "1", "--y", "0.4", "0.6", "2", "--z", "0", "0", "1",
+            "--velocity", "0", "0", "0", "--obstacle", "0.761", "-1.058", "-1.486", "0.5")
+    proc = run("map", "--out", str(out), "--segments", "30", "--max-obstacles", "4",
+               "--workers", "0", *grid, "--clearance", "0.02")
+    assert proc.returncode == 0, proc.stderr
+    data = read_map(out)
+    assert data.description["planner"]["clearance_m"] == 0.02 and data.catchable.all()
+    drop = paper_request(0.5)
+    for margin, problem in ((0.02, None), (0.0, "mapped with a clearance of 0.02 m")):
+        planner = InterceptPlanner(replace(CONFIG, clearance_m=margin))
+        library = planner.library = SolutionLibrary(data)
+        assert (problem is None) == (library.clearance_problem(margin) is None)
+        if problem:
+            assert problem in library.clearance_problem(margin)
+            assert "dcnlp map --clearance 0'" in library.clearance_problem(margin)
+        head = planner.library_plan(drop)
+        assert head is not None and head.status == "provisional"
+    # The mapped plan presses on the sphere (the margin is kept at the collocation points;
+    # between them the executed arm comes a few mm closer): a node keeping more gets no
+    # head start from it.
+    assert 0.0 < head.min_clearance_m < 0.021
+    wider = InterceptPlanner(replace(CONFIG, clearance_m=0.03))
+    wider.library = SolutionLibrary(data)
+    assert "0.03 m" in wider.library.clearance_problem(0.03)
+    assert wider.library_plan(drop) is None
+    bad = run("map", "--out", str(tmp_path / "bad.npz"), "--quick", "--clearance", "-0.1")
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
+        "dcnlp map: error: --clearance must be in [0, 1] m, got -0.1"]
+    assert not (tmp_path / "bad.npz").exists()
+
+
 def test_a_late_head_start_is_timed_and_tried_again_with_a_longer_latency(serial_map):
     """A slow machine's first head start ends late; the next one, a few ms on, begins on time.
 

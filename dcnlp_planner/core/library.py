@@ -310,6 +310,22 @@ class SolutionLibrary:
             return "the obstacles differ from the map's"
         return None
 
+    def clearance_problem(self, clearance_m: float) -> str | None:
+        """Return what a planner keeping ``clearance_m`` (m) loses with this map, or None.
+
+        A map with spheres whose plans kept another margin: where they pass closer than
+        ``clearance_m``, which the least-energy plans around a sphere do, they fail that
+        planner's check and are no head start (measured: the paper's drop with Table 2's
+        Rs = 0.5 sphere, mapped with no margin, got none from a node keeping 0.02 m).
+        """
+        made = self.data.description.get("planner", {}).get("clearance_m", 0.0)
+        if not self._obstacles.size or abs(float(made) - clearance_m) <= 1e-9:
+            return None
+        return (f"it was mapped with a clearance of {float(made):g} m around its "
+                f"{len(self._obstacles)} sphere(s), and this planner keeps {clearance_m:g} m: "
+                "its plans that pass closer are no head start; map again with "
+                f"'dcnlp map --clearance {clearance_m:g}'")
+
     def extra_spheres(self, request: InterceptRequest) -> tuple[Sphere, ...]:
         """Return ``request``'s spheres the map's plans were not solved around.
 

@@ -284,6 +284,9 @@ class PlannerNode(Node):
                                       f"from the cold guess{hint}")
             return
         self.planner.library = library
+        problem = library.clearance_problem(self.planner.config.clearance_m)
+        if problem:
+            self.get_logger().warning(f"solution_library {path}: {problem}")
         self.get_logger().info(f"solution_library {path}: {len(library)} mapped catches; "
                                "diagnostics say start: library when a plan started from one")
 

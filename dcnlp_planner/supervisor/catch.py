@@ -455,8 +455,10 @@ class CatchSupervisor:
             # A head start's first run pays one-time costs too (26 ms against 7-8 ms after,
             # measured): more than its 10 ms latency, so the first ball after start-up
             # got a head start that began late.
-            # The paper's drop, or the ball 0.1 s later: whichever a map has a row near.
-            drop = next((r for r in (paper_request(0.0), later)
+            # The paper's drop, or the ball 0.1 s later: whichever a map has a row near,
+            # around the static spheres as a cell's balls are (a map made around them
+            # has no row for the bare drop), else without them.
+            drop = next((r for r in (case, later, paper_request(0.0))
                          if planner.library_plan(r) is not None), None)
             if drop is not None:
                 # The first run above paid the one-time costs; this one is a sample of

@@ -224,6 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
                                         "given, at least 1; the node's default is 4)")
     cmap.add_argument("--obstacle", nargs=4, type=finite_float, action="append", default=[],
                       metavar=("X", "Y", "Z", "R"), help="sphere obstacle, m (repeatable)")
+    cmap.add_argument("--clearance", type=finite_float, default=0.0, metavar="M",
+                      help="margin kept from every sphere, m (default 0, as 'dcnlp solve'; "
+                           "the node keeps 0.02, so map with --clearance 0.02 for its "
+                           "solution_library when it has spheres)")
     cmap.add_argument("--start", nargs=6, type=finite_float, default=None, metavar="S",
                       help="the arm's start state th1 w1 th2 w2 th3 w3 (rad, rad/s)")
     cmap.add_argument("--velocity", nargs=3, type=finite_float, action="append", default=None,
@@ -323,6 +327,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
         if why:
             LOG.warning("the library %s does not apply (%s): solving without it",
                         args.library, why)
+        problem = library.clearance_problem(config.clearance_m)
+        if problem:
+            LOG.warning("the library %s: %s", args.library, problem)
         planner.library = library
     from dcnlp_planner.core import strategy
     minima, result = None, None
@@ -423,6 +430,10 @@ def cmd_map(args: argparse.Namespace) -> int:
     import os
     from dcnlp_planner.tools import mapping
     obstacles = tuple(Sphere(tuple(o[:3]), o[3]) for o in args.obstacle)
+    if not 0.0 <= args.clearance <= 1.0:
+        print(f"dcnlp map: error: --clearance must be in [0, 1] m, got {args.clearance:g}",
+              file=sys.stderr)
+        return 2
     axes = {}
     for axis in ("x", "y", "z"):
         values = getattr(args, axis)
@@ -434,7 +445,8 @@ def cmd_map(args: argparse.Namespace) -> int:
                 return 2
             axes[axis] = (values[0], values[1], int(count))
     spec = mapping.spec_from(args.quick, args.segments, obstacles, args.start,
-                             args.max_obstacles, velocities=args.velocity, axes=axes)
+                             args.max_obstacles, velocities=args.velocity, axes=axes,
+                             clearance_m=args.clearance)
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers
     if not args.verbose:
         # Dask logs every worker's start and stop at INFO, and sets its level on import.

@@ -463,11 +463,12 @@ def spec_from(quick: bool, segments: int | None = None,
               obstacles: Sequence[Sphere] = (), start_state: Sequence[float] | None = None,
               max_obstacles: int | None = None,
               velocities: Sequence[Sequence[float]] | None = None,
-              axes: dict | None = None) -> MapSpec:
+              axes: dict | None = None, clearance_m: float = 0.0) -> MapSpec:
     """Return the spec of ``dcnlp map``'s options.
 
     ``axes`` maps "x", "y", "z" to (start, stop, count) and replaces that axis of the grid;
-    ``velocities`` replaces its set of release velocities.
+    ``velocities`` replaces its set of release velocities; ``clearance_m`` is the margin
+    its plans keep from every sphere (a node's library needs the node's ``clearance_m``).
     """
     grid = QUICK_GRID if quick else DEFAULT_GRID
     changes = {f"{k}_m": _axis(*v) for k, v in (axes or {}).items()}
@@ -475,7 +476,7 @@ def spec_from(quick: bool, segments: int | None = None,
         changes["velocities_m_s"] = tuple(tuple(float(c) for c in v) for v in velocities)
     grid = replace(grid, obstacles=tuple(obstacles), **changes,
                    start_state=tuple(start_state) if start_state is not None else grid.start_state)
-    config = MAP_CONFIG
+    config = replace(MAP_CONFIG, clearance_m=clearance_m)
     if segments is not None:
         config = replace(config, segments=segments)
     slots = max(1, len(obstacles)) if max_obstacles is None else max_obstacles
