@@ -37,6 +37,21 @@ def chain_points(q, lengths=(1.0, 1.0, 1.0)):
     return [np.zeros(3, dtype=j2.dtype), j2, j3, ee]
 
 
+def link_clearance(q_rows, center_m, radius_m, lengths=(1.0, 1.0, 1.0)) -> float:
+    """Least distance (m) of the three links to a sphere's surface, over ``q_rows``.
+
+    Each link is the segment between its chain points (eq. 9); negative inside the sphere.
+    """
+    centre = np.asarray(center_m, dtype=float)
+    least = np.inf
+    for q in q_rows:
+        pts = chain_points(q, lengths)
+        for a, b in zip(pts[:-1], pts[1:]):
+            t = np.clip(np.dot(centre - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+            least = min(least, float(np.linalg.norm(a + t * (b - a) - centre)))
+    return least - radius_m
+
+
 def point_jacobians(q, lengths=(1.0, 1.0, 1.0)):
     """3x3 velocity Jacobians of the four chain points, from the joint axes."""
     pts = chain_points(q, lengths)

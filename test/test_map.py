@@ -450,19 +450,9 @@ def test_a_ball_stamped_now_starts_at_once_on_a_mapped_plan(serial_map):
 
 
 def _independent_clearance(q_rows, sphere) -> float:
-    """Least distance (m) of the arm's links to ``sphere``'s surface, at each of ``q_rows``.
-
-    The tests' own kinematics (reference_dynamics, eq. 9) and segment geometry.
-    """
-    from reference_dynamics import chain_points
-    centre = np.asarray(sphere.center_m)
-    least = np.inf
-    for q in q_rows:
-        pts = chain_points(q)
-        for a, b in zip(pts[:-1], pts[1:]):
-            t = np.clip(np.dot(centre - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
-            least = min(least, float(np.linalg.norm(a + t * (b - a) - centre)))
-    return least - sphere.radius_m
+    """Least distance (m) of the arm's links to ``sphere``, by the tests' own kinematics."""
+    from reference_dynamics import link_clearance
+    return link_clearance(q_rows, sphere.center_m, sphere.radius_m)
 
 
 def test_a_map_without_spheres_starts_a_request_with_spheres_from_plans_that_clear_them(

@@ -101,6 +101,45 @@ def test_a_cold_guess_through_a_sphere_is_solved_by_the_sqps_barrier(sqp50, ipop
     assert sol.min_clearance_m >= -1e-6
 
 
+def test_a_start_deep_inside_a_sphere_is_grown_out_of_it_to_ipopts_optimum(sqp50, ipopt50):
+    """Table 2's largest spheres from the cold guess, and by continuation into Rs = 1.0.
+
+    The cold guess's arm passes 0.1 m or more inside them. There the barrier's slacks fell
+    on zero while the rows stayed negative, every step was cut to 1e-6 of its length, and
+    these went to IPOPT (n = 100: Rs = 0.7-1.0, 1.5-1.8 s each). Now each such sphere
+    grows to its size from what the start clears (SphereGrowth).
+    """
+    from reference_dynamics import link_clearance
+
+    sqp50.reset()
+    ipopt50.reset()
+    previous = None
+    for radius in (0.8, 0.9, 1.0):
+        req = paper_request(radius)
+        (centre, r), = ((o.center_m, o.radius_m) for o in req.obstacles)
+        guess = sqp50.cold_guess(req, validate_request(sqp50.model, sqp50.config, req))
+        assert link_clearance(sqp50.nlp.unpack(guess.w)[0][:, 0::2], centre, r) < -0.1
+        runs = [(sqp50.solve(req, warm=False), ipopt50.solve(req, warm=False))]
+        if previous is not None:
+            inside = link_clearance(previous.q, centre, r)
+            assert inside < -0.05  # the last optimum lies well inside the grown sphere
+            runs.append((sqp50.solve_from_start(req, previous.warm_start, warm=True),
+                         ipopt50.solve_from_start(req, previous.warm_start, warm=True,
+                                                  fatrop=False)))
+        for sol, ref in runs:
+            assert sol.status == "solved" and sol.nlp_solver == "sqp", sol.message
+            if ref.succeeded:
+                assert sol.cost == pytest.approx(ref.cost, rel=1e-6)
+                assert sol.tf_s == pytest.approx(ref.tf_s, abs=1e-5)
+            # Independent of the SQP's own test and of IPOPT's start: IPOPT from the
+            # SQP's primal-dual point stops there at once, and the arm clears the sphere.
+            again = ipopt50.solve_from_start(req, sol.warm_start, warm=True, fatrop=False)
+            assert again.status == "solved" and again.iterations <= 3
+            assert again.cost == pytest.approx(sol.cost, rel=1e-7)
+            assert link_clearance(sol.q, centre, r) >= -1e-6
+        previous = runs[0][0]
+
+
 def test_an_active_sphere_is_kept_by_the_sqps_barrier_at_ipopts_optimum(sqp50, ipopt50):
     # Table 2's continuation from Rs = 0 to 0.4 and 0.5: the sphere grows into the last
     # optimum, so the start is inside it and the new optimum presses on it. IPOPT's warm

@@ -23,6 +23,8 @@ lowers the barrier parameter ``mu`` by IPOPT's monotone rule. The parked slots' 
 left out: a request without spheres has no barrier.
 
 One :class:`ObstacleBarrier` is one solve's iterate, changed in place as the solve goes.
+
+A start inside a sphere first has that sphere grown to its size (:class:`SphereGrowth`).
 """
 
 from __future__ import annotations
@@ -40,6 +42,21 @@ WARM_ROW_M2 = -1e-3
 #: the barrier decrease mu <- min(KAPPA mu, mu^THETA) once the barrier problem's error is
 #: below EPS mu, and the dual safeguard's factor (kappa_sigma): IPOPT's constants.
 PUSH, TAU, KAPPA, THETA, EPS, SIGMA = 1e-2, 0.99, 0.2, 1.5, 10.0, 1e10
+
+
+#: A start inside a sphere: its radius (with the clearance) begins at GROW_START of the
+#: start's least distance to it; after each step of at least GROW_STEP it moves GROW_SHARE
+#: of the way to the new iterate's least distance, and to its own radius once within
+#: GROW_SNAP of it (and clear of it). Measured on the Table 2 sweep by the SQP (two
+#: interleaved runs each, 2026-12-20): shares 0.5 and 0.8 and starts 0.9 and 0.97 all
+#: solved Rs = 0.7-0.9 at IPOPT's J; 0.97 and 0.8 took the fewest iterations (6.7-7.7 s
+#: against 7.5-8.7 s for the sweep); a step of at least 0.9 was slower.
+GROW_START, GROW_SHARE, GROW_STEP, GROW_SNAP = 0.97, 0.8, 0.5, 0.05
+#: Growing stops after this many steps: then the spheres take their own size at once, and
+#: the barrier starts as from any start inside them. Measured (n = 50, Rs = 1.0 from IPOPT's
+#: unfinished plan at 0.9): the radius grew 0.80 -> 0.94 m in 40 steps, where the barrier
+#: alone had converged in 41.
+GROW_MAX_STEPS = 15
 
 
 def to_boundary(value: np.ndarray, step: np.ndarray, share: float) -> float:
@@ -127,6 +144,23 @@ class ObstacleBarrier:
         s, c = self.s + alpha * self.ds, self.at(x)
         return (float(np.abs(c - s).sum()), -self.mu * float(np.log(s).sum()), (s, c))
 
+    def rebase(self, x: np.ndarray, cold: bool = False) -> None:
+        """Put the slacks on the rows at ``x``, which the spheres' growth moved.
+
+        ``cold``: as a cold start's, pushed off zero, with multipliers 1 (a sphere that
+        took its own size at once, the arm still inside it).
+        """
+        if not self.on:
+            return
+        self.c = self.at(x)
+        if cold:
+            self.s = np.maximum(self.c, PUSH * np.maximum(1.0, np.abs(self.c)))
+            self.z = np.ones(self.rows.size)
+            return
+        # Rows a grown sphere left positive; any other keeps its slack (a row that is
+        # negative is the step's to fix, and a slack put on zero would stay there).
+        self.s = np.where(self.c > 0.0, self.c, self.s)
+
     def accept(self, taken: tuple) -> None:
         """Move the slacks to a taken trial, and the multipliers by their own step."""
         if not self.on:
@@ -166,3 +200,69 @@ class ObstacleBarrier:
         if self.on:
             lam[self.rows] = -self.z
         return lam
+
+
+class SphereGrowth:
+    """The spheres of a start inside one, grown from what it clears to their own size.
+
+    Why: from such a start (a cold guess through a sphere, the last plan where a sphere
+    grew), the slacks of its rows shrank to 1e-8 while the rows stayed at -0.5 m^2, and
+    the fraction-to-the-boundary rule cut every step to 1e-6 of its length: the Table 2
+    sweep's Rs = 0.7-1.0 and most of the global strategy's continuations went to IPOPT.
+    Here the radius of each such sphere in ``p`` (a copy, :attr:`p`, which the solve uses
+    in place of its own) starts just inside the start's least distance to it, so every row
+    starts feasible, and grows at each new iterate as the barrier pushes the arm out. The
+    barrier parameter stays at its first value until every radius is its own
+    (:attr:`growing` false); then the solve goes on as from any feasible point.
+
+    ``radius_at``: where each slot's radius lies in ``p`` (:meth:`InterceptNlp.radius_parameters`).
+    """
+
+    def __init__(self, kernels, p: np.ndarray, obstacles: int, x: np.ndarray,
+                 radius_at: np.ndarray) -> None:
+        self.p = np.array(p, dtype=float)
+        chosen = np.flatnonzero(kernels.obstacle_slots < obstacles)
+        self._rows = kernels.obstacle_rows[chosen]
+        self._slot = kernels.obstacle_slots[chosen]
+        self._at = np.asarray(radius_at)[:obstacles]
+        self._target = self.p[self._at].copy()
+        self._g = kernels.gap_constraints
+        least = self._least_distance2(x)
+        # Only a start well inside: one within WARM_ROW_M2 (a shifted plan, a neighbouring
+        # optimum) is the warm barrier's, which from there converged where growing did not.
+        inside = least - self._target ** 2 < WARM_ROW_M2
+        self.p[self._at] = np.where(inside, GROW_START * np.sqrt(np.maximum(least, 0.0)),
+                                    self._target)
+        self.growing = bool(np.any(inside))
+        self.gave_up = False
+        self._steps = 0
+
+    def _least_distance2(self, x: np.ndarray) -> np.ndarray:
+        """Each sphere's least squared distance (m^2) to the arm's points at ``x``."""
+        c = self._g(x, self.p)[0][self._rows]
+        radius = self.p[self._at]
+        return np.array([float(np.min(c[self._slot == j])) + radius[j] ** 2
+                         for j in range(self._at.size)])
+
+    def grow(self, x: np.ndarray, alpha: float) -> bool:
+        """Grow the radii after a step of length ``alpha`` to ``x``; True if any changed.
+
+        After :data:`GROW_MAX_STEPS` steps they take their own size (:attr:`gave_up`).
+        """
+        if not self.growing:
+            return False
+        self._steps += 1
+        if self._steps > GROW_MAX_STEPS:
+            self.p[self._at] = self._target
+            self.growing, self.gave_up = False, True
+            return True
+        if alpha < GROW_STEP:
+            return False
+        least = self._least_distance2(x)
+        radius = self.p[self._at]
+        grown = np.sqrt(radius ** 2 + GROW_SHARE * np.maximum(least - radius ** 2, 0.0))
+        snap = (least >= self._target ** 2) & (self._target - grown <= GROW_SNAP * self._target)
+        grown = np.where(snap, self._target, np.minimum(grown, self._target))
+        self.p[self._at] = grown
+        self.growing = bool(np.any(grown < self._target))
+        return bool(np.any(grown != radius))

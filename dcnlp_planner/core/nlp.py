@@ -333,6 +333,10 @@ class InterceptNlp:
             ubw[self.rate_columns] = velocity_limit_rad_s
         return lbw, ubw
 
+    def radius_parameters(self) -> np.ndarray:
+        """Return where each slot's radius (with the clearance, m) lies in ``p``."""
+        return 13 + 4 * np.arange(self.config.max_obstacles) + 3
+
     def obstacle_row_slots(self) -> np.ndarray:
         """Return the obstacle slot of each row of one stage's obstacle block.
 

@@ -31,7 +31,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.core.barrier import ObstacleBarrier
+from dcnlp_planner.core.barrier import ObstacleBarrier, SphereGrowth
 from dcnlp_planner.core.compiled import BufferedFunction
 from dcnlp_planner.core.guess import cold_guess
 from dcnlp_planner.core.library import SolutionLibrary
@@ -72,8 +72,9 @@ NEWTON_MAX_REG = 1.0e-1
 SQP_MAX_ITER = 40
 #: Its cap where the request has spheres (their rows kept by a barrier, see _run_sqp): on
 #: the Table 2 cases it converged in 28-47 iterations from cold guesses and 5-58 on the
-#: continuation (measured 2026-12-19), 4-7 ms each at n = 100.
-SQP_BARRIER_MAX_ITER = 60
+#: continuation (measured 2026-12-19), 4-7 ms each at n = 100. With starts inside a sphere
+#: grown first (SphereGrowth), Rs = 1.0 converged in 62 (2026-12-20).
+SQP_BARRIER_MAX_ITER = 90
 #: The SQP's filter line search (Waechter and Biegler's rules, IPOPT's constants): the
 #: sufficient decrease of the infeasibility or of J, the Armijo factor, the switching
 #: exponents, and the smallest step before it gives up.
@@ -1004,8 +1005,17 @@ class InterceptPlanner:
             (lam,) = kernels.to_gap(x, p, start.lam_g, float(start.lam_w[-1]))
         else:
             lam = np.zeros(gap.lbg.size)
+        # A start inside a sphere solves with it grown to its size first (SphereGrowth): the
+        # solve's parameters are then the growth's, the result is judged with the request's.
+        growth = (SphereGrowth(kernels, p, obstacles, x, nlp.radius_parameters())
+                  if obstacles else None)
+        growth = growth if growth is not None and growth.growing else None
+        request_p, p = p, (growth.p if growth is not None else p)
         (theta_x, g_x), cost_x = theta(x), cost(x)
-        barrier = ObstacleBarrier(kernels, p, obstacles, x, lam, start is not None, cfg.tol)
+        # Growing, the barrier is IPOPT's cold one: its warm one (mu = 1e-5) with slacks put
+        # on a shrunk sphere's rows stalled 60 iterations short of converging.
+        barrier = ObstacleBarrier(kernels, p, obstacles, x, lam,
+                                  start is not None and growth is None, cfg.tol)
         theta_x += float(np.abs(barrier.c - barrier.s).sum())
         phi_x = cost_x + barrier.objective()
         theta_max = 1e4 * max(1.0, theta_x)
@@ -1094,6 +1104,16 @@ class InterceptPlanner:
             lam_tf = float(out_tf[0]) if held is not None else 0.0
             scale = 1.0 + float(np.max(np.abs(x)))
             barrier.accept(taken)
+            if growth is not None and growth.growing:
+                if growth.grow(x, alpha):
+                    # A new problem: its rows and slacks, objective and filter.
+                    barrier.rebase(x, cold=growth.gave_up)
+                    theta_x, g_x = theta(x)
+                    theta_x += float(np.abs(barrier.c - barrier.s).sum())
+                    phi_x = cost_x + barrier.objective()
+                    filter_pts = []
+                    theta_max = max(theta_max, 1e4 * max(1.0, theta_x))
+                continue
             if barrier.lower(float(np.max(np.abs(d))) / scale,
                              float(np.max(np.abs(g_x[eq] - nlp.lbg[eq]))), alpha == 1.0):
                 # A new barrier problem: its own objective, and a new filter.
@@ -1112,6 +1132,7 @@ class InterceptPlanner:
         if not converged:
             LOG.debug("SQP: not converged after %d iterations", done)
             return None
+        p = request_p
         result = self._step_result(x, barrier.multipliers(lam), lam_tf, p, lbw, ubw, g_x,
                                    "SQP")
         if result is None:
