@@ -140,6 +140,23 @@ def test_a_start_deep_inside_a_sphere_is_grown_out_of_it_to_ipopts_optimum(sqp50
         previous = runs[0][0]
 
 
+def test_growing_a_sphere_is_the_sqps_second_try_not_its_first():
+    """The node's NLP (n = 30, four slots, 0.02 m): Table 2's Rs = 0.3 and 0.5 from cold.
+
+    The plain barrier solves these. Growing the sphere on the first try lost Rs = 0.5 to
+    IPOPT (the node's warm-up took 574 ms instead of 106) and ended Rs = 0.3 in a dearer
+    minimum (J = 39.72 against 38.32).
+    """
+    config = PlannerConfig(segments=30, max_obstacles=4, clearance_m=0.02, plan_check="rk4")
+    sqp = InterceptPlanner(replace(config, nlp_solver="sqp"))
+    ipopt = InterceptPlanner(config)
+    for radius in (0.3, 0.5):
+        sol = sqp.solve(paper_request(radius), warm=False, library=False)
+        ref = ipopt.solve(paper_request(radius), warm=False, library=False)
+        assert sol.status == ref.status == "solved" and sol.nlp_solver == "sqp"
+        assert sol.cost <= ref.cost * (1 + 1e-6)
+
+
 def test_an_active_sphere_is_kept_by_the_sqps_barrier_at_ipopts_optimum(sqp50, ipopt50):
     # Table 2's continuation from Rs = 0 to 0.4 and 0.5: the sphere grows into the last
     # optimum, so the start is inside it and the new optimum presses on it. IPOPT's warm

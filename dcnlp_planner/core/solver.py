@@ -739,16 +739,20 @@ class InterceptPlanner:
             # small warm barrier took 88-92 iterations where a growing sphere became active.
             cap = (sqp_max_iter if sqp_max_iter is not None else
                    SQP_BARRIER_MAX_ITER if request.obstacles else SQP_MAX_ITER)
-            tried = time.perf_counter()
-            run = self._run_sqp(w0, p, lbw, ubw, start if dual else None, cap,
-                                len(request.obstacles))
-            if run is not None:
-                done = self._finish(request, *run, warm_started, p, lbw, ubw, tf_bounds,
-                                    start, check)
-                if done.succeeded:
-                    return done
-                LOG.debug("the SQP's plan is %s; solving with IPOPT", done.status)
-            spent += run[2] if run is not None else time.perf_counter() - tried
+            # With spheres a second try grows those the start is deep inside (SphereGrowth),
+            # only where the first failed: first, at n = 30 with the node's clearance, it
+            # lost Rs = 0.5 and 0.6 to IPOPT and Rs = 0.3 to a dearer minimum.
+            for grow in ((False, True) if request.obstacles else (False,)):
+                tried = time.perf_counter()
+                run = self._run_sqp(w0, p, lbw, ubw, start if dual else None, cap,
+                                    len(request.obstacles), grow)
+                if run is not None:
+                    done = self._finish(request, *run, warm_started, p, lbw, ubw, tf_bounds,
+                                        start, check)
+                    if done.succeeded:
+                        return replace(done, solve_time_s=done.solve_time_s + spent)
+                    LOG.debug("the SQP's plan is %s", done.status)
+                spent += run[2] if run is not None else time.perf_counter() - tried
         if fatrop_update or (self._fatrop_all and not capped):
             result, stats, took = self._run_fatrop(w0, p, lbw, ubw, warm_started,
                                                    fatrop_update)
@@ -958,7 +962,7 @@ class InterceptPlanner:
 
     def _run_sqp(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
                  start: WarmStart | None = None, max_iter: int = SQP_MAX_ITER,
-                 obstacles: int = 0) -> tuple[dict, dict, float] | None:
+                 obstacles: int = 0, grow: bool = False) -> tuple[dict, dict, float] | None:
         """Solve from ``w0`` by our SQP; None where it does not converge.
 
         Its multipliers start at zero, or at ``start``'s (a mapped plan's) where given.
@@ -969,6 +973,8 @@ class InterceptPlanner:
         positive by a fraction-to-boundary rule, the filter on the barrier objective, and
         the barrier parameter decreased by IPOPT's monotone rule. The parked slots' rows
         are left out, so a request without spheres takes the same steps as before.
+        ``grow``: a sphere the start is deep inside is grown to its size first
+        (:class:`dcnlp_planner.core.barrier.SphereGrowth`).
 
         Each iteration is one compiled Newton step (:mod:`dcnlp_planner.core.rti`), made a
         descent step where it is not one by a primal regularisation (IPOPT's inertia
@@ -1008,7 +1014,7 @@ class InterceptPlanner:
         # A start inside a sphere solves with it grown to its size first (SphereGrowth): the
         # solve's parameters are then the growth's, the result is judged with the request's.
         growth = (SphereGrowth(kernels, p, obstacles, x, nlp.radius_parameters())
-                  if obstacles else None)
+                  if obstacles and grow else None)
         growth = growth if growth is not None and growth.growing else None
         request_p, p = p, (growth.p if growth is not None else p)
         (theta_x, g_x), cost_x = theta(x), cost(x)
