@@ -221,13 +221,14 @@ class SphereGrowth:
     def __init__(self, kernels, p: np.ndarray, obstacles: int, x: np.ndarray,
                  radius_at: np.ndarray) -> None:
         self.p = np.array(p, dtype=float)
+        # The barrier's rows, in its order (ObstacleBarrier picks them alike), so that
+        # grow() takes the values it evaluated.
         chosen = np.flatnonzero(kernels.obstacle_slots < obstacles)
         self._rows = kernels.obstacle_rows[chosen]
         self._slot = kernels.obstacle_slots[chosen]
         self._at = np.asarray(radius_at)[:obstacles]
         self._target = self.p[self._at].copy()
-        self._g = kernels.gap_constraints
-        least = self._least_distance2(x)
+        least = self._least_distance2(kernels.gap_constraints(x, self.p)[0][self._rows])
         # Only a start well inside: one within WARM_ROW_M2 (a shifted plan, a neighbouring
         # optimum) is the warm barrier's, which from there converged where growing did not.
         inside = least - self._target ** 2 < WARM_ROW_M2
@@ -237,17 +238,18 @@ class SphereGrowth:
         self.gave_up = False
         self._steps = 0
 
-    def _least_distance2(self, x: np.ndarray) -> np.ndarray:
-        """Each sphere's least squared distance (m^2) to the arm's points at ``x``."""
-        c = self._g(x, self.p)[0][self._rows]
+    def _least_distance2(self, c: np.ndarray) -> np.ndarray:
+        """Each sphere's least squared distance (m^2) to the arm, from its rows ``c``."""
         radius = self.p[self._at]
         return np.array([float(np.min(c[self._slot == j])) + radius[j] ** 2
                          for j in range(self._at.size)])
 
-    def grow(self, x: np.ndarray, alpha: float) -> bool:
-        """Grow the radii after a step of length ``alpha`` to ``x``; True if any changed.
+    def grow(self, c: np.ndarray, alpha: float) -> bool:
+        """Grow the radii after a step of length ``alpha``; True if any changed.
 
-        After :data:`GROW_MAX_STEPS` steps they take their own size (:attr:`gave_up`).
+        ``c``: the rows of the spheres at the new iterate, at the radii of :attr:`p` (the
+        barrier's, which evaluated them there). After :data:`GROW_MAX_STEPS` steps the
+        radii take their own size (:attr:`gave_up`).
         """
         if not self.growing:
             return False
@@ -258,7 +260,7 @@ class SphereGrowth:
             return True
         if alpha < GROW_STEP:
             return False
-        least = self._least_distance2(x)
+        least = self._least_distance2(c)
         radius = self.p[self._at]
         grown = np.sqrt(radius ** 2 + GROW_SHARE * np.maximum(least - radius ** 2, 0.0))
         snap = (least >= self._target ** 2) & (self._target - grown <= GROW_SNAP * self._target)

@@ -974,7 +974,7 @@ class InterceptPlanner:
         the barrier parameter decreased by IPOPT's monotone rule. The parked slots' rows
         are left out, so a request without spheres takes the same steps as before.
         ``grow``: a sphere the start is deep inside is grown to its size first
-        (:class:`dcnlp_planner.core.barrier.SphereGrowth`).
+        (:class:`dcnlp_planner.core.barrier.SphereGrowth`); None at once where none is.
 
         Each iteration is one compiled Newton step (:mod:`dcnlp_planner.core.rti`), made a
         descent step where it is not one by a primal regularisation (IPOPT's inertia
@@ -1016,6 +1016,8 @@ class InterceptPlanner:
         growth = (SphereGrowth(kernels, p, obstacles, x, nlp.radius_parameters())
                   if obstacles and grow else None)
         growth = growth if growth is not None and growth.growing else None
+        if grow and growth is None:
+            return None  # no sphere to grow: the plain try, which gave up, again
         request_p, p = p, (growth.p if growth is not None else p)
         (theta_x, g_x), cost_x = theta(x), cost(x)
         # Growing, the barrier is IPOPT's cold one: its warm one (mu = 1e-5) with slacks put
@@ -1111,7 +1113,7 @@ class InterceptPlanner:
             scale = 1.0 + float(np.max(np.abs(x)))
             barrier.accept(taken)
             if growth is not None and growth.growing:
-                if growth.grow(x, alpha):
+                if growth.grow(barrier.c, alpha):
                     # A new problem: its rows and slacks, objective and filter.
                     barrier.rebase(x, cold=growth.gave_up)
                     theta_x, g_x = theta(x)
