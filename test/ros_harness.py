@@ -71,17 +71,33 @@ class Listener:
         #: on a loaded machine, and then time the listener instead of the sender.
         self.effort_sent_s: list[float] = []
         n = self.node
-        n.create_subscription(JointTrajectory, "joint_trajectory",
-                              lambda m: self._keep(self.trajectories, m), RELIABLE)
+        self._trajectory_sub = n.create_subscription(
+            JointTrajectory, "joint_trajectory", lambda m: self._keep(self.trajectories, m),
+            RELIABLE)
         # A deep history: a burst of commands must not overwrite unread ones.
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        n.create_subscription(Float64MultiArray, "effort_commands", self._keep_effort, deep)
-        n.create_subscription(DiagnosticArray, "/diagnostics",
-                              lambda m: self._keep(self.diagnostics, m), RELIABLE)
+        self._effort_sub = n.create_subscription(
+            Float64MultiArray, "effort_commands", self._keep_effort, deep)
+        self._diagnostics_sub = n.create_subscription(
+            DiagnosticArray, "/diagnostics", lambda m: self._keep(self.diagnostics, m),
+            RELIABLE)
         n.create_subscription(MarkerArray, "dcnlp_planner/markers",
                               lambda m: self._keep(self.markers, m), LATCHED)
         self.release_pub = n.create_publisher(Odometry, "target_release", RELIABLE)
         self.obstacle_pub = n.create_publisher(MarkerArray, "obstacles", LATCHED)
+
+    def wait_connected(self, planners: int = 1, timeout: float = 30.0) -> bool:
+        """Wait until DDS discovery matched this node with ``planners`` planner nodes.
+
+        A reliable, volatile release published before the planner's subscription matched
+        is dropped, and a fixed sleep for discovery was too short under the parallel
+        suite's load. ``/diagnostics`` is global, so it waits for every planner on it.
+        """
+        return self.wait_for(lambda lst: (
+            lst.release_pub.get_subscription_count() >= 1
+            and lst._trajectory_sub.get_publisher_count() >= 1
+            and lst._effort_sub.get_publisher_count() >= 1
+            and lst._diagnostics_sub.get_publisher_count() >= planners), timeout)
 
     def _keep_effort(self, msg, info):
         with self.lock:

@@ -305,7 +305,7 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
         assert shipped.free_planner.library is shipped.planner.library
         listener, there = Listener(context), Listener(context, namespace="shipped")
         spinner = Spinner(context, node, bad, shipped, listener.node, there.node, watcher)
-        time.sleep(1.0)  # discovery
+        assert listener.wait_connected(planners=3) and there.wait_connected(planners=3)
         # Not the warm-up's ball: the planner's last solution is not near it, the map is.
         listener.release_pub.publish(release_msg(ahead(node), (1.15, 0.55, 0.0)))
         assert listener.wait_for(lambda lst: any(

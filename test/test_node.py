@@ -57,8 +57,8 @@ def ros():
         Parameter("start_from", value="home")])
     listener = Listener(context)
     spinner = Spinner(context, node, listener.node)
-    time.sleep(1.0)  # discovery
     try:
+        assert listener.wait_connected()
         yield node, listener
     finally:
         node.shutdown()

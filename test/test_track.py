@@ -188,7 +188,7 @@ def test_a_late_first_plan_sent_as_a_head_start_is_recorded_and_replays_exactly(
         Parameter("bag_dir", value=str(tmp_path)), Parameter("bag_name", value="late")])
     listener = Listener(context)
     spinner = Spinner(context, node, listener.node)
-    time.sleep(1.0)  # discovery
+    connected = listener.wait_connected()
     release_ns = node.get_clock().now().nanoseconds + int(0.5e9)
     planners = [p for p in (node.planner, node.free_planner) if p is not None]
     real = {id(p): p.solve for p in planners}
@@ -204,6 +204,7 @@ def test_a_late_first_plan_sent_as_a_head_start_is_recorded_and_replays_exactly(
         return solve
 
     try:
+        assert connected
         for p in planners:
             p.solve = late(p)
         listener.release_pub.publish(release_msg(ns_to_time(release_ns), BALL.position_m,
