@@ -29,8 +29,9 @@
     latency_margin_s: 0.02           # added to the expected solve time before a plan starts
     latency_budget_s: 0.0            # solve start to plan start (s); 0 = track recent solves
     max_latency_budget_s: 0.5        # bound of the tracked budget: it cannot latch up
-    gate_m: 0.05                     # an id-less estimate this near the ball's prediction refines it
+    gate_m: 0.05                     # an estimate this near the ball's prediction refines it
     gate_sigmas: 3.0                 # ... widened by this many sigmas of pose.covariance
+    outlier_window_s: 0.03           # estimates off the ball's track ignored this long (s); 0 = none
     fusion_window_s: 0.5             # fuse one ball's estimates this far back; 0 = plan each as sent
     joint_state_max_age_s: 0.05      # fresher joint_states correct a plan's start state
     hold_mode: gravity               # last effort command: gravity compensation | zero

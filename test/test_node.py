@@ -14,6 +14,7 @@
 
 """The planner node in-process, with real rclpy nodes and real DDS traffic."""
 
+import json
 import math
 import time
 
@@ -463,6 +464,40 @@ def test_estimates_going_back_in_time_are_ignored_with_a_warning(ros):
     assert listener.wait_for(lambda lst: lst.trajectories, 20)
     # The plan is the newer estimate's: it starts at that estimate's (later) release.
     assert time_to_ns(listener.trajectories[-1][1].header.stamp) == time_to_ns(later)
+
+
+def test_a_trackers_glitch_gets_a_warning_and_no_plan_goes_for_it(ros):
+    """One estimate 0.3 m off its ball's track: a WARN, and the plans follow the ball."""
+    node, listener = ros
+    _wait_idle(listener, node)
+    listener.clear()
+    first = node._next_id
+    rejected = node.stats["rejected"]
+    release_ns = node.get_clock().now().nanoseconds + int(1.5e9)
+    ball = TargetRelease(PAPER)
+    glitch = 4
+    for k in range(8):
+        seen = ball.advanced(k * 0.01)
+        position = np.add(seen.position_m, (0.3, 0.0, 0.0) if k == glitch else 0.0)
+        msg = release_msg(ns_to_time(release_ns + k * 10_000_000), tuple(position),
+                          seen.velocity_m_s)
+        msg.child_frame_id = "glitchy"
+        listener.release_pub.publish(msg)
+        time.sleep(0.03)
+    assert listener.wait_for(lambda lst: first + 7 in lst.diag_by_request(), 30)
+    by_request = listener.diag_by_request()
+    (level, message, values), = by_request[first + glitch]
+    assert level == DiagnosticStatus.WARN and values["status"] == "outlier", message
+    assert "ignored as an outlier of ball 'glitchy'" in message
+    assert node.stats["rejected"] == rejected + 1
+    # Every plan is of the ball on its track: none was made from the glitch.
+    plans = [v for seq, rows in by_request.items() if seq >= first for _, _, v in rows
+             if v.get("status") in ("solved", "iterated", "provisional")]
+    assert plans and all(int(v["request_id"]) != first + glitch for v in plans)
+    for v in plans:
+        seen = json.loads(v["ball"])[:3]
+        k = int(v["request_id"]) - first
+        assert np.linalg.norm(np.subtract(seen, ball.position_at(k * 0.01))) < 0.02, v
 
 
 def test_a_tracker_flooding_at_1khz_is_planned_from_its_newest_estimates(ros):

@@ -20,6 +20,7 @@ supervisor decides does not depend on how fast this machine solves.
 """
 
 from dataclasses import replace
+import json
 import time
 
 import numpy as np
@@ -85,10 +86,90 @@ def _seen_at(release: TargetRelease, release_ns: int, stamp_ns: int, noise=(0.0,
 def test_estimates_with_one_id_are_one_target_and_another_id_is_a_new_one(planner, clock):
     sup = _supervisor(planner, clock)
     assert sup.on_estimate(_estimate(0, T0, target_id="a")) is None
+    near = _seen_at(PAPER, T0, T0 + 10 ** 7, noise=(0.03, 0.0, 0.0))
+    assert sup.on_estimate(_estimate(1, T0 + 10 ** 7, near, target_id="a")) is None
+    assert sup.stats["targets"] == 1 and sup.stats["refined"] == 1
+    # Another id is another ball, wherever it is.
+    assert sup.on_estimate(_estimate(2, T0 + 2 * 10 ** 7, target_id="b")) is None
+    assert sup.stats["targets"] == 2
+    # With outliers not ignored, an id alone decides: a far estimate refines its ball.
+    sup = _supervisor(planner, clock, outlier_window_s=0.0)
+    sup.on_estimate(_estimate(0, T0, target_id="a"))
     far = TargetRelease((3.0, -2.0, 1.0))
     assert sup.on_estimate(_estimate(1, T0 + 10 ** 7, far, target_id="a")) is None
     assert sup.stats["targets"] == 1 and sup.stats["refined"] == 1
-    assert sup.on_estimate(_estimate(2, T0 + 2 * 10 ** 7, target_id="b")) is None
+
+
+def _ball_position(sup) -> np.ndarray:
+    return np.asarray(sup._newest.release.position_m)
+
+
+def test_a_glitch_with_the_balls_id_is_ignored_and_a_lasting_jump_restarts_its_track(
+        planner, clock):
+    # 10 ms apart: the estimates 0, 10 and 20 ms after a jump's first are ignored.
+    sup = _supervisor(planner, clock, outlier_window_s=0.025)
+    period = 10_000_000
+    stamps = [T0 + k * period for k in range(12)]
+    for k in range(5):
+        assert sup.on_estimate(_estimate(k, stamps[k], _seen_at(PAPER, T0, stamps[k]),
+                                         "ball", 0.002)) is None
+    fused = _ball_position(sup)
+    glitch = _seen_at(PAPER, T0, stamps[5], noise=(0.3, 0.0, 0.0))
+    out = sup.on_estimate(_estimate(5, stamps[5], glitch, "ball", 0.002))
+    assert out.kind == "refuse" and out.level == "WARN" and out.status == "outlier"
+    assert out.values["request_id"] == 5 and out.values["innovation_m"] == pytest.approx(
+        0.3, abs=0.01)
+    assert "outlier_window_s = 0.025 s" in out.message and "restarts the ball's track" in (
+        out.message)
+    # Nothing of it entered the ball's track, and the next good estimate refines it.
+    assert np.array_equal(_ball_position(sup), fused) and sup.stats["targets"] == 1
+    assert sup.on_estimate(_estimate(6, stamps[6], _seen_at(PAPER, T0, stamps[6]),
+                                     "ball", 0.002)) is None
+    assert np.allclose(_ball_position(sup), _seen_at(PAPER, T0, stamps[6]).position_m,
+                       atol=1e-6)
+    # A jump that lasts: three ignored, the fourth restarts the track from itself.
+    moved = TargetRelease((1.3, 0.5, 0.0))
+    outcomes = [sup.on_estimate(_estimate(k, stamps[k], _seen_at(moved, stamps[6], stamps[k]),
+                                          "ball", 0.002)) for k in range(7, 11)]
+    assert [o.status if o else None for o in outcomes] == ["outlier"] * 3 + [None]
+    assert sup.stats["outliers"] == 4 and sup.stats["restarted"] == 1
+    assert sup.stats["targets"] == 1  # the same ball, its track restarted
+    assert np.allclose(_ball_position(sup), _seen_at(moved, stamps[6], stamps[10]).position_m)
+    assert sup.on_estimate(_estimate(11, stamps[11], _seen_at(moved, stamps[6], stamps[11]),
+                                     "ball", 0.002)) is None
+    out = sup.step()  # planned from the restarted track
+    assert out.kind == "publish" and out.values["request_id"] == 11, out.message
+    assert np.allclose(json.loads(out.values["ball"])[:3],
+                       _seen_at(moved, stamps[6], stamps[11]).position_m, atol=1e-3)
+
+
+def test_without_ids_a_glitch_is_an_outlier_only_while_a_ball_is_being_caught(planner, clock):
+    sup = _supervisor(planner, clock, outlier_window_s=0.025)
+    sup.on_estimate(_estimate(0, T0))
+    assert sup.step().kind == "publish"
+    clock.advance(0.05)
+    glitch = _seen_at(PAPER, T0, clock.now_ns, noise=(0.3, 0.0, 0.0))
+    out = sup.on_estimate(_estimate(1, clock.now_ns, glitch))
+    assert out.status == "outlier" and "is a new ball" in out.message
+    assert sup.stats["targets"] == 1
+    # The ball itself, next: the same target, and planned from.
+    clock.advance(0.01)
+    assert sup.on_estimate(_estimate(2, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns))) is None
+    assert sup.stats["targets"] == 1 and sup.stats["refined"] == 1
+    # Four in a row off the ball: the fourth is a new ball (two balls in the air).
+    other = TargetRelease((1.3, 0.2, 0.0))
+    seen = []
+    for k in range(3, 7):
+        clock.advance(0.01)
+        seen.append(sup.on_estimate(_estimate(k, clock.now_ns, _seen_at(other, T0,
+                                                                        clock.now_ns))))
+    assert [o.status if o else None for o in seen] == ["outlier"] * 3 + [None]
+    assert sup.stats["targets"] == 2
+    # With no ball being caught, an estimate off the last one's track is a new ball at once.
+    sup = _supervisor(planner, clock)
+    sup.on_estimate(_estimate(0, clock.now_ns))
+    clock.advance(0.01)
+    assert sup.on_estimate(_estimate(1, clock.now_ns, TargetRelease((1.3, 0.2, 0.0)))) is None
     assert sup.stats["targets"] == 2
 
 
@@ -176,7 +257,8 @@ def test_an_update_splices_continuously_into_the_plan_in_force(planner, clock):
 
 def test_real_time_iterations_send_checked_iterates_and_refuse_the_rest(clock):
     rti = InterceptPlanner(PlannerConfig(segments=40, max_obstacles=0, update_iterations=1))
-    sup, first = _thrown_and_planned(rti, clock)
+    # The 10 cm jump below is the ball's, not a tracker's glitch: no estimate is ignored.
+    sup, first = _thrown_and_planned(rti, clock, outlier_window_s=0.0)
     assert first.solution.status == "solved"  # a new ball's full solve converges
     clock.advance(0.1)
     noisy = _seen_at(PAPER, T0, clock.now_ns, noise=(0.002, -0.001, 0.0))
@@ -265,7 +347,8 @@ def test_fresh_joint_states_correct_the_start_and_stale_ones_do_not(planner, clo
 
 def test_a_plan_that_misses_a_newer_estimate_is_replanned_and_one_that_fits_is_kept(
         planner, clock):
-    sup, first = _thrown_and_planned(planner, clock)
+    # The 5 cm move is the ball's (a tracker's correction), not a glitch to ignore.
+    sup, first = _thrown_and_planned(planner, clock, outlier_window_s=0.0)
     clock.advance(0.05)
     sup.on_estimate(_estimate(1, clock.now_ns, _seen_at(PAPER, T0, clock.now_ns), "ball"))
     # While estimate 1 is being solved, estimate 2 arrives: 5 cm off. Placed on the clock
@@ -367,7 +450,7 @@ def test_the_latency_budget_tracks_solves_is_bounded_and_can_be_fixed(planner, c
 
 
 def test_a_ball_that_leaves_the_reach_drops_its_target_and_the_plan_runs_out(planner, clock):
-    sup, first = _thrown_and_planned(planner, clock)
+    sup, first = _thrown_and_planned(planner, clock, outlier_window_s=0.0)
     clock.advance(0.1)
     gone = TargetRelease((40.0, 0.0, 0.0))  # the tracker now puts the ball far away
     sup.on_estimate(_estimate(1, clock.now_ns, gone, "ball"))
@@ -390,7 +473,7 @@ def test_no_update_is_spliced_into_the_last_moments_before_the_catch(planner, cl
 
 def test_every_estimate_is_accounted_for_by_its_own_outcome_or_a_later_ones_range(
         planner, clock):
-    sup = _supervisor(planner, clock)
+    sup = _supervisor(planner, clock, outlier_window_s=0.0)  # the 5 cm move is the ball's
     for seq in range(5):  # a burst: five estimates of one ball before the first step
         sup.on_estimate(_estimate(seq, T0 + seq * 1_000_000, target_id="ball"))
     out = sup.step()
@@ -554,7 +637,7 @@ def test_a_failed_update_whose_full_solve_cannot_start_in_time_keeps_the_plan(cl
     rti = InterceptPlanner(PlannerConfig(segments=40, max_obstacles=0, update_iterations=1))
     # Fusion off: the jump is the tracker's correction, not noise to average with.
     sup = _supervisor(rti, clock, latency_budget_s=0.0, max_latency_budget_s=2.0,
-                      fusion_window_s=0.0)
+                      fusion_window_s=0.0, outlier_window_s=0.0)
     for _ in range(20):
         sup.record_solve_time("update", 0.01)
         sup.record_solve_time("full", 0.02)
@@ -582,7 +665,7 @@ def test_a_failed_update_whose_full_solve_cannot_start_in_time_keeps_the_plan(cl
 
 def _first_plan_while_it_moved(planner, clock, noise):
     """A new ball's full solve, during which a newer estimate moves it by ``noise`` (m)."""
-    sup = _supervisor(planner, clock)
+    sup = _supervisor(planner, clock, outlier_window_s=0.0)  # the ball's move, not a glitch
     sup.on_estimate(_estimate(0, T0, target_id="ball"))
     moved = _seen_at(PAPER, T0, T0 + 10_000_000, noise=noise)
     # It arrives while estimate 0 is solved (the clock reading after the solve).

@@ -474,8 +474,11 @@ class PlannerNode(Node):
                 self._markers_ns = now
                 self._publish_markers(plan, params)
         elif outcome.kind == "refuse":
-            counter = "rejected" if outcome.status in ("rejected", "stale") else "failed"
+            counter = ("rejected" if outcome.status in ("rejected", "stale", "outlier")
+                       else "failed")
             self._count(counter)
+            # An estimate's refusal says which (rejected, stale, outlier), as a plan's does.
+            outcome.values.setdefault("status", outcome.status)
             self._diag(outcome.level, outcome.message, outcome.values)
         elif outcome.kind == "keep":
             self._diag(outcome.level, outcome.message, outcome.values)

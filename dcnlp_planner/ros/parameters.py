@@ -144,12 +144,18 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
             "gravity along -z of base_frame (m/s^2)",
             floating_point_range=_float_range(0.1, 100.0))),
         ("gate_m", 0.05, desc(
-            "an estimate without a target id within this distance of the current ball's "
-            "prediction (plus gate_sigmas of its covariance) refines it (m)",
+            "an estimate within this distance of the current ball's prediction (plus "
+            "gate_sigmas of its covariance) refines it; outside, one without a target id "
+            "is a new ball, one with the ball's id an outlier (m)",
             floating_point_range=_float_range(0.0, 10.0))),
         ("gate_sigmas", 3.0, desc(
             "standard deviations of the estimates' position covariance added to gate_m",
             floating_point_range=_float_range(0.0, 100.0))),
+        ("outlier_window_s", 0.03, desc(
+            "estimates outside the gate of the ball being tracked are ignored as outliers "
+            "(a WARN diagnostic each) for up to this long from the first in a row; one "
+            "after that restarts the track (with the ball's id) or is a new ball (without "
+            "ids) (s); 0: none ignored", floating_point_range=_float_range(0.0, 10.0))),
         ("latency_budget_s", 0.0, desc(
             "time from the start of a solve to its plan's start (s); 0: track what solves "
             "take now", floating_point_range=_float_range(0.0, 5.0))),
@@ -250,7 +256,7 @@ def supervisor_settings(values: Mapping[str, object], obstacles) -> SupervisorSe
     return SupervisorSettings(
         gravity_m_s2=values["gravity_m_s2"], obstacles=tuple(obstacles),
         gate_m=values["gate_m"], gate_sigmas=values["gate_sigmas"],
-        latency_budget_s=values["latency_budget_s"],
+        outlier_window_s=values["outlier_window_s"], latency_budget_s=values["latency_budget_s"],
         latency_margin_s=values["latency_margin_s"],
         max_latency_budget_s=values["max_latency_budget_s"],
         joint_state_max_age_s=values["joint_state_max_age_s"],

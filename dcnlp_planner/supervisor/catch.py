@@ -176,6 +176,10 @@ class SupervisorSettings:
     obstacles: tuple[Sphere, ...] = ()
     gate_m: float = 0.05
     gate_sigmas: float = 3.0
+    #: Estimates outside the gate of the ball being tracked are ignored as outliers for up
+    #: to this long (s) from the first of them in a row; one after that restarts the ball's
+    #: track (same target id) or is a new ball (no ids). 0: none ignored.
+    outlier_window_s: float = 0.03
     latency_budget_s: float = 0.0
     latency_margin_s: float = 0.005
     min_latency_budget_s: float = 0.005
@@ -281,7 +285,10 @@ class CatchSupervisor:
         self._history: deque[BallEstimate] = deque(maxlen=500)  # raw estimates of the ball
         self.stats = {"estimates": 0, "targets": 0, "refined": 0, "published": 0,
                       "updates": 0, "full": 0, "head_starts": 0, "replanned": 0,
-                      "skipped": 0, "refused": 0, "dropped": 0}
+                      "skipped": 0, "refused": 0, "dropped": 0, "outliers": 0,
+                      "restarted": 0}
+        self._outliers = 0  # estimates of the current ball ignored in a row
+        self._outlier_since_ns: int | None = None  # the stamp of the first of them
 
     # -- inputs ------------------------------------------------------------------------------
 
@@ -307,13 +314,22 @@ class CatchSupervisor:
                     f"{(old.stamp_ns - est.stamp_ns) * 1e-9:.3f} s before estimate "
                     f"{old.sequence} of the same ball (stamps going backwards); the newer "
                     "one is kept"), {"request_id": est.sequence})
+            outlier, restart = self._outlier(old, est, same, now)
+            if outlier is not None:
+                return outlier
+            self._outliers, self._outlier_since_ns = 0, None
             if self._unreported < 0:
                 self._unreported = est.sequence
-            if same:
+            if same and not restart:
                 self.stats["refined"] += 1
             else:
+                # A restart is outside the gate for as long as outlier_window_s: the ball
+                # did move (hit, or the tracker's estimate jumped back after drifting, or
+                # its first estimate was the glitch). Its track starts again from here as a
+                # new target of the same id, so a refusal of the old track (a ball that
+                # "never comes within reach") does not drop it.
                 self._target += 1
-                self.stats["targets"] += 1
+                self.stats["restarted" if restart else "targets"] += 1
                 self._attempts = 0
                 self._never = 0
                 self._head_starts_late = 0
@@ -322,16 +338,81 @@ class CatchSupervisor:
             self._newest = fuse(self._history, cfg.fusion_window_s, cfg.gravity_m_s2)
         return None
 
+    def _outlier(self, old: BallEstimate | None, est: BallEstimate, same: bool,
+                 now_ns: int) -> tuple[Outcome | None, bool]:
+        """Return ``est``'s refusal as the current ball's outlier (or None), and a restart.
+
+        The second value says whether the ball's track restarts from ``est`` instead.
+
+        One wild estimate of a tracker (a reflection, a mismatched blob) fused into a
+        half-second fit moved it by centimetres: measured in-process, a 0.3 m glitch 0.3 s
+        into the paper's drop left the plan in force 22 mm from the ball at the catch
+        (1.4 mm without), three in a row 55 mm. So an estimate outside the gate is ignored
+        when it carries the ball's target id, or, without ids, while the ball's plan is in
+        force and its catch still ahead (without ids, three such glitches were a new ball,
+        and the arm went for it, 0.3 m from the real one), for up to ``outlier_window_s``
+        from the first such estimate in a row. In time, not in estimates, so that one glitch
+        is ignored whatever the tracker's rate, and a jump that lasts is believed as soon.
+        Called with the lock held.
+        """
+        cfg = self.settings
+        if old is None or cfg.outlier_window_s <= 0 or self._target == self._lost:
+            # A ball past its catch (or dropped) is not planned any more, wherever the
+            # tracker sees it: in the hand it is not on its ballistic track.
+            return None, False
+        if old.target_id or est.target_id:
+            if not (same and old.target_id):
+                return None, False  # another id: another ball
+            inside, miss_m, gate_m = self._gate(old, est)
+        else:
+            if same:
+                return None, False
+            plan = self._in_force
+            if (plan is None or plan.target != self._target
+                    or now_ns >= plan.start_ns + int(plan.solution.tf_s * 1e9)):
+                return None, False  # no ball being caught: this one is a new ball
+            inside, miss_m, gate_m = self._gate(old, est)
+        if inside:
+            return None, False
+        since = self._outlier_since_ns if self._outliers else est.stamp_ns
+        if (est.stamp_ns - since) * 1e-9 > cfg.outlier_window_s:
+            # Without ids the caller makes it a new ball (it is not the same one).
+            return None, bool(est.target_id)
+        self._outliers += 1
+        self._outlier_since_ns = since
+        self.stats["outliers"] += 1
+        self.stats["refused"] += 1
+        ball = f"ball {est.target_id!r}" if est.target_id else "the ball being caught"
+        return Outcome("refuse", "WARN", "outlier", (
+            f"estimate {est.sequence} ignored as an outlier of {ball}: {miss_m * 1e3:.0f} mm "
+            f"from its track predicted to its stamp (the gate is {gate_m * 1e3:.0f} mm: "
+            f"gate_m plus gate_sigmas standard deviations); {self._outliers} in a row, "
+            f"ignored for up to outlier_window_s = {cfg.outlier_window_s:g} s from the first; "
+            "one outside the gate after that "
+            + ("restarts the ball's track" if est.target_id else "is a new ball")),
+            {"request_id": est.sequence, "target_id": est.target_id,
+             "innovation_m": miss_m, "gate_m": gate_m}), False
+
     def _same_target(self, old: BallEstimate, new: BallEstimate) -> bool:
         if old.target_id or new.target_id:
             return old.target_id == new.target_id
+        return self._gate(old, new)[0]
+
+    def _gate(self, old: BallEstimate, new: BallEstimate) -> tuple[bool, float, float]:
+        """Whether ``new`` is within the gate of ``old``'s track, its distance (m), the gate (m).
+
+        ``old`` (the fused estimate) is carried ballistically to ``new``'s stamp; the gate is
+        ``gate_m`` plus ``gate_sigmas`` standard deviations of the two positions' variances
+        and of ``old``'s velocity's over the gap.
+        """
         cfg = self.settings
         dt = (new.stamp_ns - old.stamp_ns) * 1e-9
         predicted = old.release.position_at(dt, cfg.gravity_m_s2)
         var = ((old.position_sigma_m or 0.0) ** 2 + (new.position_sigma_m or 0.0) ** 2
                + (dt * (old.velocity_sigma_m_s or 0.0)) ** 2)
         gate = cfg.gate_m + cfg.gate_sigmas * math.sqrt(var)
-        return float(np.linalg.norm(np.asarray(new.release.position_m) - predicted)) <= gate
+        miss = float(np.linalg.norm(np.asarray(new.release.position_m) - predicted))
+        return miss <= gate, miss, gate
 
     def on_joint_state(self, measurement: JointMeasurement) -> None:
         """Keep the newest measured joint state (older stamps are ignored)."""

@@ -63,6 +63,14 @@ def int_at_least(minimum: int, what: str):
     return parse
 
 
+def probability(text: str) -> float:
+    """Parse a probability in [0, 1] for argparse."""
+    value = finite_float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{value:g} is not a probability (need 0-1)")
+    return value
+
+
 positive_int = int_at_least(2, "segments")
 positive_int_or_one = int_at_least(1, "")
 
@@ -164,6 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--latency", type=finite_float, default=0.01,
                        help="tracker latency, s")
     track.add_argument("--seed", type=int, default=0)
+    track.add_argument("--outliers", type=probability, default=0.0, metavar="P",
+                       help="each estimate is, with probability P, a tracker's glitch: "
+                       "moved 0.3 m in a random direction (seeded)")
     track.add_argument("--library", metavar="FILE",
                        help="the node's solution_library (a head start for each new ball): a "
                        "map of 'dcnlp map --segments 30 --max-obstacles 4', or none; default: "

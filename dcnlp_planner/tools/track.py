@@ -20,7 +20,9 @@ publishes estimates of the ball's state on ``target_release`` from the release o
 ``rate_hz``, each stamped at its sample time, with Gaussian position noise (``noise_m``,
 standard deviation; velocity noise 10 x that per second, as a tracker's filter gives, not
 raw differences) and published ``latency_s`` after its stamp, with the throw's id in
-``child_frame_id`` and both standard deviations in the covariances. The driver then measures:
+``child_frame_id`` and both standard deviations in the covariances. With ``outlier_rate``
+each estimate is, with that probability, a tracker's glitch instead: moved
+:data:`OUTLIER_M` in a random direction. The driver then measures:
 
 * plan updates per second during the flight (trajectories received);
 * update latency: an estimate's publication to the arrival of the diagnostic of the plan
@@ -47,6 +49,10 @@ from dcnlp_planner.core.problem import TargetRelease
 from dcnlp_planner.share import PACKAGE_SCHEME
 from dcnlp_planner.sim.cell import VELOCITY_NOISE_PER_S
 from dcnlp_planner.sim.throws import lobs
+
+#: How far (m) a glitch of ``dcnlp track --outliers`` moves an estimate: a reflection or a
+#: mismatched blob, well outside the node's 5 cm gate.
+OUTLIER_M = 0.3
 
 
 def throws(count: int, seed: int) -> list[TargetRelease]:
@@ -90,11 +96,15 @@ def executed_cost(trajs, tf_s: float) -> float:
 
 
 def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
-        latency_s: float = 0.01, seed: int = 0, ros_args=(), progress=print) -> dict:
+        latency_s: float = 0.01, seed: int = 0, ros_args=(), progress=print,
+        outlier_rate: float = 0.0) -> dict:
     """Throw ``throw_count`` balls at a planner_node process; return the figures."""
     from dcnlp_planner.tools.harness import NodeProcess, percentiles
     model = ArmModel()
     rng = np.random.default_rng(seed + 1)
+    # Apart from the noise's generator: the same seed gives the same noise with or without.
+    glitches = np.random.default_rng(seed + 2)
+    outliers = 0
     velocity_noise = VELOCITY_NOISE_PER_S * noise_m
     results, latencies, first_latencies, rates = [], [], [], []
     sent_total = 0
@@ -119,6 +129,10 @@ def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
                     break  # below anything the arm reaches
                 pos = np.add(seen.position_m, rng.normal(0.0, noise_m, 3))
                 vel = np.add(seen.velocity_m_s, rng.normal(0.0, velocity_noise, 3))
+                if outlier_rate > 0 and glitches.random() < outlier_rate:
+                    way = glitches.normal(size=3)
+                    pos = pos + OUTLIER_M * way / np.linalg.norm(way)
+                    outliers += 1
                 sent = node.release(tuple(pos), tuple(vel), stamp_ns=stamp_ns,
                                     target_id=target, sigma_m=noise_m,
                                     sigma_m_s=velocity_noise)
@@ -149,7 +163,8 @@ def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
     lat, first = percentiles(latencies), percentiles(first_latencies)
     caught = [r for r in results if r["plans"] and r["miss_true_m"] <= 0.01]
     return {"throws": len(results), "rate_hz": rate_hz, "noise_m": noise_m,
-            "latency_s": latency_s, "planned": sum(1 for r in results if r["plans"]),
+            "latency_s": latency_s, "outlier_rate": outlier_rate, "outliers_sent": outliers,
+            "planned": sum(1 for r in results if r["plans"]),
             "within_1cm": len(caught),
             "miss_true_m": [r.get("miss_true_m") for r in results],
             "update_hz": float(np.median(rates)) if rates else 0.0,
@@ -234,7 +249,8 @@ def main(args) -> int:
     for item in args.param or ():
         ros_args += ("-p", item)
     res = run(args.throws, args.rate, args.noise, args.latency, args.seed, ros_args,
-              progress=lambda m: print(m, flush=True) if not args.json else None)
+              progress=lambda m: print(m, flush=True) if not args.json else None,
+              outlier_rate=args.outliers)
     print(json.dumps(res) if args.json else summary(res))
     return 0
 
@@ -247,4 +263,6 @@ def summary(res: dict) -> str:
             f"1 cm of the true ball; updates at {res['update_hz']:.0f} Hz (median), update "
             f"latency p50 {ms(res['update_latency_p50_s'])}, p99 "
             f"{ms(res['update_latency_p99_s'])}; a ball's first plan (head start or full) "
-            f"{ms(res.get('first_plan_latency_p50_s'))} (p50)")
+            f"{ms(res.get('first_plan_latency_p50_s'))} (p50)"
+            + (f"; {res['outliers_sent']} glitches of {OUTLIER_M:g} m sent"
+               if res.get("outliers_sent") else ""))
