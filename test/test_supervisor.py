@@ -530,6 +530,59 @@ def test_fusing_a_balls_estimates_sharpens_its_prediction():
     assert fuse(history[:2], 0.5, 9.81) is history[1]   # too few to fit
 
 
+def _weighted_ballistic_fit(history, window_s, g):
+    """The fit of ``fuse`` stated as its least-squares problem and handed to lstsq."""
+    newest = history[-1]
+    used = [e for e in history if e.stamp_ns >= newest.stamp_ns - window_s * 1e9]
+    t = np.array([(e.stamp_ns - newest.stamp_ns) * 1e-9 for e in used])
+    sig = np.array([e.position_sigma_m or 1.0 for e in used])
+    rows = [np.stack([np.ones_like(t), t], 1) / sig[:, None]]
+    rhs = [(np.array([e.release.position_m for e in used])
+            + np.outer(0.5 * g * t ** 2, [0, 0, 1])) / sig[:, None]]
+    if all(e.position_sigma_m and e.velocity_sigma_m_s for e in used):
+        vs = np.array([e.velocity_sigma_m_s for e in used])
+        rows.append(np.stack([np.zeros_like(t), np.ones_like(t)], 1) / vs[:, None])
+        rhs.append((np.array([e.release.velocity_m_s for e in used])
+                    + np.outer(g * t, [0, 0, 1])) / vs[:, None])
+    a, b = np.vstack(rows), np.vstack(rhs)
+    x = np.linalg.lstsq(a, b, rcond=None)[0]
+    return x[0], x[1], np.sqrt(np.diag(np.linalg.inv(a.T @ a)))
+
+
+def test_fusion_is_the_weighted_ballistic_least_squares_fit_and_keeps_500_estimates():
+    from dcnlp_planner.supervisor.catch import BallTrack, fuse
+    rng = np.random.default_rng(5)
+    ball = TargetRelease((0.9, -0.2, 0.3), (0.5, 0.2, 2.0))
+    for sigmas in ((0.002, 0.03), (0.004, None), (None, None)):
+        history = []
+        for k in range(60):  # 30 Hz, jittered: 2 s, of which the fit takes 0.5 s
+            stamp = T0 + int(k / 30 * 1e9) + int(rng.integers(0, 4_000_000))
+            seen = ball.advanced((stamp - T0) * 1e-9)
+            history.append(BallEstimate(k, stamp, TargetRelease(
+                tuple(np.add(seen.position_m, rng.normal(0, 0.003, 3))),
+                tuple(np.add(seen.velocity_m_s, rng.normal(0, 0.03, 3)))), "b", *sigmas))
+        fused = fuse(history, 0.5, 9.81)
+        position, velocity, std = _weighted_ballistic_fit(history, 0.5, 9.81)
+        assert np.allclose(fused.release.position_m, position, atol=1e-9)
+        assert np.allclose(fused.release.velocity_m_s, velocity, atol=1e-9)
+        if sigmas[0] is None:
+            assert fused.position_sigma_m is None and fused.velocity_sigma_m_s is None
+        else:
+            assert fused.position_sigma_m == pytest.approx(std[0], rel=1e-9)
+            assert fused.velocity_sigma_m_s == pytest.approx(std[1], rel=1e-9)
+    # A track holds the newest 500 estimates, however many came (a 1 kHz stream's 1.2 s).
+    track, stream = BallTrack(500), []
+    for k in range(1200):
+        stamp = T0 + k * 1_000_000
+        stream.append(BallEstimate(k, stamp, ball.advanced(k * 1e-3), "b", 0.002, 0.03))
+        track.append(stream[-1])
+    assert len(track) == 500
+    ref = _weighted_ballistic_fit(stream[-500:], 1.0, 9.81)
+    fused = track.fused(1.0, 9.81)  # the window reaches back past the 500 kept
+    assert np.allclose(fused.release.position_m, ref[0], atol=1e-9)
+    assert np.allclose(fused.release.position_m, ball.advanced(1.199).position_m, atol=1e-9)
+
+
 def test_a_ball_that_never_comes_within_reach_is_refused_three_times_then_counted(
         planner, clock):
     sup = _supervisor(planner, clock)

@@ -75,7 +75,6 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field, replace
-import itertools
 import json
 import logging
 import math
@@ -282,7 +281,7 @@ class CatchSupervisor:
         # Built here, not on first use: compiling it mid-flight would cost a catch.
         self._predictor = StatePredictor(planner.model)
         self._stream: TorqueStream | None = None
-        self._history: deque[BallEstimate] = deque(maxlen=500)  # raw estimates of the ball
+        self._history = BallTrack(500)  # raw estimates of the ball
         self.stats = {"estimates": 0, "targets": 0, "refined": 0, "published": 0,
                       "updates": 0, "full": 0, "head_starts": 0, "replanned": 0,
                       "skipped": 0, "refused": 0, "dropped": 0, "outliers": 0,
@@ -335,7 +334,7 @@ class CatchSupervisor:
                 self._head_starts_late = 0
                 self._history.clear()
             self._history.append(est)
-            self._newest = fuse(self._history, cfg.fusion_window_s, cfg.gravity_m_s2)
+            self._newest = self._history.fused(cfg.fusion_window_s, cfg.gravity_m_s2)
         return None
 
     def _outlier(self, old: BallEstimate | None, est: BallEstimate, same: bool,
@@ -1165,44 +1164,98 @@ def fuse(history, window_s: float, gravity_m_s2: float) -> BallEstimate:
     velocity and their standard deviations at the newest stamp come from the fit. Fewer
     than 3 estimates, a span under 20 ms, or ``window_s`` 0 leave the newest estimate as it
     is. Trackers that already filter (their estimates are correlated) should set the
-    window to 0.
+    window to 0. ``history`` is in stamp order, as :class:`BallTrack` keeps it.
 
     Why the velocities: a fit of positions alone knows the velocity only from the span.
     Over a ball's first 20-30 ms (2 mm noise) that is 0.1-0.15 m/s of uncertainty, 5-7 x a
     tracker's own velocity's, and a ball's first plans came from it: measured in-process,
     an early fused velocity 0.25 m/s off sent the first update 1 m wide of the ball.
     """
-    newest = history[-1]
-    if window_s <= 0:
-        return newest
-    # From the newest back: the history holds up to 500 estimates, the window a few dozen,
-    # and this runs in the subscription callback of every estimate.
-    horizon_ns = newest.stamp_ns - window_s * 1e9
-    used = list(itertools.takewhile(lambda e: e.stamp_ns >= horizon_ns, reversed(history)))
-    used.reverse()
-    if len(used) < 3 or (newest.stamp_ns - used[0].stamp_ns) * 1e-9 < 0.02:
-        return newest
-    t = np.array([(e.stamp_ns - newest.stamp_ns) * 1e-9 for e in used])
-    known = all(e.position_sigma_m is not None for e in used)
-    sigma = np.array([e.position_sigma_m if known else 1.0 for e in used])
-    p = np.array([e.release.position_m for e in used], dtype=float)
-    p[:, 2] += 0.5 * gravity_m_s2 * t ** 2  # what remains is linear in t
-    a = np.stack([np.ones_like(t), t], axis=1) / sigma[:, None]
-    b = p / sigma[:, None]
-    if known and all(e.velocity_sigma_m_s for e in used):
-        # Each velocity is v0 + g t: a row [0, 1] per estimate, in the same units of its
-        # own standard deviation.
-        vsigma = np.array([e.velocity_sigma_m_s for e in used])
-        v = np.array([e.release.velocity_m_s for e in used], dtype=float)
-        v[:, 2] += gravity_m_s2 * t
-        a = np.vstack([a, np.stack([np.zeros_like(t), np.ones_like(t)], axis=1)
-                       / vsigma[:, None]])
-        b = np.vstack([b, v / vsigma[:, None]])
-    solution, *_ = np.linalg.lstsq(a, b, rcond=None)
-    position, velocity = solution[0], solution[1]
-    pos_sigma = vel_sigma = None
-    if known:
-        cov = np.linalg.inv(a.T @ a)
-        pos_sigma, vel_sigma = float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
-    return replace(newest, release=TargetRelease(tuple(position), tuple(velocity)),
-                   position_sigma_m=pos_sigma, velocity_sigma_m_s=vel_sigma)
+    track = BallTrack(max(len(history), 1))
+    for est in history:
+        track.append(est)
+    return track.fused(window_s, gravity_m_s2)
+
+
+class BallTrack:
+    """One ball's raw estimates as arrays, for :func:`fuse` at every new estimate.
+
+    The fit runs in the subscription callback of every estimate (the executor's thread,
+    holding the GIL the solver's Python needs). Gathered from the estimate objects and
+    solved by lstsq, it took 0.40 ms at 50 estimates; from these rows, in closed form,
+    0.20 ms (measured in one process). The stamps are kept apart, as int64 ns: a float
+    loses 256 ns at today's stamps.
+    """
+
+    def __init__(self, capacity: int = 500) -> None:
+        self.capacity = capacity
+        # Twice the capacity: the oldest half is dropped in one copy when full.
+        self._stamps = np.zeros(2 * capacity, dtype=np.int64)
+        self._rows = np.zeros((2 * capacity, 8))
+        self._n = 0
+        self._newest: BallEstimate | None = None
+
+    def __len__(self) -> int:
+        return min(self._n, self.capacity)
+
+    def clear(self) -> None:
+        self._n, self._newest = 0, None
+
+    def append(self, est: BallEstimate) -> None:
+        if self._n == 2 * self.capacity:
+            keep = self.capacity
+            self._stamps[:keep] = self._stamps[self._n - keep:self._n]
+            self._rows[:keep] = self._rows[self._n - keep:self._n]
+            self._n = keep
+        k = self._n
+        self._stamps[k] = est.stamp_ns
+        self._rows[k, 0:3] = est.release.position_m
+        self._rows[k, 3:6] = est.release.velocity_m_s
+        self._rows[k, 6] = math.nan if est.position_sigma_m is None else est.position_sigma_m
+        self._rows[k, 7] = est.velocity_sigma_m_s or math.nan
+        self._n += 1
+        self._newest = est
+
+    def fused(self, window_s: float, gravity_m_s2: float) -> BallEstimate:
+        """Return the newest estimate refined by the fit of :func:`fuse`."""
+        newest = self._newest
+        if newest is None:
+            raise ValueError("fused() of an empty BallTrack: append an estimate first")
+        if window_s <= 0:
+            return newest
+        lo = max(0, self._n - self.capacity)
+        stamps = self._stamps[lo:self._n]
+        # The window from the newest back (the stamps ascend: older ones are "stale").
+        first = int(np.searchsorted(stamps, newest.stamp_ns - window_s * 1e9, side="left"))
+        stamps, rows = stamps[first:], self._rows[lo + first:self._n]
+        if len(stamps) < 3 or (newest.stamp_ns - int(stamps[0])) * 1e-9 < 0.02:
+            return newest
+        t = (stamps - newest.stamp_ns) * 1e-9
+        sigma, vsigma = rows[:, 6], rows[:, 7]
+        known = not np.isnan(sigma).any()
+        # Weights 1/variance; without every position variance, equal weights and no sigma.
+        w = 1.0 / sigma ** 2 if known else np.ones_like(t)
+        # The weighted least squares of p(t) - g t^2 / 2 = p0 + v0 t, as the 2 x 2 normal
+        # equations the three axes share, summed and solved in closed form: each numpy
+        # call on a few dozen numbers costs what its arithmetic does a hundred times.
+        wt = w * t
+        wtt = wt * t
+        a, b, d = float(w.sum()), float(wt.sum()), float(wtt.sum())
+        p = rows[:, 0:3]
+        r0, r1 = w @ p, wt @ p
+        r0[2] += 0.5 * gravity_m_s2 * d
+        r1[2] += 0.5 * gravity_m_s2 * float(wtt @ t)
+        if known and not np.isnan(vsigma).any():
+            # Each velocity is v0 + g t: a row [0, 1] per estimate, weighted by its variance.
+            u = 1.0 / vsigma ** 2
+            d += float(u.sum())
+            r1 += u @ rows[:, 3:6]
+            r1[2] += gravity_m_s2 * float(u @ t)
+        det = a * d - b * b
+        position, velocity = (d * r0 - b * r1) / det, (a * r1 - b * r0) / det
+        pos_sigma = vel_sigma = None
+        if known:
+            pos_sigma, vel_sigma = math.sqrt(d / det), math.sqrt(a / det)
+        return replace(newest, release=TargetRelease(tuple(position.tolist()),
+                                                     tuple(velocity.tolist())),
+                       position_sigma_m=pos_sigma, velocity_sigma_m_s=vel_sigma)
