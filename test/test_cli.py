@@ -130,6 +130,8 @@ def test_track_summary_says_n_a_when_no_throw_was_planned():
 
 @pytest.mark.parametrize("args, words", [(["--rate", "0"], "--rate"),
                                          (["--noise", "-1"], "must not be negative"),
+                                         (["--outliers", "2"], "is not a probability"),
+                                         (["--outliers", "nan"], "is not finite"),
                                          (["--library", "/no/such/map.npz"], "does not exist"),
                                          (["--library", "package://nope/m.npz"],
                                           "not in the ament index"),

@@ -221,11 +221,33 @@ def test_joint_states_and_estimates_come_at_their_rates():
     assert result.catchable and not result.caught and result.commands == 0
 
 
+def test_a_glitching_tracker_moves_that_share_of_its_estimates_and_keeps_the_noise():
+    from dcnlp_planner.sim.cell import OUTLIER_M
+
+    def flight(rate):
+        cell = CellRun(throws(1, "paper"), CellSettings(outlier_rate=rate, lead_s=0.2),
+                       seed=3, start_s=0.0)
+        out = []
+        while not cell.done:
+            out += cell.advance(cell.next_event_s())["estimates"]
+        return np.array([e.position_m for e in out])
+
+    clean, glitchy = flight(0.0), flight(0.2)
+    moved = np.linalg.norm(glitchy - clean, axis=1)
+    hit = moved > 0
+    # The others carry the very same noise: the glitches are drawn apart from it.
+    assert np.all(moved[~hit] == 0.0)
+    np.testing.assert_allclose(moved[hit], OUTLIER_M, rtol=1e-9)
+    assert 0.1 < hit.mean() < 0.3, hit.mean()  # 20 % of 60-odd estimates
+
+
 def test_bad_cell_settings_are_refused():
     with pytest.raises(ConfigurationError, match="tracker_rate_hz must be a number in"):
         CellSettings(tracker_rate_hz=0.0)
     with pytest.raises(ConfigurationError, match="noise_m"):
         CellSettings(noise_m=float("nan"))
+    with pytest.raises(ConfigurationError, match="outlier_rate must be a number in"):
+        CellSettings(outlier_rate=1.5)
     with pytest.raises(ConfigurationError, match="home_position"):
         CellSettings(home_position=(0.0, 0.0))
     with pytest.raises(ConfigurationError, match="cannot exceed physics_rate_hz"):

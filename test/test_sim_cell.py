@@ -199,6 +199,7 @@ def test_catch_bench_refuses_bad_options():
     dcnlp = os.path.join(BIN, "dcnlp")
     for args, text in ((["--distribution", "darts"], "unknown throw distribution"),
                        (["--rate", "0"], "tracker_rate_hz must be a number in"),
+                       (["--outliers", "-0.1"], "is not a probability"),
                        (["--planner-param", "segments=30"], "is not NAME:=VALUE"),
                        (["-p", "segment:=30"], "is not a planner_node parameter")):
         proc = subprocess.run([dcnlp, "catch-bench", *args], capture_output=True, text=True,

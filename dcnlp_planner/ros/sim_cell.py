@@ -74,6 +74,8 @@ def _declarations() -> list[tuple[str, object, str]]:
         ("seed", 0, "seed of the throws and of the tracker noise"),
         ("tracker.rate_hz", d.tracker_rate_hz, "tracker estimates per second (Hz)"),
         ("tracker.noise_m", d.noise_m, "position noise, standard deviation (m)"),
+        ("tracker.outlier_rate", d.outlier_rate, "probability that an estimate is a glitch, "
+         "moved 0.3 m in a random direction"),
         ("tracker.latency_s", d.latency_s, "estimate stamp to its publication (s)"),
         ("catch_radius_m", d.catch_radius_m, "end effector this near the ball: caught (m)"),
         ("physics_rate_hz", d.physics_rate_hz, "MuJoCo steps (and controller updates) per s"),
@@ -112,6 +114,7 @@ class SimCellNode(Node):
                 physics_rate_hz=float(p["physics_rate_hz"]),
                 joint_state_rate_hz=float(p["joint_state_rate_hz"]),
                 tracker_rate_hz=float(p["tracker.rate_hz"]), noise_m=float(p["tracker.noise_m"]),
+                outlier_rate=float(p["tracker.outlier_rate"]),
                 latency_s=float(p["tracker.latency_s"]),
                 catch_radius_m=float(p["catch_radius_m"]),
                 home_position=tuple(float(v) for v in p["home_position"]),
@@ -271,7 +274,8 @@ def summarize(results: list[ThrowResult], settings: CellSettings, params: dict) 
         "miss_m_max": float(max(misses)) if misses else None,
         "catch_radius_m": settings.catch_radius_m, "distribution": params["distribution"],
         "seed": params["seed"], "tracker_rate_hz": settings.tracker_rate_hz,
-        "noise_m": settings.noise_m, "latency_s": settings.latency_s,
+        "noise_m": settings.noise_m, "outlier_rate": settings.outlier_rate,
+        "latency_s": settings.latency_s,
         "physics_rate_hz": settings.physics_rate_hz,
         "per_throw": [r.as_dict() for r in results]}
 

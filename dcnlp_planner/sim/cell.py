@@ -44,6 +44,9 @@ from dcnlp_planner.sim.throws import Throw
 
 #: Velocity noise (m/s) per metre of position noise: a tracker's filter, not raw differences.
 VELOCITY_NOISE_PER_S = 10.0
+#: How far (m) a simulated tracker's glitch (``outlier_rate``) moves an estimate: a
+#: reflection or a mismatched blob, well outside the planner's 5 cm gate.
+OUTLIER_M = 0.3
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,9 @@ class CellSettings:
     joint_state_rate_hz: float = 250.0
     tracker_rate_hz: float = 100.0
     noise_m: float = 0.002
+    #: The probability that an estimate is a glitch instead: moved OUTLIER_M in a random
+    #: direction (drawn apart from the noise: a seed gives the same noise either way).
+    outlier_rate: float = 0.0
     latency_s: float = 0.01
     catch_radius_m: float = 0.02
     home_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -65,6 +71,7 @@ class CellSettings:
     def __post_init__(self) -> None:
         limits = {"physics_rate_hz": (100.0, 20000.0), "joint_state_rate_hz": (1.0, 2000.0),
                   "tracker_rate_hz": (1.0, 2000.0), "noise_m": (0.0, 0.5),
+                  "outlier_rate": (0.0, 1.0),
                   "latency_s": (0.0, 1.0), "catch_radius_m": (1e-4, 1.0),
                   "lead_s": (0.0, 10.0), "settle_s": (0.0, 10.0),
                   "command_timeout_s": (0.01, 60.0), "gravity_m_s2": (0.1, 100.0)}
@@ -217,6 +224,7 @@ class CellRun:
         self.sim = ArmSimulator(params, self.settings.gravity_m_s2,
                                 1.0 / self.settings.physics_rate_hz)
         self._rng = np.random.default_rng(seed + 1)
+        self._glitches = np.random.default_rng(seed + 2)
         self.keep_paths = keep_paths
         self.time_s = start_s
         self.results: list[ThrowResult] = []
@@ -245,6 +253,9 @@ class CellRun:
             seen = throw.release.advanced(t, cfg.gravity_m_s2)
             pos = np.add(seen.position_m, self._rng.normal(0.0, cfg.noise_m, 3))
             vel = np.add(seen.velocity_m_s, self._rng.normal(0.0, sigma_v, 3))
+            if cfg.outlier_rate > 0 and self._glitches.random() < cfg.outlier_rate:
+                way = self._glitches.normal(size=3)
+                pos = pos + OUTLIER_M * way / np.linalg.norm(way)
             estimates.append(Estimate(index, release_s + t, release_s + t + cfg.latency_s,
                                       tuple(float(v) for v in pos),
                                       tuple(float(v) for v in vel), cfg.noise_m, sigma_v))

@@ -45,6 +45,7 @@ def _cell_parameters(args, summary_path: str) -> list:
     from rclpy.parameter import Parameter
     values = {"throws": args.throws, "distribution": args.distribution, "seed": args.seed,
               "tracker.rate_hz": float(args.rate), "tracker.noise_m": float(args.noise),
+              "tracker.outlier_rate": float(args.outliers),
               "tracker.latency_s": float(args.latency), "summary_path": summary_path,
               "catch_radius_m": float(args.catch_radius), "start_delay_s": 0.5}
     return [Parameter(k, value=v) for k, v in values.items()]

@@ -193,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     catch.add_argument("--noise", type=finite_float, default=0.002,
                        help="tracker position noise, m (standard deviation)")
     catch.add_argument("--latency", type=finite_float, default=0.01, help="tracker latency, s")
+    catch.add_argument("--outliers", type=probability, default=0.0, metavar="P",
+                       help="each estimate is, with probability P, a tracker's glitch: "
+                       "moved 0.3 m in a random direction (seeded)")
     catch.add_argument("--seed", type=int, default=0)
     catch.add_argument("--distribution", default="mixed",
                        help="throw distribution: mixed (default), lobs or paper")
@@ -639,7 +642,7 @@ def cmd_catch_bench(args: argparse.Namespace) -> int:
         return 2
     # The cell's own checks, before a planner process is started for nothing.
     CellSettings(tracker_rate_hz=args.rate, noise_m=args.noise, latency_s=args.latency,
-                 catch_radius_m=args.catch_radius)
+                 catch_radius_m=args.catch_radius, outlier_rate=args.outliers)
     from dcnlp_planner.tools import catch_bench
     return catch_bench.main(args)
 

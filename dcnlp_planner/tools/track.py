@@ -47,12 +47,8 @@ import numpy as np
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import TargetRelease
 from dcnlp_planner.share import PACKAGE_SCHEME
-from dcnlp_planner.sim.cell import VELOCITY_NOISE_PER_S
+from dcnlp_planner.sim.cell import OUTLIER_M, VELOCITY_NOISE_PER_S
 from dcnlp_planner.sim.throws import lobs
-
-#: How far (m) a glitch of ``dcnlp track --outliers`` moves an estimate: a reflection or a
-#: mismatched blob, well outside the node's 5 cm gate.
-OUTLIER_M = 0.3
 
 
 def throws(count: int, seed: int) -> list[TargetRelease]:
