@@ -466,14 +466,18 @@ def test_estimates_going_back_in_time_are_ignored_with_a_warning(ros):
     assert time_to_ns(listener.trajectories[-1][1].header.stamp) == time_to_ns(later)
 
 
+def _new_stream(node, listener) -> tuple[int, int, int]:
+    """Once the node is idle: its next estimate's id, its rejections, a release 1.5 s ahead."""
+    _wait_idle(listener, node)
+    listener.clear()
+    return (node._next_id, node.stats["rejected"],
+            node.get_clock().now().nanoseconds + int(1.5e9))
+
+
 def test_a_trackers_glitch_gets_a_warning_and_no_plan_goes_for_it(ros):
     """One estimate 0.3 m off its ball's track: a WARN, and the plans follow the ball."""
     node, listener = ros
-    _wait_idle(listener, node)
-    listener.clear()
-    first = node._next_id
-    rejected = node.stats["rejected"]
-    release_ns = node.get_clock().now().nanoseconds + int(1.5e9)
+    first, rejected, release_ns = _new_stream(node, listener)
     ball = TargetRelease(PAPER)
     glitch = 4
     for k in range(8):
@@ -503,11 +507,7 @@ def test_a_trackers_glitch_gets_a_warning_and_no_plan_goes_for_it(ros):
 def test_a_tracker_flooding_at_1khz_is_planned_from_its_newest_estimates(ros):
     """1000 estimates of one ball in one second: each is accounted for, the node goes on."""
     node, listener = ros
-    _wait_idle(listener, node)
-    listener.clear()
-    first = node._next_id
-    rejected = node.stats["rejected"]
-    release_ns = node.get_clock().now().nanoseconds + int(1.5e9)
+    first, rejected, release_ns = _new_stream(node, listener)
     began = time.monotonic()
     for k in range(1000):
         msg = release_msg(ns_to_time(release_ns + k * 1_000_000),
