@@ -63,6 +63,22 @@ def test_default_solve_finds_the_good_basin_around_obstacles(obstacles, referenc
     assert len(doc["strategy"]["candidates"]) >= 2
 
 
+def test_with_obstacles_the_default_strategy_runs_on_the_sqp_and_finds_a_cheaper_basin():
+    """Generated scenario one-4 of seed 1: by IPOPT the strategy ends at J = 25.57.
+
+    Its best-known J, 0.895, is the 16-start reference's, which the strategy reaches when
+    its candidates are solved by our SQP (IPOPT where the SQP gives up), the CLI's default
+    with obstacles since 2026-12-20.
+    """
+    proc = run("solve", "--json", "--clearance", "0.02", "--release", "1.0339267482400403",
+               "-0.4858263356910822", "0.3841815794296562", "--obstacle", "0.9592466576176155",
+               "-0.6474204064704148", "-0.990703118951984", "0.15141836572063325")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["status"] == "solved" and doc["cost"] <= 1.05 * 0.895, doc["cost"]
+    assert doc["nlp_solver"] == "sqp"  # the winning candidate's solver
+
+
 def test_a_single_solve_that_misses_is_never_called_solved():
     proc = run("solve", "--json", "--strategy", "single", "--clearance", "0.02", "--release",
                "1.0", "0.5", "0.0", "--obstacle", *ONE)

@@ -37,6 +37,9 @@ from dcnlp_planner.core.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_
                                         InterceptRequest, PlannerConfig, Sphere, TargetRelease)
 
 LOG = logging.getLogger("dcnlp_planner")
+#: The NLP solver of ``dcnlp solve``'s global strategy with obstacles (and of
+#: ``quality-bench``, which measures that default): see README, Obstacles.
+GLOBAL_NLP_SOLVER = "sqp"
 
 
 def finite_float(text: str) -> float:
@@ -95,8 +98,10 @@ def _add_formulation_options(p: argparse.ArgumentParser) -> None:
                    help="symmetric bound on every joint torque, N m (default none)")
     p.add_argument("--velocity-limit", type=finite_float, default=None, metavar="RAD_S",
                    help="symmetric bound on every joint rate, rad/s (default none)")
-    p.add_argument("--nlp-solver", choices=NLP_SOLVERS, default="ipopt",
-                   help="ipopt (default) or fatrop (stage-wise; IPOPT is its fallback)")
+    p.add_argument("--nlp-solver", choices=NLP_SOLVERS, default=None,
+                   help="ipopt, fatrop (stage-wise) or sqp (our compiled SQP); IPOPT is the "
+                   "fallback of both. Default: sqp for 'solve' with obstacles under the "
+                   "global strategy, ipopt otherwise")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -105,7 +110,7 @@ def _config_from(args: argparse.Namespace, max_obstacles: int) -> PlannerConfig:
     collision = args.collision or (PAPER_FORMULATION["collision"] if args.paper else "links")
     return PlannerConfig(segments=args.segments, scheme=scheme, collision=collision,
                          max_obstacles=max_obstacles, clearance_m=args.clearance, tol=args.tol,
-                         derivatives=args.derivatives, nlp_solver=args.nlp_solver,
+                         derivatives=args.derivatives, nlp_solver=args.nlp_solver or "ipopt",
                          torque_limit_nm=args.torque_limit,
                          velocity_limit_rad_s=args.velocity_limit)
 
@@ -318,6 +323,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
     request = InterceptRequest(TargetRelease(tuple(args.release), tuple(args.velocity)),
                                obstacles, tuple(args.start))
     config = _config_from(args, max_obstacles=max(1, len(obstacles)))
+    if args.nlp_solver is None and obstacles and args.strategy == "global" and args.starts <= 1:
+        # The strategy's candidates by our SQP (IPOPT where it gives up) reached the
+        # best-known J on 25 of 30 generated scenarios, by IPOPT on 22, in the same time.
+        config = replace(config, nlp_solver=GLOBAL_NLP_SOLVER)
     library = data = None
     if args.library:
         from dcnlp_planner.core.library import check_fits, read_map, SolutionLibrary
@@ -536,8 +545,11 @@ def cmd_quality_bench(args: argparse.Namespace) -> int:
         print(f"dcnlp quality-bench: error: --classes must list some of {', '.join(ALL_CLASSES)}"
               f", comma-separated; got {args.classes!r}", file=sys.stderr)
         return 2
-    planner = InterceptPlanner(PlannerConfig(segments=args.segments, max_obstacles=2,
-                                             clearance_m=args.clearance))
+    config = PlannerConfig(segments=args.segments, max_obstacles=2, clearance_m=args.clearance)
+    planner = InterceptPlanner(config)
+    # The default column is dcnlp solve's: with spheres, the global strategy by the SQP.
+    strategist = (InterceptPlanner(replace(config, nlp_solver=GLOBAL_NLP_SOLVER))
+                  if any(k != "none" for k in kinds) else None)
     budget = strategy.DEFAULT_BUDGET_S if args.budget is None else args.budget
 
     def progress(done: int, total: int, row: dict) -> None:
@@ -546,7 +558,7 @@ def cmd_quality_bench(args: argparse.Namespace) -> int:
               f"{d['seconds']:.2f} s; reference J = {r['cost']:.2f} ({r['seconds']:.0f} s); "
               f"single J = {row['single']['cost']:.4g}", file=sys.stderr)
     doc = run_bench(planner, args.scenarios, args.seed, args.starts, args.jobs, budget,
-                    progress, kinds)
+                    progress, kinds, strategist)
     if args.json:
         print(json.dumps(doc))
     else:

@@ -139,8 +139,13 @@ def reference(planner, scenario: Scenario, starts: int, seed: int, jobs: int):
 
 
 def run_bench(planner, count: int, seed: int, starts: int, jobs: int, budget_s: float,
-              progress=None, kinds=CLASSES) -> dict:
-    """Generate, solve by default and by brute force, and score (``quality-bench --json``)."""
+              progress=None, kinds=CLASSES, obstacle_planner=None) -> dict:
+    """Generate, solve by default and by brute force, and score (``quality-bench --json``).
+
+    ``obstacle_planner`` (``planner``'s twin with another NLP solver) runs the default
+    strategy of the scenarios with spheres, as ``dcnlp solve`` does; ``planner`` does all
+    the rest (the obstacle-free solve, the single solve, the reference).
+    """
     from dcnlp_planner.core.strategy import screening_planner, solve_global
     scenarios = generate(planner, count, seed, kinds)
     # As dcnlp solve does: the coarse twin ranks the postures of a request without spheres.
@@ -153,7 +158,10 @@ def run_bench(planner, count: int, seed: int, starts: int, jobs: int, budget_s: 
         planner.reset()
         single = planner.solve(sc.request, warm=False, library=False)
         planner.reset()
-        result = solve_global(planner, sc.request, budget_s, screen)
+        strategist = (obstacle_planner if obstacle_planner is not None and sc.request.obstacles
+                      else planner)
+        strategist.reset()
+        result = solve_global(strategist, sc.request, budget_s, screen)
         ref, minima, ref_s = reference(planner, sc, starts, seed, jobs)
         ref_cost = min(ref.cost if ref.succeeded else math.inf,
                        result.best.cost if result.best.succeeded else math.inf)
