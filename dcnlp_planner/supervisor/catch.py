@@ -345,8 +345,8 @@ class CatchSupervisor:
 
         One wild estimate of a tracker (a reflection, a mismatched blob) fused into a
         half-second fit moved it by centimetres: measured in-process, a 0.3 m glitch 0.3 s
-        into the paper's drop left the plan in force 22 mm from the ball at the catch
-        (1.4 mm without), three in a row 55 mm. So an estimate outside the gate is ignored
+        into the paper's drop left the plan in force 20-22 mm from the ball at the catch
+        (1.4 mm without), three in a row 55-66 mm. So an estimate outside the gate is ignored
         when it carries the ball's target id, or, without ids, while the ball's plan is in
         force and its catch still ahead (without ids, three such glitches were a new ball,
         and the arm went for it, 0.3 m from the real one), for up to ``outlier_window_s``
