@@ -15,6 +15,9 @@
 """Compiled stage-wise derivatives against CasADi's own SX derivatives of the whole NLP."""
 
 import logging
+import os
+import subprocess
+import sys
 
 import casadi as ca
 import numpy as np
@@ -85,6 +88,36 @@ def test_second_build_loads_the_cached_library(tmp_path, monkeypatch):
     # Another structure is another library.
     InterceptPlanner(PlannerConfig(segments=13, max_obstacles=1))
     assert len(list(tmp_path.glob("*.so"))) == 2
+
+
+_BUILD_ONE = """
+import logging, sys, time
+import casadi as ca
+logging.basicConfig(level=logging.INFO, stream=sys.stdout, format="%(message)s")
+from dcnlp_planner.core.compiled import compile_functions
+x = ca.SX.sym("x", 40)
+expr = x
+for _ in range(60):  # enough C that a compile takes a moment
+    expr = ca.sin(expr) * ca.cos(ca.sum1(expr)) + expr ** 2
+fns, cached = compile_functions("dcnlp_lock_probe", [ca.Function("probe", [x], [expr])])
+print("CACHED" if cached else "BUILT", float(fns["probe"](ca.DM.ones(40))[0]))
+"""
+
+
+def test_processes_that_start_together_compile_a_library_once(tmp_path):
+    env = {**os.environ, "DCNLP_CACHE_DIR": str(tmp_path)}
+    procs = [subprocess.Popen([sys.executable, "-c", _BUILD_ONE], env=env, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for _ in range(3)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [err for _, err in outs]
+    lines = [out.strip().splitlines() for out, _ in outs]
+    compiled = sum(any(line.startswith("compiled NLP derivatives") for line in out)
+                   for out in lines)
+    results = {out[-1].split()[1] for out in lines}
+    # One compiled it; the others waited on its lock and loaded it (or found it already).
+    assert compiled == 1, lines
+    assert len(results) == 1 and len(list(tmp_path.glob("*.so"))) == 1
 
 
 def test_without_a_working_compiler_it_falls_back_to_sx(tmp_path, monkeypatch, caplog):

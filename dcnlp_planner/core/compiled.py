@@ -27,6 +27,7 @@ evaluation in CasADi's virtual machine, and as C it is too large to compile.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 import hashlib
 import logging
@@ -110,29 +111,66 @@ def compile_functions(name: str, functions: list[ca.Function],
     library = directory / f"{name}_{key.hexdigest()[:20]}.so"
     cached = library.is_file()
     if not cached:
-        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        for f in functions:
-            gen.add(f)
-        source = gen.dump()
-        try:
-            directory.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise ConfigurationError(f"cannot create the derivative cache {directory}: "
-                                     f"{err.strerror or err} (set DCNLP_CACHE_DIR)") from err
-        with tempfile.TemporaryDirectory(dir=directory) as tmp:
-            c_file = Path(tmp) / f"{name}.c"
-            c_file.write_text(source)
-            out = Path(tmp) / library.name
-            proc = subprocess.run([cc, *flags, str(c_file), "-o", str(out), "-lm"],
-                                  capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise ConfigurationError(f"compiling the NLP's derivatives with {cc} failed: "
-                                         f"{proc.stderr.strip()[-500:]} (set derivatives to "
-                                         "'sx' to run without a compiler)")
-            # Atomic: a concurrent start-up sees the whole library or none.
-            os.replace(out, library)
-        LOG.info("compiled NLP derivatives into %s", library)
+        with _compile_lock(directory, library):
+            # Another process may have compiled it while this one waited for the lock.
+            cached = library.is_file()
+            if not cached:
+                _compile(name, functions, cc, flags, directory, library)
     return {f.name(): ca.external(f.name(), str(library)) for f in functions}, cached
+
+
+@contextlib.contextmanager
+def _compile_lock(directory: Path, library: Path):
+    """Hold an exclusive lock on ``library``'s lock file while it is compiled.
+
+    Processes that start together on an empty cache (a launch file's nodes, a test run's
+    workers) would otherwise each compile the same library, seconds to a minute of a
+    core apiece. The lock is the kernel's (``flock``): a process that dies holding it
+    releases it. Without ``fcntl`` (not POSIX) each compiles, as before.
+    """
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigurationError(f"cannot create the derivative cache {directory}: "
+                                 f"{err.strerror or err} (set DCNLP_CACHE_DIR)") from err
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    try:
+        handle = open(library.with_suffix(".lock"), "a")
+    except OSError:
+        yield  # a read-only lock file: compile without it
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _compile(name: str, functions: list[ca.Function], cc: str, flags: tuple,
+             directory: Path, library: Path) -> None:
+    """Generate ``functions``' C, compile it into ``library`` (atomically)."""
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    source = gen.dump()
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        c_file = Path(tmp) / f"{name}.c"
+        c_file.write_text(source)
+        out = Path(tmp) / library.name
+        proc = subprocess.run([cc, *flags, str(c_file), "-o", str(out), "-lm"],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise ConfigurationError(f"compiling the NLP's derivatives with {cc} failed: "
+                                     f"{proc.stderr.strip()[-500:]} (set derivatives to "
+                                     "'sx' to run without a compiler)")
+        # Atomic: a process that does not take the lock sees the whole library or none.
+        os.replace(out, library)
+    LOG.info("compiled NLP derivatives into %s", library)
 
 
 def compiled_or_virtual(fn: ca.Function, purpose: str) -> ca.Function:
