@@ -55,6 +55,9 @@ PARKED_CENTER = (0.0, 0.0, 1.0e3)
 #: Version of the layout of ``w``, ``g`` and ``p`` documented above. Raise it whenever that
 #: layout changes: stored primal-dual points (catchability maps) carry it in their key.
 LAYOUT_VERSION = 1
+#: Where the obstacle slots begin in ``p`` (after the start state, the ball's release
+#: position and velocity, and gravity); each slot is its centre (3) and its radius.
+OBSTACLE_PARAMETERS = 13
 
 
 @dataclass(frozen=True)
@@ -111,7 +114,7 @@ class InterceptNlp:
         self.n_g = row
         self.lbg = np.array(lbg)
         self.ubg = np.array(ubg)
-        n_p = 13 + 4 * n_obs
+        n_p = OBSTACLE_PARAMETERS + 4 * n_obs
         # Bounded columns of w, set per request by bounds(): torques, and the joint rates
         # of every node and interior (midpoint) state. x_0's rates are left out: the start
         # constraint fixes them, and validate_request checks them against the limit.
@@ -272,7 +275,7 @@ class InterceptNlp:
         """Build the whole NLP as one SX graph (the ``derivatives="sx"`` form)."""
         n = self.config.segments
         params = ca.SX.sym("p", n_p)
-        x_start, g, obs = params[0:6], params[12], params[13:]
+        x_start, g, obs = params[0:6], params[12], params[OBSTACLE_PARAMETERS:]
         xs = [ca.SX.sym(f"x{k}", 6) for k in range(n + 1)]
         us = [ca.SX.sym(f"u{k}", 3) for k in range(n)]
         zs = [ca.SX.sym(f"z{k}", self.n_z) for k in range(n)]
@@ -335,7 +338,7 @@ class InterceptNlp:
 
     def radius_parameters(self) -> np.ndarray:
         """Return where each slot's radius (with the clearance, m) lies in ``p``."""
-        return 13 + 4 * np.arange(self.config.max_obstacles) + 3
+        return OBSTACLE_PARAMETERS + 4 * np.arange(self.config.max_obstacles) + 3
 
     def obstacle_row_slots(self) -> np.ndarray:
         """Return the obstacle slot of each row of one stage's obstacle block.
