@@ -1013,11 +1013,12 @@ class InterceptPlanner:
             lam = np.zeros(gap.lbg.size)
         # A start inside a sphere solves with it grown to its size first (SphereGrowth): the
         # solve's parameters are then the growth's, the result is judged with the request's.
-        growth = (SphereGrowth(kernels, p, obstacles, x, nlp.radius_parameters())
-                  if obstacles and grow else None)
-        growth = growth if growth is not None and growth.growing else None
-        if grow and growth is None:
-            return None  # no sphere to grow: the plain try, which gave up, again
+        growth = None
+        if grow:
+            growth = (SphereGrowth(kernels, p, obstacles, x, nlp.radius_parameters())
+                      if obstacles else None)
+            if growth is None or not growth.growing:
+                return None  # no sphere to grow: the plain try, which gave up, again
         request_p, p = p, (growth.p if growth is not None else p)
         (theta_x, g_x), cost_x = theta(x), cost(x)
         # Growing, the barrier is IPOPT's cold one: its warm one (mu = 1e-5) with slacks put
