@@ -49,6 +49,18 @@ VELOCITY_NOISE_PER_S = 10.0
 OUTLIER_M = 0.3
 
 
+def glitched(position_m, rate: float, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
+    """Return ``position_m``, moved OUTLIER_M in a random direction with probability ``rate``.
+
+    ``rng`` draws nothing at ``rate`` 0, so a run without glitches is the run it was before
+    they existed. The second value says whether it was moved.
+    """
+    if not (rate > 0 and rng.random() < rate):
+        return np.asarray(position_m, dtype=float), False
+    way = rng.normal(size=3)
+    return np.add(position_m, OUTLIER_M * way / np.linalg.norm(way)), True
+
+
 @dataclass(frozen=True)
 class CellSettings:
     """What the cell simulates (SI units; rates in Hz, times in s)."""
@@ -253,9 +265,7 @@ class CellRun:
             seen = throw.release.advanced(t, cfg.gravity_m_s2)
             pos = np.add(seen.position_m, self._rng.normal(0.0, cfg.noise_m, 3))
             vel = np.add(seen.velocity_m_s, self._rng.normal(0.0, sigma_v, 3))
-            if cfg.outlier_rate > 0 and self._glitches.random() < cfg.outlier_rate:
-                way = self._glitches.normal(size=3)
-                pos = pos + OUTLIER_M * way / np.linalg.norm(way)
+            pos, _ = glitched(pos, cfg.outlier_rate, self._glitches)
             estimates.append(Estimate(index, release_s + t, release_s + t + cfg.latency_s,
                                       tuple(float(v) for v in pos),
                                       tuple(float(v) for v in vel), cfg.noise_m, sigma_v))

@@ -47,7 +47,7 @@ import numpy as np
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import TargetRelease
 from dcnlp_planner.share import PACKAGE_SCHEME
-from dcnlp_planner.sim.cell import OUTLIER_M, VELOCITY_NOISE_PER_S
+from dcnlp_planner.sim.cell import glitched, OUTLIER_M, VELOCITY_NOISE_PER_S
 from dcnlp_planner.sim.throws import lobs
 
 
@@ -125,10 +125,8 @@ def run(throw_count: int = 3, rate_hz: float = 100.0, noise_m: float = 0.002,
                     break  # below anything the arm reaches
                 pos = np.add(seen.position_m, rng.normal(0.0, noise_m, 3))
                 vel = np.add(seen.velocity_m_s, rng.normal(0.0, velocity_noise, 3))
-                if outlier_rate > 0 and glitches.random() < outlier_rate:
-                    way = glitches.normal(size=3)
-                    pos = pos + OUTLIER_M * way / np.linalg.norm(way)
-                    outliers += 1
+                pos, moved = glitched(pos, outlier_rate, glitches)
+                outliers += moved
                 sent = node.release(tuple(pos), tuple(vel), stamp_ns=stamp_ns,
                                     target_id=target, sigma_m=noise_m,
                                     sigma_m_s=velocity_noise)
