@@ -74,6 +74,15 @@ def probability(text: str) -> float:
     return value
 
 
+def _add_outliers_option(p: argparse.ArgumentParser) -> None:
+    """``--outliers P`` of the commands that simulate a tracker (track, catch-bench)."""
+    # 0.3 m is sim.cell.OUTLIER_M, written out: importing it would load MuJoCo for every
+    # command line.
+    p.add_argument("--outliers", type=probability, default=0.0, metavar="P",
+                   help="each estimate is, with probability P, a tracker's glitch: moved "
+                   "0.3 m in a random direction (seeded)")
+
+
 positive_int = int_at_least(2, "segments")
 positive_int_or_one = int_at_least(1, "")
 
@@ -177,9 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--latency", type=finite_float, default=0.01,
                        help="tracker latency, s")
     track.add_argument("--seed", type=int, default=0)
-    track.add_argument("--outliers", type=probability, default=0.0, metavar="P",
-                       help="each estimate is, with probability P, a tracker's glitch: "
-                       "moved 0.3 m in a random direction (seeded)")
+    _add_outliers_option(track)
     track.add_argument("--library", metavar="FILE",
                        help="the node's solution_library (a head start for each new ball): a "
                        "map of 'dcnlp map --segments 30 --max-obstacles 4', or none; default: "
@@ -198,9 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     catch.add_argument("--noise", type=finite_float, default=0.002,
                        help="tracker position noise, m (standard deviation)")
     catch.add_argument("--latency", type=finite_float, default=0.01, help="tracker latency, s")
-    catch.add_argument("--outliers", type=probability, default=0.0, metavar="P",
-                       help="each estimate is, with probability P, a tracker's glitch: "
-                       "moved 0.3 m in a random direction (seeded)")
+    _add_outliers_option(catch)
     catch.add_argument("--seed", type=int, default=0)
     catch.add_argument("--distribution", default="mixed",
                        help="throw distribution: mixed (default), lobs or paper")
