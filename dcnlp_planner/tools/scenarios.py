@@ -157,7 +157,6 @@ def run_bench(planner, count: int, seed: int, starts: int, jobs: int, budget_s: 
         free_sol = planner.solve(free, warm=False, library=False)
         planner.reset()
         single = planner.solve(sc.request, warm=False, library=False)
-        planner.reset()
         strategist = (obstacle_planner if obstacle_planner is not None and sc.request.obstacles
                       else planner)
         strategist.reset()
