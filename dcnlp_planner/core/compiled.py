@@ -111,16 +111,16 @@ def compile_functions(name: str, functions: list[ca.Function],
     library = directory / f"{name}_{key.hexdigest()[:20]}.so"
     cached = library.is_file()
     if not cached:
-        with _compile_lock(directory, library):
+        with _compile_lock(library):
             # Another process may have compiled it while this one waited for the lock.
             cached = library.is_file()
             if not cached:
-                _compile(name, functions, cc, flags, directory, library)
+                _compile(name, functions, cc, flags, library)
     return {f.name(): ca.external(f.name(), str(library)) for f in functions}, cached
 
 
 @contextlib.contextmanager
-def _compile_lock(directory: Path, library: Path):
+def _compile_lock(library: Path):
     """Hold an exclusive lock on ``library``'s lock file while it is compiled.
 
     Processes that start together on an empty cache (a launch file's nodes, a test run's
@@ -128,6 +128,7 @@ def _compile_lock(directory: Path, library: Path):
     core apiece. The lock is the kernel's (``flock``): a process that dies holding it
     releases it. Without ``fcntl`` (not POSIX) each compiles, as before.
     """
+    directory = library.parent
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -152,13 +153,13 @@ def _compile_lock(directory: Path, library: Path):
 
 
 def _compile(name: str, functions: list[ca.Function], cc: str, flags: tuple,
-             directory: Path, library: Path) -> None:
+             library: Path) -> None:
     """Generate ``functions``' C, compile it into ``library`` (atomically)."""
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in functions:
         gen.add(f)
     source = gen.dump()
-    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+    with tempfile.TemporaryDirectory(dir=library.parent) as tmp:
         c_file = Path(tmp) / f"{name}.c"
         c_file.write_text(source)
         out = Path(tmp) / library.name
