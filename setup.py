@@ -25,7 +25,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=[PACKAGE, "msg_adapters", *(f"{PACKAGE}.{sub}" for sub in (
-        "core", "supervisor", "sim", "ros", "bag", "tools", "tools.peers"))],
+        "core", "core.solver", "supervisor", "sim", "ros", "bag", "tools", "tools.peers"))],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),

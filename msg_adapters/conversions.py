@@ -38,7 +38,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from dcnlp_planner.errors import InvalidInputError
 from dcnlp_planner.core.problem import Sphere, TargetRelease
-from dcnlp_planner.core.solver import WarmStart
+from dcnlp_planner.core.nlp import WarmStart
 from dcnlp_planner.supervisor.catch import BallEstimate, JointMeasurement
 
 ObstacleKey = tuple[str, int]

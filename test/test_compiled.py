@@ -53,8 +53,8 @@ def test_compiled_derivatives_equal_casadis_sx_derivatives(tmp_path, monkeypatch
     lam = rng.normal(size=sx.nlp.n_g)
     for name, args in (("nlp_jac_g", (w, p)), ("nlp_hess_l", (w, p, 0.7, lam)),
                        ("nlp_grad_f", (w, p))):
-        ref = sx._solver_cold.get_function(name)(*args)
-        got = compiled._solver_cold.get_function(name)(*args)
+        ref = sx.solvers.ipopt_cold.get_function(name)(*args)
+        got = compiled.solvers.ipopt_cold.get_function(name)(*args)
         ref, got = (list(r) if isinstance(r, (list, tuple)) else [r] for r in (ref, got))
         for a, b in zip(ref, got):
             assert a.sparsity() == b.sparsity(), name
@@ -169,15 +169,16 @@ def test_fatrop_on_the_gap_closing_form_finds_ipopts_plan_and_multipliers(solver
 
 def test_a_failed_fatrop_solve_falls_back_to_ipopt(solver_pair):
     _, fatrop = solver_pair
-    saved = fatrop._fatrop_cold
+    solvers = fatrop.solvers
+    saved = solvers.fatrop_cold
     # A real fatrop solver that cannot converge: one iteration allowed.
-    fatrop._fatrop_cold = ca.nlpsol("one_step", "fatrop", fatrop._gap.nlp, {
-        **fatrop._gap.options, "print_time": False,
+    solvers.fatrop_cold = ca.nlpsol("one_step", "fatrop", solvers.gap.nlp, {
+        **solvers.gap.options, "print_time": False,
         "fatrop": {"max_iter": 1, "print_level": 0}})
     try:
         sol = fatrop.solve(paper_request(0.0), warm=False)
     finally:
-        fatrop._fatrop_cold = saved
+        solvers.fatrop_cold = saved
     assert sol.succeeded and sol.nlp_solver == "ipopt"
     assert sol.cost == pytest.approx(31.0682, abs=1e-4)  # Case 0 at n = 50
 

@@ -73,10 +73,15 @@ PURE = {"core": ("dcnlp_planner.core",),
         "sim": ("dcnlp_planner.core", "dcnlp_planner.sim", "dcnlp_planner.supervisor")}
 
 
+def _folder(path: Path) -> str:
+    """The package folder (concern) a module belongs to, through any subpackage."""
+    return path.relative_to(PKG).parts[0]
+
+
 @pytest.mark.parametrize("path", [p for folder in PURE for p in _modules(PKG / folder)],
-                         ids=lambda p: f"{p.parent.name}/{p.name}")
+                         ids=lambda p: str(p.relative_to(PKG)))
 def test_pure_folders_import_no_ros_and_only_what_they_build_on(path):
-    allowed = PURE[path.parent.name]
+    allowed = PURE[_folder(path)]
     for name in _imports(path):
         top = name.split(".")[0]
         assert top not in ROS_PACKAGES and top != "msg_adapters", (path.name, name)
@@ -104,8 +109,8 @@ def test_core_imports_in_a_fresh_interpreter_without_ros():
     """Importing every core module loads no ROS module at all."""
     import subprocess
     import sys
-    names = [f"dcnlp_planner.core.{p.stem}" for p in _modules(PKG / "core")
-             if p.stem != "__init__"]
+    names = [".".join(("dcnlp_planner",) + p.relative_to(PKG).with_suffix("").parts)
+             for p in _modules(PKG / "core") if p.stem != "__init__"]
     code = ("import importlib, sys\n"
             f"for n in {names!r}: importlib.import_module(n)\n"
             f"bad = sorted(m for m in sys.modules if m.split('.')[0] in {sorted(ROS_PACKAGES)!r}"

@@ -181,15 +181,15 @@ def test_a_newton_step_keeps_an_optimum_and_its_multipliers(newton50):
     # and the multiplier maps between the two layouts are inverse to each other.
     sol = newton50.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))), warm=False)
     newton50._build_updates()
-    step, to_gap = newton50._newton.step, newton50._newton.to_gap
-    gap = newton50._gap
+    step, to_gap = newton50.solvers.newton.step, newton50.solvers.newton.to_gap
+    gap = newton50.solvers.gap
     p = newton50.parameter_vector(sol.request)
     x = sol.warm_start.w[gap.to_gap]
     lam = np.asarray(to_gap(x, p, sol.warm_start.lam_g, 0.0)).ravel()
     back = np.asarray(gap.multipliers(x, p, lam)).ravel()
     assert np.max(np.abs(back - sol.warm_start.lam_g)) < 1e-9 * np.max(np.abs(back))
     # t_f free, no regularisation, the updates' end penalty: the Newton step.
-    none = np.zeros(newton50._newton.obstacle_rows.size)  # no barrier on the spheres
+    none = np.zeros(newton50.solvers.newton.obstacle_rows.size)  # no barrier on the spheres
     plain = (0.0, 0.0, 0.0, END_PENALTY, none, none)
     x_next, lam_next, _, pivot, inf_pr, _ = (np.asarray(a).ravel() for a in
                                              step(x, p, lam, *plain))
@@ -207,12 +207,12 @@ def test_a_newton_step_keeps_an_optimum_and_its_multipliers(newton50):
 def test_newton_converges_quadratically(newton50):
     # Residuals before each step: each at most a constant times the square of the last.
     req, guess, _ = _update(newton50, 0.0, (0.02, -0.01, 0.01))
-    step, to_gap = newton50._newton.step, newton50._newton.to_gap
-    gap = newton50._gap
+    step, to_gap = newton50.solvers.newton.step, newton50.solvers.newton.to_gap
+    gap = newton50.solvers.gap
     p = newton50.parameter_vector(req)
     x = guess.w[gap.to_gap]
     lam = np.asarray(to_gap(x, p, guess.lam_g, 0.0)).ravel()
-    none = np.zeros(newton50._newton.obstacle_rows.size)
+    none = np.zeros(newton50.solvers.newton.obstacle_rows.size)
     residuals = []
     for _ in range(5):
         x, lam, _, _, inf_pr, _ = (np.asarray(a).ravel() for a in
@@ -368,7 +368,7 @@ def test_full_plans_checked_by_the_fixed_step_rk4_report_what_cvodes_does():
     assert abs(sol.intercept_error_m - ref.intercept_error_m) < 1e-6
     assert abs(sol.min_clearance_m - ref.min_clearance_m) < 1e-6
     fast._build_updates()
-    assert fast._update_check is fast.simulator  # one compiled check for both
+    assert fast.solvers.update_check is fast.simulator  # one compiled check for both
     with pytest.raises(ConfigurationError, match="plan_check"):
         PlannerConfig(plan_check="euler")
 
@@ -410,7 +410,7 @@ def test_an_update_on_the_edge_of_the_reach_is_a_regularised_newton_iterate(monk
     26 updates, 21-26 ms each). A small primal regularisation makes the step a descent
     step: three of them give a plan that passes its check, with IPOPT's J and t_f.
     """
-    from dcnlp_planner.core import solver as solver_module
+    from dcnlp_planner.core.solver import newton as solver_module
     from dcnlp_planner.core.model import ArmModel
     from dcnlp_planner.core.problem import validate_request
     from dcnlp_planner.tools.track import throws

@@ -393,6 +393,23 @@ class SolutionLibrary:
                             alternative, int(self._index[cheapest]),
                             float(self._cost[cheapest]) if alternative is not None else math.inf)
 
+    def rows_clear(self, nlp: InterceptNlp, p: np.ndarray, rows, spheres: bool) -> np.ndarray:
+        """Return which of ``rows`` keep clear of the spheres of the NLP parameters ``p``.
+
+        Judged by ``nlp``'s own obstacle rows (the clearance included) at each row's point,
+        as a solve's feasibility is: a head start from a row that fails here would be
+        refused by its own check. ``spheres``: whether ``p`` holds any (else all are
+        clear). About 0.1 ms a row at n = 30.
+        """
+        rows = np.asarray(rows, dtype=int)
+        if not spheres or not nlp.obstacle_rows:
+            return np.ones(rows.size, dtype=bool)
+        obstacle = nlp.obstacle_row_index
+        w_all = self.data.rows["w"]
+        return np.array([float(np.min(np.asarray(nlp.constraints(w_all[k], p)).ravel()
+                                      [obstacle] - nlp.lbg[obstacle])) >= 0.0
+                         for k in rows], dtype=bool)
+
     def row_request(self, index: int) -> InterceptRequest:
         """Return the request row ``index`` was solved for: its ball, the map's start, spheres."""
         data, rows = self.data, self.data.rows

@@ -32,7 +32,7 @@ This module knows nothing of solvers' options or warm-start policy: that is
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import hashlib
 import json
 import logging
@@ -112,6 +112,10 @@ class InterceptNlp:
                 self.obstacle_rows.append(np.arange(row, row + size))
             row += size
         self.n_g = row
+        #: Every obstacle row's index in g, in stage order: the Newton and SQP steps leave
+        #: these out and check them after.
+        self.obstacle_row_index = (np.concatenate(self.obstacle_rows) if self.obstacle_rows
+                                   else np.zeros(0, dtype=int))
         self.lbg = np.array(lbg)
         self.ubg = np.array(ubg)
         n_p = OBSTACLE_PARAMETERS + 4 * n_obs
@@ -378,6 +382,21 @@ class InterceptNlp:
         return np.concatenate([lam_g[:6], np.hstack([stages[:, :self.n_eq],
                                                      mine.reshape(n, -1)]).ravel(),
                                lam_g[-3:]])
+
+    def fit_start(self, start: WarmStart) -> WarmStart | None:
+        """Return ``start`` in this NLP's layout, or None when it cannot be put there.
+
+        A start of this NLP is returned as it is; one of a twin that differs only in
+        ``max_obstacles`` (a library mapped with slots, used by the obstacle-free twin)
+        gets its multipliers resized (:meth:`adopt_multipliers`).
+        """
+        if start.w.shape != (self.n_w,):
+            return None
+        if start.lam_g.shape == (self.n_g,):
+            return start
+        lam_g = self.adopt_multipliers(start.lam_g)
+        # Its parameters are the twin's (another length): not comparable with this NLP's.
+        return None if lam_g is None else replace(start, lam_g=lam_g, parameters=None)
 
     def zero_multipliers(self, w: np.ndarray) -> WarmStart:
         """Return a primal-only start at ``w``: IPOPT's default barrier start from it."""

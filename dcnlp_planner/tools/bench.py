@@ -318,7 +318,7 @@ def _newton_step_time(planner: InterceptPlanner, repeats: int = 200) -> float:
     """Median time (s) of the compiled Newton step alone, at Case 0's optimum."""
     sol = planner.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0))), warm=False)
     planner.update_solver  # builds it
-    kernels, gap = planner._newton, planner._gap
+    kernels, gap = planner.solvers.newton, planner.solvers.gap
     p = planner.parameter_vector(sol.request)
     x = sol.warm_start.w[gap.to_gap]
     (lam,) = kernels.to_gap(x, p, sol.warm_start.lam_g, 0.0)

@@ -45,7 +45,9 @@ def guess_parameters(starts: int, seed: int) -> list[dict]:
 
 def _solve_one(planner: InterceptPlanner, request: InterceptRequest, recipe: dict) -> Solution:
     bounds = validate_request(planner.model, planner.config, request)
-    return planner.solve_from_guess(request, planner.cold_guess(request, bounds, **recipe))
+    guess = planner.cold_guess(request, bounds, **recipe)
+    # From the guess's primal point as a cold start (its multipliers are zero).
+    return planner.solve_from_start(request, planner.nlp.zero_multipliers(guess.w), warm=False)
 
 
 _WORKER: dict = {}
