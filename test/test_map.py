@@ -597,7 +597,7 @@ def test_a_late_head_start_is_timed_and_tried_again_with_a_longer_latency(serial
     sup = CatchSupervisor(planner, clock, SupervisorSettings(start_from="home",
                                                              latency_budget_s=0.06))
     sup.warm_up()  # as the node does: no one-time cost in the head starts' times
-    timed = len(sup._times["head_start"])
+    timed = len(sup.budget.samples("head_start"))
     rise_s = 0.015
     ball = TargetRelease((1.0, 0.6, -0.5 * 9.81 * rise_s ** 2), (0.0, 0.0, 9.81 * rise_s))
     sup.on_estimate(BallEstimate(0, T0 + 40_000_000, ball, "ball"))
@@ -605,7 +605,7 @@ def test_a_late_head_start_is_timed_and_tried_again_with_a_longer_latency(serial
     clock.hooks[clock.readings + 3] = lambda: clock.advance(0.05)
     out = sup.step()
     assert out.kind == "replan" and "trying again" in out.message, out.message
-    assert len(sup._times["head_start"]) == timed + 1 and sup.has_work()
+    assert len(sup.budget.samples("head_start")) == timed + 1 and sup.has_work()
     out = sup.step()
     assert out.kind == "publish" and out.plan.mode == "head_start", out.message
     assert out.plan.start_ns >= T0 + 70_000_000  # at least 20 ms after the clock's reading

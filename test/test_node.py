@@ -445,7 +445,7 @@ def test_bad_joint_states_get_an_error_and_nothing_is_sent(ros):
         "NaN or infinite" in d.status[0].message for _, d in lst.diagnostics), 5)
     time.sleep(0.2)
     assert not listener.trajectories and not listener.efforts
-    assert node.supervisor._joints is None  # nothing bad was taken as the arm's state
+    assert node.supervisor.in_force.joints is None  # nothing bad was taken as the arm's state
 
 
 def test_estimates_going_back_in_time_are_ignored_with_a_warning(ros):

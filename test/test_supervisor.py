@@ -30,8 +30,8 @@ from dcnlp_planner.core.execution import state_at
 from dcnlp_planner.core.problem import PlannerConfig, Sphere, TargetRelease
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner.supervisor.catch import (absorbed_ids, BallEstimate, CatchSupervisor,
-                                            JointMeasurement, MAX_PLAN_ATTEMPTS,
-                                            SupervisorSettings)
+                                            JointMeasurement, SupervisorSettings)
+from dcnlp_planner.supervisor.decisions import MAX_PLAN_ATTEMPTS
 
 PAPER = TargetRelease((1.0, 0.5, 0.0))
 T0 = 1_000_000_000_000  # ns: the fake clock's epoch
@@ -101,7 +101,7 @@ def test_estimates_with_one_id_are_one_target_and_another_id_is_a_new_one(planne
 
 
 def _ball_position(sup) -> np.ndarray:
-    return np.asarray(sup._newest.release.position_m)
+    return np.asarray(sup.track.newest.release.position_m)
 
 
 def test_a_glitch_with_the_balls_id_is_ignored_and_a_lasting_jump_restarts_its_track(
@@ -649,8 +649,8 @@ def test_the_warm_up_times_the_planner_that_will_plan(clock, spheres):
         assert cost == pytest.approx(31.07, abs=0.01)
     # The budget's samples: two full solves and one update of the planner that will plan
     # (the twin's update sample only where the twin plans).
-    assert len(sup._times["full"]) == 2
-    assert len(sup._times["update"]) == (1 if spheres else 2)
+    assert len(sup.budget.samples("full")) == 2
+    assert len(sup.budget.samples("update")) == (1 if spheres else 2)
 
 
 def test_a_static_sphere_on_the_warm_ups_own_catch_does_not_stop_the_warm_up(clock):
@@ -665,7 +665,7 @@ def test_a_static_sphere_on_the_warm_ups_own_catch_does_not_stop_the_warm_up(clo
 
 
 def test_the_budgets_percentile_is_numpys():
-    from dcnlp_planner.supervisor.catch import _percentile
+    from dcnlp_planner.supervisor.budget import percentile as _percentile
     rng = np.random.default_rng(0)
     for count in (1, 2, 3, 20):
         samples = list(rng.random(count))
@@ -676,13 +676,13 @@ def test_the_budgets_percentile_is_numpys():
 def test_the_head_start_latency_tracks_head_starts_unless_it_is_set(planner, clock):
     sup = _supervisor(planner, clock)
     assert sup.settings.head_start_latency_s == 0.0  # the default: tracked
-    assert sup._head_start_latency_s() == 0.02       # no sample yet: the least
+    assert sup.budget.head_start_latency_s() == 0.02       # no sample yet: the least
     for seconds in (0.004, 0.05, 0.006):
         sup.record_solve_time("head_start", seconds)
-    assert sup._head_start_latency_s() == pytest.approx(1.5 * np.percentile(
+    assert sup.budget.head_start_latency_s() == pytest.approx(1.5 * np.percentile(
         [0.004, 0.05, 0.006], 90))
     sup.settings = SupervisorSettings(head_start_latency_s=0.01)
-    assert sup._head_start_latency_s() == 0.01       # set: fixed
+    assert sup.budget.head_start_latency_s() == 0.01       # set: fixed
 
 
 def test_a_failed_update_whose_full_solve_cannot_start_in_time_keeps_the_plan(clock):

@@ -1,0 +1,207 @@
+# Copyright 2026 The dcnlp_planner Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The plan in force: what the arm is commanded, where it is, and the checks before a plan.
+
+A plan goes in force here (:meth:`PlanInForce.put`) once its braking phase, its command
+schedule and the limits pass; the torque stream it commands across plan boundaries, and
+the newest ``joint_states``, give the state a new plan starts from
+(:meth:`PlanInForce.start_state`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Callable
+
+import numpy as np
+
+from dcnlp_planner.core.execution import (braking_phase, BrakingPhase, command_schedule,
+                                          CommandSchedule, limit_violation, state_at,
+                                          StatePredictor, TorqueStream)
+from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.problem import PlannerConfig
+from dcnlp_planner.core.solver import Solution
+from dcnlp_planner.supervisor.data import (BallEstimate, JointMeasurement, Outcome, Plan,
+                                           SupervisorSettings)
+
+
+class PlanInForce:
+    """The plan in force, the torque stream it is part of, and the measured joint state.
+
+    ``limits``: the planner's configuration now (its torque and rate limits are checked
+    on every plan's commands). ``lock``: the one lock of the supervisor's parts.
+    """
+
+    def __init__(self, model: ArmModel, limits: Callable[[], PlannerConfig],
+                 settings: SupervisorSettings, clock_ns: Callable[[], int], lock) -> None:
+        self.model, self._limits = model, limits
+        self.settings, self.clock_ns, self._lock = settings, clock_ns, lock
+        self.plan: Plan | None = None
+        self.joints: JointMeasurement | None = None
+        # Built here, not on first use: compiling it mid-flight would cost a catch.
+        self._predictor = StatePredictor(model)
+        self._stream: TorqueStream | None = None
+        self.counts = {"published": 0, "updates": 0, "full": 0, "head_starts": 0,
+                       "refused": 0}
+
+    def _count_refused(self) -> None:
+        with self._lock:
+            self.counts["refused"] += 1
+
+    def on_joint_state(self, measurement: JointMeasurement) -> None:
+        """Keep the newest measured joint state (older stamps are ignored)."""
+        with self._lock:
+            if self.joints is None or measurement.stamp_ns >= self.joints.stamp_ns:
+                self.joints = measurement
+
+    def start_state(self, start_ns: int, in_force: Plan | None, joints: JointMeasurement | None,
+                    update: bool) -> tuple[np.ndarray, str]:
+        """Arm state (paper order) at ``start_ns`` and where it came from."""
+        cfg = self.settings
+        fresh = (joints is not None
+                 and (self.clock_ns() - joints.stamp_ns) * 1e-9 <= cfg.joint_state_max_age_s)
+        if in_force is not None and (update or cfg.start_from == "last_plan"):
+            def planned(t_ns: int) -> np.ndarray:
+                return state_at(in_force.solution, (t_ns - in_force.start_ns) * 1e-9,
+                                in_force.braking)
+            measured_s = (joints.stamp_ns - in_force.start_ns) * 1e-9 if fresh else 0.0
+            if fresh and measured_s >= in_force.schedule.hold_time_s:
+                # The plan in force is over: the arm is where it was measured, held there
+                # (by the hold command, or by a cell's homing between throws).
+                return np.asarray(joints.state, dtype=float), "joint_states"
+            if fresh:
+                # Measured, then carried to start_ns through the arm's dynamics under the
+                # torques the plan in force commands meanwhile (StatePredictor says why).
+                with self._lock:
+                    stream = self._stream
+                return (self._predictor.predict(joints.state, stream, joints.stamp_ns,
+                                                start_ns, cfg.gravity_m_s2), "joint_states")
+            return planned(start_ns), "plan"
+        if fresh and cfg.start_from == "last_plan":
+            return np.asarray(joints.state, dtype=float), "joint_states"
+        home = np.zeros(6)
+        home[0::2] = cfg.home_position
+        return home, "home"
+
+    def still_meets(self, plan: Plan, est: BallEstimate) -> tuple[bool, float]:
+        """Whether ``plan`` meets ``est``'s ball (the tolerance plus its sigmas); the miss (m)."""
+        miss, sigma = self.miss(plan.solution, plan.start_ns, est)
+        return miss <= self.meet_tolerance_m(sigma), miss
+
+    def meet_tolerance_m(self, sigma_m: float) -> float:
+        """How far (m) a plan may miss an estimate's ball whose catch-time sigma is given."""
+        cfg = self.settings
+        return cfg.max_intercept_error_m + cfg.gate_sigmas * sigma_m
+
+    def miss(self, sol: Solution, start_ns: int, est: BallEstimate) -> tuple[float, float]:
+        """Return how far (m) the plan misses where ``est`` puts the ball at the catch, and sigma.
+
+        The standard deviation (m) of that prediction comes from ``est``'s covariance.
+        """
+        catch_ns = start_ns + int(round(sol.tf_s * 1e9))
+        ahead_s = (catch_ns - est.stamp_ns) * 1e-9
+        ball = est.release.position_at(ahead_s, self.settings.gravity_m_s2)
+        sigma = math.hypot(est.position_sigma_m or 0.0,
+                           ahead_s * (est.velocity_sigma_m_s or 0.0))
+        return float(np.linalg.norm(self.model.end_effector(sol.q[-1]) - ball)), sigma
+
+    def schedule(self, sol: Solution) -> tuple[BrakingPhase | None, CommandSchedule]:
+        """Return ``sol``'s braking phase (None when braking is off) and command schedule."""
+        cfg, model = self.settings, self.model
+        brake = None
+        if cfg.braking_enabled:
+            brake = braking_phase(model, sol.q[-1], sol.qd[-1], cfg.braking_duration_s,
+                                  cfg.braking_segments, cfg.gravity_m_s2)
+        return brake, command_schedule(model, sol, cfg.hold_mode, brake)
+
+    def put(self, est, target, sol, start_ns, source, mode, values,
+            deadline_ns: int | None = None) -> Outcome:
+        """Braking, the command schedule and the limits; then the plan is in force.
+
+        With ``deadline_ns``, a plan whose checks end after it is not put in force (a
+        "replan" outcome): a head start must begin on time or not at all.
+        """
+        brake, schedule = self.schedule(sol)
+        if not (np.all(np.isfinite(schedule.torques)) and np.all(np.isfinite(schedule.hold))):
+            self._count_refused()
+            values["status"] = "failed"
+            return Outcome("refuse", "ERROR", "failed", f"release {est.sequence}: non-finite "
+                           "torques, nothing sent", values)
+        limits = self._limits()
+        broken = limit_violation(schedule, sol, limits.torque_limit_nm,
+                                 limits.velocity_limit_rad_s, brake)
+        if broken is not None:
+            self._count_refused()
+            values["status"] = "limit"
+            return Outcome("refuse", "ERROR", "limit", f"release {est.sequence}: {broken}; "
+                           "nothing sent (lengthen braking.duration_s or raise the limit)",
+                           values)
+        if deadline_ns is not None and self.clock_ns() > deadline_ns:
+            return Outcome("replan", "DEBUG", "late", (
+                f"estimate {est.sequence}: its {mode} was ready "
+                f"{(self.clock_ns() - deadline_ns) * 1e-6:.1f} ms after its start"), values)
+        plan = Plan(target, est, start_ns, sol, brake, schedule, mode, source)
+        with self._lock:
+            # What the arm is commanded across plan boundaries, for the state predictor.
+            # A new ball's stream starts afresh: the last one's ended holding, and until
+            # the new plan starts the arm waits where it is measured. A second back is
+            # all a prediction reaches.
+            same_ball = self.plan is not None and self.plan.target == target
+            self._stream = (self._stream.replaced_from(schedule, start_ns,
+                                                       self.clock_ns() - 1_000_000_000)
+                            if same_ball and self._stream is not None
+                            else TorqueStream.of(schedule, start_ns))
+            self.plan = plan
+            self.counts["published"] += 1
+            self.counts[{"full": "full", "update": "updates"}.get(mode, "head_starts")] += 1
+        note = ""
+        if values["attempts"] > 1:
+            note = " (degraded: re-planned after a missed start time)"
+        if sol.fallback_used:
+            note += " (warm start failed; solved cold)"
+        if "fallback_reason" in values:
+            note += f" (full solve: {values['fallback_reason']})"
+        if "provisional" in values:
+            note += f" (provisional: {values['provisional']})"
+        if mode == "head_start":
+            return Outcome("publish", "OK", sol.status, (
+                f"release {est.sequence} head start: {sol.message}; this ball's own plan "
+                "follows, spliced into it"), values, plan)
+        level = "WARN" if note else "OK"
+        what = "planned" if mode == "full" else "updated"
+        return Outcome("publish", level, sol.status, (
+            f"release {est.sequence} {what}{note}: catch at t_f = {sol.tf_s:.3f} s, "
+            f"J = {sol.cost:.2f}, solved in {sol.solve_time_s * 1e3:.0f} ms, open-loop miss "
+            f"{sol.intercept_error_m * 1e3:.3f} mm"), values, plan)
+
+
+def plan_values(est: BallEstimate, sol: Solution, start_ns: int, source: str, mode: str,
+                attempts: int, values: dict) -> None:
+    """Fill a plan's diagnostic values (what the replay needs to repeat it, too)."""
+    values.update({
+        "status": sol.status, "mode": mode, "start_source": source,
+        "solve_time_s": sol.solve_time_s, "iterations": sol.iterations, "cost": sol.cost,
+        "nlp_solver": sol.nlp_solver,
+        "tf_s": sol.tf_s, "intercept_error_m": sol.intercept_error_m,
+        "min_clearance_m": sol.min_clearance_m, "warm_started": sol.warm_started,
+        "start": sol.start, "attempts": attempts,
+        "start_ns": start_ns, "release_ns": est.stamp_ns,
+        "start_delay_s": (start_ns - est.stamp_ns) * 1e-9,
+        # Full precision (JSON floats round-trip): the replay repeats this very solve.
+        "start_state": json.dumps([float(v) for v in sol.request.start_state]),
+        # The ball as planned from (fused), at the estimate's stamp: position, velocity.
+        "ball": json.dumps([*map(float, est.release.position_m),
+                            *map(float, est.release.velocity_m_s)])})
