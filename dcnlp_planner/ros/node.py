@@ -33,10 +33,8 @@ publishing and recording:
 
 from __future__ import annotations
 
-import copy
 import json
 import os
-import re
 import threading
 import time
 
@@ -46,13 +44,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSPolicyKind, QoSProfile,
-                       ReliabilityPolicy)
-from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
-from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from dcnlp_planner.core.problem import PlannerConfig
@@ -60,23 +52,12 @@ from dcnlp_planner.core.library import SolutionLibrary
 from dcnlp_planner.core.solver import InterceptPlanner
 from dcnlp_planner import share
 from dcnlp_planner.errors import ConfigurationError, DcnlpError, InvalidInputError, MapFileError
-from dcnlp_planner.ros import parameters
+from dcnlp_planner.ros import cell_io, parameters
+from dcnlp_planner.ros.cell_io import LATCHED, RELIABLE, REQUESTS  # noqa: F401 (theirs)
 from dcnlp_planner.ros.spinning import log_at, run_node, shorten_gil_switch
 from dcnlp_planner.ros.streamer import TorqueStreamer
 from dcnlp_planner.supervisor.catch import CatchSupervisor, Outcome, Plan, SupervisorSettings
 from msg_adapters import conversions as conv
-
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-#: Releases: a deep reader history, so a burst is answered request by request (latest
-#: wins) instead of being cut down by DDS before the node sees it.
-REQUESTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: The policies a cell may override at start-up on its topics (qos_overrides parameters).
-OVERRIDABLE = QoSOverridingOptions(policy_kinds=(
-    QoSPolicyKind.RELIABILITY, QoSPolicyKind.DURABILITY, QoSPolicyKind.HISTORY,
-    QoSPolicyKind.DEPTH))
-
 
 #: Markers of updates go out at most this often (s): they are for people (RViz renders
 #: at 30-60 Hz), and building and sending them cost 0.5 ms of each 100 Hz update (measured
@@ -157,73 +138,10 @@ class PlannerNode(Node):
         self.get_logger().info("ready: waiting for target_release")
 
     def _create_cell_io(self) -> None:
-        """Create the topics a cell connects to, each with its QoS overridable at start-up.
-
-        ROS 2's own mechanism (``qos_overrides.<topic>.<publisher|subscription>.<policy>``
-        parameters): a tracker that publishes with the sensor-data profile (best effort)
-        never reaches a reliable subscription, and an obstacle publisher with the default
-        profile (volatile) never reaches a transient-local one. Such a peer is named in
-        an ERROR diagnostic with the override that connects it (:meth:`_incompatible`).
-        """
-        def overridden(entity, topic, create):
-            try:
-                return create()
-            except RuntimeError as err:  # rclpy's error for a bad qos_overrides value
-                if "QoS override" not in str(err):
-                    raise
-                policy = re.search(r"policy `(\w+)`", str(err))
-                name = (f"qos_overrides.{self.resolve_topic_name(topic)}.{entity}."
-                        f"{policy.group(1) if policy else '<policy>'}")
-                raise InvalidInputError(
-                    f"bad {name} parameter at start-up: {err} (reliability: reliable or "
-                    "best_effort; durability: volatile or transient_local; history: keep_last "
-                    "or keep_all; depth: a positive integer)") from err
-
-        # Copies: rclpy applies the overrides to the profile it is given, in place, and the
-        # module's profiles are shared by every node of the process.
-        def pub(kind, topic, qos):
-            return overridden("publisher", topic, lambda: self.create_publisher(
-                kind, topic, copy.copy(qos), qos_overriding_options=OVERRIDABLE,
-                event_callbacks=PublisherEventCallbacks(
-                    incompatible_qos=lambda info: self._incompatible(topic, "publisher", info))))
-
-        def sub(kind, topic, callback, qos):
-            return overridden("subscription", topic, lambda: self.create_subscription(
-                kind, topic, callback, copy.copy(qos), qos_overriding_options=OVERRIDABLE,
-                event_callbacks=SubscriptionEventCallbacks(
-                    incompatible_qos=lambda info: self._incompatible(
-                        topic, "subscription", info))))
-
-        self.pub_traj = pub(JointTrajectory, "joint_trajectory", RELIABLE)
-        self.pub_effort = pub(Float64MultiArray, "effort_commands", RELIABLE)
-        self.pub_markers = self.create_publisher(MarkerArray, "~/markers", LATCHED)
-        sub(Odometry, "target_release", self._on_release, REQUESTS)
-        sub(MarkerArray, "obstacles", self._on_obstacles, LATCHED)
-        # Best effort receives from reliable and best-effort publishers alike.
-        sub(JointState, "joint_states", self._on_joint_states, qos_profile_sensor_data)
-
-    def _incompatible(self, topic: str, entity: str, info) -> None:
-        """Say which peer cannot connect, and which start-up override would connect it."""
-        kind = QoSPolicyKind(info.last_policy_kind)
-        name = self.resolve_topic_name(topic)
-        mine = self.publishers if entity == "publisher" else self.subscriptions
-        qos = next(e.qos_profile for e in mine if e.topic_name == name)
-        policy = kind.name.lower()
-        ours = {QoSPolicyKind.RELIABILITY: qos.reliability.name.lower(),
-                QoSPolicyKind.DURABILITY: qos.durability.name.lower()}.get(kind, "?")
-        fix = {("subscription", QoSPolicyKind.RELIABILITY): "best_effort",
-               ("subscription", QoSPolicyKind.DURABILITY): "volatile",
-               ("publisher", QoSPolicyKind.RELIABILITY): "reliable",
-               ("publisher", QoSPolicyKind.DURABILITY): "transient_local"}.get((entity, kind))
-        peer = "publisher" if entity == "subscription" else "subscription"
-        advice = (f"start the node with -p qos_overrides.{name}.{entity}.{policy}:={fix}, or "
-                  f"give the {peer} {ours} {policy}") if fix else (
-                  f"give the {peer} a {policy} compatible with this {entity}'s")
-        self._throttled_error(
-            f"qos {name} {policy}", f"a {peer} on {name} "
-            f"{'offers' if peer == 'publisher' else 'requests'} a {policy} incompatible "
-            f"with this node's {entity} ({ours}), so no message passes between them: "
-            f"{advice} ({info.total_count} incompatible so far)")
+        """Create the topics a cell connects to (:func:`.cell_io.create_cell_io`)."""
+        self.pub_traj, self.pub_effort, self.pub_markers = cell_io.create_cell_io(
+            self, self._on_release, self._on_obstacles, self._on_joint_states,
+            self._throttled_error)
 
     # -- parameters -------------------------------------------------------------------------
 
