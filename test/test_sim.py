@@ -311,13 +311,20 @@ def test_the_loops_time_scale_must_be_a_positive_number(scale):
         run_loop([], None, time_scale=scale)
 
 
+#: How much slower than this machine the head start's test runs the loop.
+SLOWER = 3.0
+
+
 def test_a_head_start_catches_the_paper_drop_in_mujoco_for_less(tmp_path):
     """The paper's drop streamed from its release on, executed by MuJoCo: head start or not.
 
     With a solution library the arm starts on a mapped plan 10 ms after the first estimate
     and is caught up by updates; without, it waits for a full solve. Both catch the ball;
     the cost MuJoCo's applied torques add up to from the release (holding included) was
-    41-52 with the head start and 234-316 without, on this machine.
+    41-52 with the head start and 234-316 without, on a machine of 2026-12-16. What the
+    wait costs depends on how long a full solve takes: on a faster one (2026-12-24) it
+    was 46 against 77 only. So the loop's clock runs 3x as fast as this machine's
+    (time_scale), as on a machine 3x slower: 46 against 523 there.
     """
     from test_map import TINY
 
@@ -328,13 +335,15 @@ def test_a_head_start_catches_the_paper_drop_in_mujoco_for_less(tmp_path):
     compute_map(TINY, tmp_path / "map.npz", workers=0)
     planner = InterceptPlanner(TINY.config)
     drop = throws(1, "paper")
-    waited, plans = run_loop(drop, planner, CellSettings(noise_m=0.002), seed=0)
+    waited, plans = run_loop(drop, planner, CellSettings(noise_m=0.002), seed=0,
+                             time_scale=SLOWER)
     # No library, no head start from it. (A first plan ready after its start time may
     # still go out late as a head start of its own solve: that happened under the
     # parallel suite's load, and is the supervisor's rule, not the library's.)
     assert not any(p.mode == "head_start" and p.solution.start == "library" for p in plans)
     planner.library = SolutionLibrary.load(tmp_path / "map.npz", planner.nlp)
-    started, plans = run_loop(drop, planner, CellSettings(noise_m=0.002), seed=0)
+    started, plans = run_loop(drop, planner, CellSettings(noise_m=0.002), seed=0,
+                              time_scale=SLOWER)
     assert [p.mode for p in plans[:2]] == ["head_start", "update"]
     (a,), (b,) = waited.results, started.results
     # Waiting costs the catch: dearer when both catch. On a machine 3x slower than usual,

@@ -193,7 +193,22 @@ def run_sqp(kernels: NewtonKernels, gap: GapClosingNlp, nlp: InterceptNlp, cfg: 
         alpha_max, d_barrier = barrier.direction(dc)
         d_cost += d_barrier
         alpha, accepted, f_type = alpha_max, False, False
-        while alpha >= _SQP_MIN_STEP:
+        # IPOPT's tiny step: a full Newton step at the last barrier parameter from a point
+        # feasible to the tolerance, too small to change J or the residuals beyond
+        # round-off, is taken without the line search, which cannot tell its trial from the
+        # point (measured: Table 2's Rs = 0.5 at n = 30 reached a 1e-10 step at
+        # iteration 39, the search then cut it to 3e-5 of its length and gave up at 43).
+        if (barrier.settled and reg == 0.0 and alpha_max == 1.0 and inf_pr <= 1e2 * cfg.tol
+                and float(np.max(np.abs(d))) <= NEWTON_FINAL_STEP * (
+                    1.0 + float(np.max(np.abs(x))))
+                and row_violation(nlp, g_x) <= cfg.tol):
+            trial = x + d
+            (theta_t, g_t), cost_t = theta(trial), cost(trial)
+            slack_gap, barrier_t, taken = barrier.trial(alpha, trial)
+            theta_t += slack_gap
+            phi_t = cost_t + barrier_t
+            accepted = f_type = True
+        while not accepted and alpha >= _SQP_MIN_STEP:
             trial = x + alpha * d
             (theta_t, g_t), cost_t = theta(trial), cost(trial)
             slack_gap, barrier_t, taken = barrier.trial(alpha, trial)
