@@ -211,8 +211,8 @@ def hessian_triplets(block: ca.Sparsity, index: np.ndarray, end_block: ca.Sparsi
     ``index[:, k]`` says where stage k's local variables live in w; the order is that of
     the blocks' nonzeros stage after stage, as a mapped call returns them.
     """
-    hr, hc = (np.array(a) for a in block.get_triplet())
-    tr, tc = (np.array(a) for a in end_block.get_triplet())
+    hr, hc = (np.array(a, dtype=int) for a in block.get_triplet())
+    tr, tc = (np.array(a, dtype=int) for a in end_block.get_triplet())
     return (np.concatenate([index[hr, :].T.ravel(), end_index[tr]]),
             np.concatenate([index[hc, :].T.ravel(), end_index[tc]]))
 
@@ -286,9 +286,9 @@ def build_compiled_nlp(stage: ca.Function, terminal: ca.Function, segments: int,
 
     # Jacobian: every (row, column) belongs to one segment, so a gather suffices.
     jac_block = sp[f"{name}_jac"]
-    jr, jc = (np.array(a) for a in jac_block.get_triplet())
+    jr, jc = (np.array(a, dtype=int) for a in jac_block.get_triplet())
     end_block = sp[f"{name}_end_jac"]
-    er, ec = (np.array(a) for a in end_block.get_triplet())
+    er, ec = (np.array(a, dtype=int) for a in end_block.get_triplet())
     rows = np.concatenate([np.arange(6), (6 + k[:, None] * n_gs + jr[None, :]).ravel(),
                            6 + n * n_gs + er])
     cols = np.concatenate([np.arange(6), index[jc, :].T.ravel(), end_index[ec]])

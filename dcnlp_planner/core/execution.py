@@ -41,13 +41,16 @@ HOLD_MODES = ("gravity", "zero")
 
 @dataclass(frozen=True)
 class BrakingPhase:
-    """Joint-space stop after the intercept: nodes at ``t_s`` (s, from the intercept)."""
+    """Joint-space stop after the catch: nodes at ``t_s`` (s, from the catch)."""
 
     t_s: np.ndarray
     q: np.ndarray
     qd: np.ndarray
     qdd: np.ndarray
     tau: np.ndarray
+    #: The stop NLP's plan it comes from (:mod:`dcnlp_planner.core.stop`), or None for a
+    #: computed-torque cubic (:func:`braking_phase`).
+    solution: object | None = None
 
 
 def braking_phase(model: ArmModel, q_f, qd_f, duration_s: float, segments: int,

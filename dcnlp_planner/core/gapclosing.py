@@ -182,7 +182,7 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
 
     # Jacobian: compiled blocks (-dF/dv and dpath/dv) plus constant +-1 entries.
     jb = sp[f"{name}_jac"]
-    jr, jc = (np.array(a) for a in jb.get_triplet())
+    jr, jc = (np.array(a, dtype=int) for a in jb.get_triplet())
     stage_rows = np.where(jr[:, None] < 6, gap_rows[np.minimum(jr, 5), :],
                           path_rows[np.maximum(jr - 6, 0), :])             # (nnz, n)
     rows = [stage_rows.T.ravel()]
@@ -199,7 +199,7 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
     const_cols += list(np.arange(start_rows))
     const_vals += [1.0] * start_rows
     eb = sp[f"{name}_end_jac"]
-    er, ec = (np.array(a) for a in eb.get_triplet())
+    er, ec = (np.array(a, dtype=int) for a in eb.get_triplet())
     rows += [np.array(const_rows), row_start[n] + er]
     cols += [np.array(const_cols), end_index[ec]]
     rows, cols = np.concatenate(rows), np.concatenate(cols)

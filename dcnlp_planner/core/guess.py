@@ -55,6 +55,17 @@ def catch_posture(model, q0, ball, elbow: int | None = None,
     return min(options, key=lambda option: float(np.linalg.norm(option[0] - q0)))
 
 
+def catch_rates(model, q, velocity_m_s) -> np.ndarray:
+    """Joint rates (rad/s) that move the end effector at ``velocity_m_s`` at angles ``q``.
+
+    Least squares through the end effector's Jacobian (a singular catch gets the
+    least-norm rates that come closest).
+    """
+    q = np.asarray(q, dtype=float)
+    jac = np.column_stack([model.tip_velocities(q, np.eye(3)[i])[0] for i in range(3)])
+    return np.linalg.lstsq(jac, np.asarray(velocity_m_s, dtype=float), rcond=1e-9)[0]
+
+
 def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[float, float],
                tf_fraction: float = 0.95, elbow: int | None = None,
                bump_rad=None, far_branch: bool = False) -> WarmStart:
@@ -72,24 +83,34 @@ def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[fl
     tf = lo + tf_fraction * (hi - lo)
     x0 = np.asarray(request.start_state)
     q0, qd0 = x0[0::2], x0[1::2]
-    ball = request.release.position_at(tf, request.gravity_m_s2)
-    qf, _ = catch_posture(nlp.model, q0, ball, elbow, far_branch)
-    near, far = nlp.model.joint1_branches(ball, float(qf[0]))
-    if abs((near - far + math.pi) % (2 * math.pi) - math.pi) < SINGULAR_BRANCHES_RAD:
-        # The ball falls L1 from the base axis, where joint 1's two solutions merge and the
-        # end effector cannot move along link 1 to first order. A guess that meets it
-        # exactly there took IPOPT 8 s to the CPU limit (MUMPS pivoting on near-zero rows);
-        # joint 1 off by 1 mrad: 0.2-0.4 s, to the J of a ball 1 um away.
-        qf = qf + np.array([SINGULAR_OFFSET_RAD, 0.0, 0.0])
+    qdf = np.zeros(3)
+    if nlp.config.terminal == "rest":
+        # A stop: to rest where the start's rates carry the arm in half the time, as a
+        # cubic braking does (no ball to reach).
+        qf = q0 + qd0 * tf / 2.0
+    else:
+        ball = request.release.position_at(tf, request.gravity_m_s2)
+        qf, _ = catch_posture(nlp.model, q0, ball, elbow, far_branch)
+        near, far = nlp.model.joint1_branches(ball, float(qf[0]))
+        if abs((near - far + math.pi) % (2 * math.pi) - math.pi) < SINGULAR_BRANCHES_RAD:
+            # The ball falls L1 from the base axis, where joint 1's two solutions merge and
+            # the end effector cannot move along link 1 to first order. A guess that meets
+            # it exactly there took IPOPT 8 s to the CPU limit (MUMPS pivoting on near-zero
+            # rows); joint 1 off by 1 mrad: 0.2-0.4 s, to the J of a ball 1 um away.
+            qf = qf + np.array([SINGULAR_OFFSET_RAD, 0.0, 0.0])
+        if nlp.config.terminal == "soft":
+            qdf = catch_rates(nlp.model, qf, request.release.velocity_at(
+                tf, request.gravity_m_s2))
 
     def cubic(s):
-        """Cubic Hermite from (q0, qd0) to (qf, 0): angle, rate and acceleration."""
+        """Cubic Hermite from (q0, qd0) to (qf, qdf): angle, rate and acceleration."""
         s = np.atleast_1d(s)[:, None]
         q = ((2 * s ** 3 - 3 * s ** 2 + 1) * q0 + (s ** 3 - 2 * s ** 2 + s) * tf * qd0
-             + (-2 * s ** 3 + 3 * s ** 2) * qf)
+             + (-2 * s ** 3 + 3 * s ** 2) * qf + (s ** 3 - s ** 2) * tf * qdf)
         qd = ((6 * s ** 2 - 6 * s) * q0 + (3 * s ** 2 - 4 * s + 1) * tf * qd0
-              + (-6 * s ** 2 + 6 * s) * qf) / tf
-        qdd = ((12 * s - 6) * q0 + (6 * s - 4) * tf * qd0 + (-12 * s + 6) * qf) / tf ** 2
+              + (-6 * s ** 2 + 6 * s) * qf + (3 * s ** 2 - 2 * s) * tf * qdf) / tf
+        qdd = ((12 * s - 6) * q0 + (6 * s - 4) * tf * qd0 + (-12 * s + 6) * qf
+               + (6 * s - 2) * tf * qdf) / tf ** 2
         w = math.pi / tf
         q = q + bump * np.sin(math.pi * s)
         qd = qd + bump * w * np.cos(math.pi * s)
@@ -163,10 +184,11 @@ def shifted_guess(nlp: InterceptNlp, sol, dt_s: float, *, duals: bool = True) ->
     lam_g = nlp.adopt_multipliers(start.lam_g)
     if lam_g is None:
         return nlp.zero_multipliers(w)
-    stage_rows = (nlp.n_g - 9) // n
+    end = nlp.n_terminal
+    stage_rows = (nlp.n_g - 6 - end) // n
     g_index = np.concatenate([np.arange(6), (6 + old_k[:, None] * stage_rows
                                              + np.arange(stage_rows)).ravel(),
-                              np.arange(nlp.n_g - 3, nlp.n_g)])
+                              np.arange(nlp.n_g - end, nlp.n_g)])
     w_index = np.concatenate([(old_k[:, None] * nlp.stage_size
                                + np.arange(nlp.stage_size)).ravel(),
                               np.arange(nlp.n_w - 7, nlp.n_w)])

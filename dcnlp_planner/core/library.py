@@ -224,6 +224,12 @@ def check_fits(data: MapData, nlp: InterceptNlp) -> None:
     """Raise :class:`MapFileError` unless ``data`` was computed for ``nlp``'s layout."""
     if data.structure_hash != nlp.structure_hash:
         made = data.description.get("planner", {})
+        mode = made.get("terminal", "intercept")
+        if mode != nlp.config.terminal:
+            raise MapFileError(
+                f"{data.path} holds {mode} catches and this planner makes "
+                f"{nlp.config.terminal} ones (catch_mode): compute a map with --catch "
+                f"{'soft' if nlp.config.terminal == 'soft' else 'intercept'}")
         raise MapFileError(
             f"{data.path} was computed for another NLP structure (segments "
             f"{made.get('segments')}, scheme {made.get('scheme')}, collision "

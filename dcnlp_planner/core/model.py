@@ -60,6 +60,8 @@ class ArmParameters:
     link_lengths_m: tuple[float, float, float] = (1.0, 1.0, 1.0)
     link_masses_kg: tuple[float, float, float] = (1.0, 1.0, 1.0)
     inertia_convention: str = "physical"
+    #: A point mass (kg) at the end effector: the caught ball, carried to rest.
+    payload_kg: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("link_lengths_m", "link_masses_kg"):
@@ -68,6 +70,10 @@ class ArmParameters:
                     isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in values):
                 raise ConfigurationError(
                     f"{name} must be three positive finite numbers, got {values!r}")
+        if (isinstance(self.payload_kg, bool) or not isinstance(self.payload_kg, (int, float))
+                or not math.isfinite(self.payload_kg) or self.payload_kg < 0):
+            raise ConfigurationError(
+                f"payload_kg must be a finite mass >= 0 kg, got {self.payload_kg!r}")
         if self.inertia_convention not in INERTIA_CONVENTIONS:
             raise ConfigurationError(
                 f"inertia_convention must be one of {INERTIA_CONVENTIONS}, "
@@ -124,7 +130,7 @@ def link_transforms(q, lengths) -> list:
     ]
 
 
-def _lagrange_euler(q, qd, g, lengths, masses, sign):
+def _lagrange_euler(q, qd, g, lengths, masses, sign, payload=0.0):
     """Eqs. (1)-(4) literally: D from traces of U_ij J_i U_ik^T, T and V of eq. (3)."""
     local = link_transforms(q, lengths)
     world = []
@@ -155,6 +161,10 @@ def _lagrange_euler(q, qd, g, lengths, masses, sign):
         j_i[3, 3] = mass
         pseudo.append(j_i)
         com_local.append(ca.vertcat(sign * length / 2.0, 0, 0, 1))
+    if payload:
+        # A point mass at frame 3's origin, the end effector: eq. (1)'s pseudo-inertia of a
+        # point, added to link 3's.
+        pseudo[2][3, 3] += payload
     u = [[partial(i, j) for j in range(3)] for i in range(3)]
     mass_matrix = ca.SX.zeros(3, 3)
     for i in range(3):
@@ -165,11 +175,12 @@ def _lagrange_euler(q, qd, g, lengths, masses, sign):
     potential = 0
     for i in range(3):
         potential -= masses[i] * (g_vec.T @ world[i] @ com_local[i])
+    potential -= payload * (g_vec.T @ world[2] @ ca.vertcat(0, 0, 0, 1))
     kinetic = 0.5 * qd.T @ mass_matrix @ qd
     return mass_matrix, kinetic, potential
 
 
-def _in_plane(q, qd, g, lengths, masses):
+def _in_plane(q, qd, g, lengths, masses, payload=0.0):
     """Write the same Lagrangian in the arm's own coordinates, with ~10x fewer operations.
 
     Links 2 and 3 move in the plane normal to link 1 through joint 2, with in-plane
@@ -196,6 +207,12 @@ def _in_plane(q, qd, g, lengths, masses):
             + (rpd ** 2 + rpd * rqd + rqd ** 2) + (zpd ** 2 + zpd * zqd + zqd ** 2)
             - 3 * l1 * psi_d * (rpd + rqd))
         potential += mass * g * (-(zp + zq) / 2.0)
+    if payload:
+        # A point mass at the end effector (rq, zq) of link 3.
+        rq, zq = rod_ends[2]
+        rqd, zqd = rate(rq), rate(zq)
+        kinetic += 0.5 * payload * ((psi_d * rq) ** 2 + (rqd - l1 * psi_d) ** 2 + zqd ** 2)
+        potential += payload * g * (-zq)
     mass_matrix = ca.hessian(kinetic, qd)[0]
     return mass_matrix, kinetic, potential
 
@@ -263,9 +280,10 @@ class ArmModel:
                     ["q", "qd", "g"], ["kinetic", "potential"]),
             }
 
-        built = functions("le_", *_lagrange_euler(q, qd, g, lengths, masses, sign))
+        payload = float(self.params.payload_kg)
+        built = functions("le_", *_lagrange_euler(q, qd, g, lengths, masses, sign, payload))
         if self.params.inertia_convention == "physical":
-            built.update(functions("ip_", *_in_plane(q, qd, g, lengths, masses)))
+            built.update(functions("ip_", *_in_plane(q, qd, g, lengths, masses, payload)))
         for name, fn in built.items():
             setattr(self, name, fn)
         chosen = "le_" if formulation == "lagrange-euler" else "ip_"
@@ -277,6 +295,9 @@ class ArmModel:
         world = [local[0], local[0] @ local[1], local[0] @ local[1] @ local[2]]
         points = [world[0][:3, 3], world[1][:3, 3], world[2][:3, 3]]
         self.fk = ca.Function("fk", [q], points, ["q"], ["joint2", "joint3", "end_effector"])
+        #: The end effector's velocity (m/s, base frame) at angles ``q`` and rates ``qd``.
+        self.tip_velocity = ca.Function("tip_velocity", [q, qd],
+                                        [ca.jtimes(points[2], q, qd)], ["q", "qd"], ["v"])
         self._numeric: dict[str, ca.Function] = {}
         self._buffered: dict[tuple[str, int], BufferedFunction] = {}
 
@@ -329,6 +350,12 @@ class ArmModel:
         """
         q_rows = np.asarray(q_rows, dtype=float).reshape(-1, 3)
         return self.evaluate("fk", q_rows.T)[2].T
+
+    def tip_velocities(self, q_rows, qd_rows) -> np.ndarray:
+        """End-effector velocities (N x 3, m/s, base frame) at N rows of angles and rates."""
+        q_rows = np.asarray(q_rows, dtype=float).reshape(-1, 3)
+        qd_rows = np.asarray(qd_rows, dtype=float).reshape(-1, 3)
+        return self.evaluate("tip_velocity", q_rows.T, qd_rows.T)[0].T
 
     def reach_margin(self, point) -> float:
         """Signed distance-like margin (m) of ``point`` inside the workspace; >= 0 reachable.

@@ -55,6 +55,8 @@ PARKED_CENTER = (0.0, 0.0, 1.0e3)
 #: Version of the layout of ``w``, ``g`` and ``p`` documented above. Raise it whenever that
 #: layout changes: stored primal-dual points (catchability maps) carry it in their key.
 LAYOUT_VERSION = 1
+#: Rows of each terminal constraint (:data:`~dcnlp_planner.core.problem.TERMINALS`).
+TERMINAL_ROWS = {"intercept": 3, "soft": 6, "rest": 3}
 #: Where the obstacle slots begin in ``p`` (after the start state, the ball's release
 #: position and velocity, and gravity); each slot is its centre (3) and its radius.
 OBSTACLE_PARAMETERS = 13
@@ -88,6 +90,12 @@ class InterceptNlp:
         cfg = config
         self.scheme = make_transcription(cfg.scheme)
         n, n_obs = cfg.segments, cfg.max_obstacles
+        #: Rows of each stage's inequality block that bound the force on the gripper (a
+        #: stop carrying the ball, with ``grip_force_n``), after its sphere rows.
+        self.grip_rows_per_stage = (0 if not (cfg.terminal == "rest" and cfg.grip_force_n
+                                              and model.params.payload_kg > 0
+                                              and cfg.dynamics == "implicit")
+                                    else len(self.scheme_calls()))
         stage = self.stage_function()
         n_z = stage.size1_in(2)
         self.n_z = n_z
@@ -99,7 +107,10 @@ class InterceptNlp:
                                        if cfg.collision == "links" else 0) + 1)
         kinds = ([("start", 6)]
                  + [("collocation", n_eq - 6), ("defect", 6), ("obstacle", n_ineq)] * n
-                 + [("intercept", 3)])
+                 + [("intercept", TERMINAL_ROWS[cfg.terminal])])
+        #: Rows of the terminal constraint (last in g): 3 for an intercept or a stop, 6 for a
+        #: soft catch (position, then velocity).
+        self.n_terminal = TERMINAL_ROWS[cfg.terminal]
         lbg, ubg, self.defect_rows, self.obstacle_rows = [], [], [], []
         row = 0
         for kind, size in kinds:
@@ -175,6 +186,18 @@ class InterceptNlp:
                     terms.append(ca.dot(e, e) - r2)
         return terms
 
+    def scheme_calls(self) -> list[float]:
+        """Return the fractions of a segment at which the scheme evaluates the dynamics."""
+        calls: list[float] = []
+
+        def probe(x, fraction):
+            calls.append(fraction)
+            return ca.SX.zeros(6)
+        n_int = len(self.scheme.interior_fractions)
+        self.scheme.segment(probe, ca.SX.sym("a", 6), [ca.SX.sym("b", 6)] * n_int,
+                            ca.SX.sym("c", 6), ca.SX.sym("h"))
+        return calls
+
     def stage_function(self) -> ca.Function:
         """One segment's residuals: ``(x_k, u_k, z_k, x_next, h, g, obs) -> (eq, ineq)``.
 
@@ -183,13 +206,7 @@ class InterceptNlp:
         """
         cfg, model, scheme = self.config, self.model, self.scheme
         n_int = len(scheme.interior_fractions)
-        calls: list[float] = []
-
-        def probe(x, fraction):
-            calls.append(fraction)
-            return ca.SX.zeros(6)
-        scheme.segment(probe, ca.SX.sym("a", 6), [ca.SX.sym("b", 6)] * n_int,
-                       ca.SX.sym("c", 6), ca.SX.sym("h"))
+        calls = self.scheme_calls()
         n_acc = len(calls) if cfg.dynamics == "implicit" else 0
         self.interior_fractions = scheme.interior_fractions
         self.acceleration_fractions = tuple(calls) if n_acc else ()
@@ -201,12 +218,14 @@ class InterceptNlp:
         interior = [z[6 * i:6 * i + 6] for i in range(n_int)]
         accels = [z[6 * n_int + 3 * j:6 * n_int + 3 * j + 3] for j in range(n_acc)]
         id_residuals: list = []
+        moving: list = []  # (state, acceleration) of each dynamics evaluation
 
         def f(x, fraction):
             if cfg.dynamics == "explicit":
                 return model.forward_dynamics(x, u, g)
             a = accels[len(id_residuals)]
             id_residuals.append(model.inverse_dynamics(x[0::2], x[1::2], a, g) - u)
+            moving.append((x, a))
             out = ca.SX.zeros(6)
             out[0::2], out[1::2] = x[1::2], a
             return out
@@ -214,6 +233,15 @@ class InterceptNlp:
         residuals = scheme.segment(f, x_k, interior, x_next, h)
         path_states = (interior if cfg.collision == "links" else []) + [x_next]
         ineq = [t for xp in path_states for t in self.obstacle_terms(xp, obs)]
+        if self.grip_rows_per_stage:
+            # What the gripper must hold: the ball's acceleration against gravity, at every
+            # dynamics evaluation, as 1 - (m |a - g| / F)^2 >= 0 (scaled to one).
+            limit = cfg.grip_force_n / model.params.payload_kg
+            for x, a in moving:
+                q, qd = x[0::2], x[1::2]
+                vel = model.tip_velocity(q, qd)
+                acc = ca.jtimes(vel, q, qd) + ca.jtimes(vel, qd, a) - ca.vertcat(0, 0, -g)
+                ineq.append(1.0 - ca.dot(acc, acc) / limit ** 2)
         eq = ca.vertcat(*id_residuals, *residuals)
         return ca.Function("stage", [x_k, u, z, x_next, h, g, obs],
                            [eq, ca.vertcat(*ineq) if ineq else ca.SX(0, 1)],
@@ -233,6 +261,8 @@ class InterceptNlp:
                "link_masses_kg": list(arm.link_masses_kg),
                "inertia_convention": arm.inertia_convention,
                "n_w": self.n_w, "n_g": self.n_g, "n_p": self.n_p}
+        if arm.payload_kg:
+            doc["payload_kg"] = arm.payload_kg
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:24]
 
     def library_name(self, prefix: str) -> str:
@@ -270,10 +300,23 @@ class InterceptNlp:
         return ca.Function("segment", [v, ps], [ca.vertcat(eq, ineq), cost])
 
     def terminal_function(self, n_p: int) -> ca.Function:
-        """Intercept residual (m): end effector at ``x_N`` minus the ball at ``t_f``."""
+        """Return the last node's residual, by :attr:`PlannerConfig.terminal`.
+
+        "intercept": end effector at ``x_N`` minus the ball at ``t_f`` (m); "soft": that,
+        then the end effector's velocity minus the ball's (m/s); "rest": the joint rates
+        (rad/s).
+        """
         x_n, tf, p = ca.SX.sym("x_n", 6), ca.SX.sym("tf"), ca.SX.sym("p", n_p)
+        q, qd = x_n[0::2], x_n[1::2]
+        if self.config.terminal == "rest":
+            return ca.Function("rest", [x_n, tf, p], [qd])
         ball = p[6:9] + p[9:12] * tf + 0.5 * ca.vertcat(0, 0, -p[12]) * tf ** 2
-        return ca.Function("intercept", [x_n, tf, p], [self.model.fk(x_n[0::2])[2] - ball])
+        miss = self.model.fk(q)[2] - ball
+        if self.config.terminal == "intercept":
+            return ca.Function("intercept", [x_n, tf, p], [miss])
+        ball_velocity = p[9:12] + ca.vertcat(0, 0, -p[12]) * tf
+        return ca.Function("soft_catch", [x_n, tf, p],
+                           [ca.vertcat(miss, self.model.tip_velocity(q, qd) - ball_velocity)])
 
     def sx_nlp(self, stage: ca.Function, terminal: ca.Function, n_p: int) -> dict:
         """Build the whole NLP as one SX graph (the ``derivatives="sx"`` form)."""
@@ -351,7 +394,15 @@ class InterceptNlp:
         2, joint 3 and the end effector, or links 1-3), as :meth:`obstacle_terms` writes it.
         """
         slots = self.config.max_obstacles
-        return np.tile(np.repeat(np.arange(slots), 3), self.path_points_per_stage)
+        # The gripper's rows, after the spheres', belong to no slot (-1): always kept.
+        return np.concatenate([np.tile(np.repeat(np.arange(slots), 3),
+                                       self.path_points_per_stage),
+                               np.full(self.grip_rows_per_stage, -1)])
+
+    @property
+    def sphere_rows_per_stage(self) -> int:
+        """Rows of each stage's inequality block that keep the arm off the spheres (first)."""
+        return 3 * self.config.max_obstacles * self.path_points_per_stage
 
     def adopt_multipliers(self, lam_g: np.ndarray) -> np.ndarray | None:
         """Return constraint multipliers of this NLP or of a twin in this NLP's layout, or None.
@@ -365,15 +416,18 @@ class InterceptNlp:
         lam_g = np.asarray(lam_g, dtype=float).ravel()
         if lam_g.size == self.n_g:
             return lam_g
+        if self.grip_rows_per_stage:
+            return None  # a stop's NLP has no twin
         n, pts, slots = self.config.segments, self.path_points_per_stage, self.config.max_obstacles
-        body = lam_g.size - 9
+        end = self.n_terminal
+        body = lam_g.size - 6 - end
         if body < 0 or body % n:
             return None
         rows = body // n - self.n_eq
         if rows < 0 or rows % (3 * pts):
             return None
         theirs = rows // (3 * pts)
-        stages = lam_g[6:-3].reshape(n, -1)
+        stages = lam_g[6:lam_g.size - end].reshape(n, -1)
         # Each stage's obstacle block is ordered (path state, slot, body part).
         obstacle = stages[:, self.n_eq:].reshape(n, pts, theirs, 3)
         mine = np.zeros((n, pts, slots, 3))
@@ -381,7 +435,7 @@ class InterceptNlp:
         mine[:, :, :shared] = obstacle[:, :, :shared]
         return np.concatenate([lam_g[:6], np.hstack([stages[:, :self.n_eq],
                                                      mine.reshape(n, -1)]).ravel(),
-                               lam_g[-3:]])
+                               lam_g[lam_g.size - end:]])
 
     def fit_start(self, start: WarmStart) -> WarmStart | None:
         """Return ``start`` in this NLP's layout, or None when it cannot be put there.

@@ -38,6 +38,18 @@ PLAN_CHECKS = ("cvodes", "rk4")
 COLLISION_MODELS = ("links", "points")
 DERIVATIVE_MODES = ("compiled", "sx")
 NLP_SOLVERS = ("fatrop", "ipopt", "sqp")
+#: What the NLP's last node must meet (:attr:`PlannerConfig.terminal`): the ball's position
+#: (the paper's intercept), its position and velocity (a soft catch), or rest (a stop).
+TERMINALS = ("intercept", "soft", "rest")
+#: How a catch ends, as users choose it: matched to the ball and carried to rest, or the
+#: paper's intercept.
+CATCH_MODES = ("soft", "intercept")
+#: The margin (m) kept from every sphere by the node, the CLI, the map and the benches: one
+#: value, so that a plan checked with ``dcnlp solve`` is the plan the node makes for the
+#: same ball. 2 cm: a tracker's noise and the discretisation's error between nodes
+#: (measured under 1 cm at n = 30) stay outside the sphere. The paper's reproduction
+#: (``dcnlp sweep``, ``solve --paper``) keeps the paper's, none (:class:`PlannerConfig`'s).
+DEFAULT_CLEARANCE_M = 0.02
 # Time step (s) used to find when the ball is inside the workspace.
 _REACH_SCAN_STEP_S = 5e-4
 
@@ -89,6 +101,11 @@ class TargetRelease:
         accel = np.array([0.0, 0.0, -gravity_m_s2])
         p0, v0 = np.asarray(self.position_m), np.asarray(self.velocity_m_s)
         return p0 + v0 * t + 0.5 * accel * t * t
+
+    def velocity_at(self, t_s, gravity_m_s2: float = STANDARD_GRAVITY_M_S2) -> np.ndarray:
+        """Ball velocity (m/s) ``t_s`` after release."""
+        t = np.asarray(t_s, dtype=float)[..., None]
+        return np.asarray(self.velocity_m_s) + np.array([0.0, 0.0, -gravity_m_s2]) * t
 
     def advanced(self, dt_s: float, gravity_m_s2: float = STANDARD_GRAVITY_M_S2) -> TargetRelease:
         """Return the same ball seen ``dt_s`` later, to plan from a delayed start."""
@@ -184,6 +201,19 @@ class PlannerConfig:
     #: Table 2 motions; what updates always use). CVODES took 33 ms of a 94 ms full solve
     #: at n = 30, so the node, which plans against a falling ball, checks with "rk4".
     plan_check: str = "cvodes"
+    #: What the last node meets (:data:`TERMINALS`): "intercept" (the paper's eqs. 13-15,
+    #: the end effector at the ball), "soft" (also moving with it: the end effector's
+    #: velocity equals the ball's) or "rest" (every joint rate zero: a stop phase, whose
+    #: t_f is fixed at ``tf_max_s``).
+    terminal: str = "intercept"
+    #: A soft catch's largest relative speed of end effector and ball (m/s) that its
+    #: open-loop check accepts; the NLP plans them equal.
+    catch_speed_m_s: float = 0.2
+    #: A stop's largest joint rate (rad/s) at its end, in its open-loop check.
+    rest_rate_rad_s: float = 0.05
+    #: A stop carrying a payload: the largest force (N) its acceleration against gravity may
+    #: ask of the gripper, at every dynamics evaluation; None: unbounded.
+    grip_force_n: float | None = None
 
     def without_slots(self) -> PlannerConfig:
         """Return this config without obstacle slots: the twin NLP for when none is known.
@@ -201,6 +231,19 @@ class PlannerConfig:
             _require_number("torque_limit_nm", self.torque_limit_nm)
         if self.velocity_limit_rad_s is not None:
             _require_number("velocity_limit_rad_s", self.velocity_limit_rad_s)
+        if self.terminal not in TERMINALS:
+            raise ConfigurationError(f"terminal must be one of {TERMINALS}, got "
+                                     f"{self.terminal!r}")
+        for name in ("catch_speed_m_s", "rest_rate_rad_s"):
+            value = getattr(self, name)
+            _require_number(name, value)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigurationError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.grip_force_n is not None:
+            _require_number("grip_force_n", self.grip_force_n)
+            if not (math.isfinite(self.grip_force_n) and self.grip_force_n > 0):
+                raise ConfigurationError(f"grip_force_n must be a positive force (N) or None, "
+                                         f"got {self.grip_force_n!r}")
         if self.plan_check not in PLAN_CHECKS:
             raise ConfigurationError(f"plan_check must be one of {PLAN_CHECKS}, got "
                                      f"{self.plan_check!r}")
@@ -269,7 +312,11 @@ class PlannerConfig:
     @property
     def structure_key(self) -> tuple:
         """What fixes the NLP's sparsity: requests differing elsewhere share one build."""
-        return (self.segments, self.scheme, self.collision, self.max_obstacles, self.dynamics)
+        key = (self.segments, self.scheme, self.collision, self.max_obstacles, self.dynamics)
+        if self.terminal == "rest" and self.grip_force_n:
+            key += (f"grip{self.grip_force_n:g}",)
+        # The paper's intercept keeps the key it always had (its cached libraries and maps).
+        return key if self.terminal == "intercept" else key + (self.terminal,)
 
 
 def reach_window(model: ArmModel, release: TargetRelease, gravity_m_s2: float,
@@ -343,6 +390,8 @@ def validate_request(model: ArmModel, config: PlannerConfig,
         raise InvalidInputError(
             f"{len(request.obstacles)} obstacles given but the planner was built for at most "
             f"{config.max_obstacles}: raise max_obstacles")
+    if config.terminal == "rest":
+        return _validate_stop(model, config, request)
     lo, hi = reach_window(model, request.release, request.gravity_m_s2,
                           config.tf_min_s, config.tf_max_s)
     q0 = np.asarray(request.start_state)[0::2]
@@ -370,7 +419,7 @@ def validate_request(model: ArmModel, config: PlannerConfig,
             raise ObstacleConflictError(
                 "every reachable intercept point lies inside an obstacle: the ball falls "
                 "through an obstacle while in reach; move or shrink the obstacles")
-        if not _some_catch_posture_is_clear(model, config, request, ball[free]):
+        if not posture_is_clear(model, config, request, ball[free]):
             raise ObstacleConflictError(
                 f"no collision-free catch: at every instant the ball is in reach "
                 f"({lo:.2f}-{hi:.2f} s) each of the arm's four catch postures (two for joint "
@@ -379,8 +428,23 @@ def validate_request(model: ArmModel, config: PlannerConfig,
     return lo, hi
 
 
-def _some_catch_posture_is_clear(model: ArmModel, config: PlannerConfig,
-                                 request: InterceptRequest, points: np.ndarray) -> bool:
+def _validate_stop(model: ArmModel, config: PlannerConfig,
+                   request: InterceptRequest) -> tuple[float, float]:
+    """Check a stop: its start (a catch's end) clear of every sphere; return t_f = tf_max_s."""
+    if request.obstacles:
+        q0 = np.asarray(request.start_state)[0::2]
+        start = arm_clearances(model, q0, request.obstacles, config.collision)
+        bad = np.flatnonzero(start < config.clearance_m)
+        if bad.size:
+            raise ObstacleConflictError(
+                f"no clear way to stop after the catch: the catch itself leaves the arm "
+                f"{start[bad[0]]:+.3f} m from obstacle {bad[0]} ({config.clearance_m:g} m "
+                "required)")
+    return config.tf_max_s, config.tf_max_s
+
+
+def posture_is_clear(model: ArmModel, config: PlannerConfig, request: InterceptRequest,
+                     points: np.ndarray) -> bool:
     """Whether the arm can hold the end effector at one of ``points`` clear of every sphere.
 
     A necessary condition of any catch (the arm must be somewhere at t_f): it refuses in

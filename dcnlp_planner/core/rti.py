@@ -86,7 +86,7 @@ class StageLayout:
     gap_rows: np.ndarray     # (7, n)
     path_rows: np.ndarray    # (n_path, n)
     start_rows: np.ndarray   # (6,)
-    end_rows: np.ndarray     # (3,)
+    end_rows: np.ndarray     # (m,): the terminal constraint's rows
     n_g: int
 
 
@@ -143,9 +143,12 @@ def _condense(e: StageExpressions) -> ca.Function:
          ca.vertcat(ca.mmax(ca.fabs(f_next - x_next[:6])), ca.mmax(ca.fabs(path_eq)))])
 
 
-def _backward() -> ca.Function:
-    """One step of the Riccati recursion, stage k+1's value function to stage k's."""
-    p_mat, p_rhs = ca.SX.sym("P", 7, 7), ca.SX.sym("p", 7, 4)
+def _backward(m: int) -> ca.Function:
+    """One step of the Riccati recursion, stage k+1's value function to stage k's.
+
+    ``m``: the terminal constraint's rows, each a right-hand side of its multiplier.
+    """
+    p_mat, p_rhs = ca.SX.sym("P", 7, 7), ca.SX.sym("p", 7, 1 + m)
     a, b_mat, b = ca.SX.sym("A", 7, 7), ca.SX.sym("B", 7, 3), ca.SX.sym("b", 7)
     q_mat, s_mat, r_mat = ca.SX.sym("Q", 7, 7), ca.SX.sym("S", 3, 7), ca.SX.sym("R", 3, 3)
     q, r = ca.SX.sym("q", 7), ca.SX.sym("r", 3)
@@ -153,10 +156,10 @@ def _backward() -> ca.Function:
     r_bar = r_mat + ca.mtimes(b_mat.T, pb)
     s_bar = s_mat + ca.mtimes(b_mat.T, pa)
     q_bar = q_mat + ca.mtimes(a.T, pa)
-    # Column 0: the step's own right-hand side; 1-3: the intercept multiplier's.
+    # Column 0: the step's own right-hand side; 1..m: the terminal multiplier's.
     rhs = ca.horzcat(ca.mtimes(p_mat, b) + p_rhs[:, 0], p_rhs[:, 1:])
-    r_rhs = ca.mtimes(b_mat.T, rhs) + ca.horzcat(r, ca.SX.zeros(3, 3))
-    q_rhs = ca.mtimes(a.T, rhs) + ca.horzcat(q, ca.SX.zeros(7, 3))
+    r_rhs = ca.mtimes(b_mat.T, rhs) + ca.horzcat(r, ca.SX.zeros(3, m))
+    q_rhs = ca.mtimes(a.T, rhs) + ca.horzcat(q, ca.SX.zeros(7, m))
     gains = -ca.solve(r_bar, ca.horzcat(s_bar, r_rhs))
     k_mat, k_rhs = gains[:, :7], gains[:, 7:]
     p_new = q_bar + ca.mtimes(s_bar.T, k_mat)
@@ -169,12 +172,12 @@ def _backward() -> ca.Function:
                        [p_new, q_rhs + ca.mtimes(s_bar.T, k_rhs), k_mat, k_rhs, pivot])
 
 
-def _forward() -> ca.Function:
-    dx = ca.SX.sym("dx", 7, 4)
-    k_mat, k_rhs = ca.SX.sym("K", 3, 7), ca.SX.sym("k", 3, 4)
+def _forward(m: int) -> ca.Function:
+    dx = ca.SX.sym("dx", 7, 1 + m)
+    k_mat, k_rhs = ca.SX.sym("K", 3, 7), ca.SX.sym("k", 3, 1 + m)
     a, b_mat, b = ca.SX.sym("A", 7, 7), ca.SX.sym("B", 7, 3), ca.SX.sym("b", 7)
     du = ca.mtimes(k_mat, dx) + k_rhs
-    dx_next = ca.mtimes(a, dx) + ca.mtimes(b_mat, du) + ca.horzcat(b, ca.SX.zeros(7, 3))
+    dx_next = ca.mtimes(a, dx) + ca.mtimes(b_mat, du) + ca.horzcat(b, ca.SX.zeros(7, m))
     return ca.Function("rti_forward", [dx, k_mat, k_rhs, a, b_mat, b], [dx_next, du])
 
 
@@ -256,7 +259,8 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
 
     w_end = w[lay.end_index.tolist()]
     lam_c = lam_g[lay.end_rows.tolist()]
-    lc = ca.SX.sym("lam_c", 3)
+    m = e.intercept.shape[0]
+    lc = ca.SX.sym("lam_c", m)
     end_fn = ca.Function("rti_end", [e.end, e.p, lc],
                          [e.intercept, ca.jacobian(e.intercept, e.end),
                           ca.hessian(ca.dot(lc, e.intercept), e.end)[0]])
@@ -269,7 +273,7 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
     def reverse(mx: ca.MX) -> ca.MX:
         return ca.horzcat(*_columns(mx, n)[::-1])
 
-    back = _backward().mapaccum("rti_backward_all", n, [0, 1], [0, 1])
+    back = _backward(m).mapaccum("rti_backward_all", n, [0, 1], [0, 1])
     p_acc, prhs_acc, k_rev, krhs_rev, pivots = back(
         p_end, p_rhs_end, reverse(a_all), reverse(b_all), reverse(bv_all), reverse(q_all),
         reverse(s_all), reverse(r_all), reverse(qv_all), reverse(rv_all))
@@ -282,11 +286,11 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
     # or held at a bound (tf_fixed): then the bound's multiplier is what stationarity needs.
     p0, prhs0 = p_list[0], prhs_list[0]
     tf_fixed, tf_value = ca.MX.sym("tf_fixed"), ca.MX.sym("tf_value")
-    dx0_state = ca.horzcat(pm[0:6] - w[0:6], ca.MX.zeros(6, 3))
+    dx0_state = ca.horzcat(pm[0:6] - w[0:6], ca.MX.zeros(6, m))
     dtf_free = -(ca.mtimes(p0[6, :6], dx0_state) + prhs0[6, :]) / p0[6, 6]
-    dtf_held = ca.horzcat(tf_value - w[6], ca.MX.zeros(1, 3))
+    dtf_held = ca.horzcat(tf_value - w[6], ca.MX.zeros(1, m))
     dx0 = ca.vertcat(dx0_state, ca.if_else(tf_fixed > 0.5, dtf_held, dtf_free))
-    fwd = _forward().mapaccum("rti_forward_all", n, [0], [0])
+    fwd = _forward(m).mapaccum("rti_forward_all", n, [0], [0])
     dx_acc, du_all = fwd(dx0, k_all, krhs_all, a_all, b_all, bv_all)
     dx_list = [dx0] + _columns(dx_acc, n)
     dx_end = dx_list[n]
@@ -341,7 +345,8 @@ def _to_gap_multipliers(e: StageExpressions, lay: StageLayout, n: int, w: ca.MX,
     n_path = e.path.shape[0]
     n_eq = e.n_path_eq
     stage_rows = n_path + 6
-    n_std = 6 + n * stage_rows + 3
+    m = e.intercept.shape[0]
+    n_std = 6 + n * stage_rows + m
     lam_std, lam_tf = ca.MX.sym("lam_std", n_std), ca.MX.sym("lam_tf")
     mu, lam_eq = ca.SX.sym("mu", 6), ca.SX.sym("lam_eq", n_eq)
     # The defect's multiplier mu = A^-T (nu - J^T lam_path), so nu = A^T mu + J^T lam_path;
@@ -364,6 +369,6 @@ def _to_gap_multipliers(e: StageExpressions, lay: StageLayout, n: int, w: ca.MX,
     lam[lay.gap_rows[6, :].tolist()] = tf_rows.T
     lam[lay.path_rows.ravel(order="F").tolist()] = ca.vec(lam_paths)
     lam[lay.start_rows.tolist()] = lam_std[0:6]
-    lam[lay.end_rows.tolist()] = lam_std[n_std - 3:]
+    lam[lay.end_rows.tolist()] = lam_std[n_std - m:]
     return ca.Function("to_gap_multipliers", [w, pm, lam_std, lam_tf], [lam],
                        ["x", "p", "lam_std", "lam_tf"], ["lam_g"])

@@ -161,6 +161,9 @@ class GlobalResult:
     seconds: float
     budget_s: float
     skipped: int
+    #: Every candidate's plan, in the order they ran (a soft catch ranks them whole, with
+    #: their stops: :func:`dcnlp_planner.core.stop.best_catch`).
+    plans: tuple = ()
 
     def to_dict(self) -> dict:
         """Return the JSON form (``strategy`` of ``solve --json``)."""
@@ -326,7 +329,8 @@ def _finish(planner, request: InterceptRequest, began: float, budget_s: float, p
     minima = distinct_minima([(s.status, s.cost, s.tf_s, tuple(s.q[-1])) for s in plans])
     seconds = time.perf_counter() - began
     best = replace(best, solve_time_s=seconds)
-    return GlobalResult(best, tuple(candidates), tuple(minima), seconds, budget_s, skipped)
+    return GlobalResult(best, tuple(candidates), tuple(minima), seconds, budget_s, skipped,
+                        tuple(plans))
 
 
 def catch_postures(planner, request: InterceptRequest,

@@ -82,6 +82,12 @@ class Solution:
     #: Where the (final) solve started: "library" (the nearest mapped solution), "warm" (the
     #: last solution, or a start the caller gave) or "cold" (the cold guess).
     start: str = "cold"
+    #: What its last node meets (:data:`~dcnlp_planner.core.problem.TERMINALS`).
+    terminal: str = "intercept"
+    #: A soft catch's relative speed (m/s) of end effector and ball at t_f: as planned, and
+    #: as its torques execute it (the open-loop check); NaN for other terminals.
+    catch_relative_speed_m_s: float = math.nan
+    executed_relative_speed_m_s: float = math.nan
 
     @property
     def succeeded(self) -> bool:

@@ -77,18 +77,35 @@ def verdict(nlp: InterceptNlp, model: ArmModel, cfg: PlannerConfig, request: Int
     if status == "solved" and violation > FEASIBILITY_TOL:
         status = "failed"
     t = np.linspace(0.0, tf, cfg.segments + 1)
+    terminal = cfg.terminal
     ball = request.release.position_at(tf, request.gravity_m_s2)
-    ee = model.end_effector(states[-1, 0::2])
-    planned_miss = float(np.linalg.norm(ee - ball))
+    ball_velocity = request.release.velocity_at(tf, request.gravity_m_s2)
+    if terminal == "rest":
+        # A stop has no ball: its miss is how fast a joint still turns at its end (rad/s).
+        ball = model.end_effector(states[-1, 0::2])
+        planned_miss = float(np.max(np.abs(states[-1, 1::2])))
+    else:
+        ee = model.end_effector(states[-1, 0::2])
+        planned_miss = float(np.linalg.norm(ee - ball))
+    relative = executed_relative = math.nan
+    if terminal == "soft":
+        relative = _relative_speed(model, states[-1], ball_velocity)
     error, clearances = math.nan, tuple(math.inf for _ in request.obstacles)
     path_error = math.nan
     if simulator is not None and np.all(np.isfinite(w)):
         sim = simulator.simulate(request.start_state, torques, tf, request.gravity_m_s2)
-        error = float(np.linalg.norm(model.end_effector(sim.final_state[0::2]) - ball))
+        end_state = sim.final_state
+        if terminal == "rest":
+            error = float(np.max(np.abs(end_state[1::2])))
+        else:
+            error = float(np.linalg.norm(model.end_effector(end_state[0::2]) - ball))
+        if terminal == "soft":
+            executed_relative = _relative_speed(model, end_state, ball_velocity)
         clearances = tuple(float(c) for c in min_clearance_along(
             model, sim.states, request.obstacles, cfg.collision))
         path_error = float(np.abs(sim.states[::simulator.samples, 0::2]
                                   - states[:, 0::2]).max())
+    missed = _missed(cfg, error, executed_relative)
     costates = np.array([lam_g[rows] for rows in nlp.defect_rows])
     obstacle_mult = obstacle_multipliers(nlp, cfg, lam_g, len(request.obstacles))
     # Each constraint is d^2 - r^2 >= 0 with r = R + clearance, so dJ/dR = 2 r sum(mu).
@@ -98,32 +115,32 @@ def verdict(nlp: InterceptNlp, model: ArmModel, cfg: PlannerConfig, request: Int
     iterations = int(stats.get("iter_count", 0))
     solver_name = _SOLVER_NAMES.get(stats.get("solver"), "IPOPT")
     point = WarmStart(w, lam_w, lam_g, p, tuple(tf_bounds))
-    if status == "solved" and simulator is not None and not (
-            error <= cfg.max_intercept_error_m):
+    what = {"intercept": "intercept", "soft": "soft catch", "rest": "at rest"}[terminal]
+    if status == "solved" and simulator is not None and missed:
         # The NLP converged, but the dynamics do not do what its trajectory says: a
         # plan that misses when executed is not "solved", whatever IPOPT reports.
         status = "inaccurate"
         message = (f"{solver_name} converged (J = {float(result['f']):.4g}), but the plan "
-                   f"would miss the ball by {error:.3g} m when executed (open-loop check; "
-                   f"more than max_intercept_error_m = {cfg.max_intercept_error_m:g} m): the "
-                   "transcription does not resolve this motion; use more segments")
+                   f"would {missed} when executed (open-loop check): the transcription "
+                   "does not resolve this motion; use more segments")
     elif status == "solved":
-        message = (f"intercept at t_f = {tf:.4f} s with J = {float(result['f']):.4f} "
+        message = (f"{what} at t_f = {tf:.4f} s with J = {float(result['f']):.4f} "
                    f"after {iterations} iterations")
     elif status == "max_iterations" and accept_iterate and simulator is not None:
         # A real-time iterate is judged by what its torques do, since it is not
         # converged: the catch, the spheres, and the joint path it publishes.
         clear = all(c >= 0.0 for c in clearances)
-        if (error <= cfg.max_intercept_error_m and clear
-                and path_error <= ITERATE_MAX_PATH_ERROR_RAD):
+        if not missed and clear and path_error <= ITERATE_MAX_PATH_ERROR_RAD:
             status = "iterated"
+            met = (f"come to rest within {error:.3g} rad/s" if terminal == "rest" else
+                   f"meet the ball within {error * 1e3:.3f} mm")
             message = (f"real-time iterate after {iterations} {solver_name} iterations "
-                       f"(not converged: constraint violation {violation:.2g}): intercept "
+                       f"(not converged: constraint violation {violation:.2g}): {what} "
                        f"at t_f = {tf:.4f} s with J = {float(result['f']):.4f}; its "
-                       f"torques meet the ball within {error * 1e3:.3f} mm open loop")
+                       f"torques {met} open loop")
         else:
             message = (f"real-time iterate after {iterations} {solver_name} iterations "
-                       f"fails the open-loop check (miss {error:.3g} m, clearance "
+                       f"fails the open-loop check (miss {error:.3g}, clearance "
                        f"{min(clearances, default=math.inf):.3g} m, joint path "
                        f"{path_error:.3g} rad from the planned one); the plan is not usable")
     else:
@@ -138,7 +155,30 @@ def verdict(nlp: InterceptNlp, model: ArmModel, cfg: PlannerConfig, request: Int
         iterations=iterations, warm_started=warm_started,
         request=request, warm_start=point, costates=costates,
         obstacle_multipliers=obstacle_mult, dcost_dradius=sensitivity,
-        nlp_solver=stats.get("solver", "ipopt"), initial=start)
+        nlp_solver=stats.get("solver", "ipopt"), initial=start, terminal=terminal,
+        catch_relative_speed_m_s=relative, executed_relative_speed_m_s=executed_relative)
+
+
+def _relative_speed(model: ArmModel, state: np.ndarray, ball_velocity: np.ndarray) -> float:
+    """Return how fast (m/s) the end effector moves relative to the ball at ``state``."""
+    tip = model.tip_velocities(state[0::2], state[1::2])[0]
+    return float(np.linalg.norm(tip - ball_velocity))
+
+
+def _missed(cfg: PlannerConfig, error: float, relative: float) -> str:
+    """Say what an executed plan does wrong ("" when it meets its terminal, or unchecked)."""
+    if cfg.terminal == "rest":
+        if error > cfg.rest_rate_rad_s:
+            return (f"still move a joint at {error:.3g} rad/s at its end (more than "
+                    f"{cfg.rest_rate_rad_s:g} rad/s)")
+        return ""
+    if error > cfg.max_intercept_error_m:
+        return (f"miss the ball by {error:.3g} m (more than max_intercept_error_m = "
+                f"{cfg.max_intercept_error_m:g} m)")
+    if cfg.terminal == "soft" and relative > cfg.catch_speed_m_s:
+        return (f"meet the ball at {relative:.3g} m/s relative speed (more than "
+                f"catch_speed_m_s = {cfg.catch_speed_m_s:g} m/s)")
+    return ""
 
 
 def obstacle_multipliers(nlp: InterceptNlp, cfg: PlannerConfig, lam_g: np.ndarray,
@@ -149,7 +189,8 @@ def obstacle_multipliers(nlp: InterceptNlp, cfg: PlannerConfig, lam_g: np.ndarra
     n_obs = cfg.max_obstacles
     # Each stage's block is ordered (path state, obstacle slot, body part); the three
     # body parts are joint 2, joint 3, end effector (points) or links 1-3 (links).
-    blocks = [np.asarray(lam_g[rows]).reshape(-1, n_obs, 3)[:, :count].sum(axis=2)
+    spheres = nlp.sphere_rows_per_stage
+    blocks = [np.asarray(lam_g[rows[:spheres]]).reshape(-1, n_obs, 3)[:, :count].sum(axis=2)
               for rows in nlp.obstacle_rows]
     blocks = np.vstack(blocks)
     # IPOPT's sign: lam_g <= 0 at an active lower bound; report the magnitude.
