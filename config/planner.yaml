@@ -20,7 +20,11 @@
     solver.update_iterations: 3      # (start-up) Newton steps per update at most (3: usually converged); 0 = converge each update
     solver.plan_check: rk4           # (start-up) open-loop check of full plans: rk4 (compiled fixed step, ~1 ms) | cvodes (variable step, ~30 ms more)
     solver.obstacle_free_twin: true  # (start-up) plans run on a twin NLP without obstacle slots while no sphere is known
-    clearance_m: 0.02                # margin kept from every sphere
+    catch_mode: soft                 # (start-up) soft (move with the ball, then carry it to rest) | intercept (the paper's: position only)
+    catch_speed_m_s: 0.2             # a soft catch's largest relative speed of end effector and ball (m/s)
+    ball_mass_kg: 0.057              # (start-up) the ball carried to rest after a soft catch (a tennis ball)
+    stop_time_s: 0.6                 # the stop after a soft catch (s)
+    clearance_m: 0.02                # margin kept from every sphere (the CLI's and the map's default too)
     tf_min_s: 0.05
     tf_max_s: 2.0
     torque_limit_nm: 0.0             # 0 = no limit (as in the paper)
@@ -35,9 +39,9 @@
     fusion_window_s: 0.5             # fuse one ball's estimates this far back; 0 = plan each as sent
     joint_state_max_age_s: 0.05      # fresher joint_states correct a plan's start state
     hold_mode: gravity               # last effort command: gravity compensation | zero
-    braking.enabled: true            # end the trajectory at rest (stock JTC accepts it)
-    braking.duration_s: 0.4
-    braking.segments: 20
+    braking.enabled: true            # intercept mode: plan a stop after the intercept (stock JTC accepts a trajectory ending at rest)
+    braking.duration_s: 0.4          # intercept mode: its length (s)
+    braking.segments: 20             # (start-up) segments of the stop NLP after a catch, soft or intercept
     # static_obstacles: [0.761, -1.058, -1.486, 0.4]   # flat [x, y, z, r, ...], none by default
     solution_library: package://dcnlp_planner/maps/cell_map.npz  # (start-up) map of `dcnlp map --segments 30 --max-obstacles 4` (a path or package://); "" = none
     library_start_tolerance: 0.01    # (start-up) the library applies to starts this near the map's (rad, rad/s)

@@ -126,7 +126,10 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
         update_solver=params.get("solver.update_solver", "fatrop"),
         update_iterations=params.get("solver.update_iterations", 0),
         # A recording made before the parameter existed was checked by CVODES.
-        plan_check=params.get("solver.plan_check", "cvodes")))
+        plan_check=params.get("solver.plan_check", "cvodes"),
+        # Recordings from before the catch modes planned the paper's intercept.
+        terminal="soft" if params.get("catch_mode", "intercept") == "soft" else "intercept",
+        catch_speed_m_s=params.get("catch_speed_m_s", 0.2)))
     free = None  # the obstacle-free twin, built when a recorded update used one
     statics = conv.spheres_from_parameter(params.get("static_obstacles") or [])
     obstacles: dict = {}

@@ -50,6 +50,7 @@ from visualization_msgs.msg import MarkerArray
 from dcnlp_planner.core.problem import PlannerConfig
 from dcnlp_planner.core.library import SolutionLibrary
 from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.core.stop import StopPlanner
 from dcnlp_planner import share
 from dcnlp_planner.errors import ConfigurationError, DcnlpError, InvalidInputError, MapFileError
 from dcnlp_planner.ros import cell_io, parameters
@@ -108,8 +109,16 @@ class PlannerNode(Node):
         if self.free_planner is not None:
             # The map's starts fit the twin too (its multipliers resized on use).
             self.free_planner.library = self.planner.library
+        started = time.perf_counter()
+        catch = parameters.catch_settings(self._parameters_as_dict())
+        # The stop after every catch, planned around the spheres (soft: carrying the ball).
+        self.stops = StopPlanner(cfg, self.planner.model, catch)
+        self.get_logger().info(
+            f"catch mode {catch.mode}: built its stop NLP (n = {catch.stop_segments}"
+            + (f", carrying {catch.ball_mass_kg:g} kg" if catch.payload_kg else "")
+            + f") in {time.perf_counter() - started:.2f} s")
         self.supervisor = CatchSupervisor(self.planner, self._now_ns,
-                                          free_planner=self.free_planner)
+                                          free_planner=self.free_planner, stops=self.stops)
         self._obstacles: dict = {}
         # The warm-up samples the solve times of the planner that will plan: the one with
         # slots when static obstacles are set, the twin otherwise.

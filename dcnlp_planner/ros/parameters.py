@@ -29,9 +29,10 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType)
 
 from dcnlp_planner.core.execution import HOLD_MODES
-from dcnlp_planner.core.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS,
-                                        PlannerConfig, PLAN_CHECKS, SCHEMES,
-                                        UPDATE_SOLVERS)
+from dcnlp_planner.core.problem import (CATCH_MODES, COLLISION_MODELS, DEFAULT_CLEARANCE_M,
+                                        DERIVATIVE_MODES, NLP_SOLVERS, PlannerConfig,
+                                        PLAN_CHECKS, SCHEMES, UPDATE_SOLVERS)
+from dcnlp_planner.core.stop import CatchSettings, TENNIS_BALL_KG
 from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.supervisor.catch import SupervisorSettings
 from msg_adapters import conversions as conv
@@ -41,7 +42,8 @@ START_MODES = ("last_plan", "home")
 #: obstacle slots, the arm at rest at zero): ``make cell-map`` makes it again.
 SHIPPED_MAP = "package://dcnlp_planner/maps/cell_map.npz"
 #: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
-STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "solver.tol",
+STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "catch_mode", "ball_mass_kg",
+              "braking.segments", "solver.tol",
               "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
               "solver.nlp_solver", "solver.update_solver", "solver.update_iterations",
               "solver.obstacle_free_twin", "solver.plan_check",
@@ -73,7 +75,21 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("max_obstacles", 4, desc(
             "obstacle slots in the NLP", True, integer_range=[IntegerRange(
                 from_value=0, to_value=32, step=1)])),
-        ("clearance_m", 0.02, desc(
+        ("catch_mode", "soft", desc(
+            f"how a catch ends: {', '.join(CATCH_MODES)} (soft: the end effector moves with "
+            "the ball at the catch, then carries it to rest within stop_time_s; intercept: "
+            "the paper's, position only, then braking.*)", True)),
+        ("catch_speed_m_s", 0.2, desc(
+            "a soft catch's largest relative speed of end effector and ball at the catch, "
+            "in its open-loop check (m/s; the plan matches them)",
+            floating_point_range=_float_range(0.0, 10.0))),
+        ("ball_mass_kg", TENNIS_BALL_KG, desc(
+            "the ball carried to rest after a soft catch: a point mass at the end effector "
+            "(kg)", True, floating_point_range=_float_range(0.0, 100.0))),
+        ("stop_time_s", 0.6, desc(
+            "how long the stop after a soft catch takes (s)",
+            floating_point_range=_float_range(0.01, 10.0))),
+        ("clearance_m", DEFAULT_CLEARANCE_M, desc(
             "margin kept from every sphere (m)", floating_point_range=_float_range(0.0, 1.0))),
         ("tf_min_s", 0.05, desc(
             "shortest allowed intercept time (s)", floating_point_range=_float_range(0.01, 10.0))),
@@ -131,12 +147,14 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("hold_mode", "gravity", desc(
             "last effort command: gravity (compensation at the final state) or zero")),
         ("braking.enabled", True, desc(
-            "append a stop after the intercept so the trajectory ends at rest")),
+            "intercept mode: plan a stop after the intercept (around the spheres) so the "
+            "trajectory ends at rest")),
         ("braking.duration_s", 0.4, desc(
-            "length of the braking phase (s)", floating_point_range=_float_range(0.01, 10.0))),
+            "intercept mode: length of the braking phase (s)",
+            floating_point_range=_float_range(0.01, 10.0))),
         ("braking.segments", 20, desc(
-            "segments of the braking phase", integer_range=[IntegerRange(
-                from_value=1, to_value=400, step=1)])),
+            "segments of the stop after a catch, soft or intercept (its NLP's)", True,
+            integer_range=[IntegerRange(from_value=2, to_value=400, step=1)])),
         ("static_obstacles", [0.0] * 0, ParameterDescriptor(
             description="spheres always present: flat [x, y, z, r, ...] (m)",
             type=ParameterType.PARAMETER_DOUBLE_ARRAY)),
@@ -206,6 +224,8 @@ def problem(values: Mapping[str, object]) -> str | None:
         return f"solver.nlp_solver must be one of {NLP_SOLVERS}"
     if values.get("solver.plan_check") not in PLAN_CHECKS:
         return f"solver.plan_check must be one of {PLAN_CHECKS}"
+    if values.get("catch_mode") not in CATCH_MODES:
+        return f"catch_mode must be one of {CATCH_MODES}"
     if values.get("solver.update_solver") not in UPDATE_SOLVERS:
         return f"solver.update_solver must be one of {UPDATE_SOLVERS}"
     if values.get("start_from") not in START_MODES:
@@ -248,7 +268,17 @@ def planner_config(values: Mapping[str, object]) -> PlannerConfig:
         update_solver=values["solver.update_solver"],
         update_iterations=values["solver.update_iterations"],
         plan_check=values["solver.plan_check"],
-        max_intercept_error_m=values["max_intercept_error_m"])
+        max_intercept_error_m=values["max_intercept_error_m"],
+        terminal="soft" if values["catch_mode"] == "soft" else "intercept",
+        catch_speed_m_s=values["catch_speed_m_s"])
+
+
+def catch_settings(values: Mapping[str, object]) -> CatchSettings:
+    """Build the catch's settings (its stop NLP's, fixed at start-up) from the parameters."""
+    return CatchSettings(mode=values["catch_mode"], catch_speed_m_s=values["catch_speed_m_s"],
+                         ball_mass_kg=values["ball_mass_kg"], stop_time_s=values["stop_time_s"],
+                         braking_s=values["braking.duration_s"],
+                         stop_segments=values["braking.segments"])
 
 
 def supervisor_settings(values: Mapping[str, object], obstacles) -> SupervisorSettings:
@@ -266,4 +296,5 @@ def supervisor_settings(values: Mapping[str, object], obstacles) -> SupervisorSe
         hold_mode=values["hold_mode"], braking_enabled=values["braking.enabled"],
         braking_duration_s=values["braking.duration_s"],
         braking_segments=values["braking.segments"], head_start=values["head_start"],
-        head_start_latency_s=values["head_start_latency_s"])
+        head_start_latency_s=values["head_start_latency_s"], catch_mode=values["catch_mode"],
+        stop_time_s=values["stop_time_s"])

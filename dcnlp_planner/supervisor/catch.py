@@ -26,6 +26,7 @@ each of which owns one concern and its state:
   the checks before a plan goes in force;
 * :mod:`.decisions`: update or full solve, publish, re-plan, keep or refuse;
 * :mod:`.head_start`: a new ball's arm on a mapped plan at once;
+* :mod:`.stopping`: the stop after a catch, planned again from the measured state;
 * :mod:`.warmup`: the solves that prime the budgets at start-up.
 
 The loop: a worker calls :meth:`CatchSupervisor.step` whenever :meth:`has_work`; each
@@ -39,12 +40,14 @@ import time
 from typing import Callable
 
 from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.core.stop import StopPlanner
 from dcnlp_planner.supervisor.budget import LatencyBudget
 from dcnlp_planner.supervisor.data import (absorbed_ids, BallEstimate, JointMeasurement,
                                            Outcome, Plan, published_as, SupervisorSettings)
 from dcnlp_planner.supervisor.decisions import PlanDecisions
 from dcnlp_planner.supervisor.head_start import HEAD_START_LATE, HeadStarts
 from dcnlp_planner.supervisor.inforce import PlanInForce
+from dcnlp_planner.supervisor.stopping import StopUpdates
 from dcnlp_planner.supervisor.track import BallTrack, fuse, TargetTracker
 from dcnlp_planner.supervisor.warmup import warm_up
 
@@ -63,7 +66,8 @@ class CatchSupervisor:
     def __init__(self, planner: InterceptPlanner, clock_ns: Callable[[], int],
                  settings: SupervisorSettings | None = None,
                  free_planner: InterceptPlanner | None = None,
-                 timer: Callable[[], float] = time.perf_counter) -> None:
+                 timer: Callable[[], float] = time.perf_counter,
+                 stops: StopPlanner | None = None) -> None:
         self.planner = planner
         #: The same NLP without obstacle slots (``max_obstacles`` 0), or None: it solves the
         #: full solves and updates while no sphere is known (head starts stay on the main
@@ -76,13 +80,16 @@ class CatchSupervisor:
         self._lock = threading.Lock()
         self.track = TargetTracker(settings, self._lock)
         self.budget = LatencyBudget(settings, self._lock)
+        #: ``stops`` plans the stop after every catch (:mod:`dcnlp_planner.core.stop`).
         self.in_force = PlanInForce(planner.model, lambda: planner.config, settings, clock_ns,
-                                    self._lock)
+                                    self._lock, stops)
         self.head_starts = HeadStarts(planner, settings, clock_ns, timer, self.budget,
                                       self.in_force, self._lock)
         self.decisions = PlanDecisions(planner, free_planner, settings, clock_ns, timer,
                                        self.budget, self.in_force, self.head_starts,
                                        self.track, self._lock)
+        self.stopping = StopUpdates(settings, clock_ns, timer, self.budget, self.in_force,
+                                    self._lock)
         self._settings, self._timer = settings, timer
         self._planned = -1          # sequence of the newest estimate a step has taken
         self._retry = False         # plan the newest estimate again (its plan was late)
@@ -97,7 +104,8 @@ class CatchSupervisor:
     @settings.setter
     def settings(self, settings: SupervisorSettings) -> None:
         self._settings = settings
-        for part in (self.track, self.budget, self.in_force, self.head_starts, self.decisions):
+        for part in (self.track, self.budget, self.in_force, self.head_starts, self.decisions,
+                     self.stopping):
             part.settings = settings
 
     @property
@@ -112,13 +120,14 @@ class CatchSupervisor:
     @timer.setter
     def timer(self, timer: Callable[[], float]) -> None:
         self._timer = self.head_starts.timer = self.decisions.timer = timer
+        self.stopping.timer = timer
 
     @property
     def stats(self) -> dict:
         """What the supervisor has counted: estimates, targets, plans, refusals, ..."""
         with self._lock:
             out = dict(self.track.counts)
-            for part in (self.in_force, self.decisions):
+            for part in (self.in_force, self.decisions, self.stopping):
                 for key, value in part.counts.items():
                     out[key] = out.get(key, 0) + value
             out.update(self._counts)
@@ -151,10 +160,12 @@ class CatchSupervisor:
             return self.in_force.plan
 
     def has_work(self) -> bool:
-        """Whether the newest estimate still needs planning."""
+        """Whether the newest estimate still needs planning, or the stop in force again."""
         with self._lock:
             newest = self.track.newest
-            return newest is not None and (newest.sequence != self._planned or self._retry)
+            if newest is not None and (newest.sequence != self._planned or self._retry):
+                return True
+        return self.stopping.due()
 
     def latency_budget_s(self, kind: str) -> float:
         """Time (s) from the start of a ``kind`` solve ("full" or "update") to its plan's start."""
@@ -179,12 +190,16 @@ class CatchSupervisor:
         accounted for, by its own outcome or by a later one's range.
         """
         outcome, est = self._step_once()
-        if outcome is not None and outcome.again:
+        if outcome is None:
+            # The stop after a catch, planned again from the measured state: it accounts
+            # for no estimate.
+            return self.stopping.update(self.planner.config) if self.stopping.due() else None
+        if outcome.again:
             with self._lock:
                 self._retry = self._retry or self.track.newest is est
-        if outcome is not None and outcome.kind == "publish":
+        if outcome.kind == "publish":
             self.decisions.published()
-        if outcome is None or outcome.kind == "replan":
+        if outcome.kind == "replan":
             return outcome
         seq = int(outcome.values.get("request_id", -1))
         with self._lock:

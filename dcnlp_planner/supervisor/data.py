@@ -110,6 +110,12 @@ class SupervisorSettings:
     head_start_latency_s: float = 0.0
     braking_duration_s: float = 0.4
     braking_segments: int = 20
+    #: How a catch ends (:data:`~dcnlp_planner.core.problem.CATCH_MODES`): "soft" plans the
+    #: stop after it (``stop_time_s``) carrying the ball, always; "intercept" brakes after
+    #: it (``braking_duration_s``) when ``braking_enabled``. With a stop planner both are
+    #: planned around the spheres (:mod:`dcnlp_planner.core.stop`).
+    catch_mode: str = "intercept"
+    stop_time_s: float = 0.6
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ from dcnlp_planner.core.execution import (braking_phase, BrakingPhase, command_s
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import PlannerConfig
 from dcnlp_planner.core.solver import Solution
+from dcnlp_planner.core.stop import braking_of, StopPlanner
 from dcnlp_planner.supervisor.data import (BallEstimate, JointMeasurement, Outcome, Plan,
                                            SupervisorSettings)
 
@@ -46,13 +47,20 @@ class PlanInForce:
     """
 
     def __init__(self, model: ArmModel, limits: Callable[[], PlannerConfig],
-                 settings: SupervisorSettings, clock_ns: Callable[[], int], lock) -> None:
+                 settings: SupervisorSettings, clock_ns: Callable[[], int], lock,
+                 stops: StopPlanner | None = None) -> None:
         self.model, self._limits = model, limits
+        #: Plans the stop after every catch (the braking of an intercept), around the
+        #: spheres; None: an unplanned computed-torque cubic (:func:`braking_phase`).
+        self.stops = stops
         self.settings, self.clock_ns, self._lock = settings, clock_ns, lock
         self.plan: Plan | None = None
         self.joints: JointMeasurement | None = None
         # Built here, not on first use: compiling it mid-flight would cost a catch.
         self._predictor = StatePredictor(model)
+        # After a catch the arm carries the ball: its predictions carry it too.
+        self._carrying = (StatePredictor(stops.model)
+                          if stops is not None and stops.model.params.payload_kg else None)
         self._stream: TorqueStream | None = None
         self.counts = {"published": 0, "updates": 0, "full": 0, "head_starts": 0,
                        "refused": 0}
@@ -87,8 +95,12 @@ class PlanInForce:
                 # torques the plan in force commands meanwhile (StatePredictor says why).
                 with self._lock:
                     stream = self._stream
-                return (self._predictor.predict(joints.state, stream, joints.stamp_ns,
-                                                start_ns, cfg.gravity_m_s2), "joint_states")
+                caught = in_force.mode == "stop" or (
+                    joints.stamp_ns >= in_force.start_ns + int(in_force.solution.tf_s * 1e9))
+                predictor = (self._carrying if caught and self._carrying is not None
+                             else self._predictor)
+                return (predictor.predict(joints.state, stream, joints.stamp_ns, start_ns,
+                                          cfg.gravity_m_s2), "joint_states")
             return planned(start_ns), "plan"
         if fresh and cfg.start_from == "last_plan":
             return np.asarray(joints.state, dtype=float), "joint_states"
@@ -118,14 +130,33 @@ class PlanInForce:
                            ahead_s * (est.velocity_sigma_m_s or 0.0))
         return float(np.linalg.norm(self.model.end_effector(sol.q[-1]) - ball)), sigma
 
-    def schedule(self, sol: Solution) -> tuple[BrakingPhase | None, CommandSchedule]:
-        """Return ``sol``'s braking phase (None when braking is off) and command schedule."""
+    def schedule(self, sol: Solution, target: int | None = None
+                 ) -> tuple[BrakingPhase | None, CommandSchedule | None, str]:
+        """Return ``sol``'s stop (None when braking is off), its command schedule, and why not.
+
+        With a stop planner the stop is planned from ``sol``'s catch (from the stop of the
+        plan in force, for the same ``target``); one that is not usable leaves no schedule
+        and says why. The hold after it holds the arm with what it carries.
+        """
         cfg, model = self.settings, self.model
-        brake = None
-        if cfg.braking_enabled:
+        soft = cfg.catch_mode == "soft"
+        if not (soft or cfg.braking_enabled):
+            return None, command_schedule(model, sol, cfg.hold_mode, None), ""
+        if self.stops is None:
             brake = braking_phase(model, sol.q[-1], sol.qd[-1], cfg.braking_duration_s,
                                   cfg.braking_segments, cfg.gravity_m_s2)
-        return brake, command_schedule(model, sol, cfg.hold_mode, brake)
+            return brake, command_schedule(model, sol, cfg.hold_mode, brake), ""
+        with self._lock:
+            plan = self.plan
+        previous = (plan.braking.solution if plan is not None and plan.target == target
+                    and plan.braking is not None else None)
+        stop = self.stops.plan(sol, self._limits(), previous,
+                               cfg.stop_time_s if soft else cfg.braking_duration_s)
+        if not stop.usable:
+            return None, None, (f"no clear way to stop after the catch ({stop.status}: "
+                                f"{stop.message})")
+        brake = braking_of(stop, self.stops.model)
+        return brake, command_schedule(self.stops.model, sol, cfg.hold_mode, brake), ""
 
     def put(self, est, target, sol, start_ns, source, mode, values,
             deadline_ns: int | None = None) -> Outcome:
@@ -134,7 +165,13 @@ class PlanInForce:
         With ``deadline_ns``, a plan whose checks end after it is not put in force (a
         "replan" outcome): a head start must begin on time or not at all.
         """
-        brake, schedule = self.schedule(sol)
+        brake, schedule, why = self.schedule(sol, target)
+        if schedule is None:
+            self._count_refused()
+            values["status"] = "no_stop"
+            return Outcome("refuse", "ERROR", "no_stop",
+                           f"release {est.sequence}: {why}; nothing sent", values)
+        stop_values(sol, brake, values)
         if not (np.all(np.isfinite(schedule.torques)) and np.all(np.isfinite(schedule.hold))):
             self._count_refused()
             values["status"] = "failed"
@@ -187,6 +224,34 @@ class PlanInForce:
             f"J = {sol.cost:.2f}, solved in {sol.solve_time_s * 1e3:.0f} ms, open-loop miss "
             f"{sol.intercept_error_m * 1e3:.3f} mm"), values, plan)
 
+    def put_stop(self, plan: Plan, sol: Solution, start_ns: int, source: str,
+                 values: dict) -> Outcome:
+        """Put ``sol``, the stop of ``plan``'s catch planned again, in force from ``start_ns``.
+
+        Its commands are checked against the limits as any plan's; it replaces the stream
+        from its start, and it ends in the hold of what the arm carries.
+        """
+        schedule = command_schedule(self.stops.model, sol, self.settings.hold_mode, None)
+        limits = self._limits()
+        broken = limit_violation(schedule, sol, limits.torque_limit_nm,
+                                 limits.velocity_limit_rad_s)
+        if broken is not None or self.clock_ns() > start_ns:
+            return Outcome("replan", "DEBUG", "late" if broken is None else "limit", (
+                f"the stop's update is not sent: {broken or 'ready after its start'}"), values)
+        new = Plan(plan.target, plan.estimate, start_ns, sol, None, schedule, "stop", source)
+        with self._lock:
+            if self.plan is not plan:
+                return Outcome("replan", "DEBUG", "stale", "another plan went in force",
+                               values)
+            self._stream = self._stream.replaced_from(schedule, start_ns,
+                                                      self.clock_ns() - 1_000_000_000)
+            self.plan = new
+            self.counts["published"] += 1
+        return Outcome("publish", "OK", sol.status, (
+            f"release {plan.estimate.sequence} stop: planned again from {source}, to rest in "
+            f"{sol.tf_s:.3f} s (J = {sol.cost:.2f}, {sol.solve_time_s * 1e3:.1f} ms)"),
+            values, new)
+
 
 def plan_values(est: BallEstimate, sol: Solution, start_ns: int, source: str, mode: str,
                 attempts: int, values: dict) -> None:
@@ -205,3 +270,23 @@ def plan_values(est: BallEstimate, sol: Solution, start_ns: int, source: str, mo
         # The ball as planned from (fused), at the estimate's stamp: position, velocity.
         "ball": json.dumps([*map(float, est.release.position_m),
                             *map(float, est.release.velocity_m_s)])})
+
+
+def stop_values(sol: Solution, brake: BrakingPhase | None, values: dict) -> None:
+    """Add the catch's mode, speed and stop to a plan's diagnostic values.
+
+    ``min_clearance_m`` covers the whole published motion: the approach, the stop and the
+    hold at its end (``min_clearance_phase`` says which is closest).
+    """
+    stop = brake.solution if brake is not None else None
+    values["catch_mode"] = "soft" if sol.terminal == "soft" else "intercept"
+    if math.isfinite(sol.catch_relative_speed_m_s):
+        values["catch_relative_speed_m_s"] = sol.catch_relative_speed_m_s
+    phases = [("approach", sol.min_clearance_m)]
+    if stop is not None:
+        values.update(stop_end_s=sol.tf_s + stop.tf_s, cost_stop=stop.cost)
+        phases.append(("stop", stop.min_clearance_m))
+    least, phase = min(((v, p) for p, v in phases), key=lambda vp: vp[0])
+    values["min_clearance_m"] = least
+    if math.isfinite(least):
+        values["min_clearance_phase"] = phase

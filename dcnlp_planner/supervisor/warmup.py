@@ -108,7 +108,18 @@ def warm_up(sup: CatchSupervisor) -> str:
     # dynamics and gravity, compiled on first use: on an empty cache that took the first
     # ball's 0.3 s, and its head start, when it came after the warm-up.
     if cold.usable:
-        TorqueStream.of(sup.in_force.schedule(cold)[1], 0)
+        brake, schedule, why = sup.in_force.schedule(cold)
+        if schedule is not None:
+            TorqueStream.of(schedule, 0)
+        stop = brake.solution if brake is not None else None
+        if stop is not None:
+            # Its update too (the next estimate's stop, warm from this one's): built now.
+            again_stop = sup.in_force.stops.plan(cold, planner.config, stop,
+                                                 stop.tf_s)
+            note += (f", stop {stop.status} in {stop.solve_time_s * 1e3:.0f} ms (updated "
+                     f"{again_stop.status} in {again_stop.solve_time_s * 1e3:.0f} ms)")
+        elif why:
+            note += f", {why}"
     if planner.library is not None and sup.settings.head_start:
         # A head start's first run pays one-time costs too (26 ms against 7-8 ms after,
         # measured): more than its 10 ms latency, so the first ball after start-up
@@ -123,7 +134,9 @@ def warm_up(sup: CatchSupervisor) -> str:
             # what a head start takes here (the head start's latency tracks them).
             began = sup.timer()
             head = planner.library_plan(drop)
-            TorqueStream.of(sup.in_force.schedule(head)[1], 0)
+            schedule = sup.in_force.schedule(head)[1]
+            if schedule is not None:
+                TorqueStream.of(schedule, 0)
             took_s = sup.timer() - began
             sup.budget.record("head_start", took_s)
             note += f", head start {took_s * 1e3:.0f} ms"

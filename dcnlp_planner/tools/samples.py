@@ -86,6 +86,8 @@ def record(out_dir, name: str, radii, progress=print,
         # The paper's scenario at the CLI's resolution (the node's default is 30), with
         # no library: the shipped map is made for the default NLP.
         Parameter("segments", value=100), Parameter("solution_library", value=""),
+        # The paper's problem: its intercept (braked to rest around the sphere after it).
+        Parameter("catch_mode", value="intercept"),
         *(Parameter(k, value=v) for k, v in (overrides or {}).items())])
     driver = rclpy.create_node("sample_driver", context=context)
     releases = driver.create_publisher(Odometry, "target_release", RELIABLE)
