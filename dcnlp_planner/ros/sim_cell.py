@@ -48,6 +48,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -90,6 +91,14 @@ def _declarations() -> list[tuple[str, object, str]]:
         ("summary_path", "", "write the throws' scores here as JSON ('' = do not)"),
         ("base_frame", "base_link", "frame of the estimates"),
         ("joint_names", ["joint1", "joint2", "joint3"], "names in joint_states"),
+        ("ball.radius_m", d.ball_radius_m, "the ball's radius (m): a tennis ball's"),
+        ("ball.mass_kg", d.ball_mass_kg, "the ball's mass (kg)"),
+        ("capture_radius_m", d.capture_radius_m,
+         "the gripper closes on a ball whose centre is this near the end effector (m)"),
+        ("capture_speed_m_s", d.capture_speed_m_s,
+         "... moving at most this fast relative to it (m/s)"),
+        ("grip_force_n", d.grip_force_n, "the gripper lets go above this force (N)"),
+        ("obstacles", [0.0] * 0, "spheres in the cell: flat [x, y, z, r, ...] (m)"),
     ]
 
 
@@ -103,12 +112,15 @@ class SimCellNode(Node):
         shorten_gil_switch()
         self._keep_paths = keep_paths
         for name, default, text in _declarations():
+            if isinstance(default, list) and not default:
+                # An empty list would be typed a byte array (rclpy types by the default).
+                default = Parameter.Type.DOUBLE_ARRAY
             try:
                 self.declare_parameter(name, default,
                                        ParameterDescriptor(description=text, read_only=True))
             except InvalidParameterTypeException as err:
                 raise DcnlpError(f"bad sim_cell parameter {name}: {err}") from err
-        p = {name: self.get_parameter(name).value for name, _, _ in _declarations()}
+        p = {name: self._parameters[name].value for name, _, _ in _declarations()}
         try:
             settings = CellSettings(
                 physics_rate_hz=float(p["physics_rate_hz"]),
@@ -120,13 +132,18 @@ class SimCellNode(Node):
                 home_position=tuple(float(v) for v in p["home_position"]),
                 lead_s=float(p["lead_s"]), settle_s=float(p["settle_s"]),
                 command_timeout_s=float(p["command_timeout_s"]),
-                gravity_m_s2=float(p["gravity_m_s2"]))
+                gravity_m_s2=float(p["gravity_m_s2"]),
+                ball_radius_m=float(p["ball.radius_m"]), ball_mass_kg=float(p["ball.mass_kg"]),
+                capture_radius_m=float(p["capture_radius_m"]),
+                capture_speed_m_s=float(p["capture_speed_m_s"]),
+                grip_force_n=float(p["grip_force_n"]),
+                obstacles=conv.spheres_from_parameter(list(p["obstacles"] or [])))
         except (TypeError, ValueError) as err:
             raise DcnlpError(f"bad sim_cell parameter: {err}") from err
         if len(p["joint_names"]) != 3:
             raise DcnlpError(f"joint_names must name 3 joints, got {p['joint_names']!r}")
         self._throws = throws(p["throws"], p["distribution"], p["seed"],
-                              gravity_m_s2=settings.gravity_m_s2)
+                              gravity_m_s2=settings.gravity_m_s2, obstacles=settings.obstacles)
         self._params = p
         self._settings = settings
         self._lock = threading.Lock()
@@ -230,8 +247,15 @@ class SimCellNode(Node):
             time.sleep(min(max(due - now, 0.0), 0.01))
 
     def _report(self, r: ThrowResult) -> None:
-        if r.caught:
-            level, text = "OK", f"throw {r.throw} caught {r.catch_s:.3f} s after release"
+        if r.collision:
+            level, text = "ERROR", (f"throw {r.throw}: a link entered a sphere "
+                                    f"({r.min_clearance_m * 1e3:.0f} mm)")
+        elif r.held:
+            level, text = "OK", (f"throw {r.throw} held: captured {r.capture_s:.3f} s after "
+                                 f"release at {r.capture_speed_m_s:.2f} m/s relative")
+        elif r.caught:
+            level, text = ("WARN" if r.catchable else "OK"), (
+                f"throw {r.throw} met {r.catch_s:.3f} s after release, not held: {r.grip}")
         elif r.catchable:
             level, text = "WARN", f"throw {r.throw} missed by {r.miss_m * 1e3:.1f} mm"
         else:
@@ -242,8 +266,9 @@ class SimCellNode(Node):
     def _finish(self) -> None:
         results = self.run.results
         summary = summarize(results, self._settings, self._params)
-        self._diag("OK", f"all {len(results)} throws done: {summary['caught']} of "
-                         f"{summary['catchable']} catchable caught", summary_values(summary))
+        self._diag("OK", f"all {len(results)} throws done: {summary['held']} of "
+                         f"{summary['catchable']} catchable held, {summary['caught']} met",
+                   summary_values(summary))
         path = self._params["summary_path"]
         if path:
             try:
@@ -265,10 +290,27 @@ def summarize(results: list[ThrowResult], settings: CellSettings, params: dict) 
     import numpy as np
     catchable = [r for r in results if r.catchable]
     caught = [r for r in catchable if r.caught]
+    held = [r for r in catchable if r.held]
     misses = [r.miss_m for r in catchable]
+    # The relative speed a gripper had to take: at the capture, else where the end effector
+    # came nearest the ball; over the catchable throws that came within the catch radius.
+    speeds = [r.relative_speed_m_s for r in catchable
+              if r.caught and math.isfinite(r.relative_speed_m_s)]
+    energies = [r.energy_j for r in held if math.isfinite(r.energy_j)]
+    clearances = [r.min_clearance_m for r in results if math.isfinite(r.min_clearance_m)]
+
+    def stat(values, how):
+        return float(how(values)) if values else None
     return {
         "throws": len(results), "catchable": len(catchable), "caught": len(caught),
         "catch_rate": len(caught) / len(catchable) if catchable else None,
+        "held": len(held), "held_rate": len(held) / len(catchable) if catchable else None,
+        "relative_speed_m_s_p50": stat(speeds, np.median),
+        "relative_speed_m_s_max": stat(speeds, max),
+        "energy_j_p50": stat(energies, np.median),
+        "collisions": sum(r.collision for r in results),
+        "min_clearance_m": stat(clearances, min),
+        "obstacles": [[*o.center_m, o.radius_m] for o in settings.obstacles],
         "caught_uncatchable": sum(r.caught for r in results if not r.catchable),
         "miss_m_p50": float(np.median(misses)) if misses else None,
         "miss_m_max": float(max(misses)) if misses else None,

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 
-"""The simulated cell, driven by a clock passed in: MuJoCo arm, tracker, catch score.
+"""The simulated cell, driven by a clock passed in: MuJoCo arm, ball, tracker, scores.
 
 :class:`CellRun` is pure: the ``sim_cell`` node feeds it effort commands with their arrival
 times and calls :meth:`CellRun.advance` with the time now; it steps MuJoCo up to that time
@@ -24,9 +24,25 @@ anything else is ignored with a reason; when commands stop, the last one is held
 A throw runs in three phases: at ``reset`` the arm is put at rest at ``home_position`` and
 held there (a cell's homing controller: MuJoCo's own gravity torque) until the first effort
 command after it; ``lead_s`` later the ball is released and the tracker starts; the throw
-ends at the catch, or when the ball is below the reach, and ``settle_s`` later the next
-throw is reset. A throw is caught when the end effector comes within ``catch_radius_m`` of
-the ball's centre; its miss is the closest approach over the flight.
+ends ``hold_s`` after the ball was met (caught or captured), or when the ball is below the
+reach, and ``settle_s`` later the next throw is reset.
+
+The ball is a free body with contacts (``ball_radius_m``, ``ball_mass_kg``): the links bat
+it away, and the cell's spheres (``obstacles``), static geoms, stop the links and the ball
+alike. The tracker sees it, noisy. The end effector carries a catcher: when the ball's
+centre comes within ``capture_radius_m`` of it at a relative speed of ``capture_speed_m_s``
+at most, the gripper closes (a weld between ball and link 3, switched on); faster, it does
+not close, and the contacts decide where the ball goes. The weld lets go when the force it
+carries exceeds ``grip_force_n``. Each throw is scored two ways, by the same cell:
+
+* **held**: the ball is still in the gripper ``hold_s`` after the capture, with the arm at
+  rest (every joint rate under ``rest_rate_rad_s``): a catch;
+* **caught** (the intercept score): the end effector came within ``catch_radius_m`` of the
+  ball's free-flight path; its miss is the closest approach.
+
+Every step the cell also measures each link's clearance from every sphere: a throw's least
+over its whole time (the approach, the stop, the hold), and a *collision* when a link enters
+a sphere.
 """
 
 from __future__ import annotations
@@ -38,6 +54,7 @@ import mujoco
 import numpy as np
 
 from dcnlp_planner.core.model import ArmParameters
+from dcnlp_planner.core.problem import Sphere
 from dcnlp_planner.errors import ConfigurationError
 from dcnlp_planner.sim.descriptions import mjcf
 from dcnlp_planner.sim.throws import Throw
@@ -79,6 +96,24 @@ class CellSettings:
     settle_s: float = 1.0
     command_timeout_s: float = 0.5
     gravity_m_s2: float = 9.81
+    #: The ball: a tennis ball's radius (m) and mass (kg).
+    ball_radius_m: float = 0.0335
+    ball_mass_kg: float = 0.057
+    #: The catcher closes on a ball whose centre is this near the end effector (m) ...
+    capture_radius_m: float = 0.02
+    #: ... moving at most this fast relative to it (m/s).
+    capture_speed_m_s: float = 0.5
+    #: The weld lets go of the ball above this force (N).
+    grip_force_n: float = 10.0
+    #: A captured ball is held if still gripped this long after the capture (s), the arm
+    #: at rest then: every joint rate under rest_rate_rad_s.
+    hold_s: float = 1.0
+    rest_rate_rad_s: float = 0.05
+    #: A throw's executed J counts from the release to this long after the ball was met (s):
+    #: the stop that follows a catch.
+    energy_after_s: float = 0.6
+    #: Spheres in the cell, MuJoCo geoms the links and the ball hit.
+    obstacles: tuple = ()
 
     def __post_init__(self) -> None:
         limits = {"physics_rate_hz": (100.0, 20000.0), "joint_state_rate_hz": (1.0, 2000.0),
@@ -86,7 +121,11 @@ class CellSettings:
                   "outlier_rate": (0.0, 1.0),
                   "latency_s": (0.0, 1.0), "catch_radius_m": (1e-4, 1.0),
                   "lead_s": (0.0, 10.0), "settle_s": (0.0, 10.0),
-                  "command_timeout_s": (0.01, 60.0), "gravity_m_s2": (0.1, 100.0)}
+                  "command_timeout_s": (0.01, 60.0), "gravity_m_s2": (0.1, 100.0),
+                  "ball_radius_m": (0.005, 0.2), "ball_mass_kg": (0.001, 10.0),
+                  "capture_radius_m": (0.0, 0.5), "capture_speed_m_s": (0.0, 100.0),
+                  "grip_force_n": (0.0, 1e6), "hold_s": (0.0, 10.0),
+                  "rest_rate_rad_s": (0.0, 10.0), "energy_after_s": (0.0, 10.0)}
         for name, (low, high) in limits.items():
             value = getattr(self, name)
             if (not isinstance(value, (int, float)) or isinstance(value, bool)
@@ -100,6 +139,9 @@ class CellSettings:
                 f"{self.home_position!r}")
         if self.joint_state_rate_hz > self.physics_rate_hz:
             raise ConfigurationError("joint_state_rate_hz cannot exceed physics_rate_hz")
+        if not all(isinstance(o, Sphere) for o in self.obstacles):
+            raise ConfigurationError("the cell's obstacles must be Sphere instances")
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
 
 
 @dataclass(frozen=True)
@@ -138,15 +180,37 @@ class ThrowResult:
     #: The paper's cost, 0.5 * integral |tau|^2 dt, of the torques the arm was given from
     #: the release to the catch (to the closest approach when missed), holding included.
     cost: float = math.nan
+    #: Held: the gripper closed (``capture_s`` after the release, at ``capture_speed_m_s``
+    #: relative) and still held the ball ``hold_s`` later, the arm at rest. ``grip`` says
+    #: why not, when not.
+    held: bool = False
+    capture_s: float | None = None
+    capture_speed_m_s: float = math.nan
+    grip: str = ""
+    #: The end effector's speed relative to the ball (m/s) where it came nearest the ball's
+    #: centre (the capture, if any): what a gripper there had to take.
+    relative_speed_m_s: float = math.nan
+    #: The cost of the torques from the release to energy_after_s after the ball was met.
+    energy_j: float = math.nan
+    #: The least clearance (m) of any link from any sphere over the whole throw, and whether
+    #: a link entered one.
+    min_clearance_m: float = math.inf
+    collision: bool = False
 
     def as_dict(self) -> dict:
+        def finite(v):
+            return float(v) if v is not None and math.isfinite(v) else None
         return {"throw": self.throw, "kind": self.kind, "catchable": self.catchable,
                 "caught": self.caught, "miss_m": self.miss_m, "closest_s": self.closest_s,
                 "catch_s": self.catch_s, "release_s": self.release_s,
                 "commands": self.commands,
                 "release_position_m": list(self.release_position_m),
                 "release_velocity_m_s": list(self.release_velocity_m_s),
-                "cost": self.cost}
+                "cost": self.cost, "held": self.held, "capture_s": self.capture_s,
+                "capture_speed_m_s": finite(self.capture_speed_m_s), "grip": self.grip,
+                "relative_speed_m_s": finite(self.relative_speed_m_s),
+                "energy_j": finite(self.energy_j),
+                "min_clearance_m": finite(self.min_clearance_m), "collision": self.collision}
 
 
 def command_error(values) -> str | None:
@@ -163,22 +227,45 @@ def command_error(values) -> str | None:
 
 
 class ArmSimulator:
-    """The arm in MuJoCo: torques held between steps, state in the planner's terms."""
+    """The arm in MuJoCo: torques held between steps, state in the planner's terms.
+
+    ``ball`` (radius m, mass kg): a free ball with contacts, a gripper, and ``spheres``
+    (:class:`~dcnlp_planner.core.problem.Sphere`) in the cell; None: the arm alone, no
+    contacts.
+    """
 
     def __init__(self, params: ArmParameters | None = None, gravity_m_s2: float = 9.81,
-                 timestep_s: float = 0.001) -> None:
-        self.model = mujoco.MjModel.from_xml_string(mjcf(params, gravity_m_s2, timestep_s))
+                 timestep_s: float = 0.001, ball: tuple[float, float] | None = None,
+                 spheres: tuple = ()) -> None:
+        self.model = mujoco.MjModel.from_xml_string(mjcf(
+            params, gravity_m_s2, timestep_s, ball,
+            [(s.center_m, s.radius_m) for s in spheres]))
         self.data = mujoco.MjData(self.model)
         self.timestep_s = timestep_s
+        self.spheres = tuple(spheres)
         self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "end_effector")
+        self.physical = ball is not None
+        if self.physical:
+            self._ball = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "ball")
+            self._link3 = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "link3")
+            self._bodies = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+                            for name in ("link2", "link3")]
+            self._centres = np.array([s.center_m for s in spheres], dtype=float).reshape(-1, 3)
+            self._radii = np.array([s.radius_m for s in spheres], dtype=float)
+        self._twist = np.zeros(6)
 
     def reset(self, q, qd=(0.0, 0.0, 0.0)) -> np.ndarray:
-        """Put the arm at ``q`` (rad) moving at ``qd`` (rad/s); return the torque that holds it."""
+        """Put the arm at ``q`` (rad) moving at ``qd`` (rad/s); return the torque that holds it.
+
+        The ball, if any, is parked far away and let go of.
+        """
         mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[:] = q
-        self.data.qvel[:] = qd
+        self.data.qpos[:3] = q
+        self.data.qvel[:3] = qd
+        if self.physical:
+            self.park_ball()
         mujoco.mj_forward(self.model, self.data)
-        return self.data.qfrc_bias.copy()
+        return self.data.qfrc_bias[:3].copy()
 
     def hold(self, torque_nm) -> None:
         """Apply ``torque_nm`` from the next step on."""
@@ -190,11 +277,11 @@ class ArmSimulator:
 
     @property
     def q(self) -> np.ndarray:
-        return self.data.qpos.copy()
+        return self.data.qpos[:3].copy()
 
     @property
     def qd(self) -> np.ndarray:
-        return self.data.qvel.copy()
+        return self.data.qvel[:3].copy()
 
     @property
     def torque(self) -> np.ndarray:
@@ -204,6 +291,80 @@ class ArmSimulator:
         """End-effector position (m, base frame) of the current state."""
         return self.data.site_xpos[self._site].copy()
 
+    def end_effector_velocity(self) -> np.ndarray:
+        """End-effector velocity (m/s, base frame) of the current state."""
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._site,
+                                 self._twist, 0)
+        return self._twist[3:].copy()
+
+    # -- the ball and the gripper ----------------------------------------------------------
+
+    def park_ball(self) -> None:
+        """Hold the ball far from everything, at rest (before its release)."""
+        self.data.qpos[3:6] = (0.0, 0.0, 10.0)
+        self.data.qpos[6:10] = (1.0, 0.0, 0.0, 0.0)
+        self.data.qvel[3:9] = 0.0
+        self.data.eq_active[0] = 0
+
+    def throw_ball(self, position_m, velocity_m_s) -> None:
+        """Put the ball at ``position_m`` moving at ``velocity_m_s``: its release."""
+        self.data.qpos[3:6] = position_m
+        self.data.qpos[6:10] = (1.0, 0.0, 0.0, 0.0)
+        self.data.qvel[3:6] = velocity_m_s
+        self.data.qvel[6:9] = 0.0
+        mujoco.mj_kinematics(self.model, self.data)
+
+    @property
+    def ball_position(self) -> np.ndarray:
+        return self.data.qpos[3:6].copy()
+
+    @property
+    def ball_velocity(self) -> np.ndarray:
+        return self.data.qvel[3:6].copy()
+
+    @property
+    def gripped(self) -> bool:
+        return self.physical and bool(self.data.eq_active[0])
+
+    def grip(self) -> None:
+        """Close the gripper: weld the ball to link 3 where it is now."""
+        d = self.data
+        rot = d.xmat[self._link3].reshape(3, 3)
+        rel_pos = rot.T @ (d.xpos[self._ball] - d.xpos[self._link3])
+        inverse, rel_quat = np.zeros(4), np.zeros(4)
+        mujoco.mju_negQuat(inverse, d.xquat[self._link3])
+        mujoco.mju_mulQuat(rel_quat, inverse, d.xquat[self._ball])
+        self.model.eq_data[0][3:6] = rel_pos
+        self.model.eq_data[0][6:10] = rel_quat
+        d.eq_active[0] = 1
+
+    def let_go(self) -> None:
+        self.data.eq_active[0] = 0
+
+    def grip_force(self) -> float:
+        """Return the force (N) the gripper's weld carries now (0 when open)."""
+        if not self.gripped:
+            return 0.0
+        d = self.data
+        rows = np.flatnonzero((d.efc_type[:d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+                              & (d.efc_id[:d.nefc] == 0))
+        return float(np.linalg.norm(d.efc_force[rows[:3]])) if rows.size >= 3 else 0.0
+
+    def link_clearance(self) -> float:
+        """Return the least distance (m) of the links from the spheres' surfaces now."""
+        if not self.spheres:
+            return math.inf
+        chain = np.vstack([np.zeros(3), self.data.xpos[self._bodies[0]],
+                           self.data.xpos[self._bodies[1]], self.data.site_xpos[self._site]])
+        a, seg = chain[:-1], chain[1:] - chain[:-1]
+        rel = self._centres[None, :, :] - a[:, None, :]                        # (3, S, 3)
+        share = np.clip(np.einsum("lsj,lj->ls", rel, seg)
+                        / np.maximum(np.einsum("lj,lj->l", seg, seg), 1e-300)[:, None],
+                        0.0, 1.0)
+        nearest = a[:, None, :] + share[..., None] * seg[:, None, :]
+        dist = np.linalg.norm(nearest - self._centres[None], axis=-1) - self._radii[None]
+        return float(dist.min())
+
 
 @dataclass
 class _Flight:
@@ -212,7 +373,11 @@ class _Flight:
     reset_s: float
     release_s: float
     end_s: float
-    estimates: list[Estimate]
+    #: The tracker's draws for each of its samples: position noise, velocity noise and the
+    #: glitch's offset (m), drawn when the flight is planned, applied to the ball as seen.
+    noise: list
+    estimates: list[Estimate] = field(default_factory=list)
+    next_sample: int = 0
     next_estimate: int = 0
     started: bool = False
     released: bool = False
@@ -223,6 +388,19 @@ class _Flight:
     path: list = field(default_factory=list)
     cost: float = 0.0
     cost_at_closest: float = 0.0
+    energy: float = 0.0
+    ball_miss_m: float = math.inf
+    relative_m_s: float = math.nan
+    capture_s: float | None = None
+    capture_speed_m_s: float = math.nan
+    grip: str = ""
+    held: bool | None = None
+    clearance_m: float = math.inf
+
+    @property
+    def met_s(self) -> float | None:
+        """When (s after the release) the ball was met: its capture, else the catch."""
+        return self.capture_s if self.capture_s is not None else self.catch_s
 
 
 class CellRun:
@@ -232,9 +410,10 @@ class CellRun:
                  seed: int = 0, params: ArmParameters | None = None, start_s: float = 0.0,
                  keep_paths: bool = False) -> None:
         self.settings = settings or CellSettings()
+        cfg = self.settings
         self.throws = list(throws)
-        self.sim = ArmSimulator(params, self.settings.gravity_m_s2,
-                                1.0 / self.settings.physics_rate_hz)
+        self.sim = ArmSimulator(params, cfg.gravity_m_s2, 1.0 / cfg.physics_rate_hz,
+                                (cfg.ball_radius_m, cfg.ball_mass_kg), cfg.obstacles)
         self._rng = np.random.default_rng(seed + 1)
         self._glitches = np.random.default_rng(seed + 2)
         self.keep_paths = keep_paths
@@ -245,9 +424,9 @@ class CellRun:
         self._last_command_s: float | None = None
         self._silence_reported = False
         self.ignored: list[str] = []
-        self._next_js_s = start_s + 1.0 / self.settings.joint_state_rate_hz
+        self._next_js_s = start_s + 1.0 / cfg.joint_state_rate_hz
         self._flight = self._plan_flight(0, start_s) if self.throws else None
-        self.sim.hold(self.sim.reset(self.settings.home_position))
+        self.sim.hold(self.sim.reset(cfg.home_position))
 
     @property
     def done(self) -> bool:
@@ -258,25 +437,29 @@ class CellRun:
         release_s = reset_s + cfg.lead_s
         flight = throw.flight_s(cfg.gravity_m_s2)
         sigma_v = VELOCITY_NOISE_PER_S * cfg.noise_m
-        estimates = []
         period = 1.0 / cfg.tracker_rate_hz
-        for k in range(int(flight / period) + 1):
-            t = k * period
-            seen = throw.release.advanced(t, cfg.gravity_m_s2)
-            pos = np.add(seen.position_m, self._rng.normal(0.0, cfg.noise_m, 3))
-            vel = np.add(seen.velocity_m_s, self._rng.normal(0.0, sigma_v, 3))
-            pos, _ = glitched(pos, cfg.outlier_rate, self._glitches)
-            estimates.append(Estimate(index, release_s + t, release_s + t + cfg.latency_s,
-                                      tuple(float(v) for v in pos),
-                                      tuple(float(v) for v in vel), cfg.noise_m, sigma_v))
-        return _Flight(index, throw, reset_s, release_s, release_s + flight, estimates)
+        # Drawn now, in the order the cell always drew them, so that a seed gives the same
+        # noise whatever happens to the ball; the ball itself is seen when it gets there.
+        noise = []
+        for _ in range(int((flight + cfg.hold_s) / period) + 1):
+            pos = self._rng.normal(0.0, cfg.noise_m, 3)
+            vel = self._rng.normal(0.0, sigma_v, 3)
+            moved, _ = glitched(np.zeros(3), cfg.outlier_rate, self._glitches)
+            noise.append((pos, vel, moved))
+        return _Flight(index, throw, reset_s, release_s, release_s + flight, noise)
 
     def next_event_s(self) -> float:
         """When (s) something is next due: a joint-state sample or an estimate."""
         due = self._next_js_s
         f = self._flight
-        if f is not None and f.next_estimate < len(f.estimates) and f.catch_s is None:
-            due = min(due, f.estimates[f.next_estimate].publish_s)
+        if f is not None and f.released:
+            if f.next_estimate < len(f.estimates):
+                due = min(due, f.estimates[f.next_estimate].publish_s)
+            elif f.next_sample < len(f.noise):
+                due = min(due, f.release_s + f.next_sample / self.settings.tracker_rate_hz
+                          + self.settings.latency_s)
+        elif f is not None:
+            due = min(due, f.release_s + self.settings.latency_s)
         return due
 
     def command(self, values, arrival_s: float) -> str | None:
@@ -314,8 +497,7 @@ class CellRun:
         if self._flight is not None:
             f = self._flight
             while (f.next_estimate < len(f.estimates)
-                   and f.estimates[f.next_estimate].publish_s <= now_s
-                   and f.catch_s is None):
+                   and f.estimates[f.next_estimate].publish_s <= now_s):
                 out["estimates"].append(f.estimates[f.next_estimate])
                 f.next_estimate += 1
         return out
@@ -345,35 +527,109 @@ class CellRun:
             self._pending = [c for c in self._pending if c[0] >= f.reset_s]
         if not f.released and t >= f.release_s:
             f.released = True
-        over = f.end_s if f.catch_s is None else min(f.end_s, f.release_s + f.catch_s + 0.3)
+            ball = f.throw.release.advanced(t - f.release_s, cfg.gravity_m_s2)
+            self.sim.throw_ball(ball.position_m, ball.velocity_m_s)
+        over = f.end_s if f.met_s is None else f.release_s + f.met_s + cfg.hold_s + 0.05
         if f.released and t >= over:
-            result = ThrowResult(
-                f.index, f.throw.kind, f.throw.catchable, f.catch_s is not None,
-                float(f.miss_m), f.closest_s, f.catch_s, f.release_s, f.commands,
-                f.throw.release.position_m, f.throw.release.velocity_m_s,
-                f.cost if f.catch_s is not None else f.cost_at_closest)
-            self.results.append(result)
-            out["results"].append(result)
-            if self.keep_paths:
-                self.paths.append({"throw": f.index, "path": np.array(f.path)})
-            nxt = f.index + 1
-            self._flight = (self._plan_flight(nxt, over + cfg.settle_s)
-                            if nxt < len(self.throws) else None)
+            self._end_flight(f, over, out)
+
+    def _end_flight(self, f: _Flight, over: float, out: dict) -> None:
+        cfg = self.settings
+        if f.capture_s is None:
+            grip = f.grip or "the ball never came within capture_radius_m of the catcher"
+        elif f.held:
+            grip = ""
+        else:
+            grip = f.grip or "the arm was not at rest when the ball was still held"
+        result = ThrowResult(
+            f.index, f.throw.kind, f.throw.catchable, f.catch_s is not None,
+            float(f.miss_m), f.closest_s, f.catch_s, f.release_s, f.commands,
+            f.throw.release.position_m, f.throw.release.velocity_m_s,
+            f.cost if f.catch_s is not None else f.cost_at_closest,
+            held=bool(f.held), capture_s=f.capture_s, capture_speed_m_s=f.capture_speed_m_s,
+            grip=grip, relative_speed_m_s=f.relative_m_s, energy_j=f.energy,
+            min_clearance_m=f.clearance_m, collision=f.clearance_m < 0.0)
+        self.results.append(result)
+        out["results"].append(result)
+        if self.keep_paths:
+            self.paths.append({"throw": f.index, "path": np.array(f.path)})
+        nxt = f.index + 1
+        self._flight = (self._plan_flight(nxt, over + cfg.settle_s)
+                        if nxt < len(self.throws) else None)
+
+    def _track(self, f: _Flight, t: float) -> None:
+        """Take the tracker's samples of the ball as it is, with their noise, to publish late."""
+        cfg = self.settings
+        period = 1.0 / cfg.tracker_rate_hz
+        sigma_v = VELOCITY_NOISE_PER_S * cfg.noise_m
+        while (f.next_sample < len(f.noise)
+               and f.release_s + f.next_sample * period <= t + 1e-9):
+            pos_noise, vel_noise, moved = f.noise[f.next_sample]
+            stamp = f.release_s + f.next_sample * period
+            # The ball at the sample's own time: the state stepped to (within a step after
+            # it) carried back on its flight; a ball in the gripper moves with the arm.
+            back = 0.0 if self.sim.gripped else t - stamp
+            g = np.array([0.0, 0.0, -cfg.gravity_m_s2])
+            vel_now = self.sim.ball_velocity
+            pos = (self.sim.ball_position - vel_now * back + 0.5 * g * back * back
+                   + pos_noise + moved)
+            vel = vel_now - g * back + vel_noise
+            f.estimates.append(Estimate(f.index, stamp, stamp + cfg.latency_s,
+                                        tuple(float(v) for v in pos),
+                                        tuple(float(v) for v in vel), cfg.noise_m, sigma_v))
+            f.next_sample += 1
 
     def _score(self, t: float) -> None:
-        f = self._flight
+        f, cfg = self._flight, self.settings
         if f is None or not f.released or t < f.release_s:
             return
         rel = t - f.release_s
-        ball = f.throw.release.position_at(rel, self.settings.gravity_m_s2)
+        self._track(f, t)
+        ball = f.throw.release.position_at(rel, cfg.gravity_m_s2)
         ee = self.sim.end_effector()
         dist = float(np.linalg.norm(ee - ball))
+        torque = self.sim.torque
+        work = 0.5 * self.sim.timestep_s * float(torque @ torque)
         if f.catch_s is None:
-            torque = self.sim.torque
-            f.cost += 0.5 * self.sim.timestep_s * float(torque @ torque)
+            f.cost += work
+        met = f.met_s if f.met_s is not None else (f.closest_s if f.miss_m < math.inf else None)
+        if met is None or rel <= met + cfg.energy_after_s:
+            f.energy += work
         if dist < f.miss_m:
             f.miss_m, f.closest_s, f.cost_at_closest = dist, rel, f.cost
-        if f.catch_s is None and dist <= self.settings.catch_radius_m:
+        if f.catch_s is None and dist <= cfg.catch_radius_m:
             f.catch_s = rel
+        self._grip(f, rel, ee)
+        f.clearance_m = min(f.clearance_m, self.sim.link_clearance())
         if self.keep_paths:
-            f.path.append((rel, *ball, *ee, *self.sim.q, *self.sim.qd))
+            f.path.append((rel, *ball, *ee, *self.sim.q, *self.sim.qd,
+                           *self.sim.ball_position, f.relative_m_s))
+
+    def _grip(self, f: _Flight, rel: float, ee: np.ndarray) -> None:
+        """Close the catcher on a slow ball at the end effector; let go of a pulling one."""
+        cfg, sim = self.settings, self.sim
+        if f.capture_s is None:
+            gap = float(np.linalg.norm(sim.ball_position - ee))
+            speed = float(np.linalg.norm(sim.ball_velocity - sim.end_effector_velocity()))
+            if gap < f.ball_miss_m:
+                f.ball_miss_m, f.relative_m_s = gap, speed
+            if gap <= cfg.capture_radius_m:
+                if speed <= cfg.capture_speed_m_s:
+                    sim.grip()
+                    f.capture_s, f.capture_speed_m_s, f.relative_m_s = rel, speed, speed
+                elif not f.grip:
+                    f.grip = (f"the ball came at {speed:.2f} m/s relative, more than "
+                              f"capture_speed_m_s = {cfg.capture_speed_m_s:g}: not closed")
+            return
+        if sim.gripped:
+            force = sim.grip_force()
+            if force > cfg.grip_force_n:
+                sim.let_go()
+                f.grip = (f"it slipped {rel - f.capture_s:.3f} s after the capture, pulled "
+                          f"with {force:.1f} N (more than grip_force_n = {cfg.grip_force_n:g})")
+        if f.held is None and rel >= f.capture_s + cfg.hold_s:
+            rate = float(np.max(np.abs(sim.qd)))
+            f.held = sim.gripped and rate < cfg.rest_rate_rad_s
+            if sim.gripped and not f.held:
+                f.grip = (f"the arm still moved at {rate:.3f} rad/s {cfg.hold_s:g} s after "
+                          f"the capture (more than rest_rate_rad_s = {cfg.rest_rate_rad_s:g})")

@@ -49,27 +49,44 @@ def _rod(length: float, mass: float) -> tuple[float, float]:
     return length / 2.0, mass * length ** 2 / 12.0
 
 
+#: How much shorter than link 3 its collision capsule is (m): a ball held at the end
+#: effector (centre within the capture radius, radius up to 4 cm) touches only the catcher.
+CATCHER_LENGTH_M = 0.1
+#: Collision groups: a link collides with the ball and the spheres, never with a link.
+_LINK, _BALL, _SPHERE = ('contype="2" conaffinity="0"', 'contype="1" conaffinity="2"',
+                         'contype="1" conaffinity="3"')
+
+
 def mjcf(params: ArmParameters | None = None, gravity_m_s2: float = STANDARD_GRAVITY_M_S2,
-         timestep_s: float = TIMESTEP_S) -> str:
+         timestep_s: float = TIMESTEP_S, ball: tuple[float, float] | None = None,
+         spheres=()) -> str:
     """Return the MJCF model of the arm: three hinges with unlimited torque motors.
 
-    No contacts (the arm's clearance is the planner's job), no damping, no armature: the
-    cell runs exactly the rigid-body dynamics the planner assumes, in another engine.
+    No damping, no armature: the cell runs exactly the rigid-body dynamics the planner
+    assumes, in another engine. Without ``ball`` there are no contacts and the ball is a
+    marker (mocap). With ``ball`` = (radius m, mass kg) the ball is a free body with
+    contacts: the links bat it away, the ``spheres`` ((centre, radius) pairs, m) are static
+    geoms that the links and the ball hit, and the ``grip`` weld between link 3 and the
+    ball, off at first, is the catcher's gripper (the cell switches it on at a capture).
     """
     p = params or ArmParameters()
     if p.inertia_convention != "physical":
         raise ValueError("MuJoCo models physical rods only (inertia_convention='physical')")
     (l1, l2, l3), (m1, m2, m3) = p.link_lengths_m, p.link_masses_kg
 
+    physical = ball is not None
+
     def body(name, pos, quat, axis, length, mass, inner):
         com, inertia = _rod(length, mass)
+        reach = length - CATCHER_LENGTH_M if physical and name == "link3" else length
+        groups = _LINK if physical else 'contype="0" conaffinity="0"'
         return (
             f'<body name="{name}" pos="{pos}" quat="{quat}">'
             f'<joint name="{JOINT_NAMES[LINK_NAMES.index(name)]}" type="hinge" axis="{axis}"/>'
             f'<inertial pos="{com!r} 0 0" mass="{mass!r}" '
             f'diaginertia="{ROD_AXIS_INERTIA!r} {inertia!r} {inertia!r}"/>'
-            f'<geom type="capsule" fromto="0 0 0 {length!r} 0 0" size="0.03" mass="0" '
-            f'contype="0" conaffinity="0" rgba="0.3 0.5 0.8 1"/>'
+            f'<geom type="capsule" fromto="0 0 0 {reach!r} 0 0" size="0.03" mass="0" '
+            f'{groups} rgba="0.3 0.5 0.8 1"/>'
             f'{inner}</body>')
 
     # Rz(-pi/2) as a unit quaternion (w, x, y, z).
@@ -80,15 +97,34 @@ def mjcf(params: ArmParameters | None = None, gravity_m_s2: float = STANDARD_GRA
     link1 = body("link1", "0 0 0", "1 0 0 0", "0 0 1", l1, m1, link2)
     motors = "".join(f'<motor name="{j}" joint="{j}" gear="1" ctrllimited="false"/>'
                      for j in JOINT_NAMES)
+    option = (f'<option timestep="{timestep_s!r}" gravity="0 0 {-gravity_m_s2!r}" '
+              'integrator="RK4">')
+    if not physical:
+        return (
+            '<mujoco model="dcnlp_arm">'
+            f'{option}<flag contact="disable"/></option>'
+            '<compiler angle="radian" autolimits="true"/>'
+            f'<worldbody>{link1}'
+            '<body name="ball" mocap="true"><geom type="sphere" size="0.03" contype="0" '
+            'conaffinity="0" rgba="0.9 0.4 0.1 1"/></body>'
+            f'</worldbody><actuator>{motors}</actuator></mujoco>')
+    radius, mass = ball
+    # A hollow ball's inertia (2/3 m r^2), as a tennis ball's nearly is.
+    inertia = 2.0 / 3.0 * mass * radius ** 2
+    obstacles = "".join(
+        f'<geom name="sphere{k}" type="sphere" pos="{c[0]!r} {c[1]!r} {c[2]!r}" '
+        f'size="{r!r}" {_SPHERE} rgba="0.8 0.2 0.2 0.4"/>' for k, (c, r) in enumerate(spheres))
     return (
-        '<mujoco model="dcnlp_arm">'
-        f'<option timestep="{timestep_s!r}" gravity="0 0 {-gravity_m_s2!r}" integrator="RK4">'
-        '<flag contact="disable"/></option>'
+        '<mujoco model="dcnlp_cell">'
+        f'{option}</option>'
         '<compiler angle="radian" autolimits="true"/>'
-        f'<worldbody>{link1}'
-        '<body name="ball" mocap="true"><geom type="sphere" size="0.03" contype="0" '
-        'conaffinity="0" rgba="0.9 0.4 0.1 1"/></body>'
-        f'</worldbody><actuator>{motors}</actuator></mujoco>')
+        f'<worldbody>{link1}{obstacles}'
+        f'<body name="ball" pos="0 0 10"><freejoint name="ball"/>'
+        f'<inertial pos="0 0 0" mass="{mass!r}" diaginertia="{inertia!r} {inertia!r} '
+        f'{inertia!r}"/><geom type="sphere" size="{radius!r}" mass="0" {_BALL} '
+        'rgba="0.9 0.8 0.1 1"/></body></worldbody>'
+        '<equality><weld name="grip" body1="link3" body2="ball" active="false"/></equality>'
+        f'<actuator>{motors}</actuator></mujoco>')
 
 
 def urdf(params: ArmParameters | None = None) -> str:

@@ -35,6 +35,7 @@ import numpy as np
 
 from dcnlp_planner.core.execution import TorqueStream
 from dcnlp_planner.core.solver import InterceptPlanner
+from dcnlp_planner.core.stop import StopPlanner
 from dcnlp_planner.errors import ConfigurationError
 from dcnlp_planner.sim.cell import CellRun, CellSettings
 from dcnlp_planner.sim.throws import Throw
@@ -49,8 +50,13 @@ def run_loop(throws: list[Throw], planner: InterceptPlanner,
              settings: CellSettings | None = None,
              supervisor_settings: SupervisorSettings | None = None, seed: int = 0,
              transport_s: float = 0.001, on_outcome: Callable | None = None,
-             keep_paths: bool = False, time_scale: float = 1.0) -> tuple[CellRun, list]:
-    """Throw ``throws`` at the supervisor; return the finished cell and the published plans."""
+             keep_paths: bool = False, time_scale: float = 1.0,
+             stops: StopPlanner | None = None) -> tuple[CellRun, list]:
+    """Throw ``throws`` at the supervisor; return the finished cell and the published plans.
+
+    ``stops``: the stop planner of the supervisor (:mod:`dcnlp_planner.core.stop`); the
+    supervisor's ``catch_mode`` says what it plans.
+    """
     if not time_scale > 0 or not np.isfinite(time_scale):
         raise ConfigurationError(f"time_scale must be a positive number, got {time_scale!r}")
     cell = CellRun(throws, settings, seed, start_s=0.5, keep_paths=keep_paths)
@@ -65,7 +71,7 @@ def run_loop(throws: list[Throw], planner: InterceptPlanner,
 
     # The budgets' solve times scaled as the clock is, or they would not match it.
     sup = CatchSupervisor(planner, now_ns, sup_settings,
-                          timer=lambda: time.perf_counter() * time_scale)
+                          timer=lambda: time.perf_counter() * time_scale, stops=stops)
     sup.warm_up()
     pending: list[tuple[int, np.ndarray]] = []  # (ns, torque), as the streamer sends them
     plans, sequence = [], 0

@@ -40,7 +40,8 @@ import math
 import numpy as np
 
 from dcnlp_planner.core.model import ArmModel
-from dcnlp_planner.core.problem import TargetRelease
+from dcnlp_planner.core.problem import (DEFAULT_CLEARANCE_M, InterceptRequest, PlannerConfig,
+                                        posture_is_clear, TargetRelease)
 from dcnlp_planner.errors import ConfigurationError
 
 DISTRIBUTIONS = ("mixed", "lobs", "paper")
@@ -72,13 +73,28 @@ class Throw:
         return min(MAX_FLIGHT_S, (vz + math.sqrt(max(disc, 0.0))) / gravity_m_s2)
 
 
-def is_catchable(release: TargetRelease, model: ArmModel,
-                 gravity_m_s2: float = 9.81) -> bool:
-    """Apply the documented label to ``release`` (sampled every 5 ms of its flight)."""
+def is_catchable(release: TargetRelease, model: ArmModel, gravity_m_s2: float = 9.81,
+                 obstacles=(), clearance_m: float = DEFAULT_CLEARANCE_M) -> bool:
+    """Apply the documented label to ``release`` (sampled every 5 ms of its flight).
+
+    With ``obstacles`` (spheres) an instant counts only where the ball is clear of them and
+    the arm can hold the end effector there clear of them by ``clearance_m``, in one of its
+    four catch postures: what any catch then needs.
+    """
     step = 0.005
     probe = Throw(release, "", False)
     times = np.arange(REACTION_S, probe.flight_s(gravity_m_s2), step)
-    inside = model.reach_margins(release.position_at(times, gravity_m_s2)) >= REACH_MARGIN_M
+    points = release.position_at(times, gravity_m_s2)
+    inside = model.reach_margins(points) >= REACH_MARGIN_M
+    if obstacles:
+        config = PlannerConfig(clearance_m=clearance_m, max_obstacles=len(obstacles))
+        request = InterceptRequest(release, tuple(obstacles))
+        centres = np.array([o.center_m for o in obstacles])
+        radii = np.array([o.radius_m for o in obstacles])
+        for k in np.flatnonzero(inside):
+            inside[k] = bool(np.all(np.linalg.norm(centres - points[k], axis=1)
+                                    > radii + clearance_m)
+                             and posture_is_clear(model, config, request, points[k:k + 1]))
     run = longest = 0
     for flag in inside:
         run = run + 1 if flag else 0
@@ -111,8 +127,12 @@ def lobs(count: int, seed: int) -> list[TargetRelease]:
 
 
 def throws(count: int, distribution: str = "mixed", seed: int = 0,
-           model: ArmModel | None = None, gravity_m_s2: float = 9.81) -> list[Throw]:
-    """``count`` throws of ``distribution``, the same for the same seed, each labelled."""
+           model: ArmModel | None = None, gravity_m_s2: float = 9.81,
+           obstacles=()) -> list[Throw]:
+    """``count`` throws of ``distribution``, the same for the same seed, each labelled.
+
+    ``obstacles``: the cell's spheres, which the labels take into account.
+    """
     if distribution not in DISTRIBUTIONS:
         raise ConfigurationError(
             f"unknown throw distribution {distribution!r}; use one of {DISTRIBUTIONS}")
@@ -130,5 +150,5 @@ def throws(count: int, distribution: str = "mixed", seed: int = 0,
             kind, release = "wide", _wide(rng)
         else:
             kind, release = "lob", _lob(rng)
-        out.append(Throw(release, kind, is_catchable(release, model, gravity_m_s2)))
+        out.append(Throw(release, kind, is_catchable(release, model, gravity_m_s2, obstacles)))
     return out

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import time
 
@@ -48,7 +49,26 @@ def _cell_parameters(args, summary_path: str) -> list:
               "tracker.outlier_rate": float(args.outliers),
               "tracker.latency_s": float(args.latency), "summary_path": summary_path,
               "catch_radius_m": float(args.catch_radius), "start_delay_s": 0.5}
+    if args.obstacle:  # an empty list would be typed a byte array
+        values["obstacles"] = [float(v) for o in args.obstacle for v in o]
     return [Parameter(k, value=v) for k, v in values.items()]
+
+
+def planner_parameters(args) -> list[str]:
+    """Return the planner_node's ``-p`` arguments: the catch's options, the cell's spheres.
+
+    Then ``--planner-param``'s, which win, as the later ``-p`` does.
+    """
+    params = []
+    if getattr(args, "catch_mode", None):
+        params.append(f"catch_mode:={args.catch_mode}")
+    for name, option in (("catch_speed_m_s", "catch_speed"), ("ball_mass_kg", "ball_mass"),
+                         ("stop_time_s", "stop_time")):
+        params.append(f"{name}:={float(getattr(args, option))!r}")
+    if getattr(args, "obstacle", None):
+        flat = ", ".join(repr(float(v)) for o in args.obstacle for v in o)
+        params.append(f"static_obstacles:=[{flat}]")
+    return [arg for param in (*params, *args.planner_param) for arg in ("-p", param)]
 
 
 class _Published:
@@ -78,7 +98,7 @@ def run(args, progress=print) -> dict:
 
     with tempfile.TemporaryDirectory() as tmp:
         summary_path = os.path.join(tmp, "summary.json")
-        ros_args = [arg for param in args.planner_param for arg in ("-p", param)]
+        ros_args = planner_parameters(args)
         with NodeProcess(ros_args) as planner:
             cell = SimCellNode(context=planner.context, keep_paths=bool(args.plot),
                                parameter_overrides=_cell_parameters(args, summary_path))
@@ -166,10 +186,17 @@ def _update_rates(per_throw, trajs, cell) -> list[float]:
 
 def _line(r) -> str:
     label = "catchable" if r.catchable else "out of reach"
-    verdict = (f"caught {r.catch_s:.3f} s after release" if r.caught
-               else f"missed, closest {r.miss_m * 1e3:.1f} mm")
+    if r.held:
+        verdict = (f"held, captured {r.capture_s:.3f} s after release at "
+                   f"{r.capture_speed_m_s:.2f} m/s relative")
+    elif r.caught:
+        verdict = f"met {r.catch_s:.3f} s after release, not held ({r.grip})"
+    else:
+        verdict = f"missed, closest {r.miss_m * 1e3:.1f} mm"
+    clear = ("" if not math.isfinite(r.min_clearance_m) else
+             f", {'COLLISION' if r.collision else 'clearance'} {r.min_clearance_m * 1e3:.0f} mm")
     return (f"throw {r.throw} ({r.kind}, {label}): {verdict}, {r.commands} torque commands, "
-            f"J = {r.cost:.1f} from the release")
+            f"J = {r.energy_j:.1f}{clear}")
 
 
 def _plot(folder: str, summary, trajs, paths, cell) -> None:
@@ -226,15 +253,24 @@ def _plot(folder: str, summary, trajs, paths, cell) -> None:
 def summary_line(res: dict) -> str:
     def ms(value):
         return "n/a" if value is None else f"{value * 1e3:.0f} ms"
-    rate = "n/a" if res["catch_rate"] is None else f"{res['catch_rate'] * 100:.0f} %"
+
+    def pct(value):
+        return "n/a" if value is None else f"{value * 100:.0f} %"
     miss = ("n/a" if res["miss_m_p50"] is None else
             f"{res['miss_m_p50'] * 1e3:.1f} mm median, {res['miss_m_max'] * 1e3:.1f} mm max")
-    costs = [r["cost"] for r in res["per_throw"] if r["caught"]]
-    cost = f"J of a catch {np.median(costs):.1f} median; " if costs else ""
-    return (f"caught {res['caught']} of {res['catchable']} catchable throws ({rate}; "
-            f"{res['throws']} thrown); closest approach {miss}; {cost}updates at "
-            f"{res['update_hz']:.0f} Hz, latency p50 {ms(res['update_latency_p50_s'])}, "
-            f"p99 {ms(res['update_latency_p99_s'])}")
+    speed = ("n/a" if res["relative_speed_m_s_p50"] is None else
+             f"{res['relative_speed_m_s_p50']:.2f} m/s median, "
+             f"{res['relative_speed_m_s_max']:.2f} max")
+    cost = (f"J of a held catch {res['energy_j_p50']:.1f} median; "
+            if res["energy_j_p50"] is not None else "")
+    spheres = (f"; {res['collisions']} collision(s), least link clearance "
+               f"{res['min_clearance_m'] * 1e3:.0f} mm" if res["obstacles"] else "")
+    return (f"held {res['held']} of {res['catchable']} catchable throws "
+            f"({pct(res['held_rate'])}; met {res['caught']}, {pct(res['catch_rate'])}; "
+            f"{res['throws']} thrown); closest approach {miss}; relative speed {speed}; "
+            f"{cost}updates at {res['update_hz']:.0f} Hz, latency p50 "
+            f"{ms(res['update_latency_p50_s'])}, p99 {ms(res['update_latency_p99_s'])}"
+            f"{spheres}")
 
 
 def main(args) -> int:
