@@ -92,7 +92,9 @@ def test_cli_starts_lists_local_minima():
     doc = json.loads(proc.stdout)
     assert doc["local_minima"] and {"cost", "tf", "final_q_deg", "found"} <= set(
         doc["local_minima"][0])
-    assert doc["cost"] == pytest.approx(doc["local_minima"][0]["cost"])
+    # The minima are the approach's (a soft catch's stop follows the best one).
+    assert doc["cost_approach"] == pytest.approx(doc["local_minima"][0]["cost"])
+    assert doc["cost"] == pytest.approx(doc["cost_approach"] + doc["cost_stop"])
     assert len(doc["dcost_dradius"]) == 1
 
 

@@ -92,7 +92,7 @@ def test_sweep_json_reproduces_table2_structure():
 
 def test_a_plan_that_misses_when_executed_is_inaccurate_with_exit_1():
     """At n = 8 IPOPT converges on Case 0, but the plan misses the ball by metres."""
-    single = ("solve", "--segments", "8", "--json", "--strategy", "single")
+    single = ("solve", "--segments", "8", "--json", "--strategy", "single", "--catch", "intercept")
     proc = run(*single)
     assert proc.returncode == 1, proc.stderr
     doc = json.loads(proc.stdout)
@@ -102,7 +102,7 @@ def test_a_plan_that_misses_when_executed_is_inaccurate_with_exit_1():
     assert accepted.returncode == 0 and json.loads(accepted.stdout)["status"] == "inaccurate"
     # The default strategy keeps a posture whose plan does catch (6 mm at n = 8), over the
     # cheaper plans that miss.
-    best = json.loads(run("solve", "--segments", "8", "--json").stdout)
+    best = json.loads(run("solve", "--segments", "8", "--json", "--catch", "intercept").stdout)
     kept = [c for c in best["strategy"]["candidates"] if c["status"] == "solved"]
     assert best["status"] == "solved" and best["intercept_error_m"] <= 0.01
     assert best["cost"] == pytest.approx(min(c["cost"] for c in kept))

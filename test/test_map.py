@@ -30,7 +30,7 @@ from dcnlp_planner.errors import MapFileError
 from dcnlp_planner.tools.mapping import compute_map, MapGrid, MapSpec
 
 #: The node's NLP (n = 30, 4 obstacle slots), so the node test below can use the same map.
-CONFIG = PlannerConfig(segments=30, max_obstacles=4, max_cpu_time_s=60.0)
+CONFIG = PlannerConfig(segments=30, max_obstacles=4, max_cpu_time_s=60.0, terminal="soft")
 #: Two x lines of three points; (0.3, 0.4) lies over the hole around the base axis.
 TINY = MapSpec(grid=MapGrid(x_m=(0.3, 1.0, 1.2), y_m=(0.4, 0.6), z_m=(0.0,)), config=CONFIG)
 #: Everything but the wall time is a result of the grid alone.
@@ -224,7 +224,8 @@ def test_bad_map_files_get_one_line_errors(serial_map, tmp_path, damage, words):
         segments = "40"
     with pytest.raises(MapFileError, match=words):
         read_map(bad, InterceptPlanner(CONFIG).nlp if damage != "structure" else
-                 InterceptPlanner(PlannerConfig(segments=40, max_obstacles=4)).nlp)
+                 InterceptPlanner(PlannerConfig(segments=40, max_obstacles=4,
+                                                terminal="soft")).nlp)
     proc = run("solve", "--segments", segments, "--library", str(bad))
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
@@ -288,8 +289,7 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         watcher.create_subscription(Log, "/rosout", logs.append, rosout)
         common = [Parameter("start_from", value="home"), Parameter("latency_margin_s", value=0.3),
-                  Parameter("max_intercept_error_m", value=0.05),
-                  Parameter("braking.segments", value=10)]
+                  Parameter("max_intercept_error_m", value=0.05)]
         node = PlannerNode(context=context, parameter_overrides=[
             *common, Parameter("solution_library", value=str(path))])
         nodes.append(node)
@@ -372,7 +372,7 @@ def _energy(sol, until_s: float) -> float:
 
 
 def test_a_ball_stamped_now_starts_at_once_on_a_mapped_plan(serial_map):
-    """The head start: the paper's drop, not announced ahead, within 20 % of J = 31.07.
+    """The head start: the paper's drop, not announced ahead, within 20 % of J = 45.97.
 
     A fake clock (test_supervisor's): the full solve's budget is fixed at 60 ms, what a
     cold solve at n = 30 and its margin take on this machine. Without the library the
@@ -416,7 +416,8 @@ def test_a_ball_stamped_now_starts_at_once_on_a_mapped_plan(serial_map):
     assert np.allclose(update.plan.solution.request.start_state,
                        state_at(head.plan.solution, dt), atol=1e-9)
     executed = _energy(head.plan.solution, dt) + update.plan.solution.cost
-    assert executed <= 1.2 * 31.07 < alone.plan.solution.cost
+    # 45.97: the soft catch announced ahead (the approach's J; 31.07 as an intercept).
+    assert executed <= 1.2 * 45.97 < alone.plan.solution.cost
     # Announced ahead, a ball has time for its full plan; off the map, there is none;
     # and head_start off is off.
     planner.library = library
@@ -449,6 +450,13 @@ def test_a_ball_stamped_now_starts_at_once_on_a_mapped_plan(serial_map):
     assert [o.plan.mode for o in outs if o.kind == "publish"][:1] == ["full"]
 
 
+def _checked_angles(nlp, w) -> np.ndarray:
+    """Joint angles (rad) of a plan's nodes, then of its midpoints: where its NLP checks."""
+    n, size = nlp.config.segments, nlp.stage_size
+    mids = w[:n * size].reshape(n, size)[:, 9:15][:, 0::2]  # each stage's interior state
+    return np.vstack([nlp.unpack(w)[0][:, 0::2], mids])
+
+
 def _independent_clearance(q_rows, sphere) -> float:
     """Least distance (m) of the arm's links to ``sphere``, by the tests' own kinematics."""
     from reference_dynamics import link_clearance
@@ -474,7 +482,7 @@ def test_a_map_without_spheres_starts_a_request_with_spheres_from_plans_that_cle
     library = planner.library = SolutionLibrary.load(path, planner.nlp)
     bare = InterceptRequest(TargetRelease((1.05, 0.45, 0.02)))
     nearest = library.lookup(bare).index
-    q_of = {k: planner.nlp.unpack(library.data.rows["w"][k])[0][:, 0::2]
+    q_of = {k: _checked_angles(planner.nlp, library.data.rows["w"][k])
             for k in np.flatnonzero(library.data.catchable)}
     # Off to one side, behind the base: every mapped plan clears it by far.
     aside = Sphere((-1.0, 1.0, 1.0), 0.3)
@@ -492,12 +500,14 @@ def test_a_map_without_spheres_starts_a_request_with_spheres_from_plans_that_cle
     assert head.request.obstacles == (aside,) and head.min_clearance_m > 0.5
     sol = planner.solve(request, warm=False)
     assert sol.succeeded and sol.start == "library" and sol.min_clearance_m > 0.0
-    # Across the nearest plan's end effector at mid-flight: that row is passed over for
-    # the next nearest whose plan clears the sphere.
-    mid = q_of[nearest][len(q_of[nearest]) // 2]
-    across = Sphere(tuple(planner.model.end_effector(mid)), 0.045)
+    # Across the nearest plan's end effector at 40 % of its flight: that row is passed over
+    # for the next nearest whose plan clears the sphere. (Small: these soft catches'
+    # plans sweep nearly the same space there.)
+    nodes = planner.nlp.unpack(library.data.rows["w"][nearest])[0][:, 0::2]
+    mid = nodes[int(0.4 * len(nodes))]
+    across = Sphere(tuple(planner.model.end_effector(mid)), 0.02)
     margins = {k: _independent_clearance(q, across) for k, q in q_of.items()}
-    assert margins[nearest] < -0.04 and sum(m > 0.005 for m in margins.values()) >= 1
+    assert margins[nearest] < -0.015 and sum(m > 0.005 for m in margins.values()) >= 1
     blocked = replace(bare, obstacles=(across,))
     rows = np.array(sorted(q_of))
     clear = planner.library_rows_clear(blocked, rows)
@@ -545,14 +555,16 @@ def test_a_map_around_a_sphere_keeps_the_nodes_clearance_or_says_it_does_not(tmp
     out = tmp_path / "sphere.npz"
     grid = ("--x", "1.0", "1.0", "1", "--y", "0.4", "0.6", "2", "--z", "0", "0", "1",
             "--velocity", "0", "0", "0", "--obstacle", "0.761", "-1.058", "-1.486", "0.5")
+    # Intercepts: Table 2's sphere is in the way of the drop's intercept (a soft catch
+    # goes around it by 0.24 m).
     proc = run("map", "--out", str(out), "--segments", "30", "--max-obstacles", "4",
-               "--workers", "0", *grid, "--clearance", "0.02")
+               "--workers", "0", *grid, "--clearance", "0.02", "--catch", "intercept")
     assert proc.returncode == 0, proc.stderr
     data = read_map(out)
     assert data.description["planner"]["clearance_m"] == 0.02 and data.catchable.all()
     drop = paper_request(0.5)
     for margin, problem in ((0.02, None), (0.0, "mapped with a clearance of 0.02 m")):
-        planner = InterceptPlanner(replace(CONFIG, clearance_m=margin))
+        planner = InterceptPlanner(replace(CONFIG, clearance_m=margin, terminal="intercept"))
         library = planner.library = SolutionLibrary(data)
         assert (problem is None) == (library.clearance_problem(margin) is None)
         if problem:
@@ -564,7 +576,7 @@ def test_a_map_around_a_sphere_keeps_the_nodes_clearance_or_says_it_does_not(tmp
     # between them the executed arm comes a few mm closer): a node keeping more gets no
     # head start from it.
     assert 0.0 < head.min_clearance_m < 0.021
-    wider = InterceptPlanner(replace(CONFIG, clearance_m=0.03))
+    wider = InterceptPlanner(replace(CONFIG, clearance_m=0.03, terminal="intercept"))
     wider.library = SolutionLibrary(data)
     assert "0.03 m" in wider.library.clearance_problem(0.03)
     assert wider.library_plan(drop) is None

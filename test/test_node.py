@@ -29,7 +29,7 @@ from ros_harness import (ahead, fresh_domain_id, Listener, PAPER, release_msg, S
                          tear_down)
 from visualization_msgs.msg import Marker, MarkerArray
 
-from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.model import ArmModel, ArmParameters
 from dcnlp_planner.ros.node import PlannerNode
 from dcnlp_planner.supervisor.catch import absorbed_ids
 from dcnlp_planner.core.problem import TargetRelease
@@ -39,6 +39,10 @@ from msg_adapters.conversions import diagnostic_values, ns_to_time, time_to_ns
 # a plan may start up to ~1.4 s late: room for the latency of a loaded test machine.
 HIGH = (1.0, 0.5, 12.0)
 SEGMENTS = 30
+#: The stop NLP's segments after each catch (braking.segments' default).
+STOP = 20
+#: The arm carrying the ball after a soft catch (the node's default catch_mode).
+CARRYING = ArmModel(ArmParameters(payload_kg=0.057))
 MODEL = ArmModel()
 
 
@@ -48,7 +52,7 @@ def ros():
     rclpy.init(context=context, domain_id=fresh_domain_id())
     node = PlannerNode(context=context, parameter_overrides=[
         # The node's default n = 30, whose libraries the other tests compile too.
-        Parameter("segments", value=SEGMENTS), Parameter("braking.segments", value=10),
+        Parameter("segments", value=SEGMENTS),
         # A loaded test machine solves slower than the latency estimate expects; these tests
         # check behaviour, the benchmark checks speed.
         Parameter("latency_margin_s", value=0.3),
@@ -108,7 +112,7 @@ def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     _, traj = listener.trajectories[-1]
     assert traj.joint_names == ["joint1", "joint2", "joint3"]
     assert traj.header.frame_id == "base_link"
-    assert len(traj.points) == SEGMENTS + 1 + 10
+    assert len(traj.points) == SEGMENTS + 1 + STOP
     times = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in traj.points]
     assert np.all(np.diff(times) > 0)
     # The point at t_f puts the end effector on the ball, as predicted from the release.
@@ -120,15 +124,16 @@ def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     ball = TargetRelease(PAPER).position_at(start_after_release + tf)
     ee = MODEL.end_effector(traj.points[k].positions)
     assert np.linalg.norm(ee - ball) < 1e-3
-    # The stream ends at rest (braking) with the gravity-compensation hold.
-    assert np.allclose(traj.points[-1].velocities, 0.0, atol=1e-9)
-    count = SEGMENTS + 10 + 1
+    # The stream ends at rest (the stop, carrying the ball) with the gravity-compensation
+    # hold of the arm and the ball.
+    assert np.allclose(traj.points[-1].velocities, 0.0, atol=1e-6)
+    count = SEGMENTS + STOP + 1
     assert listener.wait_for(lambda lst: len(lst.efforts) >= count, times[-1] + 3.0)
     sent = np.array(listener.effort_sent_s[:count])
     span = sent[-1] - sent[0]
     assert span == pytest.approx(times[-1], abs=0.25)
     hold = listener.efforts[count - 1][1].data
-    expected = np.asarray(MODEL.gravity(traj.points[-1].positions, 9.81)).ravel()
+    expected = np.asarray(CARRYING.gravity(traj.points[-1].positions, 9.81)).ravel()
     assert np.allclose(hold, expected, atol=1e-9)
     first = np.array(listener.efforts[0][1].data)
     assert np.allclose(first, traj.points[0].effort)
@@ -311,9 +316,9 @@ def test_parameters_set_while_a_plan_streams(ros):
     assert listener.wait_for(lambda lst: len(lst.efforts) >= 3, 5)
     assert node.set_parameters([Parameter("clearance_m", value=0.05)])[0].successful
     assert not node.set_parameters([Parameter("segments", value=30)])[0].successful
-    assert listener.wait_for(lambda lst: len(lst.efforts) >= SEGMENTS + 10 + 1, 10)
+    assert listener.wait_for(lambda lst: len(lst.efforts) >= SEGMENTS + STOP + 1, 10)
     time.sleep(0.3)
-    assert len(listener.efforts) == SEGMENTS + 10 + 1  # the stream ran to its hold, unchanged
+    assert len(listener.efforts) == SEGMENTS + STOP + 1  # the stream ran to its hold, unchanged
     node.set_parameters([Parameter("clearance_m", value=0.02)])
 
 
@@ -326,8 +331,10 @@ def test_release_stamped_now_plans_from_a_later_start(ros):
     (diag,) = _send_and_wait(node, listener, release_msg(stamp, HIGH))
     level, message, values = diag[-1]
     if level == DiagnosticStatus.ERROR:  # a loaded machine: too late for a good catch
+        # A 16 m/s catch (a soft one moves with the ball) that cannot be stopped, too.
         assert ("out of the arm's reach by the time a plan can start" in message
-                or "would miss the ball" in message), message
+                or "would miss the ball" in message
+                or "no clear way to stop after the catch" in message), message
         assert not listener.trajectories
         return
     assert listener.wait_for(lambda lst: lst.trajectories, 5)
@@ -391,14 +398,24 @@ def test_torque_and_velocity_limits_are_enforced_on_every_command(ros):
     node, listener = ros
     _wait_idle(listener, node)
     listener.clear()
-    # 20 N m is enough for the catch (about 15 N m) but not for stopping a joint that moves
-    # at 20+ rad/s within braking.duration_s: the stream would break the limit, so no plan.
-    assert node.set_parameters([Parameter("torque_limit_nm", value=20.0)])[0].successful
+    # A torque limit bounds the catch and its stop, both planned within it (the stop's
+    # braking was a computed-torque cubic, which needed more than 20 N m here, and was
+    # refused); the hold is checked too. Unbounded, this soft catch takes 14.1 N m.
+    assert node.set_parameters([Parameter("torque_limit_nm", value=12.0)])[0].successful
     try:
         (diag,) = _send_and_wait(node, listener, release_msg(ahead(node), PAPER))
         level, message, values = diag[-1]
-        assert level == DiagnosticStatus.ERROR and values["status"] == "limit", message
-        assert "the braking command needs" in message and "torque_limit_nm = 20" in message
+        assert level in (DiagnosticStatus.OK, DiagnosticStatus.WARN), message
+        assert listener.wait_for(lambda lst: len(lst.efforts) >= SEGMENTS + STOP + 1, 10)
+        sent = np.array([e.data for _, e in listener.efforts])
+        assert np.abs(sent).max() <= 12.0 * (1 + 1e-6)
+        assert np.abs(sent).max() > 11.9  # the limit is active, not trivially kept
+        _wait_idle(listener, node)
+        listener.clear()
+        # 5 N m does not even hold the arm up: no catch is planned, nothing is sent.
+        assert node.set_parameters([Parameter("torque_limit_nm", value=5.0)])[0].successful
+        (diag,) = _send_and_wait(node, listener, release_msg(ahead(node), PAPER))
+        assert diag[-1][0] == DiagnosticStatus.ERROR, diag[-1][1]
         time.sleep(0.3)
         assert not listener.trajectories and not listener.efforts
     finally:
@@ -555,7 +572,7 @@ def test_incompatible_qos_peers_are_named_with_the_override_that_connects_them()
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=fresh_domain_id())
-    common = [Parameter("braking.segments", value=10), Parameter("latency_margin_s", value=0.3),
+    common = [Parameter("latency_margin_s", value=0.3),
               Parameter("start_from", value="home"), Parameter("solution_library", value="")]
     nodes, spinner = [], None
     try:

@@ -28,7 +28,7 @@ import rclpy
 from ros_harness import (ahead, fresh_domain_id, Listener, NODE_START_S, PAPER, release_msg,
                          Spinner)
 
-from dcnlp_planner.core.model import ArmModel
+from dcnlp_planner.core.model import ArmModel, ArmParameters
 from dcnlp_planner.core.problem import TargetRelease
 from msg_adapters.conversions import time_to_ns
 
@@ -46,8 +46,7 @@ def planner_process():
     proc = subprocess.Popen(
         [EXECUTABLE, "--ros-args", "--params-file", os.path.join(ROOT, "config", "planner.yaml"),
          "-r", "__ns:=/arm", "-p", "segments:=30", "-p", "latency_margin_s:=0.3",
-         "-p", "max_intercept_error_m:=0.05",
-         "-p", "braking.segments:=5"], env=env, stdout=subprocess.PIPE,
+         "-p", "max_intercept_error_m:=0.05"], env=env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
@@ -76,7 +75,7 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     assert status.level == DiagnosticStatus.OK, status.message
     values = {kv.key: kv.value for kv in status.values}
     _, traj = listener.trajectories[-1]
-    assert len(traj.points) == 30 + 1 + 5
+    assert len(traj.points) == 30 + 1 + 20  # the catch, then the stop carrying the ball
     times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
                       for p in traj.points])
     tf = float(values["tf_s"])
@@ -85,7 +84,7 @@ def test_installed_node_plans_streams_and_stops_cleanly(planner_process):
     assert start == pytest.approx(0.0, abs=1e-9)  # announced ahead: starts at the release
     ball = TargetRelease(PAPER).position_at(start + tf)
     assert np.linalg.norm(ArmModel().end_effector(traj.points[k].positions) - ball) < 1e-3
-    count = 30 + 5 + 1
+    count = 30 + 20 + 1
     assert listener.wait_for(lambda lst: len(lst.efforts) >= count, times[-1] + 5)
     gaps = np.diff(listener.effort_sent_s[:30])
     assert np.median(gaps) == pytest.approx(tf / 30, rel=0.25)
@@ -121,7 +120,7 @@ def test_static_obstacles_given_at_start_up_are_planned_around():
     """
     proc, listener, spinner = _planner(
         ["-p", "segments:=30", "-p", "latency_margin_s:=0.3", "-p", "max_intercept_error_m:=0.05",
-         "-p", "braking.segments:=5", "-p", "static_obstacles:=[0.761, -1.058, -1.486, 0.5]"],
+         "-p", "static_obstacles:=[0.761, -1.058, -1.486, 0.5]"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert listener.wait_for(lambda lst: lst.release_pub.get_subscription_count() > 0,
@@ -156,9 +155,11 @@ def test_sigterm_mid_stream_ends_with_the_hold_command(planner_process):
     _, traj = listener.trajectories[-1]
     # Cut short or not (a loaded machine may finish the stream first), the last command
     # the controller got is the hold at the plan's final configuration.
-    hold = np.asarray(ArmModel().gravity(traj.points[-1].positions, 9.81)).ravel()
+    # The hold of the arm carrying the ball (a soft catch).
+    hold = np.asarray(ArmModel(ArmParameters(payload_kg=0.057)).gravity(
+        traj.points[-1].positions, 9.81)).ravel()
     assert np.allclose(listener.efforts[-1][1].data, hold)
-    assert len(listener.efforts) <= 30 + 5 + 1
+    assert len(listener.efforts) <= 30 + 20 + 1
 
 
 @pytest.mark.parametrize("limit, ipopt_status", [

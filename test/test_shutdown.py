@@ -37,7 +37,7 @@ def test_recording_runs_exit_cleanly_every_time_and_replay_exactly(tmp_path, cap
     code = ("import sys\n"
             "from dcnlp_planner.tools.samples import record\n"
             "record(sys.argv[1], sys.argv[2], (0.0,), progress=lambda m: None,\n"
-            "       overrides={'segments': 30, 'braking.segments': 5})\n")
+            "       overrides={'segments': 30})\n")
     for run in range(RUNS):
         env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain_id()))
         proc = subprocess.run([sys.executable, "-c", code, str(tmp_path), f"run{run}"],

@@ -151,7 +151,7 @@ def test_each_throw_is_scored_on_diagnostics_and_in_the_summary(cell_run):
     assert summary["catch_rate"] == 0.0
     assert summary["miss_m_max"] >= summary["miss_m_p50"] > 0.02
     assert [t["throw"] for t in summary["per_throw"]] == [0, 1]
-    assert any(m.startswith("all 2 throws done: 0 of 2 catchable caught")
+    assert any(m.startswith("all 2 throws done: 0 of 2 catchable held, 0 met")
                for m in controller.messages())
 
 

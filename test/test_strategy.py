@@ -47,8 +47,8 @@ def run(*args, timeout=300):
 @pytest.mark.parametrize("obstacles, reference", [((ONE,), 127.2), (TWO, 139.8)])
 def test_default_solve_finds_the_good_basin_around_obstacles(obstacles, reference):
     args = [a for o in obstacles for a in ("--obstacle", *o)]
-    proc = run("solve", "--json", "--clearance", "0.02", "--release", "1.0", "0.5", "0.0",
-               *args)
+    proc = run("solve", "--json", "--catch", "intercept", "--clearance", "0.02", "--release",
+               "1.0", "0.5", "0.0", *args)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc["status"] == "solved" and doc["strategy"]["name"] == "global"
@@ -70,7 +70,8 @@ def test_with_obstacles_the_default_strategy_runs_on_the_sqp_and_finds_a_cheaper
     its candidates are solved by our SQP (IPOPT where the SQP gives up), the CLI's default
     with obstacles since 2026-12-20.
     """
-    proc = run("solve", "--json", "--clearance", "0.02", "--release", "1.0339267482400403",
+    proc = run("solve", "--json", "--catch", "intercept", "--clearance", "0.02", "--release",
+               "1.0339267482400403",
                "-0.4858263356910822", "0.3841815794296562", "--obstacle", "0.9592466576176155",
                "-0.6474204064704148", "-0.990703118951984", "0.15141836572063325")
     assert proc.returncode == 0, proc.stderr

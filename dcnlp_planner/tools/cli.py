@@ -33,8 +33,9 @@ import numpy as np
 from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.core.paper import (OBSTACLE_CENTER_M, PAPER_FORMULATION, PAPER_RELEASE_M,
                                       SWEEP_RADII_M, run_sweep)
-from dcnlp_planner.core.problem import (COLLISION_MODELS, DERIVATIVE_MODES, NLP_SOLVERS, SCHEMES,
-                                        InterceptRequest, PlannerConfig, Sphere, TargetRelease)
+from dcnlp_planner.core.problem import (CATCH_MODES, COLLISION_MODELS, DEFAULT_CLEARANCE_M,
+                                        DERIVATIVE_MODES, InterceptRequest, NLP_SOLVERS,
+                                        PlannerConfig, SCHEMES, Sphere, TargetRelease)
 
 LOG = logging.getLogger("dcnlp_planner")
 #: The NLP solver of ``dcnlp solve``'s global strategy with obstacles (and of
@@ -96,8 +97,9 @@ def _add_formulation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--collision", choices=COLLISION_MODELS, default=None,
                    help="obstacle model: links (default) or points (the paper's eq. 8)")
     p.add_argument("--segments", type=positive_int, default=100, help="n (default 100)")
-    p.add_argument("--clearance", type=finite_float, default=0.0,
-                   help="extra margin kept from every sphere, m (default 0)")
+    p.add_argument("--clearance", type=finite_float, default=None,
+                   help=f"margin kept from every sphere, m (default {DEFAULT_CLEARANCE_M:g}, "
+                   "the node's; 0 with --paper and for sweep, the paper's)")
     p.add_argument("--paper", action="store_true",
                    help="the paper's own formulation: --scheme euler --collision points")
     p.add_argument("--tol", type=finite_float, default=1e-8, help="IPOPT tolerance")
@@ -114,11 +116,41 @@ def _add_formulation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
-def _config_from(args: argparse.Namespace, max_obstacles: int) -> PlannerConfig:
+def _add_catch_options(p: argparse.ArgumentParser) -> None:
+    """``--catch`` and its settings, of the commands that plan catches (solve, track, ...)."""
+    p.add_argument("--catch", choices=CATCH_MODES, default=None, dest="catch_mode",
+                   help="soft (default: the end effector moves with the ball at the catch, "
+                   "then carries it to rest) or intercept (the paper's: position only)")
+    p.add_argument("--catch-speed", type=finite_float, default=0.2, metavar="M_S",
+                   help="a soft catch's largest relative speed of end effector and ball, m/s "
+                   "(default 0.2; the plan matches them)")
+    p.add_argument("--ball-mass", type=finite_float, default=0.057, metavar="KG",
+                   help="the ball carried to rest after a soft catch, kg (default 0.057)")
+    p.add_argument("--stop-time", type=finite_float, default=0.6, metavar="S",
+                   help="the stop after a soft catch, s (default 0.6)")
+
+
+def _catch_from(args: argparse.Namespace, paper: bool = False):
+    """Return the catch settings of the options (``paper``: the paper's intercept by default)."""
+    from dcnlp_planner.core.stop import CatchSettings
+    mode = args.catch_mode or ("intercept" if paper else "soft")
+    return CatchSettings(mode=mode, catch_speed_m_s=args.catch_speed,
+                         ball_mass_kg=args.ball_mass, stop_time_s=args.stop_time)
+
+
+def _clearance(args: argparse.Namespace, paper: bool) -> float:
+    """``--clearance``, by default the node's, or for the paper's reproduction the paper's 0."""
+    return args.clearance if args.clearance is not None else (
+        0.0 if paper else DEFAULT_CLEARANCE_M)
+
+
+def _config_from(args: argparse.Namespace, max_obstacles: int,
+                 paper: bool | None = None) -> PlannerConfig:
     scheme = args.scheme or (PAPER_FORMULATION["scheme"] if args.paper else "hermite-simpson")
     collision = args.collision or (PAPER_FORMULATION["collision"] if args.paper else "links")
+    clearance = _clearance(args, args.paper if paper is None else paper)
     return PlannerConfig(segments=args.segments, scheme=scheme, collision=collision,
-                         max_obstacles=max_obstacles, clearance_m=args.clearance, tol=args.tol,
+                         max_obstacles=max_obstacles, clearance_m=clearance, tol=args.tol,
                          derivatives=args.derivatives, nlp_solver=args.nlp_solver or "ipopt",
                          torque_limit_nm=args.torque_limit,
                          velocity_limit_rad_s=args.velocity_limit)
@@ -140,6 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--start", nargs=6, type=finite_float, default=[0.0] * 6,
                        metavar="S", help="start state th1 w1 th2 w2 th3 w3 (rad, rad/s)")
     _add_formulation_options(solve)
+    _add_catch_options(solve)
     solve.add_argument("--starts", type=positive_int_or_one, default=1, metavar="K",
                        help="solve from K diverse initial guesses, keep the best and list "
                             "the distinct local minima")
@@ -210,7 +243,13 @@ def build_parser() -> argparse.ArgumentParser:
     catch.add_argument("--distribution", default="mixed",
                        help="throw distribution: mixed (default), lobs or paper")
     catch.add_argument("--catch-radius", type=finite_float, default=0.02,
-                       help="caught within this distance of the ball, m (default 0.02)")
+                       help="the intercept score: met within this distance of the ball, m "
+                       "(default 0.02)")
+    _add_catch_options(catch)
+    catch.add_argument("--obstacle", nargs=4, type=finite_float, action="append", default=[],
+                       metavar=("X", "Y", "Z", "R"),
+                       help="a sphere in the cell (a MuJoCo geom) and the planner's "
+                       "static_obstacles, m (repeatable)")
     catch.add_argument("--planner-param", "-p", action="append", default=[],
                        metavar="NAME:=VALUE",
                        help="a planner_node parameter, as after -p (repeatable), e.g. "
@@ -248,10 +287,10 @@ def build_parser() -> argparse.ArgumentParser:
                                         "given, at least 1; the node's default is 4)")
     cmap.add_argument("--obstacle", nargs=4, type=finite_float, action="append", default=[],
                       metavar=("X", "Y", "Z", "R"), help="sphere obstacle, m (repeatable)")
-    cmap.add_argument("--clearance", type=finite_float, default=0.0, metavar="M",
-                      help="margin kept from every sphere, m (default 0, as 'dcnlp solve'; "
-                           "the node keeps 0.02, so map with --clearance 0.02 for its "
-                           "solution_library when it has spheres)")
+    cmap.add_argument("--clearance", type=finite_float, default=DEFAULT_CLEARANCE_M,
+                      metavar="M", help=f"margin kept from every sphere, m (default "
+                      f"{DEFAULT_CLEARANCE_M:g}, the node's and 'dcnlp solve''s)")
+    _add_catch_options(cmap)
     cmap.add_argument("--start", nargs=6, type=finite_float, default=None, metavar="S",
                       help="the arm's start state th1 w1 th2 w2 th3 w3 (rad, rad/s)")
     cmap.add_argument("--velocity", nargs=3, type=finite_float, action="append", default=None,
@@ -279,8 +318,9 @@ def build_parser() -> argparse.ArgumentParser:
     quality.add_argument("--jobs", type=positive_int_or_one, default=2,
                          help="worker processes of the reference (default 2)")
     quality.add_argument("--segments", type=positive_int, default=100, help="n (default 100)")
-    quality.add_argument("--clearance", type=finite_float, default=0.02,
-                         help="margin kept from every sphere, m (default 0.02, the node's)")
+    quality.add_argument("--clearance", type=finite_float, default=DEFAULT_CLEARANCE_M,
+                         help=f"margin kept from every sphere, m (default "
+                         f"{DEFAULT_CLEARANCE_M:g}, the node's)")
     quality.add_argument("--budget", type=finite_float, default=None, metavar="S",
                          help="time budget of the global strategy's fallback, s (default: "
                               "none; a budget makes the answer depend on the machine's speed)")
@@ -304,20 +344,31 @@ def _write_json(directory: str, name: str, doc: dict) -> None:
     (out / name).write_text(json.dumps(doc, indent=1))
 
 
-def _summary(sol) -> str:
-    lines = [f"status: {sol.status} ({sol.message})",
-             f"scheme: {sol.scheme}, n = {sol.segments}, collision: {sol.collision}"]
+def _summary(sol, plan, model) -> str:
+    lines = [f"status: {plan.status} ({plan.message})",
+             f"catch: {plan.mode}; scheme: {sol.scheme}, n = {sol.segments}, collision: "
+             f"{sol.collision}"]
     if sol.succeeded:
         qf = np.degrees(sol.q[-1])
         lines += [
-            f"t_f = {sol.tf_s:.4f} s, J = {sol.cost:.4f}",
+            f"t_f = {sol.tf_s:.4f} s, J = {plan.cost:.4f}" + (
+                f" (approach {sol.cost:.4f} + stop {plan.stop.cost:.4f})" if plan.stop
+                else ""),
             f"final angles: ({qf[0]:.2f}, {qf[1]:.2f}, {qf[2]:.2f}) deg",
             f"intercept point: {np.round(sol.intercept_point_m, 4).tolist()} m",
             f"open-loop intercept error: {sol.intercept_error_m * 1e3:.4f} mm",
             f"solve time: {sol.solve_time_s * 1e3:.1f} ms, {sol.iterations} iterations",
         ]
-        if sol.clearances_m:
-            lines.append(f"min clearance: {sol.min_clearance_m:.4f} m")
+        if plan.stop is not None:
+            lines += [
+                f"relative speed at the catch: {sol.executed_relative_speed_m_s:.4f} m/s "
+                f"(executed open loop; planned {sol.catch_relative_speed_m_s:.2g})",
+                f"stop: {plan.stop.status}, to rest at t_f + {plan.stop.tf_s:.3f} s carrying "
+                f"the ball, end rate {plan.stop.intercept_error_m:.2g} rad/s, solved in "
+                f"{plan.stop.solve_time_s * 1e3:.1f} ms"]
+        least, phase = plan.clearance(model)
+        if phase is not None:
+            lines.append(f"min clearance: {least:.4f} m ({phase})")
     return "\n".join(lines)
 
 
@@ -327,7 +378,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     obstacles = tuple(Sphere(tuple(o[:3]), o[3]) for o in args.obstacle)
     request = InterceptRequest(TargetRelease(tuple(args.release), tuple(args.velocity)),
                                obstacles, tuple(args.start))
-    config = _config_from(args, max_obstacles=max(1, len(obstacles)))
+    catch = _catch_from(args, paper=args.paper)
+    config = catch.approach_config(_config_from(args, max_obstacles=max(1, len(obstacles))))
     if args.nlp_solver is None and obstacles and args.strategy == "global" and args.starts <= 1:
         # The strategy's candidates by our SQP (IPOPT where it gives up) reached the
         # best-known J on 25 of 30 generated scenarios, by IPOPT on 22, in the same time.
@@ -375,7 +427,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
         sol, minima = result.best, list(result.minima)
     else:
         sol = planner.solve(request)
-    doc = sol.to_dict()
+    from dcnlp_planner.core.stop import plan_catch, StopPlanner
+    stops = StopPlanner(config, planner.model, catch) if catch.mode == "soft" else None
+    plan = plan_catch(planner, sol, catch, stops, result.plans if result is not None else ())
+    sol = plan.approach
+    doc = plan.to_dict(planner.model)
     doc["strategy"] = result.to_dict() if result is not None else {
         "name": "multistart" if args.starts > 1 else "single"}
     if minima is not None:
@@ -386,7 +442,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(doc))
     else:
-        print(_summary(sol))
+        print(_summary(sol, plan, planner.model))
         if result is not None:
             print(f"global strategy: {len(result.candidates)} candidates in "
                   f"{result.seconds:.2f} s" + (f" (budget {result.budget_s:g} s)"
@@ -403,13 +459,14 @@ def cmd_solve(args: argparse.Namespace) -> int:
         _write_json(args.out, "solution.json", doc)
     if args.plot and sol.succeeded:
         from dcnlp_planner.tools import plots
-        for path in plots.plot_solution(sol, planner.model, args.plot):
+        for path in plots.plot_solution(sol, planner.model, args.plot, plan.stop):
             LOG.info("wrote %s", path)
-    return 0 if sol.succeeded or (args.accept_inaccurate and sol.converged) else 1
+    return 0 if plan.succeeded or (args.accept_inaccurate and plan.converged) else 1
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    config = _config_from(args, max_obstacles=1)
+    # Table 2 is the paper's problem: its intercept, and its margin (none) unless given.
+    config = _config_from(args, max_obstacles=1, paper=True)
     started = time.perf_counter()
 
     def progress(done: int, total: int, case) -> None:
@@ -474,7 +531,7 @@ def cmd_map(args: argparse.Namespace) -> int:
             axes[axis] = (values[0], values[1], int(count))
     spec = mapping.spec_from(args.quick, args.segments, obstacles, args.start,
                              args.max_obstacles, velocities=args.velocity, axes=axes,
-                             clearance_m=args.clearance)
+                             clearance_m=args.clearance, terminal=_catch_from(args).terminal)
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers
     if not args.verbose:
         # Dask logs every worker's start and stop at INFO, and sets its level on import.
@@ -658,8 +715,12 @@ def cmd_catch_bench(args: argparse.Namespace) -> int:
         print(f"dcnlp catch-bench: error: {problem}", file=sys.stderr)
         return 2
     # The cell's own checks, before a planner process is started for nothing.
+    from dcnlp_planner.core.problem import Sphere
+    spheres = tuple(Sphere(tuple(o[:3]), o[3]) for o in args.obstacle)
     CellSettings(tracker_rate_hz=args.rate, noise_m=args.noise, latency_s=args.latency,
-                 catch_radius_m=args.catch_radius, outlier_rate=args.outliers)
+                 catch_radius_m=args.catch_radius, outlier_rate=args.outliers,
+                 obstacles=spheres)
+    _catch_from(args)
     from dcnlp_planner.tools import catch_bench
     return catch_bench.main(args)
 

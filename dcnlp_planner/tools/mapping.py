@@ -49,8 +49,8 @@ from dcnlp_planner.core.library import FORMAT_VERSION, STATUSES, write_map
 from dcnlp_planner.core.model import ArmModel, ArmParameters, STANDARD_GRAVITY_M_S2
 from dcnlp_planner.core.solver import InterceptPlanner, rank
 from dcnlp_planner.core.strategy import screening_planner, solve_global
-from dcnlp_planner.core.problem import (arm_clearances, InterceptRequest, PlannerConfig,
-                                        reach_window, Sphere, TargetRelease)
+from dcnlp_planner.core.problem import (arm_clearances, DEFAULT_CLEARANCE_M, InterceptRequest,
+                                        PlannerConfig, reach_window, Sphere, TargetRelease)
 from dcnlp_planner.errors import (ConfigurationError, MapFileError, ObstacleConflictError,
                                   UnreachableTargetError)
 
@@ -135,10 +135,12 @@ QUICK_GRID = MapGrid(x_m=_axis(0.6, 1.8, 4), y_m=_axis(-0.6, 0.6, 4), z_m=_axis(
                      velocities_m_s=THROW_VELOCITIES_M_S[:2])
 
 #: The planner a map is computed with: the CLI's ``solve`` structure (n = 100, one obstacle
-#: slot). Its solves stop on their iteration cap (500), not on CPU time: a CPU-time cap made
-#: one of 1,980 points "infeasible" on a loaded machine and "catchable" on an idle one
+#: slot, soft catches, the node's clearance). Its solves stop on their iteration cap (500),
+#: not on CPU time: a CPU-time cap made one of 1,980 points "infeasible" on a loaded
+#: machine and "catchable" on an idle one
 #: (4.4 s against 4.8 s), and a map must not depend on the load. 60 s is a safety net only.
-MAP_CONFIG = PlannerConfig(max_obstacles=1, max_cpu_time_s=60.0)
+MAP_CONFIG = PlannerConfig(max_obstacles=1, max_cpu_time_s=60.0, terminal="soft",
+                           clearance_m=DEFAULT_CLEARANCE_M)
 
 
 @dataclass(frozen=True)
@@ -463,12 +465,15 @@ def spec_from(quick: bool, segments: int | None = None,
               obstacles: Sequence[Sphere] = (), start_state: Sequence[float] | None = None,
               max_obstacles: int | None = None,
               velocities: Sequence[Sequence[float]] | None = None,
-              axes: dict | None = None, clearance_m: float = 0.0) -> MapSpec:
+              axes: dict | None = None, clearance_m: float = DEFAULT_CLEARANCE_M,
+              terminal: str = "soft") -> MapSpec:
     """Return the spec of ``dcnlp map``'s options.
 
     ``axes`` maps "x", "y", "z" to (start, stop, count) and replaces that axis of the grid;
     ``velocities`` replaces its set of release velocities; ``clearance_m`` is the margin
-    its plans keep from every sphere (a node's library needs the node's ``clearance_m``).
+    its plans keep from every sphere (a node's library needs the node's ``clearance_m``);
+    ``terminal`` what its catches meet ("soft": the ball's position and velocity, the
+    node's default; "intercept": its position).
     """
     grid = QUICK_GRID if quick else DEFAULT_GRID
     changes = {f"{k}_m": _axis(*v) for k, v in (axes or {}).items()}
@@ -476,7 +481,7 @@ def spec_from(quick: bool, segments: int | None = None,
         changes["velocities_m_s"] = tuple(tuple(float(c) for c in v) for v in velocities)
     grid = replace(grid, obstacles=tuple(obstacles), **changes,
                    start_state=tuple(start_state) if start_state is not None else grid.start_state)
-    config = replace(MAP_CONFIG, clearance_m=clearance_m)
+    config = replace(MAP_CONFIG, clearance_m=clearance_m, terminal=terminal)
     if segments is not None:
         config = replace(config, segments=segments)
     slots = max(1, len(obstacles)) if max_obstacles is None else max_obstacles

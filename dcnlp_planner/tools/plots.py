@@ -58,8 +58,12 @@ def _set_equal_3d(ax) -> None:
     ax.set_zlim3d(mid[2] - half, mid[2] + half)
 
 
-def plot_solution(sol, model: ArmModel, out_dir, name: str = "plan") -> list[Path]:
-    """Freeze-frames (as the paper's Fig. 2) and joint angles/torques against time."""
+def plot_solution(sol, model: ArmModel, out_dir, stop=None, name: str = "plan") -> list[Path]:
+    """Freeze-frames (as the paper's Fig. 2) and joint angles/torques against time.
+
+    With a soft catch's ``stop`` (its plan, :mod:`dcnlp_planner.core.stop`) the stop is drawn
+    after the catch, and one more figure shows the end effector's and the ball's speeds.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -72,6 +76,12 @@ def plot_solution(sol, model: ArmModel, out_dir, name: str = "plan") -> list[Pat
                 label="arm (t = 0 ... t_f)" if i == 0 else None)
     trace = model.end_effectors(sol.q)
     ax.plot(*trace.T, "k--", lw=1, label="end-effector trace")
+    if stop is not None:
+        for i, k in enumerate(np.linspace(0, stop.segments, 4).round().astype(int)[1:]):
+            arm = _arm_polyline(model, stop.q[k])
+            ax.plot(*arm.T, "-o", color=plt.cm.autumn(i / 3), ms=3, lw=1.5,
+                    label="stop, carrying the ball" if i == 0 else None)
+        ax.plot(*model.end_effectors(stop.q).T, "r--", lw=1)
     ball = sol.request.release.position_at(sol.t_s, sol.request.gravity_m_s2)
     ax.plot(*ball.T, ":", color="tab:orange", lw=2, label="ball")
     ax.scatter(*sol.intercept_point_m, color="tab:orange", s=40, label="intercept")
@@ -89,9 +99,16 @@ def plot_solution(sol, model: ArmModel, out_dir, name: str = "plan") -> list[Pat
     plt.close(fig)
 
     fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    t_all, q_all, tau_all = sol.t_s, sol.q, sol.tau
+    if stop is not None:
+        t_all = np.concatenate([sol.t_s, sol.tf_s + stop.t_s[1:]])
+        q_all = np.vstack([sol.q, stop.q[1:]])
+        tau_all = np.vstack([sol.tau, stop.tau])
+        for a in axes:
+            a.axvline(sol.tf_s, color="k", ls=":", lw=1)
     for j in range(3):
-        axes[0].plot(sol.t_s, np.degrees(sol.q[:, j]), label=JOINTS[j])
-        axes[1].step(sol.t_s[:-1], sol.tau[:, j], where="post", label=f"tau{j + 1}")
+        axes[0].plot(t_all, np.degrees(q_all[:, j]), label=JOINTS[j])
+        axes[1].step(t_all[:-1], tau_all[:, j], where="post", label=f"tau{j + 1}")
     axes[0].set_ylabel("joint angle (deg)")
     axes[1].set_ylabel("torque (N m)")
     axes[1].set_xlabel("time (s)")
@@ -116,7 +133,36 @@ def plot_solution(sol, model: ArmModel, out_dir, name: str = "plan") -> list[Pat
     paths.append(out / f"{name}_costates.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
+    if stop is not None:
+        paths.append(_plot_speeds(sol, stop, model, out / f"{name}_catch.png"))
     return paths
+
+
+def _plot_speeds(sol, stop, model: ArmModel, path: Path) -> Path:
+    """Draw the end effector's speed and the ball's up to the catch, then in the stop."""
+    g = sol.request.gravity_m_s2
+    tip = np.linalg.norm(model.tip_velocities(sol.q, sol.qd), axis=1)
+    ball_v = sol.request.release.velocity_at(sol.t_s, g)
+    rel = np.linalg.norm(model.tip_velocities(sol.q, sol.qd) - ball_v, axis=1)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(sol.t_s, tip, color="tab:blue", label="end effector")
+    ax.plot(sol.t_s, np.linalg.norm(ball_v, axis=1), ":", color="tab:orange", lw=2,
+            label="ball (falling)")
+    ax.plot(sol.t_s, rel, color="tab:green", label="end effector relative to the ball")
+    held = np.linalg.norm(model.tip_velocities(stop.q, stop.qd), axis=1)
+    ax.plot(sol.tf_s + stop.t_s, held, color="tab:red", label="end effector with the ball")
+    ax.axvline(sol.tf_s, color="k", ls=":", lw=1)
+    ax.set_xlabel("time (s); dotted line: the catch")
+    ax.set_ylabel("speed (m/s)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"Soft catch: {sol.executed_relative_speed_m_s * 1e3:.2f} mm/s relative at "
+                 f"t_f = {sol.tf_s:.3f} s, then to rest in {stop.tf_s:.2f} s\nJ = "
+                 f"{sol.cost:.2f} + {stop.cost:.2f} ({_tag(sol)})", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def plot_sweep(cases: Sequence, out_dir, config) -> list[Path]:
