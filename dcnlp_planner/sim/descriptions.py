@@ -123,7 +123,10 @@ def mjcf(params: ArmParameters | None = None, gravity_m_s2: float = STANDARD_GRA
         f'<inertial pos="0 0 0" mass="{mass!r}" diaginertia="{inertia!r} {inertia!r} '
         f'{inertia!r}"/><geom type="sphere" size="{radius!r}" mass="0" {_BALL} '
         'rgba="0.9 0.8 0.1 1"/></body></worldbody>'
-        '<equality><weld name="grip" body1="link3" body2="ball" active="false"/></equality>'
+        # A gripper's compliance: it takes the ball's last relative speed over some 50 ms,
+        # not in the 2 ms of MuJoCo's stiff default (11-15 N for 0.4 m/s, measured).
+        '<equality><weld name="grip" body1="link3" body2="ball" active="false" '
+        'solref="0.05 1"/></equality>'
         f'<actuator>{motors}</actuator></mujoco>')
 
 
