@@ -38,7 +38,9 @@
     outlier_window_s: 0.03           # estimates off the ball's track ignored this long (s); 0 = none
     fusion_window_s: 0.5             # fuse one ball's estimates this far back; 0 = plan each as sent
     joint_state_max_age_s: 0.05      # fresher joint_states correct a plan's start state
-    hold_mode: gravity               # last effort command: gravity compensation | zero
+    hold_mode: feedback              # after the last planned command: feedback (gravity compensation + a PD around the final posture, on joint_states) | gravity | zero
+    hold.kp_nm_rad: 40.0             # the feedback hold's stiffness (N m / rad)
+    hold.kd_nm_s_rad: 10.0           # ... and damping (N m s / rad)
     braking.enabled: true            # intercept mode: plan a stop after the intercept (stock JTC accepts a trajectory ending at rest)
     braking.duration_s: 0.4          # intercept mode: its length (s)
     braking.segments: 20             # (start-up) segments of the stop NLP after a catch, soft or intercept

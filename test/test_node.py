@@ -285,12 +285,15 @@ def test_parameters_are_validated(ros):
     node, _ = ros
     bad = [Parameter("hold_mode", value="float"), Parameter("joint_names", value=["a", "b"]),
            Parameter("segments", value=80), Parameter("clearance_m", value=-1.0),
-           Parameter("tf_min_s", value=5.0), Parameter("static_obstacles", value=[1.0, 2.0])]
+           Parameter("tf_min_s", value=5.0), Parameter("static_obstacles", value=[1.0, 2.0]),
+           Parameter("catch_speed_m_s", value=-0.1), Parameter("stop_time_s", value=0.0),
+           Parameter("hold.kp_nm_rad", value=-1.0), Parameter("catch_mode", value="gentle")]
     for p in bad:
         result = node.set_parameters([p])[0]
         assert not result.successful, p.name
         assert result.reason
-    assert node.get_parameter("hold_mode").value == "gravity"
+    assert node.get_parameter("hold_mode").value == "feedback"
+    assert node.get_parameter("catch_speed_m_s").value == pytest.approx(0.2)
     ok = node.set_parameters([Parameter("clearance_m", value=0.03)])[0]
     assert ok.successful
     node.set_parameters([Parameter("clearance_m", value=0.02)])

@@ -36,7 +36,10 @@ from dcnlp_planner.core.compiled import BufferedFunction
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.verification import held_torque_step
 
-HOLD_MODES = ("gravity", "zero")
+#: The last command: gravity compensation at the final posture (held as it is, open loop),
+#: that and a joint-space PD around the final posture on every joint_states after the plan
+#: ("feedback": the supervisor's hold_torque), or zero.
+HOLD_MODES = ("feedback", "gravity", "zero")
 
 
 @dataclass(frozen=True)
@@ -108,7 +111,7 @@ def command_schedule(model: ArmModel, sol, hold_mode: str = "gravity",
         times.append(sol.tf_s + braking.t_s[:-1])
         torques.append(braking.tau)
         end_q, end_qd, end_t = braking.q[-1], braking.qd[-1], sol.tf_s + braking.t_s[-1]
-    if hold_mode == "gravity":
+    if hold_mode in ("gravity", "feedback"):
         hold = model.evaluate("gravity", np.asarray(end_q, dtype=float),
                               sol.request.gravity_m_s2)[0][:, 0]
     else:

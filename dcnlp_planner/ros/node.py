@@ -39,6 +39,7 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
@@ -64,6 +65,9 @@ from msg_adapters import conversions as conv
 #: at 30-60 Hz), and building and sending them cost 0.5 ms of each 100 Hz update (measured
 #: at n = 30). Full plans and head starts always send theirs.
 MARKER_PERIOD_S = 0.1
+
+#: The feedback hold sends a command that differs from its last by more than this (N m).
+HOLD_DEADBAND_NM = 1e-3
 
 #: Niceness of the solver thread, above the node's other threads: the torque stream must
 #: go out on time, and a solve that takes a millisecond longer costs less. Measured in the
@@ -140,6 +144,7 @@ class PlannerNode(Node):
         self._start_recording()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._streamer = TorqueStreamer(self._publish_effort, self._now_ns)
+        self._held: np.ndarray | None = None  # the feedback hold's last command
         self._worker = threading.Thread(target=self._work, name="dcnlp-solver", daemon=True)
         self._worker.start()
         for message in self._pending_errors:
@@ -321,6 +326,14 @@ class PlannerNode(Node):
             self._throttled_error("joint_states", f"joint_states ignored: {err}")
             return
         self.supervisor.on_joint_state(measured)
+        hold = self.supervisor.hold_torque(measured)
+        if hold is not None and self._streamer.idle:
+            # The feedback hold, once the stream has sent its last command; a command that
+            # changes by less than HOLD_DEADBAND_NM is not sent again.
+            last = self._held
+            if last is None or float(np.max(np.abs(hold - last))) > HOLD_DEADBAND_NM:
+                self._held = hold
+                self._publish_effort(hold)
 
     def _throttled_error(self, key: str, message: str, period_s: float = 1.0) -> None:
         now = self._now_ns()
@@ -422,6 +435,7 @@ class PlannerNode(Node):
             self._record("~/plan_start", conv.solver_start(sol.initial))
         self.pub_traj.publish(traj)
         self._record("joint_trajectory", traj)
+        self._held = None  # the feedback hold starts again after this plan's stream
         self._streamer.start(plan.schedule, start_ns)
 
     def _publish_markers(self, plan: Plan, params: dict) -> None:

@@ -144,8 +144,16 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("max_intercept_error_m", 0.01, desc(
             "largest open-loop miss of a plan that is still sent (m)",
             floating_point_range=_float_range(1e-6, 10.0))),
-        ("hold_mode", "gravity", desc(
-            "last effort command: gravity (compensation at the final state) or zero")),
+        ("hold_mode", "feedback", desc(
+            "after the last planned command: feedback (gravity compensation at the final "
+            "posture plus a joint-space PD around it, on every joint_states), gravity (that "
+            "compensation alone, held open loop) or zero")),
+        ("hold.kp_nm_rad", 40.0, desc(
+            "the feedback hold's stiffness (N m / rad)",
+            floating_point_range=_float_range(0.0, 1e5))),
+        ("hold.kd_nm_s_rad", 10.0, desc(
+            "the feedback hold's damping (N m s / rad)",
+            floating_point_range=_float_range(0.0, 1e5))),
         ("braking.enabled", True, desc(
             "intercept mode: plan a stop after the intercept (around the spheres) so the "
             "trajectory ends at rest")),
@@ -293,7 +301,8 @@ def supervisor_settings(values: Mapping[str, object], obstacles) -> SupervisorSe
         fusion_window_s=values["fusion_window_s"],
         max_intercept_error_m=values["max_intercept_error_m"],
         start_from=values["start_from"], home_position=tuple(values["home_position"]),
-        hold_mode=values["hold_mode"], braking_enabled=values["braking.enabled"],
+        hold_mode=values["hold_mode"], hold_kp=values["hold.kp_nm_rad"],
+        hold_kd=values["hold.kd_nm_s_rad"], braking_enabled=values["braking.enabled"],
         braking_duration_s=values["braking.duration_s"],
         braking_segments=values["braking.segments"], head_start=values["head_start"],
         head_start_latency_s=values["head_start_latency_s"], catch_mode=values["catch_mode"],

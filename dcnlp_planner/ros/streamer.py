@@ -49,6 +49,12 @@ class TorqueStreamer:
         self._thread = threading.Thread(target=self._run, name="dcnlp-effort", daemon=True)
         self._thread.start()
 
+    @property
+    def idle(self) -> bool:
+        """Whether every command of the streams given has gone out."""
+        with self._cv:
+            return not self._events
+
     def start(self, schedule, start_ns: int) -> None:
         # The supervisor's state predictor models this very stream: one definition of it.
         stream = TorqueStream.of(schedule, start_ns)

@@ -90,7 +90,11 @@ def run_loop(throws: list[Throw], planner: InterceptPlanner,
             stamp, q, qd, _ = out["joint_states"][-1]
             state = np.empty(6)
             state[0::2], state[1::2] = q, qd
-            sup.on_joint_state(JointMeasurement(int(round(stamp * 1e9)), tuple(state)))
+            measured = JointMeasurement(int(round(stamp * 1e9)), tuple(state))
+            sup.on_joint_state(measured)
+            hold = sup.hold_torque(measured)
+            if hold is not None and not pending:  # the feedback hold, after the stream
+                cell.command(hold, stamp + transport_s)
         if not sup.has_work():
             clock["base_ns"] += int(IDLE_STEP_S * 1e9)
             continue

@@ -152,6 +152,10 @@ class CatchSupervisor:
         """Keep the newest measured joint state (older stamps are ignored)."""
         self.in_force.on_joint_state(measurement)
 
+    def hold_torque(self, measurement: JointMeasurement):
+        """Return the feedback hold's command for ``measurement`` (N m), or None for none."""
+        return self.in_force.hold_torque(measurement)
+
     # -- state -------------------------------------------------------------------------------
 
     @property

@@ -101,6 +101,9 @@ class SupervisorSettings:
     start_from: str = "last_plan"
     home_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     hold_mode: str = "gravity"
+    #: The feedback hold's gains (``hold_mode`` "feedback"): N m per rad, N m per rad/s.
+    hold_kp: float = 40.0
+    hold_kd: float = 10.0
     braking_enabled: bool = True
     #: With a solution library: a new ball's arm starts at once on the nearest mapped plan,
     #: and the ball's own plan is spliced into it (CatchSupervisor._head_start).

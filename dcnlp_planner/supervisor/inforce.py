@@ -75,6 +75,30 @@ class PlanInForce:
             if self.joints is None or measurement.stamp_ns >= self.joints.stamp_ns:
                 self.joints = measurement
 
+    def hold_torque(self, measurement: JointMeasurement) -> np.ndarray | None:
+        """Return the feedback hold's torque (N m) for ``measurement``, or None for none.
+
+        Once the plan in force has ended (its hold command is out), under ``hold_mode``
+        "feedback": its hold (gravity compensation at its final posture, with what the arm
+        carries) plus a joint-space PD that pulls the arm back to that posture, within the
+        torque limit. Why: the stop ends at rest only to a few hundredths of a rad/s, and an
+        arm held by gravity compensation alone swings on undamped, or falls off an unstable
+        posture (measured in the simulated cell: 0.5-2.6 rad/s a second after the catch).
+        """
+        cfg = self.settings
+        if cfg.hold_mode != "feedback":
+            return None
+        with self._lock:
+            plan = self.plan
+        if plan is None or measurement.stamp_ns < plan.start_ns + int(
+                plan.schedule.hold_time_s * 1e9):
+            return None
+        state = np.asarray(measurement.state, dtype=float)
+        tau = (plan.schedule.hold + cfg.hold_kp * (plan.schedule.end_q - state[0::2])
+               - cfg.hold_kd * state[1::2])
+        limit = self._limits().torque_limit_nm
+        return tau if limit is None else np.clip(tau, -limit, limit)
+
     def start_state(self, start_ns: int, in_force: Plan | None, joints: JointMeasurement | None,
                     update: bool) -> tuple[np.ndarray, str]:
         """Arm state (paper order) at ``start_ns`` and where it came from."""
@@ -109,9 +133,23 @@ class PlanInForce:
         return home, "home"
 
     def still_meets(self, plan: Plan, est: BallEstimate) -> tuple[bool, float]:
-        """Whether ``plan`` meets ``est``'s ball (the tolerance plus its sigmas); the miss (m)."""
-        miss, sigma = self.miss(plan.solution, plan.start_ns, est)
-        return miss <= self.meet_tolerance_m(sigma), miss
+        """Whether ``plan`` meets ``est``'s ball (the tolerance plus its sigmas); the miss (m).
+
+        A soft catch meets it only moving with it too: its end effector's speed relative to
+        the ball as ``est`` has it at the catch within ``catch_speed_m_s`` and its sigmas
+        (a plan kept that meets the ball's position at 3 m/s batted it away, measured).
+        """
+        sol = plan.solution
+        miss, sigma = self.miss(sol, plan.start_ns, est)
+        meets = miss <= self.meet_tolerance_m(sigma)
+        if meets and sol.terminal == "soft":
+            ahead_s = (plan.start_ns + int(round(sol.tf_s * 1e9)) - est.stamp_ns) * 1e-9
+            ball = est.release.velocity_at(ahead_s, self.settings.gravity_m_s2)
+            tip = self.model.tip_velocities(sol.q[-1], sol.qd[-1])[0]
+            meets = float(np.linalg.norm(tip - ball)) <= (
+                self._limits().catch_speed_m_s
+                + self.settings.gate_sigmas * (est.velocity_sigma_m_s or 0.0))
+        return meets, miss
 
     def meet_tolerance_m(self, sigma_m: float) -> float:
         """How far (m) a plan may miss an estimate's ball whose catch-time sigma is given."""

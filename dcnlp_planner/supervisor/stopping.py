@@ -39,7 +39,7 @@ from dcnlp_planner.supervisor.inforce import PlanInForce
 #: A stop is planned again at most this often (s), from joint_states newer than the last.
 STOP_UPDATE_PERIOD_S = 0.01
 #: No stop is planned again in its last this long (s): the hold takes over.
-MIN_STOP_LEFT_S = 0.08
+MIN_STOP_LEFT_S = 0.05
 
 
 def running_stop(plan: Plan | None) -> tuple[Solution, int] | None:
@@ -78,7 +78,8 @@ class StopUpdates:
         stop, start_ns = running
         now = self.clock_ns()
         end_ns = start_ns + int(stop.tf_s * 1e9)
-        return (start_ns <= joints.stamp_ns and now - self._last_ns >= STOP_UPDATE_PERIOD_S * 1e9
+        return (start_ns <= joints.stamp_ns
+                and now - self._last_ns >= STOP_UPDATE_PERIOD_S * 1e9
                 and (end_ns - now) * 1e-9 > MIN_STOP_LEFT_S + self.budget.budget_s("update"))
 
     def update(self, config) -> Outcome | None:
