@@ -39,6 +39,10 @@ from dcnlp_planner.supervisor.data import (BallEstimate, JointMeasurement, Outco
                                            SupervisorSettings)
 
 
+#: How far (rad, any joint) from its held posture the feedback hold still pulls the arm back.
+HOLD_REACH_RAD = 0.3
+
+
 class PlanInForce:
     """The plan in force, the torque stream it is part of, and the measured joint state.
 
@@ -62,6 +66,9 @@ class PlanInForce:
         self._carrying = (StatePredictor(stops.model)
                           if stops is not None and stops.model.params.payload_kg else None)
         self._stream: TorqueStream | None = None
+        # The posture the feedback hold holds, once it is not the plan's own (the plan it
+        # was taken for, joint angles rad, gravity compensation there N m).
+        self._anchor: tuple[Plan, np.ndarray, np.ndarray] | None = None
         self.counts = {"published": 0, "updates": 0, "full": 0, "head_starts": 0,
                        "refused": 0}
 
@@ -84,6 +91,10 @@ class PlanInForce:
         torque limit. Why: the stop ends at rest only to a few hundredths of a rad/s, and an
         arm held by gravity compensation alone swings on undamped, or falls off an unstable
         posture (measured in the simulated cell: 0.5-2.6 rad/s a second after the catch).
+
+        An arm found more than :data:`HOLD_REACH_RAD` from the held posture was moved by
+        something else (an operator, a homing motion, a collision): the hold then holds it
+        where it is now rather than drag it back across the cell.
         """
         cfg = self.settings
         if cfg.hold_mode != "feedback":
@@ -94,8 +105,15 @@ class PlanInForce:
                 plan.schedule.hold_time_s * 1e9):
             return None
         state = np.asarray(measurement.state, dtype=float)
-        tau = (plan.schedule.hold + cfg.hold_kp * (plan.schedule.end_q - state[0::2])
-               - cfg.hold_kd * state[1::2])
+        q, qd = state[0::2], state[1::2]
+        anchor = self._anchor if self._anchor is not None and self._anchor[0] is plan else None
+        target, hold = ((anchor[1], anchor[2]) if anchor is not None
+                        else (plan.schedule.end_q, plan.schedule.hold))
+        if np.max(np.abs(q - target)) > HOLD_REACH_RAD:
+            gravity = plan.solution.request.gravity_m_s2
+            target, hold = q.copy(), self.model.evaluate("gravity", q, gravity)[0][:, 0]
+            self._anchor = (plan, target, hold)
+        tau = hold + cfg.hold_kp * (target - q) - cfg.hold_kd * qd
         limit = self._limits().torque_limit_nm
         return tau if limit is None else np.clip(tau, -limit, limit)
 
