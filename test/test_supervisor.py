@@ -592,10 +592,21 @@ def test_a_ball_that_never_comes_within_reach_is_refused_three_times_then_counte
         sup.on_estimate(_estimate(seq, clock.now_ns, _seen_at(wide, T0, clock.now_ns), "far"))
         out = sup.step()
         assert out.kind == "refuse" and out.status == "rejected"
-    assert "its later estimates are counted, not planned" in out.message
+    assert "its later estimates are planned only once one comes within reach" in out.message
     clock.advance(0.01)
     sup.on_estimate(_estimate(3, clock.now_ns, _seen_at(wide, T0, clock.now_ns), "far"))
     assert sup.step() is None and sup.stats["dropped"] >= 1
+    # The same ball seen better: its track now comes within reach, and it is planned again
+    # (a short track's velocity is the noisiest, and cost a catchable lob in the cell).
+    toward = TargetRelease(wide.advanced(0.04).position_m, (-2.5, 0.0, 1.5))
+    outcome, seq, stamp = None, 4, clock.now_ns
+    while outcome is None or outcome.kind not in ("publish", "refuse"):
+        assert seq < 30, "the ball was never planned again"
+        clock.advance(0.01)
+        sup.on_estimate(_estimate(seq, clock.now_ns, _seen_at(toward, stamp, clock.now_ns),
+                                  "far"))
+        outcome, seq = sup.step(), seq + 1
+    assert outcome.kind == "publish", outcome.message
     # A ball the arm could reach but not in time is refused every time: a faster plan
     # (the budget walks down with each refusal) may still catch a later estimate.
     late = _supervisor(planner, clock, latency_budget_s=1.9)

@@ -254,7 +254,7 @@ def test_track_scores_update_latency_apart_from_a_balls_first_plan():
     # A refusal that says "planned" is not a plan (it has no t_f: this raised KeyError).
     diags.append((1.04, diagnostic("ERROR", "release 3 rejected: the ball's path never comes "
                                    "within the arm's reach (3 estimates in a row); its later "
-                                   "estimates are counted, not planned",
+                                   "estimates are planned only once one comes within reach",
                                    {"request_id": 3, "mode": "update"}, 0)))
     got = _score(TargetRelease((1.0, 0.5, 0.0)), t0_ns, 0, trajs, diags, sends, ArmModel())
     assert got["refusals"] == 1

@@ -220,7 +220,15 @@ class CatchSupervisor:
             if est.sequence != self._planned and self._planned >= 0:
                 self._counts["skipped"] += max(0, est.sequence - self._planned - 1)
             self._planned, self._retry = est.sequence, False
-            if target == self.track.lost:
+            lost = target == self.track.lost
+            recheck = lost and target == self.track.unreachable
+        if recheck and not self.decisions.never_reachable(est):
+            with self._lock:  # its path comes within reach after all: planned again
+                if self.track.lost == target:
+                    self.track.lost = self.track.unreachable = 0
+            lost = False
+        with self._lock:
+            if lost:
                 # A ball that was lost or is past its last splice: its estimates (this one
                 # and those it superseded since the last report) are counted, not planned.
                 if 0 <= self._unreported <= est.sequence:

@@ -60,7 +60,7 @@ IPOPT_RETRY_MIN_S = 0.15
 MAX_UPDATE_FAILURES = 3
 #: The least time (s) from a new ball's estimate to its head start's first command when
 #: Estimates in a row of a new ball whose path never comes within reach, after which its
-#: further estimates are counted, not planned.
+#: further estimates are checked for the reach alone, and planned once one is within it.
 MAX_NEVER_REACHABLE = 3
 
 
@@ -242,21 +242,23 @@ class PlanDecisions:
             if tracking:
                 return self._keep_unreachable_fallback(est, in_force, values)
             values["status"] = "rejected"
-            never = self._never_reachable(est)
+            never = self.never_reachable(est)
             with self._lock:
                 self.counts["refused"] += 1
                 self._never = self._never + 1 if never else 0
                 if self._never >= MAX_NEVER_REACHABLE:
                     # Its path misses the reach even from now: a tracker's next estimates
-                    # of it (100 a second) would each be refused with an ERROR.
-                    self.track.lost = target
+                    # of it (100 a second) would each be refused with an ERROR. They are
+                    # checked for the reach alone, as a track of a few estimates may
+                    # miss it where a longer one does not (measured: 1 catchable lob of 28).
+                    self.track.lost = self.track.unreachable = target
                 # Nothing is learned from a refusal, so forget the slowest sample.
                 self.budget.forget_slowest_full_locked()
             if self.track.lost == target:
                 return Outcome("refuse", "ERROR", "rejected", (
                     f"release {est.sequence} rejected: the ball's path never comes within the "
                     f"arm's reach ({MAX_NEVER_REACHABLE} estimates in a row); its later "
-                    "estimates are counted, not planned"), values)
+                    "estimates are planned only once one comes within reach"), values)
             return Outcome("refuse", "ERROR", "rejected", (
                 f"release {est.sequence} rejected: the ball is out of the arm's reach by the "
                 f"time a plan can start ({values['start_delay_s']:.3f} s after its estimate), "
@@ -286,7 +288,7 @@ class PlanDecisions:
             f"({'meeting' if meets else 'missing'} this estimate's ball by "
             f"{miss * 1e3:.1f} mm) and the next estimate tries an update again"), values)
 
-    def _never_reachable(self, est: BallEstimate) -> bool:
+    def never_reachable(self, est: BallEstimate) -> bool:
         """Whether the ball's path from ``est``'s stamp on misses the reach altogether."""
         cfg = self.planner.config
         try:

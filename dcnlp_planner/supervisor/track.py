@@ -47,6 +47,9 @@ class TargetTracker:
         self.target = 0            # serial of the current target (0: none yet)
         self.newest: BallEstimate | None = None
         self.lost = 0              # a target lost or past its catch: estimates dropped
+        # A lost target whose path missed the reach: its estimates are still checked, and
+        # planned again once one comes within reach (early ones are the noisiest).
+        self.unreachable = 0
         self._history = BallTrack(500)  # raw estimates of the ball
         self._outliers = 0  # estimates of the current ball ignored in a row
         self._outlier_since_ns: int | None = None  # the stamp of the first of them
