@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from dcnlp_planner.core.nlp import BALL_SLOT
+
 #: The first barrier parameter of a start inside a sphere or without multipliers (IPOPT's
 #: mu_init), and of a primal-dual start that clears every sphere (IPOPT's warm one here).
 MU0, MU0_WARM = 0.1, 1e-5
@@ -71,6 +73,15 @@ def to_boundary(value: np.ndarray, step: np.ndarray, share: float) -> float:
     return float(min(1.0, np.min(-share * value[falling] / step[falling])))
 
 
+def chosen_rows(slots: np.ndarray, obstacles: int, ball: bool) -> np.ndarray:
+    """Return which obstacle rows (by their ``slots``) a barrier holds.
+
+    The ``obstacles`` occupied sphere slots' rows, the gripper's, and with ``ball`` the
+    ball's (:meth:`InterceptNlp.obstacle_row_slots`).
+    """
+    return np.flatnonzero((slots < obstacles) & (ball | (slots != BALL_SLOT)))
+
+
 class ObstacleBarrier:
     """The barrier's slacks, multipliers and parameter over one solve.
 
@@ -81,9 +92,9 @@ class ObstacleBarrier:
     """
 
     def __init__(self, kernels, p: np.ndarray, obstacles: int, x: np.ndarray,
-                 lam: np.ndarray, dual: bool, tol: float) -> None:
+                 lam: np.ndarray, dual: bool, tol: float, ball: bool = True) -> None:
         self._g, self._p = kernels.gap_constraints, p
-        self.chosen = np.flatnonzero(kernels.obstacle_slots < obstacles)
+        self.chosen = chosen_rows(kernels.obstacle_slots, obstacles, ball)
         self.rows = kernels.obstacle_rows[self.chosen]
         self.on = self.rows.size > 0
         self.sig_all = np.zeros(kernels.obstacle_rows.size)
@@ -223,7 +234,7 @@ class SphereGrowth:
         self.p = np.array(p, dtype=float)
         # The barrier's rows, in its order (ObstacleBarrier picks them alike), so that
         # grow() takes the values it evaluated.
-        chosen = np.flatnonzero(kernels.obstacle_slots < obstacles)
+        chosen = chosen_rows(kernels.obstacle_slots, obstacles, True)
         self._rows = kernels.obstacle_rows[chosen]
         self._slot = kernels.obstacle_slots[chosen]
         self._at = np.asarray(radius_at)[:obstacles]

@@ -227,15 +227,26 @@ class CompiledNlp:
     cached: bool
 
 
+def stage_parameters(pm: ca.MX, n: int) -> ca.MX:
+    """Every stage's parameters from the NLP's ``pm``, one column a stage.
+
+    Gravity and the obstacle slots (``pm[12:]``), then the ball's release (``pm[6:12]``) and
+    the stage's index: a stage knows its time, and so where the ball is, by its column.
+    """
+    return ca.vertcat(ca.repmat(pm[12:], 1, n), ca.repmat(pm[6:12], 1, n),
+                      ca.DM(np.arange(n, dtype=float)).T)
+
+
 def build_compiled_nlp(stage: ca.Function, terminal: ca.Function, segments: int,
                        n_params: int, name: str) -> CompiledNlp:
     """Assemble the NLP of ``segments`` copies of ``stage`` plus start and end constraints.
 
     ``stage(v, ps) -> (g_k, f_k)`` with ``v`` the segment's 31-odd variables (layout in the
-    module docstring) and ``ps = p[12:]`` (gravity, obstacles); ``terminal(x_N, t_f, p) ->
-    c`` is the intercept constraint. The decision vector and constraint order are those of
-    :class:`InterceptPlanner`: stage-wise ``[x_k, u_k, z_k]``, then ``x_N``, ``t_f``;
-    constraints ``[x_0 - x_start, (g_0), ..., (g_{n-1}), c]``.
+    module docstring) and ``ps`` a stage's column of :func:`stage_parameters`;
+    ``terminal(x_N, t_f, p) -> c`` is the intercept constraint. The decision vector and
+    constraint order are those of :class:`InterceptPlanner`: stage-wise ``[x_k, u_k,
+    z_k]``, then ``x_N``, ``t_f``; constraints ``[x_0 - x_start, (g_0), ..., (g_{n-1}),
+    c]``.
     """
     n = segments
     n_v = stage.size1_in(0)
@@ -277,7 +288,7 @@ def build_compiled_nlp(stage: ca.Function, terminal: ca.Function, segments: int,
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", 6 + n * n_gs + lam_c.shape[0])
     big_v = ca.reshape(w[index.ravel(order="F").tolist()], n_v, n)
-    p_stage = pm[12:]
+    p_stage = stage_parameters(pm, n)
     w_end = w[end_index.tolist()]
     g_stages = ext[f"{name}_g"].map(n)(big_v, p_stage)
     g_all = ca.vertcat(w[0:6] - pm[0:6], ca.vec(g_stages), ext[f"{name}_end_g"](w_end, pm))

@@ -42,7 +42,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from dcnlp_planner.core.compiled import compile_functions, hessian_triplets, sparse_from_triplets
+from dcnlp_planner.core.compiled import (compile_functions, hessian_triplets, sparse_from_triplets,
+                                         stage_parameters)
 from dcnlp_planner.core.rti import build_newton_step, StageExpressions, StageLayout
 from dcnlp_planner.errors import ConfigurationError
 
@@ -70,19 +71,19 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
                           ) -> GapClosingNlp:
     """Assemble the gap-closing NLP from the planner's stage and terminal functions.
 
-    ``stage(x_k, u_k, z_k, x_next, h, g, obstacles) -> (eq, ineq)`` is the planner's segment
+    ``stage(x_k, u_k, z_k, x_next, h, g, obstacles, ball) -> (eq, ineq)`` is the planner's segment
     (the last 6 rows of ``eq`` the defect); ``terminal(x_N, t_f, p)`` its intercept residual.
     Raises :class:`ConfigurationError` for a transcription whose defect is not affine in
     ``x_{k+1}`` (explicit dynamics with trapezoidal or Hermite-Simpson).
     """
     n = segments
     n_z = stage.size1_in(2)
-    n_obs4 = stage.size1_in(6)
+    n_obs4, n_ball = stage.size1_in(6), stage.size1_in(7)
     x_k, u, z, x_next = (ca.SX.sym(s, k) for s, k in
                          (("x_k", 6), ("u", 3), ("z", n_z), ("x_next", 6)))
-    tf, ps = ca.SX.sym("tf"), ca.SX.sym("ps", 1 + n_obs4)
+    tf, ps = ca.SX.sym("tf"), ca.SX.sym("ps", 1 + n_obs4 + n_ball)
     h = tf / n
-    eq, ineq = stage(x_k, u, z, x_next, h, ps[0], ps[1:])
+    eq, ineq = stage(x_k, u, z, x_next, h, ps[0], ps[1:1 + n_obs4], ps[1 + n_obs4:])
     defect = eq[n_eq - 6:]
     a_mat = ca.jacobian(defect, x_next)
     nil = ca.SX.eye(6) - a_mat
@@ -90,7 +91,7 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
     if affine:
         probe = ca.Function("probe", [tf, x_k, u, z, ps], [ca.mtimes(nil, nil)])
         nil2 = probe(0.37, np.linspace(0.1, 0.6, 6), [0.3, -0.2, 0.1], np.linspace(-1, 1, n_z),
-                     np.linspace(0.0, 9.81, 1 + n_obs4))
+                     np.linspace(0.0, 9.81, 1 + n_obs4 + n_ball))
         affine = float(ca.mmax(ca.fabs(nil2))) == 0.0
     if not affine:
         raise ConfigurationError(
@@ -164,7 +165,7 @@ def build_gap_closing_nlp(stage: ca.Function, terminal: ca.Function, segments: i
     lam_g = ca.MX.sym("lam_g", n_g)
     big_v = ca.reshape(w[v_index.ravel(order="F").tolist()], n_v, n)
     nxt = ca.reshape(w[next_index.ravel(order="F").tolist()], 7, n)
-    p_stage = pm[12:]
+    p_stage = stage_parameters(pm, n)
     w_end = w[end_index.tolist()]
     f_all = ext[f"{name}_F"].map(n)(big_v, p_stage)
     path_all = ext[f"{name}_path"].map(n)(big_v, p_stage)

@@ -44,7 +44,7 @@ import numpy as np
 from dcnlp_planner.core.compiled import build_compiled_nlp
 from dcnlp_planner.core.gapclosing import build_gap_closing_nlp, GapClosingNlp
 from dcnlp_planner.core.model import ArmModel
-from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
+from dcnlp_planner.core.problem import CATCHER_LENGTH_M, InterceptRequest, PlannerConfig
 from dcnlp_planner.core.transcription import make_transcription
 from dcnlp_planner.errors import ConfigurationError
 
@@ -60,6 +60,10 @@ TERMINAL_ROWS = {"intercept": 3, "soft": 6, "rest": 3}
 #: Where the obstacle slots begin in ``p`` (after the start state, the ball's release
 #: position and velocity, and gravity); each slot is its centre (3) and its radius.
 OBSTACLE_PARAMETERS = 13
+#: A stage's ball input: the release position (3, m) and velocity (3, m/s), and k.
+BALL_STAGE_INPUTS = 7
+#: The obstacle slot of a stage's ball rows and of its gripper rows (no sphere's).
+BALL_SLOT, GRIP_SLOT = -2, -1
 
 
 @dataclass(frozen=True)
@@ -96,6 +100,9 @@ class InterceptNlp:
                                               and model.params.payload_kg > 0
                                               and cfg.dynamics == "implicit")
                                     else len(self.scheme_calls()))
+        #: Rows of each stage's inequality block that keep the links off the ball in flight
+        #: (``ball_clearance_m``), after its sphere rows: three a path state.
+        self.ball_rows_per_stage = 0
         stage = self.stage_function()
         n_z = stage.size1_in(2)
         self.n_z = n_z
@@ -139,6 +146,9 @@ class InterceptNlp:
         rates = (k + np.array([o + j for o in offsets for j in (1, 3, 5)])).ravel()
         self.rate_columns = np.concatenate([rates[3:],
                                             n * self.stage_size + np.array([1, 3, 5])])
+        #: The elbow's angle q_3 at every node and interior state after x_0 (fold bounds).
+        elbows = (k + np.array(offsets) + 4).ravel()
+        self.elbow_columns = np.concatenate([elbows[1:], [n * self.stage_size + 4]])
         terminal = self.terminal_function(n_p)
 
         self.derivatives = cfg.derivatives
@@ -186,6 +196,25 @@ class InterceptNlp:
                     terms.append(ca.dot(e, e) - r2)
         return terms
 
+    def ball_terms(self, x, t, ball, g) -> list:
+        """Squared distance minus squared clearance (m^2) of the ball at ``t`` from the links.
+
+        Links 1 and 2, and link 3 short of its catcher: the ball may come to the end
+        effector, never through the arm on its way there.
+        """
+        lengths = self.model.params.link_lengths_m
+        j2, j3, ee = self.model.fk(x[0::2])
+        centre = ball[0:3] + ball[3:6] * t + 0.5 * ca.vertcat(0, 0, -g) * t ** 2
+        short = 1.0 - CATCHER_LENGTH_M / lengths[2]
+        terms = []
+        for a, d, length in ((ca.SX.zeros(3), j2, lengths[0]), (j2, j3 - j2, lengths[1]),
+                             (j3, short * (ee - j3), short * lengths[2])):
+            # The link's length is fixed: no division by a decision variable.
+            s = ca.fmin(ca.fmax(ca.dot(centre - a, d) / length ** 2, 0.0), 1.0)
+            e = a + s * d - centre
+            terms.append(ca.dot(e, e) - self.config.ball_clearance_m ** 2)
+        return terms
+
     def scheme_calls(self) -> list[float]:
         """Return the fractions of a segment at which the scheme evaluates the dynamics."""
         calls: list[float] = []
@@ -214,6 +243,9 @@ class InterceptNlp:
         x_k, x_next, u = ca.SX.sym("x_k", 6), ca.SX.sym("x_next", 6), ca.SX.sym("u", 3)
         h, g = ca.SX.sym("h"), ca.SX.sym("g")
         obs = ca.SX.sym("obstacles", 4 * cfg.max_obstacles)
+        # The ball's release (position m, velocity m/s) and the stage's index k: its path
+        # states are at t = (k + fraction) h, where the ball is known.
+        ball = ca.SX.sym("ball", BALL_STAGE_INPUTS)
         z = ca.SX.sym("z", 6 * n_int + 3 * n_acc)
         interior = [z[6 * i:6 * i + 6] for i in range(n_int)]
         accels = [z[6 * n_int + 3 * j:6 * n_int + 3 * j + 3] for j in range(n_acc)]
@@ -233,6 +265,13 @@ class InterceptNlp:
         residuals = scheme.segment(f, x_k, interior, x_next, h)
         path_states = (interior if cfg.collision == "links" else []) + [x_next]
         ineq = [t for xp in path_states for t in self.obstacle_terms(xp, obs)]
+        if cfg.ball_rows:
+            fractions = (list(scheme.interior_fractions) if cfg.collision == "links"
+                         else []) + [1.0]
+            rows = [t for xp, fraction in zip(path_states, fractions)
+                    for t in self.ball_terms(xp, (ball[6] + fraction) * h, ball, g)]
+            self.ball_rows_per_stage = len(rows)
+            ineq += rows
         if self.grip_rows_per_stage:
             # What the gripper must hold: the ball's acceleration against gravity, at every
             # dynamics evaluation, as 1 - (m |a - g| / F)^2 >= 0 (scaled to one).
@@ -243,9 +282,10 @@ class InterceptNlp:
                 acc = ca.jtimes(vel, q, qd) + ca.jtimes(vel, qd, a) - ca.vertcat(0, 0, -g)
                 ineq.append(1.0 - ca.dot(acc, acc) / limit ** 2)
         eq = ca.vertcat(*id_residuals, *residuals)
-        return ca.Function("stage", [x_k, u, z, x_next, h, g, obs],
+        return ca.Function("stage", [x_k, u, z, x_next, h, g, obs, ball],
                            [eq, ca.vertcat(*ineq) if ineq else ca.SX(0, 1)],
-                           ["x_k", "u_k", "z_k", "x_next", "h", "g", "obstacles"], ["eq", "ineq"])
+                           ["x_k", "u_k", "z_k", "x_next", "h", "g", "obstacles", "ball"],
+                           ["eq", "ineq"])
 
     @property
     def structure_hash(self) -> str:
@@ -288,14 +328,16 @@ class InterceptNlp:
     def segment_function(self, stage: ca.Function) -> ca.Function:
         """``stage`` over one segment's variables ``v = (x_k, u_k, z_k, x_{k+1}, t_f)``.
 
-        Returns ``(v, [g, obstacles]) -> (residuals, the segment's cost)``, the form
+        Returns ``(v, [g, obstacles, ball]) -> (residuals, the segment's cost)``, the form
         :func:`build_compiled_nlp` differentiates.
         """
         n, size = self.config.segments, self.stage_size
         v = ca.SX.sym("v", size + 7)
-        ps = ca.SX.sym("ps", 1 + 4 * self.config.max_obstacles)
+        n_obs4 = 4 * self.config.max_obstacles
+        ps = ca.SX.sym("ps", 1 + n_obs4 + BALL_STAGE_INPUTS)
         u, tf = v[6:9], v[size + 6]
-        eq, ineq = stage(v[0:6], u, v[9:size], v[size:size + 6], tf / n, ps[0], ps[1:])
+        eq, ineq = stage(v[0:6], u, v[9:size], v[size:size + 6], tf / n, ps[0],
+                         ps[1:1 + n_obs4], ps[1 + n_obs4:])
         cost = 0.5 * tf / n * ca.dot(u, u)
         return ca.Function("segment", [v, ps], [ca.vertcat(eq, ineq), cost])
 
@@ -333,7 +375,8 @@ class InterceptNlp:
         cost = 0
         for k in range(n):
             w += [xs[k], us[k], zs[k]]
-            cons += list(stage(xs[k], us[k], zs[k], xs[k + 1], h, g, obs))
+            cons += list(stage(xs[k], us[k], zs[k], xs[k + 1], h, g, obs,
+                               ca.vertcat(params[6:12], k)))
             cost += 0.5 * h * ca.dot(us[k], us[k])
         w += [xs[n], tf]
         cons.append(terminal(xs[n], tf, params))
@@ -370,11 +413,17 @@ class InterceptNlp:
                          *request.release.velocity_m_s, request.gravity_m_s2, *slots])
 
     def bounds(self, tf_bounds: tuple[float, float], torque_limit_nm: float | None,
-               velocity_limit_rad_s: float | None) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds of ``w`` for one request: t_f window (s), torques (N m), joint rates (rad/s)."""
+               velocity_limit_rad_s: float | None,
+               elbow_rad: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of ``w`` for one request: t_f window, torques, joint rates, elbow angle.
+
+        In s, N m, rad/s and rad (:meth:`elbow_bounds`).
+        """
         lbw = np.full(self.n_w, -np.inf)
         ubw = np.full(self.n_w, np.inf)
         lbw[-1], ubw[-1] = tf_bounds
+        if elbow_rad is not None:
+            lbw[self.elbow_columns], ubw[self.elbow_columns] = elbow_rad
         if torque_limit_nm is not None:
             lbw[self.torque_columns] = -torque_limit_nm
             ubw[self.torque_columns] = torque_limit_nm
@@ -382,6 +431,25 @@ class InterceptNlp:
             lbw[self.rate_columns] = -velocity_limit_rad_s
             ubw[self.rate_columns] = velocity_limit_rad_s
         return lbw, ubw
+
+    def elbow_bounds(self, start_q3_rad: float) -> tuple[float, float] | None:
+        """Where (rad) the elbow may turn in a stop carrying the ball; None: anywhere.
+
+        Link 3 folds onto link 2 at q_3 = pi (mod 2 pi), and the end effector then lies on
+        links 1 and 2: the carried ball would be pressed against them. The ball's centre
+        keeps ``self_clearance_m`` from link 2's axis while the fold angle pi - |q_3|
+        stays above asin(self_clearance_m / l_3), so the elbow keeps to the open interval
+        around its start between two folds, by that angle. As a bound, unlike rows at
+        the path states, a plan cannot step over the fold between two of them.
+        """
+        clearance = self.config.self_clearance_m
+        if not clearance or self.config.terminal != "rest":
+            return None
+        margin = math.asin(min(1.0, clearance / self.model.params.link_lengths_m[2]))
+        centre = 2.0 * math.pi * round(start_q3_rad / (2.0 * math.pi))
+        low, high = centre - math.pi + margin, centre + math.pi - margin
+        # A start already inside the margin is let out, not made infeasible.
+        return min(low, start_q3_rad), max(high, start_q3_rad)
 
     def radius_parameters(self) -> np.ndarray:
         """Return where each slot's radius (with the clearance, m) lies in ``p``."""
@@ -394,10 +462,12 @@ class InterceptNlp:
         2, joint 3 and the end effector, or links 1-3), as :meth:`obstacle_terms` writes it.
         """
         slots = self.config.max_obstacles
-        # The gripper's rows, after the spheres', belong to no slot (-1): always kept.
+        # The ball's rows, after the spheres', and the gripper's belong to no slot
+        # (BALL_SLOT, GRIP_SLOT).
         return np.concatenate([np.tile(np.repeat(np.arange(slots), 3),
                                        self.path_points_per_stage),
-                               np.full(self.grip_rows_per_stage, -1)])
+                               np.full(self.ball_rows_per_stage, BALL_SLOT),
+                               np.full(self.grip_rows_per_stage, GRIP_SLOT)])
 
     @property
     def sphere_rows_per_stage(self) -> int:
@@ -423,18 +493,23 @@ class InterceptNlp:
         body = lam_g.size - 6 - end
         if body < 0 or body % n:
             return None
-        rows = body // n - self.n_eq
+        balls = self.ball_rows_per_stage
+        rows = body // n - self.n_eq - balls
         if rows < 0 or rows % (3 * pts):
             return None
         theirs = rows // (3 * pts)
         stages = lam_g[6:lam_g.size - end].reshape(n, -1)
-        # Each stage's obstacle block is ordered (path state, slot, body part).
-        obstacle = stages[:, self.n_eq:].reshape(n, pts, theirs, 3)
+        # Each stage's obstacle block is ordered (path state, slot, body part), then the
+        # ball's rows (the same in both).
+        spheres = stages[:, self.n_eq:self.n_eq + 3 * pts * theirs]
+        obstacle = spheres.reshape(n, pts, theirs, 3)
         mine = np.zeros((n, pts, slots, 3))
         shared = min(theirs, slots)
         mine[:, :, :shared] = obstacle[:, :, :shared]
         return np.concatenate([lam_g[:6], np.hstack([stages[:, :self.n_eq],
-                                                     mine.reshape(n, -1)]).ravel(),
+                                                     mine.reshape(n, -1),
+                                                     stages[:, stages.shape[1] - balls:]
+                                                     ]).ravel(),
                                lam_g[lam_g.size - end:]])
 
     def fit_start(self, start: WarmStart) -> WarmStart | None:

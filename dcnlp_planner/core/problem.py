@@ -141,6 +141,14 @@ def _require_number(name: str, value) -> None:
         raise ConfigurationError(f"{name} must be a number, got {value!r}")
 
 
+#: The catcher: the last this much (m) of link 3, where a caught ball sits; the rest of the
+#: link must keep off the ball in flight (:attr:`PlannerConfig.ball_clearance_m`).
+CATCHER_LENGTH_M = 0.1
+#: A soft catch's default ball clearance (m): a tennis ball's radius (0.0335 m), the links'
+#: (0.03 m, as the simulated cell builds them) and 1 cm.
+DEFAULT_BALL_CLEARANCE_M = 0.0735
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Structure of the NLP (fixed at build time) and solver settings.
@@ -214,6 +222,19 @@ class PlannerConfig:
     #: A stop carrying a payload: the largest force (N) its acceleration against gravity may
     #: ask of the gripper, at every dynamics evaluation; None: unbounded.
     grip_force_n: float | None = None
+    #: A stop carrying the ball: the least distance (m) of the end effector (the ball's
+    #: centre) from the axes of links 1 and 2: the ball's radius, the links' and a margin.
+    #: It bounds the elbow's angle (:meth:`InterceptNlp.elbow_bounds`), and the open-loop
+    #: check measures it. Without it a least-energy stop may fold link 3 onto the ball it
+    #: carries (measured in the simulated cell: 17-79 N on the gripper). None: unchecked.
+    self_clearance_m: float | None = None
+    #: A soft catch: the least distance (m) of the ball in flight, at every path state
+    #: before the catch, from links 1 and 2 and from link 3 short of its catcher
+    #: (:data:`CATCHER_LENGTH_M`): the ball's radius, the links' and a margin. Without it a
+    #: least-energy approach may sweep a link through the ball's path before meeting it
+    #: (9 % of the soft catches of a lob distribution, measured): a ball batted away.
+    #: None: unchecked; an intercept (the paper's problem) has none.
+    ball_clearance_m: float | None = DEFAULT_BALL_CLEARANCE_M
 
     def without_slots(self) -> PlannerConfig:
         """Return this config without obstacle slots: the twin NLP for when none is known.
@@ -244,6 +265,18 @@ class PlannerConfig:
             if not (math.isfinite(self.grip_force_n) and self.grip_force_n > 0):
                 raise ConfigurationError(f"grip_force_n must be a positive force (N) or None, "
                                          f"got {self.grip_force_n!r}")
+        if self.ball_clearance_m is not None:
+            _require_number("ball_clearance_m", self.ball_clearance_m)
+            if not (math.isfinite(self.ball_clearance_m)
+                    and 0 < self.ball_clearance_m < CATCHER_LENGTH_M):
+                raise ConfigurationError(
+                    f"ball_clearance_m must be a distance in (0, {CATCHER_LENGTH_M:g}) m (the "
+                    f"catcher's length) or None, got {self.ball_clearance_m!r}")
+        if self.self_clearance_m is not None:
+            _require_number("self_clearance_m", self.self_clearance_m)
+            if not (math.isfinite(self.self_clearance_m) and 0 < self.self_clearance_m < 1):
+                raise ConfigurationError(f"self_clearance_m must be a distance in (0, 1) m or "
+                                         f"None, got {self.self_clearance_m!r}")
         if self.plan_check not in PLAN_CHECKS:
             raise ConfigurationError(f"plan_check must be one of {PLAN_CHECKS}, got "
                                      f"{self.plan_check!r}")
@@ -310,11 +343,18 @@ class PlannerConfig:
                 f"max_cpu_time_s must be positive, got {self.max_cpu_time_s!r}")
 
     @property
+    def ball_rows(self) -> bool:
+        """Whether the NLP keeps the links off the ball in flight (a soft catch's)."""
+        return self.terminal == "soft" and self.ball_clearance_m is not None
+
+    @property
     def structure_key(self) -> tuple:
         """What fixes the NLP's sparsity: requests differing elsewhere share one build."""
         key = (self.segments, self.scheme, self.collision, self.max_obstacles, self.dynamics)
         if self.terminal == "rest" and self.grip_force_n:
             key += (f"grip{self.grip_force_n:g}",)
+        if self.ball_rows:
+            key += (f"ball{round(self.ball_clearance_m * 1e4):d}",)  # 0.1 mm, a C name
         # The paper's intercept keeps the key it always had (its cached libraries and maps).
         return key if self.terminal == "intercept" else key + (self.terminal,)
 
@@ -377,6 +417,45 @@ def arm_clearances_along(model: ArmModel, q_rows, spheres: Sequence[Sphere],
     nearest = a[:, :, None] + share[..., None] * seg[:, :, None]
     d = np.linalg.norm(nearest - centres[None, None], axis=-1).min(axis=1)     # (N, S)
     return d - radii
+
+
+def self_clearances_along(model: ArmModel, q_rows) -> np.ndarray:
+    """Distances (m, N x 2) of the end effector from the axes of links 1 and 2.
+
+    What a carried ball keeps from the arm's own links (:attr:`PlannerConfig.
+    self_clearance_m`), at the N configurations in rows ``q_rows``.
+    """
+    q_rows = np.asarray(q_rows, dtype=float).reshape(-1, 3)
+    pts = np.stack([p.T for p in model.evaluate("fk", q_rows.T)], axis=1)  # (N, 3, 3)
+    ee = pts[:, 2]
+    out = np.empty((q_rows.shape[0], 2))
+    for i, (a, b) in enumerate(((np.zeros_like(ee), pts[:, 0]), (pts[:, 0], pts[:, 1]))):
+        seg = b - a
+        share = np.clip(np.einsum("ni,ni->n", ee - a, seg)
+                        / np.maximum(np.einsum("ni,ni->n", seg, seg), 1e-300), 0.0, 1.0)
+        out[:, i] = np.linalg.norm(a + share[:, None] * seg - ee, axis=1)
+    return out
+
+
+def ball_clearances_along(model: ArmModel, q_rows, times_s, release: TargetRelease,
+                          gravity_m_s2: float) -> np.ndarray:
+    """Distances (m, N) of the ball in flight from the links at the N configurations.
+
+    The ball at ``times_s`` after ``release``; links 1 and 2, and link 3 short of its
+    catcher (:data:`CATCHER_LENGTH_M`), as :attr:`PlannerConfig.ball_clearance_m` keeps.
+    """
+    q_rows = np.asarray(q_rows, dtype=float).reshape(-1, 3)
+    pts = np.stack([p.T for p in model.evaluate("fk", q_rows.T)], axis=1)  # (N, 3, 3)
+    j2, j3, ee = pts[:, 0], pts[:, 1], pts[:, 2]
+    ball = release.position_at(np.asarray(times_s, dtype=float), gravity_m_s2)
+    short = 1.0 - CATCHER_LENGTH_M / model.params.link_lengths_m[2]
+    out = np.full(q_rows.shape[0], np.inf)
+    for a, b in ((np.zeros_like(j2), j2), (j2, j3), (j3, j3 + short * (ee - j3))):
+        seg = b - a
+        share = np.clip(np.einsum("ni,ni->n", ball - a, seg)
+                        / np.maximum(np.einsum("ni,ni->n", seg, seg), 1e-300), 0.0, 1.0)
+        out = np.minimum(out, np.linalg.norm(a + share[:, None] * seg - ball, axis=1))
+    return out
 
 
 def validate_request(model: ArmModel, config: PlannerConfig,

@@ -51,6 +51,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from dcnlp_planner.core.compiled import stage_parameters
+
 #: Weight of the end penalty (1/m^2 scale of the intercept rows): large enough that the end
 #: stage's Hessian is positive definite, small against 1/eps. It does not change the step.
 END_PENALTY = 1.0e3
@@ -234,7 +236,7 @@ def build_newton_step(e: StageExpressions, lay: StageLayout, n: int,
     n_eq = e.n_path_eq
     big_v = ca.reshape(w[lay.v_index.ravel(order="F").tolist()], n_v, n)
     nxt = ca.reshape(w[lay.next_index.ravel(order="F").tolist()], 7, n)
-    p_stage = pm[12:]
+    p_stage = stage_parameters(pm, n)
     lam_gaps = ca.reshape(lam_g[lay.gap_rows[0:6, :].ravel(order="F").tolist()], 6, n)
     lam_eqs = ca.reshape(lam_g[lay.path_rows[:n_eq, :].ravel(order="F").tolist()], n_eq, n)
     # The obstacle rows' multipliers are the caller's (-z of its barrier; zero for a step
@@ -361,7 +363,7 @@ def _to_gap_multipliers(e: StageExpressions, lay: StageLayout, n: int, w: ca.MX,
     lam_paths = ca.vertcat(body[:n_eq, :], body[n_eq + 6:, :])
     mus = body[n_eq:n_eq + 6, :]
     big_v = ca.reshape(w[lay.v_index.ravel(order="F").tolist()], n_v, n)
-    nus, dl_dtf = stage_fn.map(n)(big_v, pm[12:], mus, lam_paths[:n_eq, :])
+    nus, dl_dtf = stage_fn.map(n)(big_v, stage_parameters(pm, n), mus, lam_paths[:n_eq, :])
     # The t_f copies' rows: mu_j = mu_{j-1} + d l_j / d t_f, mu_{-1} = t_f's bound multiplier.
     tf_rows = lam_tf + ca.mtimes(dl_dtf, ca.DM(np.triu(np.ones((n, n)))))
     lam = ca.MX.zeros(lay.n_g)

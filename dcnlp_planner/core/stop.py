@@ -45,6 +45,14 @@ from dcnlp_planner.errors import ConfigurationError
 
 #: A tennis ball's mass (kg; the ITF's 56.0-59.4 g).
 TENNIS_BALL_KG = 0.057
+#: A tennis ball's radius (m).
+TENNIS_BALL_RADIUS_M = 0.0335
+#: The radius (m) of the arm's links, as the simulated cell builds them.
+LINK_RADIUS_M = 0.03
+#: What a carried ball keeps from links 1 and 2 beyond touching them (m).
+SELF_MARGIN_M = 0.02
+#: What the links keep from the ball in flight beyond touching it (m).
+BALL_MARGIN_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -66,13 +74,16 @@ class CatchSettings:
     #: The largest force (N) the stop may ask of the gripper that holds the ball: 80 % of
     #: the simulated cell's 10 N, for what the capture itself adds.
     grip_force_n: float = 8.0
+    #: The carried ball's radius (m): the stop keeps it this, the links' radius and a
+    #: margin off links 1 and 2 (:attr:`self_clearance_m`).
+    ball_radius_m: float = TENNIS_BALL_RADIUS_M
 
     def __post_init__(self) -> None:
         if self.mode not in CATCH_MODES:
             raise ConfigurationError(f"catch mode must be one of {CATCH_MODES}, got "
                                      f"{self.mode!r}")
         for name in ("catch_speed_m_s", "ball_mass_kg", "stop_time_s", "braking_s",
-                     "grip_force_n"):
+                     "grip_force_n", "ball_radius_m"):
             value = getattr(self, name)
             if (isinstance(value, bool) or not isinstance(value, (int, float))
                     or not math.isfinite(value) or value < 0):
@@ -101,9 +112,27 @@ class CatchSettings:
         """What the arm carries during the stop (kg): the ball, after a soft catch."""
         return self.ball_mass_kg if self.mode == "soft" else 0.0
 
+    @property
+    def self_clearance_m(self) -> float | None:
+        """How far (m) the stop keeps the end effector from links 1 and 2; None: no ball."""
+        if not self.payload_kg:
+            return None
+        return self.ball_radius_m + LINK_RADIUS_M + SELF_MARGIN_M
+
+    @property
+    def ball_clearance_m(self) -> float:
+        """How far (m) a soft approach keeps the links from the ball in flight."""
+        return ball_clearance_of(self.ball_radius_m)
+
     def approach_config(self, config: PlannerConfig) -> PlannerConfig:
-        """Return ``config`` with this mode's terminal and speed bound."""
-        return replace(config, terminal=self.terminal, catch_speed_m_s=self.catch_speed_m_s)
+        """Return ``config`` with this mode's terminal, speed bound and ball clearance."""
+        return replace(config, terminal=self.terminal, catch_speed_m_s=self.catch_speed_m_s,
+                       ball_clearance_m=self.ball_clearance_m)
+
+
+def ball_clearance_of(ball_radius_m: float) -> float:
+    """Return how far (m) the links keep from a ball of ``ball_radius_m`` in flight."""
+    return ball_radius_m + LINK_RADIUS_M + BALL_MARGIN_M
 
 
 class StopPlanner:
@@ -130,7 +159,8 @@ class StopPlanner:
         return replace(config, segments=self.settings.stop_segments, terminal="rest",
                        tf_min_s=min(config.tf_min_s, 0.5 * duration), tf_max_s=duration,
                        grip_force_n=(self.settings.grip_force_n if self.settings.payload_kg
-                                     else None))
+                                     else None),
+                       self_clearance_m=self.settings.self_clearance_m)
 
     def request(self, catch: Solution) -> InterceptRequest:
         """Return the stop's request: from ``catch``'s last state, around its spheres."""

@@ -32,7 +32,8 @@ from dcnlp_planner.core.execution import HOLD_MODES
 from dcnlp_planner.core.problem import (CATCH_MODES, COLLISION_MODELS, DEFAULT_CLEARANCE_M,
                                         DERIVATIVE_MODES, NLP_SOLVERS, PlannerConfig,
                                         PLAN_CHECKS, SCHEMES, UPDATE_SOLVERS)
-from dcnlp_planner.core.stop import CatchSettings, TENNIS_BALL_KG
+from dcnlp_planner.core.stop import (ball_clearance_of, CatchSettings, TENNIS_BALL_KG,
+                                     TENNIS_BALL_RADIUS_M)
 from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.supervisor.catch import SupervisorSettings
 from msg_adapters import conversions as conv
@@ -43,7 +44,7 @@ START_MODES = ("last_plan", "home")
 SHIPPED_MAP = "package://dcnlp_planner/maps/cell_map.npz"
 #: Parameters fixed at start-up: they shape the compiled NLP (or its IPOPT options).
 STRUCTURAL = ("segments", "scheme", "collision", "max_obstacles", "catch_mode", "ball_mass_kg",
-              "braking.segments", "solver.tol",
+              "ball_radius_m", "braking.segments", "solver.tol",
               "solver.max_iter", "solver.max_cpu_time_s", "solver.derivatives",
               "solver.nlp_solver", "solver.update_solver", "solver.update_iterations",
               "solver.obstacle_free_twin", "solver.plan_check",
@@ -86,6 +87,9 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("ball_mass_kg", TENNIS_BALL_KG, desc(
             "the ball carried to rest after a soft catch: a point mass at the end effector "
             "(kg)", True, floating_point_range=_float_range(0.0, 100.0))),
+        ("ball_radius_m", TENNIS_BALL_RADIUS_M, desc(
+            "the carried ball's radius (m): the stop keeps it off links 1 and 2 by this, the "
+            "links' radius and a margin", True, floating_point_range=_float_range(0.0, 1.0))),
         ("stop_time_s", 0.6, desc(
             "how long the stop after a soft catch takes (s)",
             floating_point_range=_float_range(0.01, 10.0))),
@@ -278,13 +282,15 @@ def planner_config(values: Mapping[str, object]) -> PlannerConfig:
         plan_check=values["solver.plan_check"],
         max_intercept_error_m=values["max_intercept_error_m"],
         terminal="soft" if values["catch_mode"] == "soft" else "intercept",
-        catch_speed_m_s=values["catch_speed_m_s"])
+        catch_speed_m_s=values["catch_speed_m_s"],
+        ball_clearance_m=ball_clearance_of(values["ball_radius_m"]))
 
 
 def catch_settings(values: Mapping[str, object]) -> CatchSettings:
     """Build the catch's settings (its stop NLP's, fixed at start-up) from the parameters."""
     return CatchSettings(mode=values["catch_mode"], catch_speed_m_s=values["catch_speed_m_s"],
                          ball_mass_kg=values["ball_mass_kg"], stop_time_s=values["stop_time_s"],
+                         ball_radius_m=values["ball_radius_m"],
                          braking_s=values["braking.duration_s"],
                          stop_segments=values["braking.segments"])
 

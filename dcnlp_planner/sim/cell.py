@@ -55,6 +55,7 @@ import numpy as np
 
 from dcnlp_planner.core.model import ArmParameters
 from dcnlp_planner.core.problem import Sphere
+from dcnlp_planner.core.stop import TENNIS_BALL_RADIUS_M
 from dcnlp_planner.errors import ConfigurationError
 from dcnlp_planner.sim.descriptions import mjcf
 from dcnlp_planner.sim.throws import Throw
@@ -97,7 +98,7 @@ class CellSettings:
     command_timeout_s: float = 0.5
     gravity_m_s2: float = 9.81
     #: The ball: a tennis ball's radius (m) and mass (kg).
-    ball_radius_m: float = 0.0335
+    ball_radius_m: float = TENNIS_BALL_RADIUS_M
     ball_mass_kg: float = 0.057
     #: The catcher closes on a ball whose centre is this near the end effector (m) ...
     capture_radius_m: float = 0.02
@@ -349,6 +350,18 @@ class ArmSimulator:
         rows = np.flatnonzero((d.efc_type[:d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
                               & (d.efc_id[:d.nefc] == 0))
         return float(np.linalg.norm(d.efc_force[rows[:3]])) if rows.size >= 3 else 0.0
+
+    def ball_touches(self) -> list[str]:
+        """Return the names of the bodies the ball touches now (links, "world" for a sphere)."""
+        d, m = self.data, self.model
+        names = []
+        for i in range(d.ncon):
+            c = d.contact[i]
+            bodies = (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2])
+            if self._ball in bodies:
+                other = bodies[1] if bodies[0] == self._ball else bodies[0]
+                names.append(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, other) or "world")
+        return sorted(set(names))
 
     def link_clearance(self) -> float:
         """Return the least distance (m) of the links from the spheres' surfaces now."""
@@ -613,6 +626,10 @@ class CellRun:
             speed = float(np.linalg.norm(sim.ball_velocity - sim.end_effector_velocity()))
             if gap < f.ball_miss_m:
                 f.ball_miss_m, f.relative_m_s = gap, speed
+            touched = [n for n in sim.ball_touches() if n.startswith("link")]
+            if touched and not f.grip:
+                f.grip = (f"the ball hit {', '.join(touched)} {rel:.3f} s after the release, "
+                          f"before any capture")
             if gap <= cfg.capture_radius_m:
                 if speed <= cfg.capture_speed_m_s:
                     sim.grip()
@@ -624,9 +641,11 @@ class CellRun:
         if sim.gripped:
             force = sim.grip_force()
             if force > cfg.grip_force_n:
+                touched = sim.ball_touches()
                 sim.let_go()
                 f.grip = (f"it slipped {rel - f.capture_s:.3f} s after the capture, pulled "
-                          f"with {force:.1f} N (more than grip_force_n = {cfg.grip_force_n:g})")
+                          f"with {force:.1f} N (more than grip_force_n = {cfg.grip_force_n:g})"
+                          + (f", pressed against {', '.join(touched)}" if touched else ""))
         if f.held is None and rel >= f.capture_s + cfg.hold_s:
             rate = float(np.max(np.abs(sim.qd)))
             f.held = sim.gripped and rate < cfg.rest_rate_rad_s

@@ -34,6 +34,7 @@ from __future__ import annotations
 from xml.sax.saxutils import quoteattr
 
 from dcnlp_planner.core.model import ArmParameters, STANDARD_GRAVITY_M_S2
+from dcnlp_planner.core.stop import LINK_RADIUS_M
 
 JOINT_NAMES = ("joint1", "joint2", "joint3")
 LINK_NAMES = ("link1", "link2", "link3")
@@ -85,7 +86,8 @@ def mjcf(params: ArmParameters | None = None, gravity_m_s2: float = STANDARD_GRA
             f'<joint name="{JOINT_NAMES[LINK_NAMES.index(name)]}" type="hinge" axis="{axis}"/>'
             f'<inertial pos="{com!r} 0 0" mass="{mass!r}" '
             f'diaginertia="{ROD_AXIS_INERTIA!r} {inertia!r} {inertia!r}"/>'
-            f'<geom type="capsule" fromto="0 0 0 {reach!r} 0 0" size="0.03" mass="0" '
+            f'<geom type="capsule" fromto="0 0 0 {reach!r} 0 0" size="{LINK_RADIUS_M!r}" '
+            f'mass="0" '
             f'{groups} rgba="0.3 0.5 0.8 1"/>'
             f'{inner}</body>')
 

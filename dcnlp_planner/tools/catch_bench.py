@@ -48,7 +48,9 @@ def _cell_parameters(args, summary_path: str) -> list:
               "tracker.rate_hz": float(args.rate), "tracker.noise_m": float(args.noise),
               "tracker.outlier_rate": float(args.outliers),
               "tracker.latency_s": float(args.latency), "summary_path": summary_path,
-              "catch_radius_m": float(args.catch_radius), "start_delay_s": 0.5}
+              "catch_radius_m": float(args.catch_radius), "start_delay_s": 0.5,
+              # The cell throws the ball the planner is told of.
+              "ball.mass_kg": float(args.ball_mass), "ball.radius_m": float(args.ball_radius)}
     if args.obstacle:  # an empty list would be typed a byte array
         values["obstacles"] = [float(v) for o in args.obstacle for v in o]
     return [Parameter(k, value=v) for k, v in values.items()]
@@ -63,7 +65,7 @@ def planner_parameters(args) -> list[str]:
     if getattr(args, "catch_mode", None):
         params.append(f"catch_mode:={args.catch_mode}")
     for name, option in (("catch_speed_m_s", "catch_speed"), ("ball_mass_kg", "ball_mass"),
-                         ("stop_time_s", "stop_time")):
+                         ("stop_time_s", "stop_time"), ("ball_radius_m", "ball_radius")):
         params.append(f"{name}:={float(getattr(args, option))!r}")
     if getattr(args, "obstacle", None):
         flat = ", ".join(repr(float(v)) for o in args.obstacle for v in o)

@@ -126,6 +126,9 @@ def _add_catch_options(p: argparse.ArgumentParser) -> None:
                    "(default 0.2; the plan matches them)")
     p.add_argument("--ball-mass", type=finite_float, default=0.057, metavar="KG",
                    help="the ball carried to rest after a soft catch, kg (default 0.057)")
+    p.add_argument("--ball-radius", type=finite_float, default=0.0335, metavar="M",
+                   help="the carried ball's radius, m (default 0.0335): the stop keeps it off "
+                   "links 1 and 2")
     p.add_argument("--stop-time", type=finite_float, default=0.6, metavar="S",
                    help="the stop after a soft catch, s (default 0.6)")
 
@@ -135,7 +138,8 @@ def _catch_from(args: argparse.Namespace, paper: bool = False):
     from dcnlp_planner.core.stop import CatchSettings
     mode = args.catch_mode or ("intercept" if paper else "soft")
     return CatchSettings(mode=mode, catch_speed_m_s=args.catch_speed,
-                         ball_mass_kg=args.ball_mass, stop_time_s=args.stop_time)
+                         ball_mass_kg=args.ball_mass, stop_time_s=args.stop_time,
+                         ball_radius_m=args.ball_radius)
 
 
 def _clearance(args: argparse.Namespace, paper: bool) -> float:

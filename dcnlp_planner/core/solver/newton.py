@@ -149,8 +149,10 @@ def run_newton(kernels: NewtonKernels, gap: GapClosingNlp, nlp: InterceptNlp,
     held = None if abs(lam_tf) <= inactive else (tf_lo if lam_tf < 0 else tf_hi)
     x = w0[gap.to_gap]
     (lam,) = to_gap(x, p, start.lam_g, lam_tf)
+    # A row inactive at the start (a sphere's, the ball's) is left out of the steps, and
+    # their result is checked against it.
     barrier = ObstacleBarrier(kernels, p, obstacles if sphere else 0, x, lam, True,
-                              cfg.tol)
+                              cfg.tol, ball=sphere)
     if sphere and not barrier.on:
         LOG.debug("no Newton update: the start has an active sphere in no occupied slot")
         return None

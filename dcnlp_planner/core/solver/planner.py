@@ -300,7 +300,8 @@ class InterceptPlanner:
             fatrop = False
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(tf_bounds, self.config.torque_limit_nm,
-                                   self.config.velocity_limit_rad_s)
+                                   self.config.velocity_limit_rad_s,
+                                   self.nlp.elbow_bounds(request.start_state[4]))
         w0 = np.clip(start.w, lbw, ubw)
         spent = 0.0
         if update:
@@ -399,7 +400,8 @@ class InterceptPlanner:
         bounds = validate_request(self.model, self.config, request)
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(bounds, self.config.torque_limit_nm,
-                                   self.config.velocity_limit_rad_s)
+                                   self.config.velocity_limit_rad_s,
+                                   self.nlp.elbow_bounds(request.start_state[4]))
         w0 = np.clip(start.w, lbw, ubw)
         run = (self._run_newton(w0, p, lbw, ubw, start, iterations,
                                 obstacles=len(request.obstacles))

@@ -30,7 +30,8 @@ import numpy as np
 
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
-from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
+from dcnlp_planner.core.problem import (ball_clearances_along, InterceptRequest,
+                                        PlannerConfig, self_clearances_along)
 from dcnlp_planner.core.solver.solution import Solution, STATUS_WORDS
 from dcnlp_planner.core.verification import min_clearance_along, OpenLoopSimulator
 
@@ -91,7 +92,7 @@ def verdict(nlp: InterceptNlp, model: ArmModel, cfg: PlannerConfig, request: Int
     if terminal == "soft":
         relative = _relative_speed(model, states[-1], ball_velocity)
     error, clearances = math.nan, tuple(math.inf for _ in request.obstacles)
-    path_error = math.nan
+    path_error, self_clear, ball_clear = math.nan, math.inf, math.inf
     if simulator is not None and np.all(np.isfinite(w)):
         sim = simulator.simulate(request.start_state, torques, tf, request.gravity_m_s2)
         end_state = sim.final_state
@@ -105,7 +106,14 @@ def verdict(nlp: InterceptNlp, model: ArmModel, cfg: PlannerConfig, request: Int
             model, sim.states, request.obstacles, cfg.collision))
         path_error = float(np.abs(sim.states[::simulator.samples, 0::2]
                                   - states[:, 0::2]).max())
-    missed = _missed(cfg, error, executed_relative)
+        if terminal == "rest" and cfg.self_clearance_m:
+            self_clear = float(self_clearances_along(model, sim.states[:, 0::2]).min())
+        if cfg.ball_rows:
+            times = np.linspace(0.0, tf, sim.states.shape[0])
+            ball_clear = float(ball_clearances_along(
+                model, sim.states[:, 0::2], times, request.release,
+                request.gravity_m_s2).min())
+    missed = _missed(cfg, error, executed_relative, self_clear, ball_clear)
     costates = np.array([lam_g[rows] for rows in nlp.defect_rows])
     obstacle_mult = obstacle_multipliers(nlp, cfg, lam_g, len(request.obstacles))
     # Each constraint is d^2 - r^2 >= 0 with r = R + clearance, so dJ/dR = 2 r sum(mu).
@@ -165,12 +173,22 @@ def _relative_speed(model: ArmModel, state: np.ndarray, ball_velocity: np.ndarra
     return float(np.linalg.norm(tip - ball_velocity))
 
 
-def _missed(cfg: PlannerConfig, error: float, relative: float) -> str:
+#: How much closer (m) than ``self_clearance_m`` (``ball_clearance_m``) an executed plan
+#: may bring the ball to the links: its bounds (rows) hold at the path states, the check
+#: samples between them.
+SELF_CLEARANCE_TOL_M = 0.005
+
+
+def _missed(cfg: PlannerConfig, error: float, relative: float,
+            self_clear: float = math.inf, ball_clear: float = math.inf) -> str:
     """Say what an executed plan does wrong ("" when it meets its terminal, or unchecked)."""
     if cfg.terminal == "rest":
         if error > cfg.rest_rate_rad_s:
             return (f"still move a joint at {error:.3g} rad/s at its end (more than "
                     f"{cfg.rest_rate_rad_s:g} rad/s)")
+        if cfg.self_clearance_m and self_clear < cfg.self_clearance_m - SELF_CLEARANCE_TOL_M:
+            return (f"bring the ball it carries within {self_clear:.3g} m of links 1-2 (less "
+                    f"than self_clearance_m = {cfg.self_clearance_m:g} m)")
         return ""
     if error > cfg.max_intercept_error_m:
         return (f"miss the ball by {error:.3g} m (more than max_intercept_error_m = "
@@ -178,6 +196,10 @@ def _missed(cfg: PlannerConfig, error: float, relative: float) -> str:
     if cfg.terminal == "soft" and relative > cfg.catch_speed_m_s:
         return (f"meet the ball at {relative:.3g} m/s relative speed (more than "
                 f"catch_speed_m_s = {cfg.catch_speed_m_s:g} m/s)")
+    if cfg.ball_rows and ball_clear < cfg.ball_clearance_m - SELF_CLEARANCE_TOL_M:
+        return (f"pass a link {ball_clear:.3g} m from the ball in flight, before the catch "
+                f"(less than ball_clearance_m = {cfg.ball_clearance_m:g} m): it would bat "
+                "the ball away")
     return ""
 
 
