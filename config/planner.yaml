@@ -13,7 +13,7 @@
     max_obstacles: 4                 # (start-up) sphere slots in the NLP
     solver.tol: 1.0e-8               # (start-up) IPOPT tolerance
     solver.max_iter: 200             # (start-up)
-    solver.max_cpu_time_s: 2.0       # (start-up)
+    solver.max_cpu_time_s: 0.3       # (start-up)
     solver.derivatives: compiled     # (start-up) compiled C cached on disk, or sx
     solver.nlp_solver: sqp           # (start-up) sqp | ipopt | fatrop (sqp, fatrop fall back to ipopt)
     solver.update_solver: newton     # (start-up) updates: newton (our Newton step; fatrop where it cannot) | fatrop (falls back to ipopt) | ipopt

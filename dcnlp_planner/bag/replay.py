@@ -174,10 +174,14 @@ def replay_offline(path) -> tuple[list[ReplayRow], object]:
                     solver = free
                 # As the node solved it: a mapped plan is a start with multipliers.
                 kind = values.get("start")
+                # A catch planned again with its joint rates bounded (its first stop failed).
+                bound = values.get("catch_rate_limit_rad_s")
+                extra = ({"catch_rate_rad_s": float(bound), "fallback": False}
+                         if bound is not None else {})
                 sol = solver.solve_from_start(request, last_start,
                                               warm=kind in ("warm", "library"),
                                               update=values.get("mode") == "update",
-                                              library=kind == "library")
+                                              library=kind == "library", **extra)
             else:
                 sol = planner.solve(request)
             row = _compare(rid, values, last_traj, sol)

@@ -414,14 +414,20 @@ class InterceptNlp:
 
     def bounds(self, tf_bounds: tuple[float, float], torque_limit_nm: float | None,
                velocity_limit_rad_s: float | None,
-               elbow_rad: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+               elbow_rad: tuple[float, float] | None = None,
+               catch_rate_rad_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of ``w`` for one request: t_f window, torques, joint rates, elbow angle.
 
-        In s, N m, rad/s and rad (:meth:`elbow_bounds`).
+        In s, N m, rad/s and rad (:meth:`elbow_bounds`); a soft catch's last node's rates
+        by ``catch_rate_rad_s`` too (:attr:`PlannerConfig.catch_rate_limit_rad_s`).
         """
         lbw = np.full(self.n_w, -np.inf)
         ubw = np.full(self.n_w, np.inf)
         lbw[-1], ubw[-1] = tf_bounds
+        catch_rate = catch_rate_rad_s
+        if catch_rate is not None and self.config.terminal == "soft":
+            last = self.n_w - 7 + np.array([1, 3, 5])
+            lbw[last], ubw[last] = -catch_rate, catch_rate
         if elbow_rad is not None:
             lbw[self.elbow_columns], ubw[self.elbow_columns] = elbow_rad
         if torque_limit_nm is not None:

@@ -147,6 +147,8 @@ CATCHER_LENGTH_M = 0.1
 #: A soft catch's default ball clearance (m): a tennis ball's radius (0.0335 m), the links'
 #: (0.03 m, as the simulated cell builds them) and 1 cm.
 DEFAULT_BALL_CLEARANCE_M = 0.0735
+#: A soft catch's default largest joint rate at the catch (rad/s).
+DEFAULT_CATCH_RATE_LIMIT_RAD_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -235,6 +237,15 @@ class PlannerConfig:
     #: (9 % of the soft catches of a lob distribution, measured): a ball batted away.
     #: None: unchecked; an intercept (the paper's problem) has none.
     ball_clearance_m: float | None = DEFAULT_BALL_CLEARANCE_M
+    #: A soft catch: the largest joint rate (rad/s) at the catch, a bound on the last node
+    #: (None: unbounded; an intercept has none). The stop after the catch carries the ball
+    #: to rest within ``stop_time_s``, off the elbow's fold and within the gripper's force;
+    #: least-energy catches that whipped a joint to 17-20 rad/s left no such stop (22 plans
+    #: refused in a 60-throw catch-bench run; bounded by 10 rad/s, 21 of those 22 had one).
+    #: Unbounded by default, since the bound slowed the common solve (p50 27 ms against 15
+    #: on 120 lobs) that it did not change: the supervisor and ``solve`` plan a catch again
+    #: with :attr:`CatchSettings.catch_rate_limit_rad_s` only when its stop fails.
+    catch_rate_limit_rad_s: float | None = None
 
     def without_slots(self) -> PlannerConfig:
         """Return this config without obstacle slots: the twin NLP for when none is known.
@@ -265,6 +276,12 @@ class PlannerConfig:
             if not (math.isfinite(self.grip_force_n) and self.grip_force_n > 0):
                 raise ConfigurationError(f"grip_force_n must be a positive force (N) or None, "
                                          f"got {self.grip_force_n!r}")
+        if self.catch_rate_limit_rad_s is not None:
+            _require_number("catch_rate_limit_rad_s", self.catch_rate_limit_rad_s)
+            if not (math.isfinite(self.catch_rate_limit_rad_s)
+                    and self.catch_rate_limit_rad_s > 0):
+                raise ConfigurationError(f"catch_rate_limit_rad_s must be a positive rate "
+                                         f"(rad/s) or None, got {self.catch_rate_limit_rad_s!r}")
         if self.ball_clearance_m is not None:
             _require_number("ball_clearance_m", self.ball_clearance_m)
             if not (math.isfinite(self.ball_clearance_m)

@@ -38,7 +38,8 @@ import numpy as np
 
 from dcnlp_planner.core.execution import BrakingPhase
 from dcnlp_planner.core.model import ArmModel
-from dcnlp_planner.core.problem import (CATCH_MODES, InterceptRequest, PlannerConfig,
+from dcnlp_planner.core.problem import (CATCH_MODES, DEFAULT_CATCH_RATE_LIMIT_RAD_S,
+                                        InterceptRequest, PlannerConfig,
                                         TargetRelease)
 from dcnlp_planner.core.solver import InterceptPlanner, rank, Solution
 from dcnlp_planner.errors import ConfigurationError
@@ -53,6 +54,11 @@ LINK_RADIUS_M = 0.03
 SELF_MARGIN_M = 0.02
 #: What the links keep from the ball in flight beyond touching it (m).
 BALL_MARGIN_M = 0.01
+#: A stop's IPOPT iterations and CPU time (s) at most. A cold stop converges in 10-20
+#: iterations (20-60 ms); one that does not is infeasible in the common case (a catch
+#: whose elbow spins too fast to stop short of its fold), and IPOPT's 200 iterations then
+#: held the node's solver 370 ms, measured, while the plan in force drifted uncorrected.
+STOP_MAX_ITER, STOP_MAX_CPU_S = 40, 0.08
 
 
 @dataclass(frozen=True)
@@ -77,20 +83,24 @@ class CatchSettings:
     #: The carried ball's radius (m): the stop keeps it this, the links' radius and a
     #: margin off links 1 and 2 (:attr:`self_clearance_m`).
     ball_radius_m: float = TENNIS_BALL_RADIUS_M
+    #: A soft catch's largest joint rate at the catch (rad/s) when its first plan's stop
+    #: fails: the catch is planned again within it (:attr:`PlannerConfig.
+    #: catch_rate_limit_rad_s`, :func:`plan_catch`).
+    catch_rate_limit_rad_s: float = DEFAULT_CATCH_RATE_LIMIT_RAD_S
 
     def __post_init__(self) -> None:
         if self.mode not in CATCH_MODES:
             raise ConfigurationError(f"catch mode must be one of {CATCH_MODES}, got "
                                      f"{self.mode!r}")
         for name in ("catch_speed_m_s", "ball_mass_kg", "stop_time_s", "braking_s",
-                     "grip_force_n", "ball_radius_m"):
+                     "grip_force_n", "ball_radius_m", "catch_rate_limit_rad_s"):
             value = getattr(self, name)
             if (isinstance(value, bool) or not isinstance(value, (int, float))
                     or not math.isfinite(value) or value < 0):
                 raise ConfigurationError(f"{name} must be a finite number >= 0, got {value!r}")
-        for name in ("stop_time_s", "braking_s", "grip_force_n"):
+        for name in ("stop_time_s", "braking_s", "grip_force_n", "catch_rate_limit_rad_s"):
             if not getattr(self, name) > 0:
-                raise ConfigurationError(f"{name} must be positive (s), got "
+                raise ConfigurationError(f"{name} must be positive, got "
                                          f"{getattr(self, name)!r}")
         if (isinstance(self.stop_segments, bool) or not isinstance(self.stop_segments, int)
                 or not 2 <= self.stop_segments <= 400):
@@ -157,6 +167,9 @@ class StopPlanner:
         """
         duration = self.settings.duration_s if duration_s is None else duration_s
         return replace(config, segments=self.settings.stop_segments, terminal="rest",
+                       max_iter=min(config.max_iter, STOP_MAX_ITER),
+                       warm_max_iter=min(config.warm_max_iter, STOP_MAX_ITER),
+                       max_cpu_time_s=min(config.max_cpu_time_s, STOP_MAX_CPU_S),
                        tf_min_s=min(config.tf_min_s, 0.5 * duration), tf_max_s=duration,
                        grip_force_n=(self.settings.grip_force_n if self.settings.payload_kg
                                      else None),
@@ -171,14 +184,15 @@ class StopPlanner:
                                 tuple(float(v) for v in state), req.gravity_m_s2)
 
     def plan(self, catch: Solution, config: PlannerConfig, previous: Solution | None = None,
-             duration_s: float | None = None) -> Solution:
+             duration_s: float | None = None, cold: bool = True) -> Solution:
         """Plan the stop after ``catch``, from ``previous`` (a stop of a catch near it) if given.
 
         ``config``: the approach's configuration now (its clearance and limits may change
         between requests); ``duration_s``: the stop's (s; default: the settings'). From
         ``previous`` the stop is an update (Newton steps or fatrop, checked by the
-        fixed-step RK4), and a full solve where that fails; without one, a full solve from
-        the cold guess.
+        fixed-step RK4), and a full solve where that fails (unless not ``cold``: an update
+        spliced into a flight has no time for one, 20-80 ms measured); without one, a full
+        solve from the cold guess.
         """
         self.planner.config = self.stop_config(config, duration_s)
         request = self.request(catch)
@@ -186,7 +200,7 @@ class StopPlanner:
                 and abs(previous.tf_s - self.planner.config.tf_max_s) < 1e-12):
             sol = self.planner.solve_from_start(request, previous.warm_start, warm=True,
                                                 update=True)
-            if sol.usable:
+            if sol.usable or not cold:
                 return sol
         return self.planner.solve(request, warm=False, library=False)
 
@@ -315,4 +329,16 @@ def plan_catch(planner: InterceptPlanner, approach: Solution, settings: CatchSet
     if not wholes:
         return CatchPlan(settings.mode, approach)
     solved = [w for w in wholes if w.succeeded]
+    if not solved:
+        # No stop after any: a catch whose joints spin too fast to stop is planned again
+        # with its rates bounded, as the node does (PlanDecisions._bounded_catch).
+        best = wholes[0].approach
+        limit = settings.catch_rate_limit_rad_s
+        if float(np.max(np.abs(best.qd[-1]))) > limit:
+            bounded = planner.solve_from_start(best.request, best.warm_start, warm=True,
+                                               fallback=False, catch_rate_rad_s=limit)
+            if bounded.succeeded:
+                whole = CatchPlan(settings.mode, bounded, stops.plan(bounded, planner.config))
+                if whole.succeeded:
+                    return whole
     return min(solved, key=lambda w: w.cost) if solved else wholes[0]

@@ -29,7 +29,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType)
 
 from dcnlp_planner.core.execution import HOLD_MODES
-from dcnlp_planner.core.problem import (CATCH_MODES, COLLISION_MODELS, DEFAULT_CLEARANCE_M,
+from dcnlp_planner.core.problem import (CATCH_MODES, COLLISION_MODELS,
+                                        DEFAULT_CATCH_RATE_LIMIT_RAD_S, DEFAULT_CLEARANCE_M,
                                         DERIVATIVE_MODES, NLP_SOLVERS, PlannerConfig,
                                         PLAN_CHECKS, SCHEMES, UPDATE_SOLVERS)
 from dcnlp_planner.core.stop import (ball_clearance_of, CatchSettings, TENNIS_BALL_KG,
@@ -90,6 +91,10 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("ball_radius_m", TENNIS_BALL_RADIUS_M, desc(
             "the carried ball's radius (m): the stop keeps it off links 1 and 2 by this, the "
             "links' radius and a margin", True, floating_point_range=_float_range(0.0, 1.0))),
+        ("catch_rate_limit_rad_s", DEFAULT_CATCH_RATE_LIMIT_RAD_S, desc(
+            "a soft catch whose stop fails is planned again with every joint rate at the "
+            "catch within this (rad/s), so that the stop can bring the arm and the ball to "
+            "rest", floating_point_range=_float_range(0.1, 1e3))),
         ("stop_time_s", 0.6, desc(
             "how long the stop after a soft catch takes (s)",
             floating_point_range=_float_range(0.01, 10.0))),
@@ -110,8 +115,10 @@ def declarations() -> list[tuple[str, object, ParameterDescriptor]]:
         ("solver.max_iter", 200, desc(
             "iteration limit of a full solve (IPOPT's; the SQP stops at 40 or this)", True,
             integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)])),
-        ("solver.max_cpu_time_s", 2.0, desc(
-            "CPU time limit (s) of a full solve's IPOPT, and of its SQP before IPOPT", True,
+        ("solver.max_cpu_time_s", 0.3, desc(
+            "CPU time limit (s) of a full solve's IPOPT, and of its SQP before IPOPT: a ball "
+            "in flight has no use for a longer one (failing solves of 0.4 s grew the latency "
+            "budget until the next balls were refused, measured)", True,
             floating_point_range=_float_range(0.001, 600.0))),
         ("solver.derivatives", "compiled", desc(
             f"derivative evaluation: {', '.join(DERIVATIVE_MODES)} (compiled C, cached "
@@ -291,6 +298,7 @@ def catch_settings(values: Mapping[str, object]) -> CatchSettings:
     return CatchSettings(mode=values["catch_mode"], catch_speed_m_s=values["catch_speed_m_s"],
                          ball_mass_kg=values["ball_mass_kg"], stop_time_s=values["stop_time_s"],
                          ball_radius_m=values["ball_radius_m"],
+                         catch_rate_limit_rad_s=values["catch_rate_limit_rad_s"],
                          braking_s=values["braking.duration_s"],
                          stop_segments=values["braking.segments"])
 

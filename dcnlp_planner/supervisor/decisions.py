@@ -39,6 +39,8 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Callable
 
+import numpy as np
+
 from dcnlp_planner.core.guess import shifted_guess
 from dcnlp_planner.core.problem import reach_window
 from dcnlp_planner.core.solver import InterceptPlanner, Solution
@@ -354,7 +356,41 @@ class PlanDecisions:
                 return Outcome("replan", "DEBUG", "replan", (
                     f"estimate {est.sequence}'s plan misses estimate {newest.sequence}'s ball "
                     f"by {miss * 1e3:.1f} mm; re-planning from it"), values)
-        return self.in_force.put(est, target, sol, start_ns, source, mode, values)
+        outcome = self.in_force.put(est, target, sol, start_ns, source, mode, values)
+        if outcome.status != "no_stop" or mode == "update":
+            return outcome  # an update has no time for it: the next estimate's may stop
+        bounded = self._bounded_catch(sol, mode)
+        if bounded is None:
+            return outcome
+        limit = self.in_force.stops.settings.catch_rate_limit_rad_s
+        values["catch_rate_limit_rad_s"] = limit  # the replay solves it so too
+        values["catch_rate_bounded"] = (
+            f"planned again with every joint rate at the catch within {limit:g} rad/s: the "
+            f"least-energy plan's stop failed ({outcome.message})")
+        late_ms = (self.clock_ns() - start_ns) * 1e-6
+        if late_ms > 0:
+            return self._late(est, mode, late_ms, attempts, values)
+        plan_values(est, bounded, start_ns, source, mode, attempts, values)
+        return self.in_force.put(est, target, bounded, start_ns, source, mode, values)
+
+    def _bounded_catch(self, sol: Solution, mode: str) -> Solution | None:
+        """Return ``sol`` planned again with its catch's joint rates bounded, or None.
+
+        For a soft catch whose stop failed from a joint spinning faster than
+        :attr:`CatchSettings.catch_rate_limit_rad_s` at the catch: from its own plan, under
+        an update's cap (an update) or the warm options. None where that does not apply or
+        is not usable.
+        """
+        stops = self.in_force.stops
+        if stops is None or sol.terminal != "soft":
+            return None
+        limit = stops.settings.catch_rate_limit_rad_s
+        if float(np.max(np.abs(sol.qd[-1]))) <= limit:
+            return None
+        bounded = self.planner_now().solve_from_start(
+            sol.request, sol.warm_start, warm=True, update=mode == "update", fallback=False,
+            catch_rate_rad_s=limit)
+        return bounded if bounded.usable else None
 
     def _late(self, est, mode: str, late_ms: float, attempts: int, values: dict) -> Outcome:
         retry = mode == "update" or attempts < MAX_PLAN_ATTEMPTS

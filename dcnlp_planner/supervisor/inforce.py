@@ -39,6 +39,9 @@ from dcnlp_planner.supervisor.data import (BallEstimate, JointMeasurement, Outco
                                            SupervisorSettings)
 
 
+#: An update's catch at least this far ahead (s) may plan its stop cold where the stop's
+#: update fails.
+COLD_STOP_MIN_LEAD_S = 0.25
 #: How far (rad, any joint) from its held posture the feedback hold still pulls the arm back.
 HOLD_REACH_RAD = 0.3
 
@@ -186,13 +189,15 @@ class PlanInForce:
                            ahead_s * (est.velocity_sigma_m_s or 0.0))
         return float(np.linalg.norm(self.model.end_effector(sol.q[-1]) - ball)), sigma
 
-    def schedule(self, sol: Solution, target: int | None = None
+    def schedule(self, sol: Solution, target: int | None = None, update: bool = False
                  ) -> tuple[BrakingPhase | None, CommandSchedule | None, str]:
         """Return ``sol``'s stop (None when braking is off), its command schedule, and why not.
 
         With a stop planner the stop is planned from ``sol``'s catch (from the stop of the
         plan in force, for the same ``target``); one that is not usable leaves no schedule
-        and says why. The hold after it holds the arm with what it carries.
+        and says why. The hold after it holds the arm with what it carries. An ``update``'s
+        stop within :data:`COLD_STOP_MIN_LEAD_S` of its catch is an update of the plan in
+        force's only.
         """
         cfg, model = self.settings, self.model
         soft = cfg.catch_mode == "soft"
@@ -206,8 +211,12 @@ class PlanInForce:
             plan = self.plan
         previous = (plan.braking.solution if plan is not None and plan.target == target
                     and plan.braking is not None else None)
+        # An update close to its catch has no time for a cold stop (20-80 ms measured, the
+        # flight's last corrections); further out, one that rescues the update is worth it
+        # (without it 63 updates of 1200 failed in the simulated cell, and 3 of 23 catches).
+        cold = not update or previous is None or sol.tf_s > COLD_STOP_MIN_LEAD_S
         stop = self.stops.plan(sol, self._limits(), previous,
-                               cfg.stop_time_s if soft else cfg.braking_duration_s)
+                               cfg.stop_time_s if soft else cfg.braking_duration_s, cold=cold)
         if not stop.usable:
             return None, None, (f"no clear way to stop after the catch ({stop.status}: "
                                 f"{stop.message})")
@@ -221,7 +230,7 @@ class PlanInForce:
         With ``deadline_ns``, a plan whose checks end after it is not put in force (a
         "replan" outcome): a head start must begin on time or not at all.
         """
-        brake, schedule, why = self.schedule(sol, target)
+        brake, schedule, why = self.schedule(sol, target, update=mode == "update")
         if schedule is None:
             self._count_refused()
             values["status"] = "no_stop"

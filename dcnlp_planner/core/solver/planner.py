@@ -261,7 +261,8 @@ class InterceptPlanner:
 
     def solve_from_start(self, request: InterceptRequest, start: WarmStart, *,
                          warm: bool, update: bool = False, fallback: bool = True,
-                         fatrop: bool = True, library: bool = False) -> Solution:
+                         fatrop: bool = True, library: bool = False,
+                         catch_rate_rad_s: float | None = None) -> Solution:
         """Solve from exactly ``start`` with the warm (or cold) solver options, no fallback.
 
         Given a plan's ``initial`` and ``warm_started``, this repeats its solve step for
@@ -271,7 +272,8 @@ class InterceptPlanner:
         when fatrop fails, solve again with IPOPT; without it, fatrop's failure is returned.
         ``fatrop=False``: IPOPT only, even for an update that fatrop would solve.
         ``library``: ``start`` is a mapped plan, as :meth:`solve` takes it (with ``warm``,
-        its multipliers start the SQP under ``nlp_solver: sqp``).
+        its multipliers start the SQP under ``nlp_solver: sqp``). ``catch_rate_rad_s``: a
+        soft catch's last node's joint rates bounded by this (rad/s), not the config's.
         """
         bounds = validate_request(self.model, self.config, request)
         fitted = self.nlp.fit_start(start)
@@ -281,14 +283,15 @@ class InterceptPlanner:
                 f"not fit this NLP ({self.nlp.n_w} and {self.nlp.n_g}): it was recorded with "
                 "another structure (segments, scheme or collision)")
         return replace(self._solve_from(request, bounds, fitted, warm, update, fallback,
-                                        fatrop, library=library),
+                                        fatrop, library=library, catch_rate=catch_rate_rad_s),
                        start="library" if library else "warm" if warm else "cold")
 
     def _solve_from(self, request: InterceptRequest, tf_bounds: tuple[float, float],
                     start: WarmStart, warm_started: bool, update: bool = False,
                     fallback: bool = True, fatrop: bool = True, solver=None,
                     newton: bool = False, library: bool = False,
-                    sqp_max_iter: int | None = None) -> Solution:
+                    sqp_max_iter: int | None = None,
+                    catch_rate: float | None = None) -> Solution:
         # Without multipliers a warm start is primal only: IPOPT's default barrier start.
         dual = warm_started and bool(np.any(start.lam_g) or np.any(start.lam_w))
         # A capped solver given is IPOPT's, by design (solve_capped).
@@ -301,7 +304,9 @@ class InterceptPlanner:
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(tf_bounds, self.config.torque_limit_nm,
                                    self.config.velocity_limit_rad_s,
-                                   self.nlp.elbow_bounds(request.start_state[4]))
+                                   self.nlp.elbow_bounds(request.start_state[4]),
+                                   catch_rate if catch_rate is not None
+                                   else self.config.catch_rate_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
         spent = 0.0
         if update:
@@ -401,7 +406,8 @@ class InterceptPlanner:
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(bounds, self.config.torque_limit_nm,
                                    self.config.velocity_limit_rad_s,
-                                   self.nlp.elbow_bounds(request.start_state[4]))
+                                   self.nlp.elbow_bounds(request.start_state[4]),
+                                   self.config.catch_rate_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
         run = (self._run_newton(w0, p, lbw, ubw, start, iterations,
                                 obstacles=len(request.obstacles))
