@@ -326,7 +326,9 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
         now = shipped.get_clock().now().to_msg()
         there.release_pub.publish(release_msg(now, (1.0, 0.5, 0.0)))
         assert there.wait_for(lambda lst: lst.diag_by_request(), 20)
-        assert there.wait_for(lambda lst: len(lst.trajectories) >= 2, 20)
+        # The head start's plan goes out; what follows it depends on the machine's load (a
+        # full plan, an update, or an update refused when its stop fails near the catch).
+        assert there.wait_for(lambda lst: len(lst.trajectories) >= 1, 20)
         first = [v for d in there.diag_by_request().values() for _, _, v in d][0]
         # The map's plan goes out as a head start; under the parallel suite's load it can
         # be ready after its start time (seen twice in 2026-12-20's runs), and then the

@@ -782,3 +782,42 @@ def test_fusing_uses_the_trackers_velocities_and_its_sigma_is_the_spread():
     assert spread["both"] < spread["positions"] / 4 and spread["both"] < spread["raw"]
     # The reported standard deviation is the one the errors show (150 samples: +-12 %).
     assert 0.75 < spread["both"] / sigmas[0] < 1.25 and np.allclose(sigmas, sigmas[0])
+
+
+def test_the_feedback_hold_pulls_the_arm_back_and_lets_go_of_one_moved_away(planner, clock):
+    """After the plan's last command: gravity compensation plus a PD around its posture.
+
+    Before the plan ends there is no hold command (the stream's own are in force). An arm a
+    little off the held posture is pulled back to it and damped; one more than
+    HOLD_REACH_RAD away (a cell's homing, an operator) is held where it is, damped only.
+    """
+    from dcnlp_planner.supervisor.inforce import HOLD_REACH_RAD
+    sup = _supervisor(planner, clock, hold_mode="feedback", latency_budget_s=0.05)
+    sup.on_estimate(_estimate(0, clock.now_ns, _seen_at(PAPER, clock.now_ns, clock.now_ns)))
+    out = sup.step()
+    assert out.kind == "publish", out.message
+    plan = out.plan
+    end_ns = plan.start_ns + int(plan.schedule.hold_time_s * 1e9)
+    end_q, hold = plan.schedule.end_q, plan.schedule.hold
+    during = JointMeasurement(end_ns - 1_000_000, tuple(np.zeros(6)))
+    assert sup.hold_torque(during) is None
+    cfg = sup.settings
+    off = np.array([0.02, -0.03, 0.01])
+    rates = np.array([0.1, 0.0, -0.2])
+    state = np.empty(6)
+    state[0::2], state[1::2] = end_q + off, rates
+    tau = sup.hold_torque(JointMeasurement(end_ns + 1_000_000, tuple(state)))
+    assert np.allclose(tau, hold - cfg.hold_kp * off - cfg.hold_kd * rates, atol=1e-9)
+    # Moved away: held where it is, by gravity compensation there and damping.
+    moved = end_q + np.array([0.0, HOLD_REACH_RAD + 0.2, 0.0])
+    state[0::2] = moved
+    tau = sup.hold_torque(JointMeasurement(end_ns + 2_000_000, tuple(state)))
+    gravity = planner.model.evaluate("gravity", moved, 9.81)[0][:, 0]
+    assert np.allclose(tau, gravity - cfg.hold_kd * rates, atol=1e-9)
+    # And it stays anchored there while the arm settles near it.
+    state[0::2], state[1::2] = moved + 0.01, 0.0
+    tau = sup.hold_torque(JointMeasurement(end_ns + 3_000_000, tuple(state)))
+    assert np.allclose(tau, gravity - cfg.hold_kp * 0.01, atol=1e-9)
+    # Other hold modes leave the last command as it is.
+    plain = _supervisor(planner, clock, hold_mode="gravity")
+    assert plain.hold_torque(JointMeasurement(end_ns + 1_000_000, tuple(state))) is None

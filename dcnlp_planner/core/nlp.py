@@ -438,7 +438,8 @@ class InterceptNlp:
             ubw[self.rate_columns] = velocity_limit_rad_s
         return lbw, ubw
 
-    def elbow_bounds(self, start_q3_rad: float) -> tuple[float, float] | None:
+    def elbow_bounds(self, start_q3_rad: float,
+                     clearance_m: float | None) -> tuple[float, float] | None:
         """Where (rad) the elbow may turn in a stop carrying the ball; None: anywhere.
 
         Link 3 folds onto link 2 at q_3 = pi (mod 2 pi), and the end effector then lies on
@@ -448,7 +449,7 @@ class InterceptNlp:
         around its start between two folds, by that angle. As a bound, unlike rows at
         the path states, a plan cannot step over the fold between two of them.
         """
-        clearance = self.config.self_clearance_m
+        clearance = clearance_m  # a stop's self_clearance_m
         if not clearance or self.config.terminal != "rest":
             return None
         margin = math.asin(min(1.0, clearance / self.model.params.link_lengths_m[2]))

@@ -54,11 +54,13 @@ LINK_RADIUS_M = 0.03
 SELF_MARGIN_M = 0.02
 #: What the links keep from the ball in flight beyond touching it (m).
 BALL_MARGIN_M = 0.01
-#: A stop's IPOPT iterations and CPU time (s) at most. A cold stop converges in 10-20
-#: iterations (20-60 ms); one that does not is infeasible in the common case (a catch
-#: whose elbow spins too fast to stop short of its fold), and IPOPT's 200 iterations then
-#: held the node's solver 370 ms, measured, while the plan in force drifted uncorrected.
-STOP_MAX_ITER, STOP_MAX_CPU_S = 40, 0.08
+#: A stop's IPOPT iterations and CPU time (s) at most. Cold from the shipped map's 171
+#: catches, stops converged in 38 iterations at the 90th percentile (18 ms median, 66 ms
+#: p90), and as many converged with 200 iterations as with 40; one that does not is
+#: infeasible in the common case (a catch whose elbow spins too fast to stop short of its
+#: fold), and IPOPT's 200 iterations then held the node's solver 370 ms, measured, while
+#: the plan in force drifted uncorrected. A margin for a loaded machine's CPU time.
+STOP_MAX_ITER, STOP_MAX_CPU_S = 60, 0.15
 
 
 @dataclass(frozen=True)
@@ -230,6 +232,9 @@ class CatchPlan:
     mode: str
     approach: Solution
     stop: Solution | None = None
+    #: Where the stop failed: the shortest of a few longer stops (s) that one is found for
+    #: (None: none tried, or none found).
+    stop_needs_s: float | None = None
 
     @property
     def status(self) -> str:
@@ -253,9 +258,12 @@ class CatchPlan:
         if self.stop.succeeded:
             return (f"{self.approach.message}; then to rest in {self.stop.tf_s:.3f} s with "
                     f"J = {self.stop.cost:.4f}")
+        needs = ("" if self.stop_needs_s is None else
+                 f"; a stop of {self.stop_needs_s:.2f} s brings the arm and the ball to rest "
+                 "within the limits: raise stop_time_s (--stop-time)")
         if self.stop.converged:
-            return f"the stop after the catch is not usable: {self.stop.message}"
-        return f"no clear way to stop after the catch: {self.stop.message}"
+            return f"the stop after the catch is not usable: {self.stop.message}{needs}"
+        return f"no clear way to stop after the catch: {self.stop.message}{needs}"
 
     @property
     def cost(self) -> float:
@@ -341,4 +349,27 @@ def plan_catch(planner: InterceptPlanner, approach: Solution, settings: CatchSet
                 whole = CatchPlan(settings.mode, bounded, stops.plan(bounded, planner.config))
                 if whole.succeeded:
                     return whole
-    return min(solved, key=lambda w: w.cost) if solved else wholes[0]
+        return replace(wholes[0], stop_needs_s=stop_time_needed(
+            stops, wholes[0].approach, planner.config))
+    return min(solved, key=lambda w: w.cost)
+
+
+#: The longer stops :func:`stop_time_needed` tries: the settings' duration times this
+#: factor, again and again, up to STOP_TIME_MAX_S.
+STOP_TIME_FACTOR, STOP_TIME_MAX_S = 1.5, 3.0
+
+
+def stop_time_needed(stops: StopPlanner, approach: Solution,
+                     config: PlannerConfig) -> float | None:
+    """Return the shortest of a few longer stops (s) planned after ``approach``, or None.
+
+    What a user asks of a stop that fails: how long it would need, within the limits and
+    clear of the spheres (``stop_time_s`` times :data:`STOP_TIME_FACTOR`, again and again,
+    up to :data:`STOP_TIME_MAX_S`).
+    """
+    duration = stops.settings.duration_s * STOP_TIME_FACTOR
+    while duration <= STOP_TIME_MAX_S:
+        if stops.plan(approach, config, duration_s=duration).succeeded:
+            return duration
+        duration *= STOP_TIME_FACTOR
+    return None

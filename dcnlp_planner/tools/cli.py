@@ -242,6 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
     catch.add_argument("--noise", type=finite_float, default=0.002,
                        help="tracker position noise, m (standard deviation)")
     catch.add_argument("--latency", type=finite_float, default=0.01, help="tracker latency, s")
+    catch.add_argument("--no-ids", action="store_true",
+                       help="the tracker sends no ids (empty child_frame_id): the planner "
+                       "tells balls apart by their tracks alone")
     _add_outliers_option(catch)
     catch.add_argument("--seed", type=int, default=0)
     catch.add_argument("--distribution", default="mixed",
@@ -465,6 +468,12 @@ def cmd_solve(args: argparse.Namespace) -> int:
         from dcnlp_planner.tools import plots
         for path in plots.plot_solution(sol, planner.model, args.plot, plan.stop):
             LOG.info("wrote %s", path)
+    if plan.stop_needs_s is not None:
+        # The request asked for too short a stop: bad input, with what would do.
+        print(f"dcnlp solve: error: --stop-time {catch.stop_time_s:g} s is too short to bring "
+              f"the arm and the ball to rest within the limits; {plan.stop_needs_s:.2f} s "
+              "does", file=sys.stderr)
+        return 2
     return 0 if plan.succeeded or (args.accept_inaccurate and plan.converged) else 1
 
 

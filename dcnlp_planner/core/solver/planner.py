@@ -304,7 +304,8 @@ class InterceptPlanner:
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(tf_bounds, self.config.torque_limit_nm,
                                    self.config.velocity_limit_rad_s,
-                                   self.nlp.elbow_bounds(request.start_state[4]),
+                                   self.nlp.elbow_bounds(request.start_state[4],
+                                                         self.config.self_clearance_m),
                                    catch_rate if catch_rate is not None
                                    else self.config.catch_rate_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
@@ -406,7 +407,8 @@ class InterceptPlanner:
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(bounds, self.config.torque_limit_nm,
                                    self.config.velocity_limit_rad_s,
-                                   self.nlp.elbow_bounds(request.start_state[4]),
+                                   self.nlp.elbow_bounds(request.start_state[4],
+                                                         self.config.self_clearance_m),
                                    self.config.catch_rate_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
         run = (self._run_newton(w0, p, lbw, ubw, start, iterations,

@@ -109,7 +109,9 @@ def run_sqp(kernels: NewtonKernels, gap: GapClosingNlp, nlp: InterceptNlp, cfg: 
         (g,) = kernels.constraints(x[gap.from_gap], p)
         return float(np.abs(g[eq] - nlp.lbg[eq]).sum()), g
 
-    began, cpu = time.perf_counter(), time.process_time()
+    # This thread's CPU time: a node's other threads (its executor, the torque stream) and
+    # other nodes of its process would spend the limit otherwise.
+    began, cpu = time.perf_counter(), time.thread_time()
     # The solver limits bind it as they bind IPOPT (which then reports them).
     max_iter = min(max_iter, cfg.max_iter)
     x = w0[gap.to_gap]
@@ -140,7 +142,7 @@ def run_sqp(kernels: NewtonKernels, gap: GapClosingNlp, nlp: InterceptNlp, cfg: 
     reg_last, rho, lam_tf = 0.0, END_PENALTY, 0.0
     converged, done, stalled = False, 0, 0
     for done in range(1, max_iter + 1):
-        if time.process_time() - cpu > cfg.max_cpu_time_s:
+        if time.thread_time() - cpu > cfg.max_cpu_time_s:
             LOG.debug("SQP: out of CPU time (%g s) after %d iterations",
                       cfg.max_cpu_time_s, done - 1)
             return None
