@@ -78,6 +78,8 @@ def _declarations() -> list[tuple[str, object, str]]:
         ("tracker.outlier_rate", d.outlier_rate, "probability that an estimate is a glitch, "
          "moved 0.3 m in a random direction"),
         ("tracker.latency_s", d.latency_s, "estimate stamp to its publication (s)"),
+        ("tracker.ids", d.tracker_ids,
+         "the tracker names each ball in child_frame_id (false: empty ids)"),
         ("catch_radius_m", d.catch_radius_m, "end effector this near the ball: caught (m)"),
         ("physics_rate_hz", d.physics_rate_hz, "MuJoCo steps (and controller updates) per s"),
         ("joint_state_rate_hz", d.joint_state_rate_hz, "joint_states per second (Hz)"),
@@ -127,7 +129,7 @@ class SimCellNode(Node):
                 joint_state_rate_hz=float(p["joint_state_rate_hz"]),
                 tracker_rate_hz=float(p["tracker.rate_hz"]), noise_m=float(p["tracker.noise_m"]),
                 outlier_rate=float(p["tracker.outlier_rate"]),
-                latency_s=float(p["tracker.latency_s"]),
+                latency_s=float(p["tracker.latency_s"]), tracker_ids=bool(p["tracker.ids"]),
                 catch_radius_m=float(p["catch_radius_m"]),
                 home_position=tuple(float(v) for v in p["home_position"]),
                 lead_s=float(p["lead_s"]), settle_s=float(p["settle_s"]),
@@ -317,7 +319,7 @@ def summarize(results: list[ThrowResult], settings: CellSettings, params: dict) 
         "catch_radius_m": settings.catch_radius_m, "distribution": params["distribution"],
         "seed": params["seed"], "tracker_rate_hz": settings.tracker_rate_hz,
         "noise_m": settings.noise_m, "outlier_rate": settings.outlier_rate,
-        "latency_s": settings.latency_s,
+        "latency_s": settings.latency_s, "tracker_ids": settings.tracker_ids,
         "physics_rate_hz": settings.physics_rate_hz,
         "per_throw": [r.as_dict() for r in results]}
 

@@ -91,6 +91,8 @@ class CellSettings:
     #: direction (drawn apart from the noise: a seed gives the same noise either way).
     outlier_rate: float = 0.0
     latency_s: float = 0.01
+    #: Whether the tracker gives each ball its id (``child_frame_id``); without, "".
+    tracker_ids: bool = True
     catch_radius_m: float = 0.02
     home_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     lead_s: float = 0.5
@@ -156,11 +158,13 @@ class Estimate:
     velocity_m_s: tuple[float, float, float]
     sigma_m: float
     sigma_m_s: float
+    #: Whether the tracker names its balls (a tracker without ids sends "").
+    named: bool = True
 
     @property
     def target_id(self) -> str:
-        """The tracker's id of the ball (``child_frame_id``)."""
-        return f"throw{self.throw}"
+        """The tracker's id of the ball (``child_frame_id``; "" for a tracker without ids)."""
+        return f"throw{self.throw}" if self.named else ""
 
 
 @dataclass(frozen=True)
@@ -589,7 +593,8 @@ class CellRun:
             vel = vel_now - g * back + vel_noise
             f.estimates.append(Estimate(f.index, stamp, stamp + cfg.latency_s,
                                         tuple(float(v) for v in pos),
-                                        tuple(float(v) for v in vel), cfg.noise_m, sigma_v))
+                                        tuple(float(v) for v in vel), cfg.noise_m, sigma_v,
+                                        cfg.tracker_ids))
             f.next_sample += 1
 
     def _score(self, t: float) -> None:

@@ -139,7 +139,8 @@ class CatchSupervisor:
         """Take a new estimate; return a refusal to report, or None once it is accepted."""
         now = self.clock_ns()
         with self._lock:
-            refusal, new_ball = self.track.accept_locked(est, now, self.in_force.plan)
+            refusal, new_ball = self.track.accept_locked(
+                est, now, self.in_force.plan, self.in_force.end_effector_at_locked)
             if refusal is not None:
                 return refusal
             if self._unreported < 0:

@@ -44,6 +44,8 @@ from dcnlp_planner.supervisor.data import (BallEstimate, JointMeasurement, Outco
 COLD_STOP_MIN_LEAD_S = 0.25
 #: How far (rad, any joint) from its held posture the feedback hold still pulls the arm back.
 HOLD_REACH_RAD = 0.3
+#: A joint state this near (s) an estimate's stamp says where the end effector was then.
+END_EFFECTOR_AGE_S = 0.05
 
 
 class PlanInForce:
@@ -119,6 +121,24 @@ class PlanInForce:
         tau = hold + cfg.hold_kp * (target - q) - cfg.hold_kd * qd
         limit = self._limits().torque_limit_nm
         return tau if limit is None else np.clip(tau, -limit, limit)
+
+    def end_effector_at_locked(self, stamp_ns: int) -> list[np.ndarray]:
+        """Where the end effector was at ``stamp_ns`` (m, base frame), as far as is known.
+
+        Up to two positions: by the plan in force, if it had started by then, and by the
+        newest joint state, if it was measured within :data:`END_EFFECTOR_AGE_S` of then.
+        Both, because a stop planned again from joint_states starts after the estimates
+        of its first milliseconds, and a joint state is only as fresh as the last one.
+        Called with the lock held.
+        """
+        out, plan, joints = [], self.plan, self.joints
+        if plan is not None and stamp_ns >= plan.start_ns:
+            t_s = (stamp_ns - plan.start_ns) * 1e-9
+            out.append(self.model.end_effector(state_at(plan.solution, t_s,
+                                                        plan.braking)[0::2]))
+        if joints is not None and abs(joints.stamp_ns - stamp_ns) * 1e-9 <= END_EFFECTOR_AGE_S:
+            out.append(self.model.end_effector(np.asarray(joints.state, dtype=float)[0::2]))
+        return out
 
     def start_state(self, start_ns: int, in_force: Plan | None, joints: JointMeasurement | None,
                     update: bool) -> tuple[np.ndarray, str]:

@@ -21,17 +21,28 @@ lies within the gate of the current target's prediction at its stamp: ``gate_m``
 ``pose.covariance``). Anything else is a new ball and a new target. The newest estimate of
 a ball is planned from after fusing the ball's estimates of the last ``fusion_window_s``
 (a weighted ballistic fit, :func:`fuse`).
+
+Without ids, a ball past its catch is still seen: in the hand, off its ballistic track, so
+outside any gate. Its estimates within :data:`HELD_RADIUS_M` of the end effector are taken
+as that ball's, not as a new ball's (the arm went for the ball it carried).
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 import math
+from typing import Callable
 
 import numpy as np
 
 from dcnlp_planner.core.problem import TargetRelease
 from dcnlp_planner.supervisor.data import BallEstimate, Outcome, Plan, SupervisorSettings
+
+#: An estimate without an id this near the end effector (m), once its ball is past its
+#: catch, is of the ball in the hand: the capture radius (2 cm) and the tip-to-ball offset
+#: it leaves, a tracker's noise (3 sigma of 5 mm) and what the arm's tracking of its plan
+#: adds, with margin. A new ball is first seen metres from the arm.
+HELD_RADIUS_M = 0.1
 
 
 class TargetTracker:
@@ -54,14 +65,17 @@ class TargetTracker:
         self._outliers = 0  # estimates of the current ball ignored in a row
         self._outlier_since_ns: int | None = None  # the stamp of the first of them
         self.counts = {"estimates": 0, "targets": 0, "refined": 0, "outliers": 0,
-                       "restarted": 0, "refused": 0}
+                       "restarted": 0, "refused": 0, "in_hand": 0}
 
-    def accept_locked(self, est: BallEstimate, now: int,
-                      in_force: Plan | None) -> tuple[Outcome | None, bool]:
+    def accept_locked(self, est: BallEstimate, now: int, in_force: Plan | None,
+                      end_effector_at: Callable[[int], list[np.ndarray]] | None = None
+                      ) -> tuple[Outcome | None, bool]:
         """Take ``est``; return its refusal (or None) and whether it begins a new target.
 
         ``in_force``: the plan in force (a ball without ids is being caught while its
-        plan's catch is ahead). Called with the lock held.
+        plan's catch is ahead). ``end_effector_at(stamp_ns)``: where the end effector was
+        (positions in m, base frame, as far as known), so that a ball carried after its
+        catch is told from a new one without ids. Called with the lock held.
         """
         cfg = self.settings
         self.counts["estimates"] += 1
@@ -74,6 +88,12 @@ class TargetTracker:
                 {"request_id": est.sequence}), False
         old = self.newest
         same = old is not None and self._same_target(old, est)
+        if (not same and old is not None and not (old.target_id or est.target_id)
+                and self.target == self.lost and end_effector_at is not None):
+            seen = np.asarray(est.release.position_m)
+            same = any(float(np.linalg.norm(seen - tip)) <= HELD_RADIUS_M
+                       for tip in end_effector_at(est.stamp_ns))
+            self.counts["in_hand"] += same
         if same and est.stamp_ns < old.stamp_ns:
             self.counts["refused"] += 1
             return Outcome("refuse", "WARN", "stale", (

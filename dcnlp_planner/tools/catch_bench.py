@@ -48,6 +48,7 @@ def _cell_parameters(args, summary_path: str) -> list:
               "tracker.rate_hz": float(args.rate), "tracker.noise_m": float(args.noise),
               "tracker.outlier_rate": float(args.outliers),
               "tracker.latency_s": float(args.latency), "summary_path": summary_path,
+              "tracker.ids": not args.no_ids,
               "catch_radius_m": float(args.catch_radius), "start_delay_s": 0.5,
               # The cell throws the ball the planner is told of.
               "ball.mass_kg": float(args.ball_mass), "ball.radius_m": float(args.ball_radius)}
