@@ -29,6 +29,9 @@ $(VENV)/.stamp-package: $(VENV)/.stamp-deps $(SOURCES)
 
 demo: venv
 	$(BIN)/dcnlp -v solve --out $(OUT)/case0 --plot $(OUT)/case0
+	$(BIN)/dcnlp solve --catch intercept --out $(OUT)/case0_intercept --plot $(OUT)/case0_intercept
+	@echo "Case 0 both ways (soft: moves with the ball, then carries it to rest; intercept: the paper's):"
+	$(BIN)/python -m dcnlp_planner.tools.modes $(OUT)/case0 $(OUT)/case0_intercept
 	$(BIN)/dcnlp sweep --out $(OUT)/sweep --plot $(OUT)/sweep
 	$(BIN)/dcnlp sweep --paper --accept-inaccurate --out $(OUT)/sweep_paper --plot $(OUT)/sweep_paper
 	$(BIN)/dcnlp record-samples --out $(OUT)/bags

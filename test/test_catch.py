@@ -322,3 +322,24 @@ def test_a_map_of_soft_catches_is_refused_by_an_intercept_planner_saying_so():
     with pytest.raises(MapFileError, match="holds soft catches and this planner makes "
                                            "intercept ones.*--catch intercept"):
         SolutionLibrary.load(shipped, paper.nlp)
+
+
+def test_make_demos_side_by_side_shows_case0_soft_moving_with_the_ball_and_the_intercept_not(
+        tmp_path, capsys):
+    from dcnlp_planner.tools import cli, modes
+    soft, paper = tmp_path / "case0", tmp_path / "case0_intercept"
+    assert cli.main(["solve", "--out", str(soft)]) == 0
+    assert cli.main(["solve", "--catch", "intercept", "--out", str(paper)]) == 0
+    capsys.readouterr()
+    assert modes.main([str(soft), str(paper)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    rows = {cells[0]: cells for cells in
+            ([c.strip() for c in line.strip("|").split("|")] for line in lines[2:])}
+    assert set(rows) == {"soft", "intercept"}
+    speed = modes.COLUMNS.index("relative speed at the catch (m/s)")
+    assert float(rows["soft"][speed]) < SETTINGS.catch_speed_m_s
+    assert float(rows["intercept"][speed]) > 1.0  # through the ball
+    j, approach, stop = (modes.COLUMNS.index(k) for k in ("J", "J approach", "J stop"))
+    assert float(rows["soft"][j]) == pytest.approx(
+        float(rows["soft"][approach]) + float(rows["soft"][stop]), abs=0.02)
+    assert modes.main([str(tmp_path / "nothing")]) == 2

@@ -16,7 +16,7 @@
 """The bench's peer rows: one scoring rule for every plan, and peers that are missing or fail.
 
 The peers themselves (Drake, Crocoddyl) are not installed in the test environment; their
-rows are measured by ``dcnlp bench`` where they are (README, Speed).
+rows are measured by ``dcnlp bench`` where they are (docs/benchmarks.md).
 """
 
 import sys

@@ -285,7 +285,7 @@ def test_the_catch_loop_closed_around_mujoco_catches_tracked_lobs():
     2 cm (3-6 mm). The loop's clock runs during a solve, at half the wall clock's speed
     here (``time_scale``, a machine twice as fast): at full speed a loaded CI machine cost
     two of the three throws their catch (one missed by 5 cm), and what this test checks is the
-    loop, not the machine (docs/busy_machine.py measures that). Before the state predictor
+    loop, not the machine (docs/bench/busy_machine.py measures that). Before the state predictor
     every throw missed by 5-70 cm, so two precise catches are the test.
     """
     from dcnlp_planner.core.problem import PlannerConfig

@@ -227,7 +227,7 @@ def test_table2_structure(hs):
     assert costs[1] == pytest.approx(costs[0], rel=1e-7)  # Rs <= 0.3: obstacle inactive
     assert costs[2] > costs[1] + 0.1                      # Rs = 0.4: first active case
     assert costs[2] < costs[3] < costs[4]                 # J rises with Rs
-    # The README's Table 2: at Rs = 0.5 the continuation from Rs = 0.4 finds the late
+    # Table 2 (docs/paper.md): at Rs = 0.5 the continuation from Rs = 0.4 finds the late
     # basin (J = 34.31); a continuation capped at the given planner's warm iteration
     # limit fell back to the cold guess's early basin (38.31).
     assert costs[3] == pytest.approx(34.3137, abs=1e-3)

@@ -44,7 +44,8 @@ import numpy as np
 from dcnlp_planner.core.compiled import build_compiled_nlp
 from dcnlp_planner.core.gapclosing import build_gap_closing_nlp, GapClosingNlp
 from dcnlp_planner.core.model import ArmModel
-from dcnlp_planner.core.problem import CATCHER_LENGTH_M, InterceptRequest, PlannerConfig
+from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig
+from dcnlp_planner.core.rows import ball_terms, obstacle_terms
 from dcnlp_planner.core.transcription import make_transcription
 from dcnlp_planner.errors import ConfigurationError
 
@@ -172,49 +173,6 @@ class InterceptNlp:
             self.constraints = ca.Function("constraints", [nlp["x"], nlp["p"]], [nlp["g"]])
         self.nlp, self.solver_options = nlp, extra
 
-    def obstacle_terms(self, x, obs) -> list:
-        """Squared distance minus squared radius (m^2) for each obstacle slot and body part."""
-        cfg, model = self.config, self.model
-        lengths = model.params.link_lengths_m
-        j2, j3, ee = model.fk(x[0::2])
-        terms = []
-        for j in range(cfg.max_obstacles):
-            c = obs[4 * j:4 * j + 3]
-            r2 = obs[4 * j + 3] ** 2
-            if cfg.collision == "points":
-                for pt in (j2, j3, ee):
-                    e = pt - c
-                    terms.append(ca.dot(e, e) - r2)
-            else:
-                chain = [ca.SX.zeros(3), j2, j3, ee]
-                for i in range(3):
-                    # Closest point of the link to the centre; the link length is fixed,
-                    # so no division by a decision variable.
-                    a, d = chain[i], chain[i + 1] - chain[i]
-                    s = ca.fmin(ca.fmax(ca.dot(c - a, d) / lengths[i] ** 2, 0.0), 1.0)
-                    e = a + s * d - c
-                    terms.append(ca.dot(e, e) - r2)
-        return terms
-
-    def ball_terms(self, x, t, ball, g) -> list:
-        """Squared distance minus squared clearance (m^2) of the ball at ``t`` from the links.
-
-        Links 1 and 2, and link 3 short of its catcher: the ball may come to the end
-        effector, never through the arm on its way there.
-        """
-        lengths = self.model.params.link_lengths_m
-        j2, j3, ee = self.model.fk(x[0::2])
-        centre = ball[0:3] + ball[3:6] * t + 0.5 * ca.vertcat(0, 0, -g) * t ** 2
-        short = 1.0 - CATCHER_LENGTH_M / lengths[2]
-        terms = []
-        for a, d, length in ((ca.SX.zeros(3), j2, lengths[0]), (j2, j3 - j2, lengths[1]),
-                             (j3, short * (ee - j3), short * lengths[2])):
-            # The link's length is fixed: no division by a decision variable.
-            s = ca.fmin(ca.fmax(ca.dot(centre - a, d) / length ** 2, 0.0), 1.0)
-            e = a + s * d - centre
-            terms.append(ca.dot(e, e) - self.config.ball_clearance_m ** 2)
-        return terms
-
     def scheme_calls(self) -> list[float]:
         """Return the fractions of a segment at which the scheme evaluates the dynamics."""
         calls: list[float] = []
@@ -264,12 +222,12 @@ class InterceptNlp:
 
         residuals = scheme.segment(f, x_k, interior, x_next, h)
         path_states = (interior if cfg.collision == "links" else []) + [x_next]
-        ineq = [t for xp in path_states for t in self.obstacle_terms(xp, obs)]
+        ineq = [t for xp in path_states for t in obstacle_terms(model, cfg, xp, obs)]
         if cfg.ball_rows:
             fractions = (list(scheme.interior_fractions) if cfg.collision == "links"
                          else []) + [1.0]
             rows = [t for xp, fraction in zip(path_states, fractions)
-                    for t in self.ball_terms(xp, (ball[6] + fraction) * h, ball, g)]
+                    for t in ball_terms(model, cfg, xp, (ball[6] + fraction) * h, ball, g)]
             self.ball_rows_per_stage = len(rows)
             ineq += rows
         if self.grip_rows_per_stage:
@@ -418,8 +376,9 @@ class InterceptNlp:
                catch_rate_rad_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of ``w`` for one request: t_f window, torques, joint rates, elbow angle.
 
-        In s, N m, rad/s and rad (:meth:`elbow_bounds`); a soft catch's last node's rates
-        by ``catch_rate_rad_s`` too (:attr:`PlannerConfig.catch_rate_limit_rad_s`).
+        In s, N m, rad/s and rad (:func:`~dcnlp_planner.core.rows.elbow_bounds`); a soft
+        catch's last node's rates by ``catch_rate_rad_s`` too
+        (:attr:`PlannerConfig.catch_rate_limit_rad_s`).
         """
         lbw = np.full(self.n_w, -np.inf)
         ubw = np.full(self.n_w, np.inf)
@@ -438,26 +397,6 @@ class InterceptNlp:
             ubw[self.rate_columns] = velocity_limit_rad_s
         return lbw, ubw
 
-    def elbow_bounds(self, start_q3_rad: float,
-                     clearance_m: float | None) -> tuple[float, float] | None:
-        """Where (rad) the elbow may turn in a stop carrying the ball; None: anywhere.
-
-        Link 3 folds onto link 2 at q_3 = pi (mod 2 pi), and the end effector then lies on
-        links 1 and 2: the carried ball would be pressed against them. The ball's centre
-        keeps ``self_clearance_m`` from link 2's axis while the fold angle pi - |q_3|
-        stays above asin(self_clearance_m / l_3), so the elbow keeps to the open interval
-        around its start between two folds, by that angle. As a bound, unlike rows at
-        the path states, a plan cannot step over the fold between two of them.
-        """
-        clearance = clearance_m  # a stop's self_clearance_m
-        if not clearance or self.config.terminal != "rest":
-            return None
-        margin = math.asin(min(1.0, clearance / self.model.params.link_lengths_m[2]))
-        centre = 2.0 * math.pi * round(start_q3_rad / (2.0 * math.pi))
-        low, high = centre - math.pi + margin, centre + math.pi - margin
-        # A start already inside the margin is let out, not made infeasible.
-        return min(low, start_q3_rad), max(high, start_q3_rad)
-
     def radius_parameters(self) -> np.ndarray:
         """Return where each slot's radius (with the clearance, m) lies in ``p``."""
         return OBSTACLE_PARAMETERS + 4 * np.arange(self.config.max_obstacles) + 3
@@ -466,7 +405,8 @@ class InterceptNlp:
         """Return the obstacle slot of each row of one stage's obstacle block.
 
         The block is ordered (path state, slot, body part), three body parts a slot (joint
-        2, joint 3 and the end effector, or links 1-3), as :meth:`obstacle_terms` writes it.
+        2, joint 3 and the end effector, or links 1-3), as
+        :func:`~dcnlp_planner.core.rows.obstacle_terms` writes it.
         """
         slots = self.config.max_obstacles
         # The ball's rows, after the spheres', and the gripper's belong to no slot

@@ -168,6 +168,11 @@ class SimCellNode(Node):
         self._thread = threading.Thread(target=self._loop, name="dcnlp-sim", daemon=True)
         self._thread.start()
 
+    @property
+    def cell_settings(self) -> CellSettings:
+        """What the cell's parameters set: its tracker, ball, gripper and physics."""
+        return self._settings
+
     def _now_s(self) -> float:
         return (self.get_clock().now().nanoseconds - self.t0_ns) * 1e-9
 

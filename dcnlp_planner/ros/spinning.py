@@ -163,7 +163,7 @@ def run_node(make_node: Callable[[], Node], program: str, args=None,
     except ParameterException as err:
         # A start-up value out of its declared range (or of the wrong type) is a user's
         # mistake, not a crash: one line saying which, instead of rclpy's traceback.
-        print(f"{program}: error: {err} (see the README's Parameters table)")
+        print(f"{program}: error: {err} (see docs/node.md, Parameters)")
         raise SystemExit(2) from err
     finally:
         if node is not None:

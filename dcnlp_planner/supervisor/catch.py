@@ -73,7 +73,7 @@ class CatchSupervisor:
         #: full solves and updates while no sphere is known (head starts stay on the main
         #: NLP, whose map they come from). Parked slots are not free: at n = 30, four of
         #: them took fatrop's iteration from 2.8 ms to 5.0 and a cold IPOPT solve from
-        #: 45 ms to 31 (README, Behaviour).
+        #: 45 ms to 31 (docs/node.md, Behaviour).
         self.free_planner = free_planner
         self.clock_ns = clock_ns
         settings = settings if settings is not None else SupervisorSettings()

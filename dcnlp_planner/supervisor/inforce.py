@@ -22,6 +22,8 @@ the newest ``joint_states``, give the state a new plan starts from
 
 from __future__ import annotations
 
+import bisect
+import collections
 import json
 import math
 from typing import Callable
@@ -45,7 +47,10 @@ COLD_STOP_MIN_LEAD_S = 0.25
 #: How far (rad, any joint) from its held posture the feedback hold still pulls the arm back.
 HOLD_REACH_RAD = 0.3
 #: A joint state this near (s) an estimate's stamp says where the end effector was then.
-END_EFFECTOR_AGE_S = 0.05
+END_EFFECTOR_AGE_S = 0.02
+#: How far back (s) the measured joint angles are kept, for :meth:`end_effector_at_locked`:
+#: a tracker's latency, with margin.
+RECENT_JOINTS_S = 0.3
 
 
 class PlanInForce:
@@ -65,6 +70,8 @@ class PlanInForce:
         self.settings, self.clock_ns, self._lock = settings, clock_ns, lock
         self.plan: Plan | None = None
         self.joints: JointMeasurement | None = None
+        # (stamp ns, joint angles rad) measured over the last RECENT_JOINTS_S, in order.
+        self._recent: collections.deque = collections.deque()
         # Built here, not on first use: compiling it mid-flight would cost a catch.
         self._predictor = StatePredictor(model)
         # After a catch the arm carries the ball: its predictions carry it too.
@@ -82,10 +89,16 @@ class PlanInForce:
             self.counts["refused"] += 1
 
     def on_joint_state(self, measurement: JointMeasurement) -> None:
-        """Keep the newest measured joint state (older stamps are ignored)."""
+        """Keep the newest measured joint state (older stamps are ignored), and recent angles."""
         with self._lock:
             if self.joints is None or measurement.stamp_ns >= self.joints.stamp_ns:
                 self.joints = measurement
+                recent = self._recent
+                recent.append((measurement.stamp_ns,
+                               np.asarray(measurement.state, dtype=float)[0::2]))
+                horizon = measurement.stamp_ns - int(RECENT_JOINTS_S * 1e9)
+                while recent and recent[0][0] < horizon:
+                    recent.popleft()
 
     def hold_torque(self, measurement: JointMeasurement) -> np.ndarray | None:
         """Return the feedback hold's torque (N m) for ``measurement``, or None for none.
@@ -126,18 +139,23 @@ class PlanInForce:
         """Where the end effector was at ``stamp_ns`` (m, base frame), as far as is known.
 
         Up to two positions: by the plan in force, if it had started by then, and by the
-        newest joint state, if it was measured within :data:`END_EFFECTOR_AGE_S` of then.
-        Both, because a stop planned again from joint_states starts after the estimates
-        of its first milliseconds, and a joint state is only as fresh as the last one.
-        Called with the lock held.
+        joint state measured nearest then, if within :data:`END_EFFECTOR_AGE_S`. Both,
+        because a stop planned again from joint_states starts after the estimates of its
+        first milliseconds, and a tracker's estimates arrive tens of ms after their stamps,
+        when the newest joint state is that much later. Called with the lock held.
         """
-        out, plan, joints = [], self.plan, self.joints
+        out, plan = [], self.plan
         if plan is not None and stamp_ns >= plan.start_ns:
             t_s = (stamp_ns - plan.start_ns) * 1e-9
             out.append(self.model.end_effector(state_at(plan.solution, t_s,
                                                         plan.braking)[0::2]))
-        if joints is not None and abs(joints.stamp_ns - stamp_ns) * 1e-9 <= END_EFFECTOR_AGE_S:
-            out.append(self.model.end_effector(np.asarray(joints.state, dtype=float)[0::2]))
+        recent = self._recent
+        if recent:
+            k = bisect.bisect_left(recent, (stamp_ns,))
+            near = min((recent[i] for i in (k - 1, k) if 0 <= i < len(recent)),
+                       key=lambda m: abs(m[0] - stamp_ns))
+            if abs(near[0] - stamp_ns) * 1e-9 <= END_EFFECTOR_AGE_S:
+                out.append(self.model.end_effector(near[1]))
         return out
 
     def start_state(self, start_ns: int, in_force: Plan | None, joints: JointMeasurement | None,

@@ -89,7 +89,7 @@ class TargetTracker:
         old = self.newest
         same = old is not None and self._same_target(old, est)
         if (not same and old is not None and not (old.target_id or est.target_id)
-                and self.target == self.lost and end_effector_at is not None):
+                and end_effector_at is not None and self._past_catch(now, in_force)):
             seen = np.asarray(est.release.position_m)
             same = any(float(np.linalg.norm(seen - tip)) <= HELD_RADIUS_M
                        for tip in end_effector_at(est.stamp_ns))
@@ -120,6 +120,14 @@ class TargetTracker:
         self._history.append(est)
         self.newest = self._history.fused(cfg.fusion_window_s, cfg.gravity_m_s2)
         return None, new
+
+    def _past_catch(self, now_ns: int, in_force: Plan | None) -> bool:
+        """Whether the current ball is past its catch: dropped, or its plan's catch is past."""
+        if self.target == self.lost:
+            return True
+        return (in_force is not None and in_force.target == self.target
+                and (in_force.mode == "stop"
+                     or now_ns >= in_force.start_ns + int(in_force.solution.tf_s * 1e9)))
 
     def drop(self, target: int) -> None:
         """Plan no more of ``target``: lost, or past its last splice (its estimates counted)."""

@@ -639,7 +639,7 @@ def _peer_rows(res: dict, fmt) -> list[tuple[str, str, str, str]]:
 
 
 def table(res: dict) -> str:
-    """Format the README's benchmark table."""
+    """Format the benchmark table of docs/benchmarks.md."""
     def fmt(key, unit="ms"):
         v = res.get(key)
         if v is None:
@@ -743,12 +743,81 @@ def table(res: dict) -> str:
     return "\n".join(lines)
 
 
+#: The figures of a run that its row in the history (``history.jsonl``) keeps.
+HISTORY_KEYS = ("baseline_cold_s", "cold_s", "cold_sqp_s", "warm_s", "warm_newton_s",
+                "update_s", "update_s_p99", "rti_s", "rti_s_p99", "sweep_s", "sweep_sqp_s",
+                "node_p50_s", "node_p99_s", "node_update_hz", "node_update_p50_s",
+                "node_update_p99_s", "node_rss_mb", "startup_s", "startup_cached_s",
+                "speedup_cold", "speedup_vs_drake", "speedup_vs_crocoddyl")
+
+
+def history_row(res: dict, source: str) -> dict:
+    """One dated row of the benchmark history: the run's machine and its headline figures."""
+    row = {"date": res.get("date"), "source": source, "cpu": res.get("cpu"),
+           "casadi": res.get("casadi"), "quick": bool(res.get("quick", False))}
+    row.update({k: res[k] for k in HISTORY_KEYS if res.get(k) is not None})
+    return row
+
+
+class _Figures(dict):
+    """A run's figures; one an older run did not measure reads as NaN (printed "nan")."""
+
+    def __missing__(self, key):
+        return math.nan
+
+
+def markdown(res: dict, source: str) -> str:
+    """Write the benchmark page (``docs/benchmarks.md``) of one run from its JSON."""
+    res = _Figures(res)
+    lines = [
+        "# Benchmarks", "",
+        f"Written by `dcnlp bench --markdown {source}` from that run's JSON; do not edit by "
+        "hand. Earlier runs: [bench/history.jsonl](bench/history.jsonl) (one dated row "
+        "each) and [bench/notes.md](bench/notes.md) (the lab notes); what each lever gave: "
+        "[solver.md](solver.md).", "",
+        f"**{res.get('date')}**, {res.get('cpu')}, Python {res.get('python')}, casadi "
+        f"{res.get('casadi')}, {'`dcnlp bench --quick`' if res.get('quick') else '`dcnlp bench`'}"
+        f"; n = {res.get('segments')}, {res.get('scheme')}.", "",
+        "This machine's speed varies 2-3x between runs: compare figures of one run with "
+        "each other (the ratios), not across runs.", "",
+        table(res), "", "| target | measured | met? |", "|---|---:|---|"]
+    for key, target in TARGETS:
+        value = res.get(key)
+        if value is not None:
+            lines.append(f"| {key} <= {target:g} | {value:.4g} | "
+                         f"{'yes' if value <= target else 'no'} |")
+    for key, target in MIN_TARGETS:
+        value = res.get(key)
+        if value is not None:
+            lines.append(f"| {key} >= {target:g} | {value:.4g} | "
+                         f"{'yes' if value >= target else 'no'} |")
+    missing = [f"- no {peer} row: {res[f'{peer}_error']}" for peer in peer_rows.PEERS
+               if f"{peer}_error" in res]
+    return "\n".join(lines + ([""] + missing if missing else [])) + "\n"
+
+
 def main(args) -> int:
+    if getattr(args, "markdown", None):
+        from dcnlp_planner.errors import ConfigurationError
+        try:
+            with open(args.markdown) as f:
+                res = json.load(f)
+        except (OSError, ValueError) as exc:
+            raise ConfigurationError(f"--markdown {args.markdown}: not a readable bench JSON "
+                                     f"({exc}); give a file written by dcnlp bench --json "
+                                     "or --out") from exc
+        if not isinstance(res, dict) or "date" not in res:
+            raise ConfigurationError(f"--markdown {args.markdown}: not a bench JSON (no "
+                                     "date); give a file written by dcnlp bench --json")
+        sys.stdout.write(markdown(res, args.markdown))
+        return 0
     res = run(quick=args.quick, progress=lambda m: print(m, file=sys.stderr, flush=True))
     if args.out:
         os.makedirs(args.out, exist_ok=True)
         with open(os.path.join(args.out, "bench.json"), "w") as f:
             json.dump(res, f, indent=1)
+        with open(os.path.join(args.out, "history.jsonl"), "a") as f:
+            f.write(json.dumps(history_row(res, "bench.json")) + "\n")
     if args.json:
         print(json.dumps(res))
     else:

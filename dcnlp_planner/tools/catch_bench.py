@@ -218,11 +218,11 @@ def _plot(folder: str, summary, trajs, paths, cell) -> None:
     t = path[:, 0]
     ball, ee = path[:, 1:4], path[:, 4:7]
     release_ns = cell.t0_ns + pick["release_s"] * 1e9
-    fig = plt.figure(figsize=(12, 5))
-    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    fig = plt.figure(figsize=(17, 5))
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
     ax.plot(*ball.T, color="tab:orange", label="ball (true)")
     ax.plot(*ee.T, color="tab:blue", lw=2, label="end effector (MuJoCo)")
-    ax2 = fig.add_subplot(1, 2, 2)
+    ax2 = fig.add_subplot(1, 3, 2)
     ax2.semilogy(t, np.linalg.norm(ee - ball, axis=1), color="tab:blue",
                  label="end effector to ball")
     ax2.axhline(summary["catch_radius_m"], color="k", ls=":", label="catch radius")
@@ -244,7 +244,24 @@ def _plot(folder: str, summary, trajs, paths, cell) -> None:
     ax2.set_xlabel("time from release (s); green: a plan update starts")
     ax2.set_ylabel("distance (m)")
     ax2.legend(fontsize=8)
-    verdict = "caught" if pick["caught"] else "missed"
+    # What a gripper at the tip has to take: the speed relative to the ball around the catch.
+    ax3 = fig.add_subplot(1, 3, 3)
+    relative = np.linalg.norm(np.gradient(ee - ball, t, axis=0), axis=1)
+    met = pick.get("capture_s") or pick.get("catch_s")
+    window = (t >= met - 0.3) & (t <= met + 0.3) if met is not None else np.ones_like(t, bool)
+    ax3.plot(t[window], relative[window], color="tab:purple",
+             label="end effector relative to the ball")
+    ax3.axhline(cell.cell_settings.capture_speed_m_s, color="k", ls=":",
+                label="the gripper closes below this")
+    if pick.get("capture_s") is not None:
+        ax3.axvline(pick["capture_s"], color="tab:red", lw=1,
+                    label=f"capture at {pick['capture_speed_m_s']:.2f} m/s")
+    ax3.set_xlabel("time from release (s)")
+    ax3.set_ylabel("relative speed (m/s)")
+    ax3.set_ylim(0, max(2.0, 1.1 * cell.cell_settings.capture_speed_m_s))
+    ax3.legend(fontsize=8)
+    verdict = ("held" if pick.get("held") else "caught, not held" if pick["caught"]
+               else "missed")
     fig.suptitle(f"throw {pick['throw']}: {verdict}, closest {pick['miss_m'] * 1e3:.1f} mm, "
                  f"{plans} plans; tracker {summary['tracker_rate_hz']:g} Hz, "
                  f"{summary['noise_m'] * 1e3:g} mm, {summary['latency_s'] * 1e3:g} ms")

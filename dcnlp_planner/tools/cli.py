@@ -39,7 +39,7 @@ from dcnlp_planner.core.problem import (CATCH_MODES, COLLISION_MODELS, DEFAULT_C
 
 LOG = logging.getLogger("dcnlp_planner")
 #: The NLP solver of ``dcnlp solve``'s global strategy with obstacles (and of
-#: ``quality-bench``, which measures that default): see README, Obstacles.
+#: ``quality-bench``, which measures that default): see docs/solver.md, Obstacles.
 GLOBAL_NLP_SOLVER = "sqp"
 
 
@@ -340,7 +340,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmark against a textbook baseline")
     bench.add_argument("--quick", action="store_true", help="a reduced run (< 1 min)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
-    bench.add_argument("--out", metavar="DIR", help="also write bench.json into DIR")
+    bench.add_argument("--out", metavar="DIR", help="also write bench.json into DIR, and "
+                       "append the run's row to DIR/history.jsonl")
+    bench.add_argument("--markdown", metavar="JSON", help="measure nothing: print the "
+                       "benchmark page (docs/benchmarks.md) of a bench JSON")
     return parser
 
 
@@ -373,6 +376,9 @@ def _summary(sol, plan, model) -> str:
                 f"stop: {plan.stop.status}, to rest at t_f + {plan.stop.tf_s:.3f} s carrying "
                 f"the ball, end rate {plan.stop.intercept_error_m:.2g} rad/s, solved in "
                 f"{plan.stop.solve_time_s * 1e3:.1f} ms"]
+        elif math.isfinite(sol.executed_relative_speed_m_s):
+            lines.append(f"relative speed at the catch: {sol.executed_relative_speed_m_s:.4f} "
+                         "m/s (executed open loop: an intercept goes through the ball)")
         least, phase = plan.clearance(model)
         if phase is not None:
             lines.append(f"min clearance: {least:.4f} m ({phase})")

@@ -188,7 +188,7 @@ def run_bench(planner, count: int, seed: int, starts: int, jobs: int, budget_s: 
 
 
 def summarize(rows: list[dict], seed: int, starts: int, budget_s: float) -> dict:
-    """Return the README's table: per class and in all, success, J ratio and time."""
+    """Return the quality table (docs/solver.md): per class and in all, success, J, time."""
     table = {}
     free_median = float(np.median([r["free_s"] for r in rows])) if rows else math.nan
     for kind in (*ALL_CLASSES, "all"):

@@ -37,6 +37,7 @@ from dcnlp_planner.core.library import SolutionLibrary
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
 from dcnlp_planner.core.problem import InterceptRequest, PlannerConfig, validate_request
+from dcnlp_planner.core.rows import elbow_bounds
 from dcnlp_planner.core.solver.fatrop import run_fatrop
 from dcnlp_planner.core.solver.instances import SolverInstances, update_cap
 from dcnlp_planner.core.solver.ipopt import run_ipopt
@@ -304,8 +305,9 @@ class InterceptPlanner:
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(tf_bounds, self.config.torque_limit_nm,
                                    self.config.velocity_limit_rad_s,
-                                   self.nlp.elbow_bounds(request.start_state[4],
-                                                         self.config.self_clearance_m),
+                                   elbow_bounds(self.model, self.config.terminal,
+                                                request.start_state[4],
+                                                self.config.self_clearance_m),
                                    catch_rate if catch_rate is not None
                                    else self.config.catch_rate_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
@@ -407,8 +409,9 @@ class InterceptPlanner:
         p = self.parameter_vector(request)
         lbw, ubw = self.nlp.bounds(bounds, self.config.torque_limit_nm,
                                    self.config.velocity_limit_rad_s,
-                                   self.nlp.elbow_bounds(request.start_state[4],
-                                                         self.config.self_clearance_m),
+                                   elbow_bounds(self.model, self.config.terminal,
+                                                request.start_state[4],
+                                                self.config.self_clearance_m),
                                    self.config.catch_rate_limit_rad_s)
         w0 = np.clip(start.w, lbw, ubw)
         run = (self._run_newton(w0, p, lbw, ubw, start, iterations,

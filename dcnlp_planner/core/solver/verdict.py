@@ -89,7 +89,8 @@ def verdict(nlp: InterceptNlp, model: ArmModel, cfg: PlannerConfig, request: Int
         ee = model.end_effector(states[-1, 0::2])
         planned_miss = float(np.linalg.norm(ee - ball))
     relative = executed_relative = math.nan
-    if terminal == "soft":
+    if terminal != "rest":
+        # An intercept's too: what a gripper at the end effector would have to take.
         relative = _relative_speed(model, states[-1], ball_velocity)
     error, clearances = math.nan, tuple(math.inf for _ in request.obstacles)
     path_error, self_clear, ball_clear = math.nan, math.inf, math.inf
@@ -100,7 +101,7 @@ def verdict(nlp: InterceptNlp, model: ArmModel, cfg: PlannerConfig, request: Int
             error = float(np.max(np.abs(end_state[1::2])))
         else:
             error = float(np.linalg.norm(model.end_effector(end_state[0::2]) - ball))
-        if terminal == "soft":
+        if terminal != "rest":
             executed_relative = _relative_speed(model, end_state, ball_velocity)
         clearances = tuple(float(c) for c in min_clearance_along(
             model, sim.states, request.obstacles, cfg.collision))
