@@ -216,11 +216,12 @@ def _plot(folder: str, summary, trajs, paths, cell) -> None:
     path = next(p["path"] for p in paths if p["throw"] == pick["throw"])
     model = ArmModel()
     t = path[:, 0]
-    ball, ee = path[:, 1:4], path[:, 4:7]
+    # The MuJoCo ball (columns 13-15): in the gripper after a capture, not on its parabola.
+    ee, ball = path[:, 4:7], path[:, 13:16]
     release_ns = cell.t0_ns + pick["release_s"] * 1e9
     fig = plt.figure(figsize=(17, 5))
     ax = fig.add_subplot(1, 3, 1, projection="3d")
-    ax.plot(*ball.T, color="tab:orange", label="ball (true)")
+    ax.plot(*ball.T, color="tab:orange", label="ball (MuJoCo)")
     ax.plot(*ee.T, color="tab:blue", lw=2, label="end effector (MuJoCo)")
     ax2 = fig.add_subplot(1, 3, 2)
     ax2.semilogy(t, np.linalg.norm(ee - ball, axis=1), color="tab:blue",

@@ -14,7 +14,7 @@
 
 """The tracked catch on a machine S times slower, in-process.
 
-``.venv/bin/python docs/busy_machine.py S`` (``RUNS`` and ``BALLS`` in the environment).
+``.venv/bin/python docs/bench/busy_machine.py S`` (``RUNS`` and ``BALLS`` in the environment).
 
 The node's supervisor and planners (its default parameters, the shipped map, start_from
 home) on a clock, and a wall-time source for its budgets, that both run S times faster than
