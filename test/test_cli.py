@@ -145,3 +145,63 @@ def test_track_summary_says_n_a_when_no_throw_was_planned():
 def test_track_refuses_bad_options(args, words):
     proc = run("track", *args)
     assert proc.returncode == 2 and words in proc.stderr
+
+
+def test_more_starts_never_give_a_dearer_plan_than_the_plain_call(capsys):
+    """Case 0 beside a sphere: 4 starts alone find J = 148.85, the plain call 127.22.
+
+    ``--starts K`` runs the default strategy's candidates first, so its plan is never
+    dearer than the plain call's, and its minima say where each was found.
+    """
+    from dcnlp_planner.tools import cli
+    scenario = ["solve", "--release", "1.0", "0.5", "0.0", "--obstacle", "1.0", "-0.3", "-0.9",
+                "0.35", "--catch", "intercept", "--json"]
+    docs = []
+    for extra in ([], ["--starts", "4"]):
+        assert cli.main(scenario + extra) == 0
+        docs.append(json.loads(capsys.readouterr().out))
+    plain, more = docs
+    assert more["status"] == "solved"
+    assert more["cost"] <= plain["cost"] + 1e-6
+    assert more["strategy"]["name"] == "default then multistart"
+    assert more["strategy"]["default"]["name"] == "global"
+    sources = [m["first_from"] for m in more["local_minima"]]
+    assert sources[0].startswith("strategy: ")
+    from_starts = [m["cost"] for m in more["local_minima"] if m["first_from"].startswith("start")]
+    # The starts alone found only dearer minima: without the default first, a loss.
+    assert from_starts and min(from_starts) > plain["cost"] * 1.05
+
+
+def test_the_cli_and_the_node_keep_one_clearance_and_plan_the_same_ball_alike(capsys):
+    """One default (DEFAULT_CLEARANCE_M) for solve, map, quality-bench, the labels and the node.
+
+    The same ball beside a sphere, planned by ``dcnlp solve`` at the node's n and by the
+    node's own configuration: both keep the same margin, and both end in the same plan.
+    """
+    from dcnlp_planner.core.problem import DEFAULT_CLEARANCE_M, InterceptRequest, Sphere
+    from dcnlp_planner.core.problem import TargetRelease
+    from dcnlp_planner.core.solver import InterceptPlanner
+    from dcnlp_planner.ros import parameters
+    from dcnlp_planner.tools import cli
+    values = {d[0]: d[1] for d in parameters.declarations()}
+    assert values["clearance_m"] == DEFAULT_CLEARANCE_M > 0
+    parser = cli.build_parser()
+    [sub] = [a for a in parser._actions if a.dest == "command"]
+    for name in ("map", "quality-bench"):
+        assert sub.choices[name].get_default("clearance") == DEFAULT_CLEARANCE_M
+    solve = parser.parse_args(["solve"])
+    assert cli._clearance(solve, paper=False) == DEFAULT_CLEARANCE_M
+    assert cli._clearance(solve, paper=True) == 0.0  # the paper's reproduction: its own
+    sphere = (1.0, -0.3, -0.9, 0.35)
+    assert cli.main(["solve", "--release", "1.0", "0.5", "0.0", "--obstacle",
+                     *map(str, sphere), "--catch", "intercept", "--segments", "30",
+                     "--strategy", "single", "--json"]) == 0
+    by_cli = json.loads(capsys.readouterr().out)
+    values.update(catch_mode="intercept", max_obstacles=1)
+    node = InterceptPlanner(parameters.planner_config(values))
+    by_node = node.solve(InterceptRequest(TargetRelease((1.0, 0.5, 0.0)),
+                                          (Sphere(sphere[:3], sphere[3]),)))
+    assert by_cli["status"] == by_node.status == "solved"
+    assert by_cli["min_clearance_m"] == pytest.approx(DEFAULT_CLEARANCE_M, abs=1e-3)
+    assert by_node.min_clearance_m == pytest.approx(DEFAULT_CLEARANCE_M, abs=1e-3)
+    assert by_cli["cost"] == pytest.approx(by_node.cost, rel=1e-4)

@@ -178,8 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_formulation_options(solve)
     _add_catch_options(solve)
     solve.add_argument("--starts", type=positive_int_or_one, default=1, metavar="K",
-                       help="solve from K diverse initial guesses, keep the best and list "
-                            "the distinct local minima")
+                       help="after the default strategy's candidates, solve from K "
+                            "diverse initial guesses; keep the best (never dearer than the "
+                            "plain call) and list the distinct local minima")
     solve.add_argument("--jobs", type=positive_int_or_one, default=1, metavar="J",
                        help="worker processes for --starts (results equal the serial run)")
     solve.add_argument("--seed", type=int, default=0, help="seed of the --starts guesses")
@@ -393,7 +394,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
                                obstacles, tuple(args.start))
     catch = _catch_from(args, paper=args.paper)
     config = catch.approach_config(_config_from(args, max_obstacles=max(1, len(obstacles))))
-    if args.nlp_solver is None and obstacles and args.strategy == "global" and args.starts <= 1:
+    if args.nlp_solver is None and obstacles and args.strategy == "global":
         # The strategy's candidates by our SQP (IPOPT where it gives up) reached the
         # best-known J on 25 of 30 generated scenarios, by IPOPT on 22, in the same time.
         config = replace(config, nlp_solver=GLOBAL_NLP_SOLVER)
@@ -429,10 +430,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if args.budget is not None and args.budget < 0:
         print("dcnlp solve: error: --budget must not be negative", file=sys.stderr)
         return 2
-    if args.starts > 1:
-        from dcnlp_planner.tools.multistart import multistart
-        sol, minima, _ = multistart(planner, request, args.starts, args.seed, args.jobs)
-    elif args.strategy == "global" and (obstacles or not args.library):
+    if args.strategy == "global" and (obstacles or not args.library):
         # The coarse twin only serves a request without obstacles.
         screen = None if obstacles else strategy.screening_planner(planner)
         result = strategy.solve_global(planner, request, strategy.DEFAULT_BUDGET_S
@@ -440,15 +438,42 @@ def cmd_solve(args: argparse.Namespace) -> int:
         sol, minima = result.best, list(result.minima)
     else:
         sol = planner.solve(request)
+    others = list(result.plans) if result is not None else []
+    # Where each local minimum was first found: the default strategy's candidates, then
+    # the multistart's guesses.
+    sources = ([f"strategy: {c.name}" for c in result.candidates] if result is not None
+               else ["single solve"])
+    kept = "default"
+    if args.starts > 1:
+        # More effort never gives a worse plan: the default's candidates run first, then K
+        # diverse guesses, and the best plan that passes the open-loop check is kept (32
+        # starts alone were dearer than the plain call on 6 of 10 scenarios, by 8-95 %).
+        from dcnlp_planner.core.solver import rank
+        from dcnlp_planner.tools.multistart import multistart
+        best, _, rows = multistart(planner, request, args.starts, args.seed, args.jobs)
+        plans = others if result is not None else [sol]
+        rows = [(p.status, p.cost, p.tf_s, tuple(p.q[-1])) for p in plans] + [
+            r[:4] for r in rows]
+        if len(sources) != len(plans):
+            sources = [f"strategy: candidate {k}" for k in range(len(plans))]
+        sources += [f"start {k}" for k in range(args.starts)]
+        minima = strategy.distinct_minima(rows)
+        others.append(best)
+        if (rank(best), best.cost) < (rank(sol), sol.cost):
+            sol, kept = best, "multistart"
     from dcnlp_planner.core.stop import plan_catch, StopPlanner
     stops = StopPlanner(config, planner.model, catch) if catch.mode == "soft" else None
-    plan = plan_catch(planner, sol, catch, stops, result.plans if result is not None else ())
+    plan = plan_catch(planner, sol, catch, stops, others)
     sol = plan.approach
     doc = plan.to_dict(planner.model)
-    doc["strategy"] = result.to_dict() if result is not None else {
-        "name": "multistart" if args.starts > 1 else "single"}
+    doc["strategy"] = result.to_dict() if result is not None else {"name": "single"}
+    if args.starts > 1:
+        doc["strategy"] = {"name": "default then multistart", "default": doc["strategy"],
+                           "starts": args.starts, "kept": kept}
     if minima is not None:
-        doc["local_minima"] = [m.to_dict() for m in minima]
+        doc["local_minima"] = [dict(m.to_dict(), first_from=sources[m.first_start])
+                               if m.first_start < len(sources) else m.to_dict()
+                               for m in minima]
         doc["local_minima_tolerance"] = {"cost_rtol": strategy.COST_RTOL,
                                          "tf_s": strategy.TF_TOL_S,
                                          "final_q_rad": strategy.Q_TOL_RAD}
@@ -461,7 +486,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
                   f"{result.seconds:.2f} s" + (f" (budget {result.budget_s:g} s)"
                                                if math.isfinite(result.budget_s) else ""))
         if minima is not None:
-            where = (f"{args.starts} starts" if result is None
+            where = (f"{len(sources)} candidates and starts" if args.starts > 1
                      else f"{len(result.candidates)} candidates")
             print(f"{len(minima)} distinct local minima from {where}:")
             for m in minima:
