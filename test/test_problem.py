@@ -135,3 +135,27 @@ def test_clearances_of_many_configurations_agree_with_a_brute_force(collision):
     one = np.array([arm_clearances(MODEL, q, spheres, collision) for q in qs])
     assert np.allclose(one, many, rtol=0.0, atol=1e-14)
     assert arm_clearances_along(MODEL, qs, (), collision).shape == (40, 0)
+
+
+@pytest.mark.parametrize("clearance, accepted", [(0.02 - 0.0005, True), (0.02 - 0.005, False)])
+def test_a_stop_may_start_where_its_catch_kept_the_clearance_to_the_solvers_tolerance(
+        clearance, accepted):
+    """A catch beside a sphere ends with its row active: at clearance_m, within a hair.
+
+    The stop after it starts there; one refused at "+0.020 m (0.02 m required)" cost the
+    simulated cell a catch. A start clearly inside the margin is still refused.
+    """
+    from dcnlp_planner.core.problem import PlannerConfig, TargetRelease, validate_request
+    model = ArmModel()
+    tip = model.end_effector(np.zeros(3))
+    radius = 0.3
+    sphere = Sphere(tuple(tip + np.array([0.0, 0.0, radius + clearance])), radius)
+    assert arm_clearances(model, np.zeros(3), [sphere], "links")[0] == pytest.approx(clearance)
+    config = PlannerConfig(terminal="rest", clearance_m=0.02, max_obstacles=1,
+                           tf_min_s=0.3, tf_max_s=0.6)
+    request = InterceptRequest(TargetRelease(tuple(tip)), (sphere,))
+    if accepted:
+        assert validate_request(model, config, request) == (0.6, 0.6)
+    else:
+        with pytest.raises(ObstacleConflictError, match="no clear way to stop after the catch"):
+            validate_request(model, config, request)

@@ -524,13 +524,20 @@ def validate_request(model: ArmModel, config: PlannerConfig,
     return lo, hi
 
 
+#: How much nearer (m) than ``clearance_m`` a stop may start: its catch's end, which keeps
+#: the clearance to the solver's tolerance.
+STOP_START_TOL_M = 1e-3
+
+
 def _validate_stop(model: ArmModel, config: PlannerConfig,
                    request: InterceptRequest) -> tuple[float, float]:
     """Check a stop: its start (a catch's end) clear of every sphere; return t_f = tf_max_s."""
     if request.obstacles:
         q0 = np.asarray(request.start_state)[0::2]
         start = arm_clearances(model, q0, request.obstacles, config.collision)
-        bad = np.flatnonzero(start < config.clearance_m)
+        # A catch beside a sphere ends with its row active: at clearance_m to the solver's
+        # tolerance, which refused one at +0.020 m ("0.02 m required") in the cell.
+        bad = np.flatnonzero(start < config.clearance_m - STOP_START_TOL_M)
         if bad.size:
             raise ObstacleConflictError(
                 f"no clear way to stop after the catch: the catch itself leaves the arm "

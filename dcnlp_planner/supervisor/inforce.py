@@ -37,6 +37,7 @@ from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import PlannerConfig
 from dcnlp_planner.core.solver import Solution
 from dcnlp_planner.core.stop import braking_of, StopPlanner
+from dcnlp_planner.errors import DcnlpError
 from dcnlp_planner.supervisor.data import (BallEstimate, JointMeasurement, Outcome, Plan,
                                            SupervisorSettings)
 
@@ -253,8 +254,12 @@ class PlanInForce:
         # flight's last corrections); further out, one that rescues the update is worth it
         # (without it 63 updates of 1200 failed in the simulated cell, and 3 of 23 catches).
         cold = not update or previous is None or sol.tf_s > COLD_STOP_MIN_LEAD_S
-        stop = self.stops.plan(sol, self._limits(), previous,
-                               cfg.stop_time_s if soft else cfg.braking_duration_s, cold=cold)
+        try:
+            stop = self.stops.plan(sol, self._limits(), previous,
+                                   cfg.stop_time_s if soft else cfg.braking_duration_s,
+                                   cold=cold)
+        except DcnlpError as err:  # a stop that cannot start (its catch beside a sphere)
+            return None, None, f"no clear way to stop after the catch ({err})"
         if not stop.usable:
             return None, None, (f"no clear way to stop after the catch ({stop.status}: "
                                 f"{stop.message})")
