@@ -184,6 +184,11 @@ def test_a_late_first_plan_sent_as_a_head_start_is_recorded_and_replays_exactly(
     node = PlannerNode(context=context, parameter_overrides=[
         Parameter("segments", value=30), Parameter("gravity_m_s2", value=G),
         Parameter("start_from", value="home"), Parameter("latency_budget_s", value=0.2),
+        # Fixed, not tracked: under the parallel suite's load the tracked latency let the
+        # retimed plan's checks end after its new start, and it was solved again instead
+        # (seen in CI). 80 ms late, the drop's plan misses it by about 0.2 m, inside the
+        # provisional bound.
+        Parameter("head_start_latency_s", value=0.08),
         Parameter("tf_max_s", value=3.0), Parameter("record", value=True),
         Parameter("bag_dir", value=str(tmp_path)), Parameter("bag_name", value="late")])
     listener = Listener(context)
