@@ -205,3 +205,15 @@ def test_the_cli_and_the_node_keep_one_clearance_and_plan_the_same_ball_alike(ca
     assert by_cli["min_clearance_m"] == pytest.approx(DEFAULT_CLEARANCE_M, abs=1e-3)
     assert by_node.min_clearance_m == pytest.approx(DEFAULT_CLEARANCE_M, abs=1e-3)
     assert by_cli["cost"] == pytest.approx(by_node.cost, rel=1e-4)
+
+
+@pytest.mark.parametrize("content, words", [
+    (None, "not a readable bench JSON"), ("[1, 2]", "not a bench JSON (no date)"),
+    ("{not json", "not a readable bench JSON")])
+def test_the_benchmark_page_of_a_bad_file_is_one_line_and_exit_2(tmp_path, content, words):
+    path = tmp_path / "bench.json"
+    if content is not None:
+        path.write_text(content)
+    proc = run("bench", "--markdown", str(path))
+    assert proc.returncode == 2 and words in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
