@@ -364,8 +364,13 @@ def _marker(ns: str, mid: int, mtype: int, frame_id: str, stamp_ns: int) -> Mark
 
 
 def plan_markers(sol, model, frame_id: str, stamp_ns: int,
-                 obstacles: Sequence[Sphere]) -> MarkerArray:
-    """Ball path, planned end-effector path, intercept point and obstacles, for RViz."""
+                 obstacles: Sequence[Sphere], braking=None) -> MarkerArray:
+    """Ball path, planned end-effector path, intercept point and obstacles, for RViz.
+
+    With ``braking`` (the stop after the catch: its ``t_s`` and ``q``), also the end
+    effector's path to rest (``stop_path``) and a label at the catch (``catch``) that says
+    which mode planned, the relative speed at the catch (m/s) and when the arm is at rest.
+    """
     clear = Marker()
     clear.action = Marker.DELETEALL
     out = MarkerArray(markers=[clear])
@@ -385,6 +390,24 @@ def plan_markers(sol, model, frame_id: str, stamp_ns: int,
     hit.scale.x = hit.scale.y = hit.scale.z = 0.06
     hit.color.r, hit.color.a = 1.0, 1.0
     out.markers += [ball, ee, hit]
+    label = _marker("catch", 0, Marker.TEXT_VIEW_FACING, frame_id, stamp_ns)
+    label.pose.position = Point(x=hit.pose.position.x, y=hit.pose.position.y,
+                                z=hit.pose.position.z + 0.15)
+    label.scale.z = 0.06
+    label.color.r = label.color.g = label.color.b = label.color.a = 1.0
+    mode = getattr(sol, "terminal", "intercept")
+    speed = getattr(sol, "catch_relative_speed_m_s", math.nan)
+    label.text = f"{mode} catch at t_f = {sol.tf_s:.3f} s" + (
+        f", {speed:.2f} m/s relative" if math.isfinite(speed) else "")
+    if braking is not None:
+        stop = _marker("stop_path", 0, Marker.LINE_STRIP, frame_id, stamp_ns)
+        stop.scale.x = 0.01
+        stop.color.g, stop.color.a = 0.8, 1.0
+        stop.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+                       for p in model.end_effectors(braking.q)]
+        out.markers.append(stop)
+        label.text += f"; at rest {sol.tf_s + float(braking.t_s[-1]):.3f} s after the start"
+    out.markers.append(label)
     for i, s in enumerate(obstacles):
         m = _marker("obstacles", i, Marker.SPHERE, frame_id, stamp_ns)
         m.pose.position = Point(x=s.center_m[0], y=s.center_m[1], z=s.center_m[2])

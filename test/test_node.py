@@ -143,7 +143,14 @@ def test_release_gives_trajectory_torque_stream_and_diagnostic(ros):
     assert listener.wait_for(lambda lst: lst.markers, 5)
     _, markers = listener.markers[-1]
     spaces = {m.ns for m in markers.markers if m.action == Marker.ADD}
-    assert {"ball_path", "end_effector_path", "intercept"} <= spaces
+    assert {"ball_path", "end_effector_path", "intercept", "stop_path", "catch"} <= spaces
+    label = next(m for m in markers.markers if m.ns == "catch").text
+    assert label.startswith("soft catch at t_f = ") and "m/s relative" in label, label
+    assert "at rest" in label, label
+    stop = next(m for m in markers.markers if m.ns == "stop_path")
+    end = MODEL.end_effector(traj.points[-1].positions)
+    assert np.allclose([stop.points[-1].x, stop.points[-1].y, stop.points[-1].z], end,
+                       atol=1e-6)
     hit = next(m for m in markers.markers if m.ns == "intercept")
     assert np.allclose([hit.pose.position.x, hit.pose.position.y, hit.pose.position.z], ball,
                        atol=1e-6)

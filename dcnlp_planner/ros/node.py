@@ -441,7 +441,7 @@ class PlannerNode(Node):
     def _publish_markers(self, plan: Plan, params: dict) -> None:
         sol = plan.solution
         markers = conv.plan_markers(sol, self.planner.model, params["base_frame"],
-                                    plan.start_ns, sol.request.obstacles)
+                                    plan.start_ns, sol.request.obstacles, plan.braking)
         self.pub_markers.publish(markers)
         self._record("~/markers", markers)
 
