@@ -781,19 +781,27 @@ def markdown(res: dict, source: str) -> str:
         "This machine's speed varies 2-3x between runs: compare figures of one run with "
         "each other (the ratios), not across runs.", "",
         table(res), "", "| target | measured | met? |", "|---|---:|---|"]
-    for key, target in TARGETS:
-        value = res.get(key)
-        if value is not None:
-            lines.append(f"| {key} <= {target:g} | {value:.4g} | "
-                         f"{'yes' if value <= target else 'no'} |")
-    for key, target in MIN_TARGETS:
-        value = res.get(key)
-        if value is not None:
-            lines.append(f"| {key} >= {target:g} | {value:.4g} | "
-                         f"{'yes' if value >= target else 'no'} |")
-    missing = [f"- no {peer} row: {res[f'{peer}_error']}" for peer in peer_rows.PEERS
-               if f"{peer}_error" in res]
+    lines += [f"| {key} {op} {target:g} | {value:.4g} | {'yes' if met else 'no'} |"
+              for key, op, target, value, met in targets(res)]
+    missing = [f"- no {peer} row: {why}" for peer, why in missing_peers(res)]
     return "\n".join(lines + ([""] + missing if missing else [])) + "\n"
+
+
+def targets(res: dict) -> list[tuple[str, str, float, float, bool]]:
+    """The run's figures against the targets: (key, "<=" or ">=", target, value, met)."""
+    out = []
+    for bounds, op in ((TARGETS, "<="), (MIN_TARGETS, ">=")):
+        for key, target in bounds:
+            value = res.get(key)
+            if value is not None:
+                out.append((key, op, target, value,
+                            value <= target if op == "<=" else value >= target))
+    return out
+
+
+def missing_peers(res: dict) -> list[tuple[str, str]]:
+    """The peers without a row in this run, and why (not installed, failed)."""
+    return [(peer, res[f"{peer}_error"]) for peer in peer_rows.PEERS if f"{peer}_error" in res]
 
 
 def main(args) -> int:
@@ -823,17 +831,8 @@ def main(args) -> int:
     else:
         print(f"{res['date']}, {res['cpu']}, casadi {res['casadi']}")
         print(table(res))
-        for key, target in TARGETS:
-            value = res.get(key)
-            if value is not None:
-                print(f"target {key} <= {target:g}: {value:.4g} "
-                      f"({'met' if value <= target else 'NOT met'})")
-        for key, target in MIN_TARGETS:
-            value = res.get(key)
-            if value is not None:
-                print(f"target {key} >= {target:g}: {value:.4g} "
-                      f"({'met' if value >= target else 'NOT met'})")
-        for peer in peer_rows.PEERS:
-            if f"{peer}_error" in res:
-                print(f"no {peer} row: {res[f'{peer}_error']}")
+        for key, op, target, value, met in targets(res):
+            print(f"target {key} {op} {target:g}: {value:.4g} ({'met' if met else 'NOT met'})")
+        for peer, why in missing_peers(res):
+            print(f"no {peer} row: {why}")
     return 0
