@@ -363,6 +363,11 @@ def _marker(ns: str, mid: int, mtype: int, frame_id: str, stamp_ns: int) -> Mark
     return m
 
 
+def _points(rows) -> list[Point]:
+    """Rows of x, y, z (m) as marker points."""
+    return [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in rows]
+
+
 def plan_markers(sol, model, frame_id: str, stamp_ns: int,
                  obstacles: Sequence[Sphere], braking=None) -> MarkerArray:
     """Ball path, planned end-effector path, intercept point and obstacles, for RViz.
@@ -377,13 +382,11 @@ def plan_markers(sol, model, frame_id: str, stamp_ns: int,
     ball = _marker("ball_path", 0, Marker.LINE_STRIP, frame_id, stamp_ns)
     ball.scale.x = 0.01
     ball.color.r, ball.color.g, ball.color.a = 1.0, 0.6, 1.0
-    ball.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
-                   for p in sol.request.release.position_at(sol.t_s, sol.request.gravity_m_s2)]
+    ball.points = _points(sol.request.release.position_at(sol.t_s, sol.request.gravity_m_s2))
     ee = _marker("end_effector_path", 0, Marker.LINE_STRIP, frame_id, stamp_ns)
     ee.scale.x = 0.01
     ee.color.b, ee.color.g, ee.color.a = 1.0, 0.4, 1.0
-    ee.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
-                 for p in model.end_effectors(sol.q)]
+    ee.points = _points(model.end_effectors(sol.q))
     hit = _marker("intercept", 0, Marker.SPHERE, frame_id, stamp_ns)
     hit.pose.position = Point(x=float(sol.intercept_point_m[0]), y=float(sol.intercept_point_m[1]),
                               z=float(sol.intercept_point_m[2]))
@@ -395,16 +398,14 @@ def plan_markers(sol, model, frame_id: str, stamp_ns: int,
                                 z=hit.pose.position.z + 0.15)
     label.scale.z = 0.06
     label.color.r = label.color.g = label.color.b = label.color.a = 1.0
-    mode = getattr(sol, "terminal", "intercept")
-    speed = getattr(sol, "catch_relative_speed_m_s", math.nan)
-    label.text = f"{mode} catch at t_f = {sol.tf_s:.3f} s" + (
+    speed = sol.catch_relative_speed_m_s
+    label.text = f"{sol.terminal} catch at t_f = {sol.tf_s:.3f} s" + (
         f", {speed:.2f} m/s relative" if math.isfinite(speed) else "")
     if braking is not None:
         stop = _marker("stop_path", 0, Marker.LINE_STRIP, frame_id, stamp_ns)
         stop.scale.x = 0.01
         stop.color.g, stop.color.a = 0.8, 1.0
-        stop.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
-                       for p in model.end_effectors(braking.q)]
+        stop.points = _points(model.end_effectors(braking.q))
         out.markers.append(stop)
         label.text += f"; at rest {sol.tf_s + float(braking.t_s[-1]):.3f} s after the start"
     out.markers.append(label)
