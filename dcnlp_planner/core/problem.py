@@ -227,8 +227,9 @@ class PlannerConfig:
     #: A stop carrying the ball: the least distance (m) of the end effector (the ball's
     #: centre) from the axes of links 1 and 2: the ball's radius, the links' and a margin.
     #: It bounds the elbow's angle (:func:`~dcnlp_planner.core.rows.elbow_bounds`), and the
-    #: open-loop check measures it. Without it a least-energy stop may fold link 3 onto the ball it
-    #: carries (measured in the simulated cell: 17-79 N on the gripper). None: unchecked.
+    #: open-loop check measures it. Without it a least-energy stop may fold link 3 onto the
+    #: ball it carries (measured in the simulated cell: 17-79 N on the gripper). None:
+    #: unchecked.
     self_clearance_m: float | None = None
     #: A soft catch: the least distance (m) of the ball in flight, at every path state
     #: before the catch, from links 1 and 2 and from link 3 short of its catcher

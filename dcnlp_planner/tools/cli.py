@@ -443,7 +443,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     # the multistart's guesses.
     sources = ([f"strategy: {c.name}" for c in result.candidates] if result is not None
                else ["single solve"])
-    kept = "default"
+    best = None
     if args.starts > 1:
         # More effort never gives a worse plan: the default's candidates run first, then K
         # diverse guesses, and the best plan that passes the open-loop check is kept (32
@@ -460,7 +460,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         minima = strategy.distinct_minima(rows)
         others.append(best)
         if (rank(best), best.cost) < (rank(sol), sol.cost):
-            sol, kept = best, "multistart"
+            sol = best
     from dcnlp_planner.core.stop import plan_catch, StopPlanner
     stops = StopPlanner(config, planner.model, catch) if catch.mode == "soft" else None
     plan = plan_catch(planner, sol, catch, stops, others)
@@ -468,8 +468,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
     doc = plan.to_dict(planner.model)
     doc["strategy"] = result.to_dict() if result is not None else {"name": "single"}
     if args.starts > 1:
+        # What was kept, once the whole catch is chosen (a soft one ranks them with stops).
         doc["strategy"] = {"name": "default then multistart", "default": doc["strategy"],
-                           "starts": args.starts, "kept": kept}
+                           "starts": args.starts,
+                           "kept": "multistart" if plan.approach is best else "default"}
     if minima is not None:
         doc["local_minima"] = [dict(m.to_dict(), first_from=sources[m.first_start])
                                if m.first_start < len(sources) else m.to_dict()

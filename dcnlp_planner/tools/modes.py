@@ -17,7 +17,7 @@
 Each DIR holds the ``solution.json`` of a ``dcnlp solve --out DIR`` (``make demo`` writes
 ``results/case0`` soft and ``results/case0_intercept``). Printed: each plan's mode, status,
 J (approach + stop), t_f, the end effector's speed relative to the ball at the catch
-(planned, and executed open loop), and the fastest joint at the catch.
+(as the open-loop check executes the plan), and the fastest joint at the catch.
 """
 
 from __future__ import annotations
