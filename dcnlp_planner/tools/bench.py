@@ -788,7 +788,7 @@ def markdown(res: dict, source: str) -> str:
 
 
 def targets(res: dict) -> list[tuple[str, str, float, float, bool]]:
-    """The run's figures against the targets: (key, "<=" or ">=", target, value, met)."""
+    """Return the run's figures against the targets: (key, "<=" or ">=", target, value, met)."""
     out = []
     for bounds, op in ((TARGETS, "<="), (MIN_TARGETS, ">=")):
         for key, target in bounds:
@@ -800,7 +800,7 @@ def targets(res: dict) -> list[tuple[str, str, float, float, bool]]:
 
 
 def missing_peers(res: dict) -> list[tuple[str, str]]:
-    """The peers without a row in this run, and why (not installed, failed)."""
+    """Return the peers without a row in this run, and why (not installed, failed)."""
     return [(peer, res[f"{peer}_error"]) for peer in peer_rows.PEERS if f"{peer}_error" in res]
 
 
