@@ -288,18 +288,21 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
         rosout = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         watcher.create_subscription(Log, "/rosout", logs.append, rosout)
-        common = [Parameter("start_from", value="home"), Parameter("latency_margin_s", value=0.3),
+        common = [Parameter("start_from", value="home"),
                   Parameter("max_intercept_error_m", value=0.05)]
+        margin = Parameter("latency_margin_s", value=0.3)
         node = PlannerNode(context=context, parameter_overrides=[
-            *common, Parameter("solution_library", value=str(path))])
+            *common, margin, Parameter("solution_library", value=str(path))])
         nodes.append(node)
         assert node.planner.library is not None and len(node.planner.library) == 4
         bad = PlannerNode(context=context, namespace="bad", parameter_overrides=[
-            *common, Parameter("solution_library", value=str(broken))])
+            *common, margin, Parameter("solution_library", value=str(broken))])
         nodes.append(bad)
         assert bad.planner.library is None
-        shipped = PlannerNode(context=context, namespace="shipped",
-                              parameter_overrides=common)
+        # Its full solves wait 0.5 s at least: a ball announced 0.45 s ahead needs a head start.
+        shipped = PlannerNode(context=context, namespace="shipped", parameter_overrides=[
+            *common, Parameter("latency_margin_s", value=0.5),
+            Parameter("max_latency_budget_s", value=1.0)])
         nodes.append(shipped)
         assert len(shipped.planner.library) >= 70
         assert shipped.free_planner.library is shipped.planner.library
@@ -321,23 +324,31 @@ def test_node_starts_from_its_solution_library_and_warns_on_a_bad_one(serial_map
             time.sleep(0.05)
         (warning,) = [m for m in logs if "solution_library not used" in m.msg]
         assert warning.level == Log.WARN and "not a readable map file" in warning.msg
-        # The default is the shipped map: a ball stamped "now" gets a head start.
+        # The default is the shipped map: a ball announced sooner than a full solve's budget
+        # gets a head start. Announced 0.45 s ahead, not stamped "now": the solver thread is
+        # niced, and under the parallel suite's load a head start's checks took 90-180 ms
+        # (2026-12-24, two busy loops beside it); its next try then starts that much into
+        # the fall, where this ball is 0.48 m or more from the map's (released at rest) by
+        # the library's distance, and gets none. The other planners' threads stop first.
+        node.shutdown()
+        bad.shutdown()
         there.clear()  # /diagnostics is global: the other nodes' statuses came in too
-        now = shipped.get_clock().now().to_msg()
-        there.release_pub.publish(release_msg(now, (1.0, 0.5, 0.0)))
+        there.release_pub.publish(release_msg(ahead(shipped, 0.45), (1.0, 0.5, 0.0)))
         assert there.wait_for(lambda lst: lst.diag_by_request(), 20)
-        # The head start's plan goes out; what follows it depends on the machine's load (a
-        # full plan, an update, or an update refused when its stop fails near the catch).
-        assert there.wait_for(lambda lst: len(lst.trajectories) >= 1, 20)
         first = [v for d in there.diag_by_request().values() for _, _, v in d][0]
-        # The map's plan goes out as a head start; under the parallel suite's load it can
-        # be ready after its start time (seen twice in 2026-12-20's runs), and then the
-        # full plan says that was the reason, and starts from the map itself.
-        if first["mode"] != "head_start":
-            assert first["mode"] == "full" and first["head_start"] == HEAD_START_LATE, first
+        if first["mode"] == "head_start":
+            # The map's plan goes out at once, as a provisional plan; what follows it
+            # depends on the machine's load (a full plan, an update, or an update refused
+            # when its stop fails near the catch).
+            assert first["status"] == "provisional" and first["start"] == "library", first
+            assert there.wait_for(lambda lst: len(lst.trajectories) >= 1, 20)
         else:
-            assert first["status"] == "provisional", first
-        assert first["start"] == "library"
+            # Under the parallel suite's load the map's plan can be ready after its start
+            # time (seen twice in 2026-12-20's runs); the full plan then says that was the
+            # reason, and starts from the map itself.
+            assert first["mode"] == "full" and first["head_start"] == HEAD_START_LATE, first
+            assert first["start"] == "library", first
+            assert there.wait_for(lambda lst: len(lst.trajectories) >= 1, 20)
     finally:
         tear_down(context, nodes, spinner)
 
