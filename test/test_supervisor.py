@@ -821,3 +821,89 @@ def test_the_feedback_hold_pulls_the_arm_back_and_lets_go_of_one_moved_away(plan
     # Other hold modes leave the last command as it is.
     plain = _supervisor(planner, clock, hold_mode="gravity")
     assert plain.hold_torque(JointMeasurement(end_ns + 1_000_000, tuple(state))) is None
+
+
+def _sphere_near_tip(model, q, away_from, clearance_m, radius_m=0.1):
+    """Return a sphere past ``q``'s end effector from ``away_from`` (m), ``clearance_m`` off."""
+    from dcnlp_planner.core.problem import arm_clearances_along
+    tip = model.end_effector(q)
+    out = (tip - away_from) / np.linalg.norm(tip - away_from)
+    centre = tip + out * (radius_m + 0.3)
+    for _ in range(20):  # the closest point can move along the links: converge on it
+        c = float(arm_clearances_along(model, [q], [Sphere(tuple(centre), radius_m)],
+                                       "links").min())
+        centre = centre - out * (c - clearance_m)
+    return Sphere(tuple(float(v) for v in centre), radius_m)
+
+
+def test_the_clearance_guard_abandons_a_plan_the_arm_has_left_and_brakes_it(planner, clock):
+    """An arm off its plan near a sphere, or lost by it, brakes; on its plan it is left alone.
+
+    The guard reads the spheres known now (here one that appears after the plan was made,
+    away from it) and every measured joint state: the braking is computed torque that takes
+    the rates down with time constant BRAKE_TIME_S, then the PD hold where the arm stopped.
+    A later estimate of the abandoned ball is not planned, and nothing more is sent for it.
+    """
+    from dcnlp_planner.core.problem import arm_clearances_along
+    from dcnlp_planner.supervisor.guard import BRAKE_TIME_S, GUARD_LOST_RAD
+    sup = _supervisor(planner, clock, hold_mode="feedback", latency_budget_s=0.05)
+    sup.on_estimate(_estimate(0, clock.now_ns, _seen_at(PAPER, clock.now_ns, clock.now_ns)))
+    out = sup.step()
+    assert out.kind == "publish", out.message
+    plan, model = out.plan, planner.model
+    t_ns = plan.start_ns + int(0.2 * 1e9)
+    on_plan = state_at(plan.solution, 0.2, plan.braking)
+
+    def measured(state, stamp_ns=t_ns):
+        return JointMeasurement(stamp_ns, tuple(float(v) for v in state))
+
+    # No sphere known: never trips, however far off the plan the arm is.
+    far = on_plan.copy()
+    far[0::2] += 1.0
+    assert sup.on_joint_state(measured(far)) is None
+    # A sphere 15 mm from an arm 0.3 rad off its plan (the margin is 20 mm).
+    off = on_plan.copy()
+    off[0] += 0.3
+    sphere = _sphere_near_tip(model, off[0::2], model.end_effector(on_plan[0::2]), 0.015)
+    assert abs(float(arm_clearances_along(model, [off[0::2]], [sphere], "links").min())
+               - 0.015) < 1e-6
+    planned_clear = float(arm_clearances_along(model, plan.solution.q, [sphere], "links").min())
+    assert planned_clear > 0.02  # the plan itself stays clear of it
+    sup.settings = replace(sup.settings, obstacles=(sphere,))
+    assert sup.on_joint_state(measured(on_plan)) is None  # on its plan: trusted
+    tripped = sup.on_joint_state(measured(off, t_ns + 1_000_000))
+    assert tripped is not None and tripped.kind == "refuse" and tripped.status == "guarded"
+    assert tripped.level == "ERROR" and "abandoned" in tripped.message
+    assert tripped.values["min_clearance_m"] == pytest.approx(0.015, abs=1e-6)
+    assert sup.stats["guarded"] == 1
+    # Once tripped it does not trip again, and it brakes: qdd = -qd / BRAKE_TIME_S.
+    assert sup.on_joint_state(measured(off, t_ns + 2_000_000)) is None
+    q, qd = off[0::2], off[1::2]
+    expected = model.evaluate("inverse_dynamics", q, qd, -qd / BRAKE_TIME_S, 9.81)[0][:, 0]
+    assert np.allclose(sup.hold_torque(measured(off, t_ns + 3_000_000)), expected, atol=1e-9)
+    # At rest: held there by gravity compensation and the PD.
+    rest = off.copy()
+    rest[1::2] = 0.0
+    gravity = model.evaluate("gravity", q, 9.81)[0][:, 0]
+    assert np.allclose(sup.hold_torque(measured(rest, t_ns + 4_000_000)), gravity, atol=1e-9)
+    # The ball's later estimates are not planned: nothing more goes out for it.
+    clock.advance(0.01)
+    seen = _seen_at(PAPER, T0, clock.now_ns)
+    sup.on_estimate(_estimate(1, clock.now_ns, seen))
+    assert sup.step() is None and not sup.has_work()
+
+    # Lost: far off the plan while its commands are sent trips, sphere far away or not;
+    # after its last command (a cell homing the arm) it does not.
+    sup = _supervisor(planner, clock, hold_mode="feedback", latency_budget_s=0.05)
+    sup.on_estimate(_estimate(0, clock.now_ns, _seen_at(PAPER, clock.now_ns, clock.now_ns)))
+    plan = sup.step().plan
+    remote = Sphere((-3.0, 0.0, 3.0), 0.2)
+    sup.settings = replace(sup.settings, obstacles=(remote,))
+    end_ns = plan.start_ns + int(plan.schedule.hold_time_s * 1e9)
+    homed = np.zeros(6)
+    homed[0::2] = plan.schedule.end_q + GUARD_LOST_RAD + 0.3
+    assert sup.on_joint_state(measured(homed, end_ns + 1_000_000)) is None
+    during = state_at(plan.solution, 0.1, plan.braking)
+    during[0::2] += GUARD_LOST_RAD + 0.1
+    lost = sup.on_joint_state(measured(during, plan.start_ns + int(0.1 * 1e9)))
+    assert lost is not None and "(lost)" in lost.message

@@ -325,7 +325,12 @@ class PlannerNode(Node):
             # A robot publishes joint_states at 100-1000 Hz: one ERROR a second is enough.
             self._throttled_error("joint_states", f"joint_states ignored: {err}")
             return
-        self.supervisor.on_joint_state(measured)
+        tripped = self.supervisor.on_joint_state(measured)
+        if tripped is not None:
+            # The clearance guard: no more of this plan's commands; the braking follows.
+            self._streamer.cancel()
+            self._held = None
+            self._report(tripped)
         hold = self.supervisor.hold_torque(measured)
         if hold is not None and self._streamer.idle:
             # The feedback hold, once the stream has sent its last command; a command that

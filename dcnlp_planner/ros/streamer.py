@@ -85,6 +85,12 @@ class TorqueStreamer:
                 self._events.pop(0)
             self._publish(torques)
 
+    def cancel(self) -> None:
+        """Drop every command not yet sent (the clearance guard's braking takes over)."""
+        with self._cv:
+            self._events = []
+            self._cv.notify()
+
     def stop(self, send_hold: bool = False) -> None:
         with self._cv:
             pending_hold = self._hold if (send_hold and self._events) else None

@@ -91,7 +91,11 @@ def run_loop(throws: list[Throw], planner: InterceptPlanner,
             state = np.empty(6)
             state[0::2], state[1::2] = q, qd
             measured = JointMeasurement(int(round(stamp * 1e9)), tuple(state))
-            sup.on_joint_state(measured)
+            tripped = sup.on_joint_state(measured)
+            if tripped is not None:
+                pending = []  # the guard stops the stream at once
+                if on_outcome is not None:
+                    on_outcome(tripped)
             hold = sup.hold_torque(measured)
             if hold is not None and not pending:  # the feedback hold, after the stream
                 cell.command(hold, stamp + transport_s)

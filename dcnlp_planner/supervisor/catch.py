@@ -27,6 +27,7 @@ each of which owns one concern and its state:
 * :mod:`.decisions`: update or full solve, publish, re-plan, keep or refuse;
 * :mod:`.head_start`: a new ball's arm on a mapped plan at once;
 * :mod:`.stopping`: the stop after a catch, planned again from the measured state;
+* :mod:`.guard`: an arm off its plan near a sphere abandons it and brakes;
 * :mod:`.warmup`: the solves that prime the budgets at start-up.
 
 The loop: a worker calls :meth:`CatchSupervisor.step` whenever :meth:`has_work`; each
@@ -45,6 +46,7 @@ from dcnlp_planner.supervisor.budget import LatencyBudget
 from dcnlp_planner.supervisor.data import (absorbed_ids, BallEstimate, JointMeasurement,
                                            Outcome, Plan, published_as, SupervisorSettings)
 from dcnlp_planner.supervisor.decisions import PlanDecisions
+from dcnlp_planner.supervisor.guard import ClearanceGuard
 from dcnlp_planner.supervisor.head_start import HEAD_START_LATE, HeadStarts
 from dcnlp_planner.supervisor.inforce import PlanInForce
 from dcnlp_planner.supervisor.stopping import StopUpdates
@@ -90,6 +92,8 @@ class CatchSupervisor:
                                        self.track, self._lock)
         self.stopping = StopUpdates(settings, clock_ns, timer, self.budget, self.in_force,
                                     self._lock)
+        self.guard = ClearanceGuard(planner.model, lambda: planner.config, settings,
+                                    self._lock)
         self._settings, self._timer = settings, timer
         self._planned = -1          # sequence of the newest estimate a step has taken
         self._retry = False         # plan the newest estimate again (its plan was late)
@@ -105,7 +109,7 @@ class CatchSupervisor:
     def settings(self, settings: SupervisorSettings) -> None:
         self._settings = settings
         for part in (self.track, self.budget, self.in_force, self.head_starts, self.decisions,
-                     self.stopping):
+                     self.stopping, self.guard):
             part.settings = settings
 
     @property
@@ -127,7 +131,7 @@ class CatchSupervisor:
         """What the supervisor has counted: estimates, targets, plans, refusals, ..."""
         with self._lock:
             out = dict(self.track.counts)
-            for part in (self.in_force, self.decisions, self.stopping):
+            for part in (self.in_force, self.decisions, self.stopping, self.guard):
                 for key, value in part.counts.items():
                     out[key] = out.get(key, 0) + value
             out.update(self._counts)
@@ -149,13 +153,30 @@ class CatchSupervisor:
                 self.decisions.new_ball_locked()
         return None
 
-    def on_joint_state(self, measurement: JointMeasurement) -> None:
-        """Keep the newest measured joint state (older stamps are ignored)."""
+    def on_joint_state(self, measurement: JointMeasurement) -> Outcome | None:
+        """Keep the newest measured joint state (older stamps are ignored); guard the arm.
+
+        Returns the clearance guard's ERROR when the arm, off its plan, is heading into a
+        sphere (:mod:`.guard`): the caller stops the torque stream at once, and sends
+        :meth:`hold_torque` from then on. None otherwise.
+        """
         self.in_force.on_joint_state(measurement)
+        with self._lock:
+            plan = self.in_force.plan
+        tripped = self.guard.watch(plan, measurement)
+        if tripped is not None:
+            self.track.drop(plan.target)
+        return tripped
 
     def hold_torque(self, measurement: JointMeasurement):
-        """Return the feedback hold's command for ``measurement`` (N m), or None for none."""
-        return self.in_force.hold_torque(measurement)
+        """Return the command (N m) for ``measurement`` once no stream runs, or None for none.
+
+        The guard's braking while it holds an abandoned plan's arm, else the feedback hold.
+        """
+        with self._lock:
+            plan = self.in_force.plan
+        brake = self.guard.brake_torque(plan, measurement)
+        return brake if brake is not None else self.in_force.hold_torque(measurement)
 
     # -- state -------------------------------------------------------------------------------
 
@@ -170,7 +191,7 @@ class CatchSupervisor:
             newest = self.track.newest
             if newest is not None and (newest.sequence != self._planned or self._retry):
                 return True
-        return self.stopping.due()
+        return self.stopping.due() and not self.guard.braking(self.plan_in_force)
 
     def latency_budget_s(self, kind: str) -> float:
         """Time (s) from the start of a ``kind`` solve ("full" or "update") to its plan's start."""
@@ -198,10 +219,16 @@ class CatchSupervisor:
         if outcome is None:
             # The stop after a catch, planned again from the measured state: it accounts
             # for no estimate.
-            return self.stopping.update(self.planner.config) if self.stopping.due() else None
+            due = self.stopping.due() and not self.guard.braking(self.plan_in_force)
+            return self.stopping.update(self.planner.config) if due else None
         if outcome.again:
             with self._lock:
                 self._retry = self._retry or self.track.newest is est
+        if outcome.kind == "publish" and self.guard.braking(outcome.plan):
+            # Solved while the guard tripped on its ball: never sent, the arm stays braked.
+            outcome = Outcome("refuse", "ERROR", "guarded", (
+                f"{outcome.message.split(':')[0]}: not sent, the clearance guard abandoned "
+                "this ball's plan while it was solved"), {**outcome.values, "status": "guarded"})
         if outcome.kind == "publish":
             self.decisions.published()
         if outcome.kind == "replan":
