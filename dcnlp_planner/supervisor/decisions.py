@@ -234,7 +234,10 @@ class PlanDecisions:
             # balls announced ahead with obstacles; its second or two per ball made later
             # plans start late in the sample recordings (3 of 11 releases refused), so the
             # node does not use it yet.
-            sol = planner.solve(request)
+            # Around spheres a cold start heads for the clearest catch posture: the
+            # default guess's way through the sphere took IPOPT to its CPU limit on 8 of 20
+            # lobs (core/guess.py, clearest_guess).
+            sol = planner.solve(request, clear_guess=True)
             values["strategy"] = "fast"
             if sol.start == "cold" and planner.library is not None:
                 # Why the map did not start it: a cell's engineer sees at once that, say,

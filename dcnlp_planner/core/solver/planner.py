@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from dcnlp_planner.core.guess import cold_guess
+from dcnlp_planner.core.guess import clearest_guess, cold_guess
 from dcnlp_planner.core.library import SolutionLibrary
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.nlp import InterceptNlp, WarmStart
@@ -147,12 +147,14 @@ class InterceptPlanner:
 
     def solve(self, request: InterceptRequest, *, warm: bool = True,
               initial: WarmStart | None = None, fallback: bool = True,
-              library: bool = True) -> Solution:
+              library: bool = True, clear_guess: bool = False) -> Solution:
         """Plan an interception for ``request``.
 
         Starts from ``initial`` if given, else from the last successful solution when
         ``warm`` (and one exists) and the request is close to it, else (with ``library``)
-        from the nearest solution of :attr:`library`, else from :meth:`cold_guess`.
+        from the nearest solution of :attr:`library`, else from :meth:`cold_guess` (with
+        ``clear_guess``, around spheres the clearest catch posture's:
+        :func:`~dcnlp_planner.core.guess.clearest_guess`, faster but not always as cheap).
         ``Solution.start`` says which. A warm start far from the new optimum can stall
         IPOPT's small initial barrier; with ``fallback`` such a failure is retried once from
         the cold guess (``Solution.fallback_used`` says so). Invalid requests raise the
@@ -179,7 +181,8 @@ class InterceptPlanner:
                 # cold options was slower (p90 2.7 s against 0.35 s, dcnlp map-check).
                 start, warm_started, kind = match.start, True, "library"
         if start is None:
-            start = self.cold_guess(request, tf_bounds)
+            start = clearest_guess(self.nlp, request, tf_bounds, self.config.clearance_m,
+                                   clear_guess)
         sol = replace(self._solve_from(request, tf_bounds, start, warm_started,
                                        newton=kind == "warm", library=kind == "library"),
                       start=kind)
@@ -193,8 +196,8 @@ class InterceptPlanner:
             sol = replace(sol, solve_time_s=spent)
         if fallback and warm_started and not sol.succeeded:
             LOG.info("%s start ended %s; retrying cold", kind, sol.status)
-            cold = self._solve_from(request, tf_bounds, self.cold_guess(request, tf_bounds),
-                                    False)
+            cold = self._solve_from(request, tf_bounds, clearest_guess(
+                self.nlp, request, tf_bounds, self.config.clearance_m, clear_guess), False)
             # The better of the two: solved before inaccurate before failed, then lower J.
             if (rank(cold), cold.cost) <= (rank(sol), sol.cost):
                 sol = replace(cold, solve_time_s=cold.solve_time_s + sol.solve_time_s,
