@@ -224,6 +224,8 @@ class PlannerNode(Node):
 
     def _warm_up(self) -> None:
         self.get_logger().info(f"warm-up: {self.supervisor.warm_up()}")
+        if self.supervisor.warm_up_warning:
+            self.get_logger().warning(self.supervisor.warm_up_warning)
 
     def _start_recording(self) -> None:
         """Open the bag when ``record`` is on; a failure is reported, planning goes on."""

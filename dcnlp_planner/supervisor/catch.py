@@ -99,6 +99,9 @@ class CatchSupervisor:
         self._retry = False         # plan the newest estimate again (its plan was late)
         self._unreported = -1       # first estimate sequence no outcome has accounted for
         self._counts = {"skipped": 0, "dropped": 0}
+        #: What went wrong in :meth:`warm_up`, and what it means for the first balls (None:
+        #: nothing); the node logs it at WARN.
+        self.warm_up_warning: str | None = None
 
     @property
     def settings(self) -> SupervisorSettings:

@@ -57,10 +57,13 @@ def warm_up(sup: CatchSupervisor) -> str:
     # 6 ms where an unmapped ball's solve took 155 ms (in-process, a lob of `dcnlp
     # track`). That sample had put a full plan's budget at 87 ms, so an unmapped ball's
     # first plan was late, and its re-plan started 0.37 s into a 0.44 s window.
-    planner.solve(case, warm=False, library=False)
-    cold = planner.solve(case, warm=False, library=False)
+    # As a new ball's full solve is (decisions.py): around spheres, from the clearest
+    # catch posture (the default guess's cold solve around the issue's sphere hit the CPU
+    # limit, 320 ms, and its sample held every later ball's budget at the 0.5 s bound).
+    planner.solve(case, warm=False, library=False, clear_guess=True)
+    cold = planner.solve(case, warm=False, library=False, clear_guess=True)
     later = replace(case, release=case.release.advanced(0.1))
-    again = planner.solve(later)
+    again = planner.solve(later, clear_guess=True)
     samples = (cold.solve_time_s, again.solve_time_s)
     if sup.free_planner is not None:
         # Full solves run on the twin while no sphere is known: its times are the
@@ -143,6 +146,15 @@ def warm_up(sup: CatchSupervisor) -> str:
     planner.reset()
     spheres = (f" around {len(case.obstacles)} static sphere(s)" if case.obstacles
                else "")
+    problems = [f"its {name} ended {sol.status}" for name, sol in
+                (("cold solve", cold), ("new ball's solve", again)) if not sol.succeeded]
+    if "no clear way to stop" in note:
+        problems.append("the stop after its catch failed")
+    sup.warm_up_warning = None if not problems else (
+        f"warm-up{spheres}: {', '.join(problems)}. The first balls' budgets start from "
+        f"these times ({max(samples) * 1e3:.0f} ms the slowest), and balls whose plans "
+        "fail the same way are refused with the reason; a solution_library mapped around "
+        "the cell's spheres ('dcnlp map --obstacle ...') gives their plans a start")
     return (f"cold solve{spheres} {cold.status} from a {cold.start} start in "
             f"{cold.solve_time_s * 1e3:.0f} ms (J = {cold.cost:.2f}), new ball "
             f"{again.status} in {again.solve_time_s * 1e3:.0f} ms{note}{blocked}")
