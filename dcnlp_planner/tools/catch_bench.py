@@ -145,11 +145,14 @@ def run(args, progress=print) -> dict:
             latencies.append(arrival - sent)
     rates = _update_rates(summary["per_throw"], trajs, cell)
     _planner_outcomes(summary["per_throw"], diags)
+    firsts = _first_commands(summary["per_throw"], trajs, cell)
     lat = percentiles(latencies)
     summary.update({
         "update_hz": float(np.median(rates)) if rates else 0.0,
         "update_latency_p50_s": lat["p50"], "update_latency_p99_s": lat["p99"],
-        "plans": len(trajs)})
+        "plans": len(trajs),
+        "first_command_s_p50": float(np.median(firsts)) if firsts else None,
+        "first_commanded": len(firsts)})
     if args.plot:
         _plot(args.plot, summary, trajs, paths, cell)
     return summary
@@ -170,6 +173,27 @@ def _planner_outcomes(per_throw, diags) -> None:
         r["planner_plans"] = sum(1 for status, _ in said if status in USABLE_STATUSES)
         others = [text for status, text in said if status not in USABLE_STATUSES]
         r["planner_last_refusal"] = others[-1] if others else None
+
+
+def _first_commands(per_throw, trajs, cell) -> list[float]:
+    """Add to each throw when its first plan's first command was due (s after the release).
+
+    The first trajectory whose start (its header's stamp, when its first command is sent)
+    falls between the throw's release and the next one's; returned for the catchable
+    throws that got one.
+    """
+    stamps = sorted(t.header.stamp.sec * 10 ** 9 + t.header.stamp.nanosec for _, t in trajs)
+    releases = sorted(r["release_s"] for r in per_throw)
+    out = []
+    for r in per_throw:
+        begin = cell.t0_ns + r["release_s"] * 1e9
+        later = [t for t in releases if t > r["release_s"]]
+        end = cell.t0_ns + later[0] * 1e9 if later else math.inf
+        first = next((s for s in stamps if begin <= s < end), None)
+        r["first_command_s"] = None if first is None else (first - begin) * 1e-9
+        if first is not None and r["catchable"]:
+            out.append(r["first_command_s"])
+    return out
 
 
 def _update_rates(per_throw, trajs, cell) -> list[float]:
@@ -284,6 +308,9 @@ def summary_line(res: dict) -> str:
              f"{res['relative_speed_m_s_max']:.2f} max")
     cost = (f"J of a held catch {res['energy_j_p50']:.1f} median; "
             if res["energy_j_p50"] is not None else "")
+    first = ("" if res.get("first_command_s_p50") is None else
+             f"; first command {ms(res['first_command_s_p50'])} after the release (median of "
+             f"{res['first_commanded']} catchable throws)")
     spheres = (f"; {res['collisions']} collision(s), least link clearance "
                f"{res['min_clearance_m'] * 1e3:.0f} mm" if res["obstacles"] else "")
     return (f"held {res['held']} of {res['catchable']} catchable throws "
@@ -291,7 +318,7 @@ def summary_line(res: dict) -> str:
             f"{res['throws']} thrown); closest approach {miss}; relative speed {speed}; "
             f"{cost}updates at {res['update_hz']:.0f} Hz, latency p50 "
             f"{ms(res['update_latency_p50_s'])}, p99 {ms(res['update_latency_p99_s'])}"
-            f"{spheres}")
+            f"{first}{spheres}")
 
 
 def main(args) -> int:
