@@ -22,6 +22,7 @@ the throws, the tracker, and one catch executed in MuJoCo from a plan of the pla
 """
 
 import math
+import re
 from pathlib import Path
 import xml.etree.ElementTree as ET
 
@@ -169,6 +170,28 @@ def test_a_ball_that_only_grazes_the_reach_is_not_catchable(arm):
     assert is_catchable(TargetRelease((1.0, 0.5, 0.0)), arm)
     assert Throw(TargetRelease((1.0, 0.5, 0.0)), "paper", True).flight_s(9.81) == pytest.approx(
         math.sqrt(2 * 3.2 / 9.81))
+
+
+def test_a_ball_that_strikes_the_resting_arm_at_once_is_not_catchable(arm):
+    """A lob that hits the arm at home before REACTION_S: MuJoCo's contacts say it does."""
+    from dcnlp_planner.core.problem import TargetRelease
+    from dcnlp_planner.sim.throws import REACTION_S, strikes_resting_arm
+    # Seed 2's 17th mixed throw: it leaves 0.29 m under link 2 (home: the arm along x, then
+    # -y), upward at 2.9 m/s. In reach and clear of the reach's rim, it was labelled
+    # catchable; in the cell it hit link 2 0.1 s after its release, before any plan.
+    lob = throws(17, "mixed", 2)[16]
+    assert lob.kind == "lob" and not lob.catchable
+    assert strikes_resting_arm(lob.release, arm)
+    assert not strikes_resting_arm(TargetRelease((1.0, 0.5, 0.0)), arm)
+    cell = CellRun([lob], CellSettings(), seed=0, start_s=0.0)
+    now = 0.0
+    while not cell.done:
+        now += 0.005
+        cell.advance(now)
+    [result] = cell.results
+    hit = re.search(r"hit (link\d) ([0-9.]+) s after the release", result.grip)
+    assert hit is not None, result.grip
+    assert float(hit.group(2)) < REACTION_S
 
 
 def test_commands_are_held_from_arrival_and_bad_ones_are_ignored():

@@ -28,8 +28,10 @@ A throw is *catchable* when the ball stays inside the reach, by :data:`REACH_MAR
 least, for :data:`WINDOW_S` without a break, from :data:`REACTION_S` after its release on: the
 arm needs that long to see the ball, plan and get there, and a window of a few milliseconds
 (a ball that only grazes the reach, or flies into the hole around the base axis) is no
-catch. The label is geometry only; it does not ask the planner, so the catch rate is
-measured against a definition the planner cannot bend.
+catch. Nor is a ball that strikes the arm resting at home (``home_q``) before
+:data:`REACTION_S`: in the simulated cell one lob, labelled catchable, hit link 2 0.1 s after
+its release, before any plan could move the arm. The label is geometry only; it does not
+ask the planner, so the catch rate is measured against a definition the planner cannot bend.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ import numpy as np
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import (DEFAULT_CLEARANCE_M, InterceptRequest, PlannerConfig,
                                         posture_is_clear, TargetRelease)
+from dcnlp_planner.core.stop import LINK_RADIUS_M, TENNIS_BALL_RADIUS_M
 from dcnlp_planner.errors import ConfigurationError
 
 DISTRIBUTIONS = ("mixed", "lobs", "paper")
@@ -73,14 +76,36 @@ class Throw:
         return min(MAX_FLIGHT_S, (vz + math.sqrt(max(disc, 0.0))) / gravity_m_s2)
 
 
+def strikes_resting_arm(release: TargetRelease, model: ArmModel, gravity_m_s2: float = 9.81,
+                        home_q=(0.0, 0.0, 0.0), until_s: float = REACTION_S) -> bool:
+    """Whether the ball touches a link of the arm at rest at ``home_q`` within ``until_s``.
+
+    Touching: its centre within :data:`TENNIS_BALL_RADIUS_M` + :data:`LINK_RADIUS_M` of a
+    link's axis, sampled every 5 ms.
+    """
+    points = release.position_at(np.arange(0.0, until_s, 0.005), gravity_m_s2)
+    chain = np.vstack([np.zeros(3), model.points(np.asarray(home_q, dtype=float))])
+    reach = TENNIS_BALL_RADIUS_M + LINK_RADIUS_M
+    for a, b in zip(chain[:-1], chain[1:]):
+        d = b - a
+        s = np.clip((points - a) @ d / float(d @ d), 0.0, 1.0)
+        if np.any(np.linalg.norm(a + s[:, None] * d - points, axis=1) < reach):
+            return True
+    return False
+
+
 def is_catchable(release: TargetRelease, model: ArmModel, gravity_m_s2: float = 9.81,
-                 obstacles=(), clearance_m: float = DEFAULT_CLEARANCE_M) -> bool:
+                 obstacles=(), clearance_m: float = DEFAULT_CLEARANCE_M,
+                 home_q=(0.0, 0.0, 0.0)) -> bool:
     """Apply the documented label to ``release`` (sampled every 5 ms of its flight).
 
     With ``obstacles`` (spheres) an instant counts only where the ball is clear of them and
     the arm can hold the end effector there clear of them by ``clearance_m``, in one of its
-    four catch postures: what any catch then needs.
+    four catch postures: what any catch then needs. A ball that strikes the arm resting at
+    ``home_q`` before :data:`REACTION_S` is not catchable (:func:`strikes_resting_arm`).
     """
+    if strikes_resting_arm(release, model, gravity_m_s2, home_q):
+        return False
     step = 0.005
     probe = Throw(release, "", False)
     times = np.arange(REACTION_S, probe.flight_s(gravity_m_s2), step)
