@@ -903,6 +903,11 @@ def test_the_clearance_guard_abandons_a_plan_the_arm_has_left_and_brakes_it(plan
     homed = np.zeros(6)
     homed[0::2] = plan.schedule.end_q + GUARD_LOST_RAD + 0.3
     assert sup.on_joint_state(measured(homed, end_ns + 1_000_000)) is None
+    # Following the plan 80 ms late (a cell's transport and lag) is following it.
+    late = state_at(plan.solution, 0.12, plan.braking)
+    stamp = plan.start_ns + int(0.2 * 1e9)
+    assert np.max(np.abs(late[0::2] - state_at(plan.solution, 0.2, plan.braking)[0::2])) > 0.05
+    assert sup.on_joint_state(measured(late, stamp)) is None
     during = state_at(plan.solution, 0.1, plan.braking)
     during[0::2] += GUARD_LOST_RAD + 0.1
     lost = sup.on_joint_state(measured(during, plan.start_ns + int(0.1 * 1e9)))

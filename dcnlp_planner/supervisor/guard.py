@@ -25,7 +25,8 @@ guard compares the arm with the plan. It trips when
 
 * a link is closer to a sphere than half of ``clearance_m``, plan or not (no plan sent
   comes that close), or
-* the arm is more than :data:`GUARD_DEVIATION_RAD` off the plan and a link is within
+* the arm is more than :data:`GUARD_DEVIATION_RAD` off the plan (wherever the plan was
+  over the last :data:`GUARD_LAG_S`) and a link is within
   ``clearance_m`` (at least :data:`GUARD_MIN_MARGIN_M`) of a sphere now or where the arm
   would be at rest after braking (the measured angles plus the rates times
   :data:`BRAKE_TIME_S`), or
@@ -43,7 +44,7 @@ from typing import Callable
 
 import numpy as np
 
-from dcnlp_planner.core.execution import state_at
+from dcnlp_planner.core.execution import states_at
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import arm_clearances_along, PlannerConfig
 from dcnlp_planner.supervisor.data import JointMeasurement, Outcome, Plan, SupervisorSettings
@@ -57,6 +58,10 @@ GUARD_DEVIATION_RAD = 0.05
 #: it: measured in the simulated cell, an arm struck by the ball was 2.6 rad off its plan
 #: before it came within 0.1 m of the sphere it then entered.
 GUARD_LOST_RAD = 0.5
+#: How late (s) an arm may follow its plan and still be on it: compared with the plan
+#: at the measurement's stamp alone, the DDS cell's arm was 0.5-0.7 rad "off" a fast plan
+#: it was following 50 ms behind, and the guard stopped it for nothing (2026-12-24).
+GUARD_LAG_S = 0.1
 #: The braking's time constant (s): each joint rate decays as exp(-t / BRAKE_TIME_S), so
 #: the arm comes to rest about ``qd * BRAKE_TIME_S`` from where it tripped.
 BRAKE_TIME_S = 0.05
@@ -95,9 +100,15 @@ class ClearanceGuard:
         q, qd = state[0::2], state[1::2]
         t_s = (measurement.stamp_ns - plan.start_ns) * 1e-9
         streaming = t_s < plan.schedule.hold_time_s
-        planned = (state_at(plan.solution, t_s, plan.braking)[0::2] if streaming
-                   else plan.schedule.end_q)
-        off = float(np.max(np.abs(q - planned)))
+        if streaming:
+            # Off the plan at any time in the last GUARD_LAG_S: an arm that follows it late
+            # (commands and joint states travel; a simulated cell falls behind the clock)
+            # is on it.
+            times = np.clip(t_s - np.arange(0.0, GUARD_LAG_S + 1e-9, 0.005), 0.0, None)
+            planned = states_at(plan.solution, times, plan.braking)[:, 0::2]
+        else:
+            planned = np.asarray(plan.schedule.end_q, dtype=float)[None, :]
+        off = float(np.min(np.max(np.abs(q[None, :] - planned), axis=1)))
         clear = arm_clearances_along(self.model, np.stack([q, q + qd * BRAKE_TIME_S]),
                                      spheres, config.collision)
         now, ahead = float(clear[0].min()), float(clear.min())
