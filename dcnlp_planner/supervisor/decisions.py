@@ -194,15 +194,17 @@ class PlanDecisions:
         except DcnlpError as err:
             values["fallback_reason"] = str(err)
             return None
-        self.budget.record("update", self.timer() - began)
         with self._lock:
             self._update_failures = 0 if sol.usable else self._update_failures
         if not sol.usable:
+            self.budget.record("update", self.timer() - began)
             values["fallback_reason"] = (
                 f"the update ended {sol.status} after {sol.iterations} iterations "
                 f"({sol.nlp_solver}, {sol.solve_time_s * 1e3:.0f} ms): {sol.message}")
             return None
-        return self._finish(est, target, sol, start_ns, source, "update", values)
+        outcome = self._finish(est, target, sol, start_ns, source, "update", values)
+        self.budget.record("update", self.timer() - began)  # its stop included, as a full's
+        return outcome
 
     def planner_now(self) -> InterceptPlanner:
         """Return the planner of a solve: the obstacle-free twin while no sphere is known."""
@@ -273,8 +275,13 @@ class PlanDecisions:
             self._count("refused")
             return Outcome("refuse", "ERROR", "rejected",
                            f"release {est.sequence} rejected: {err}", values)
+        outcome = self._finish(est, target, sol, start_ns, source, "full", values)
+        # Timed to the end of its checks and its stop: a sample of the solve alone left
+        # the stop's 30-250 ms out of the budget, and plans went out after their start
+        # (85 ms late in the DDS cell around a sphere; the stream then sent the missed
+        # commands at once and the arm never followed the plan).
         self.budget.record("full", self.timer() - began)
-        return self._finish(est, target, sol, start_ns, source, "full", values)
+        return outcome
 
     def _keep_unreachable_fallback(self, est, in_force: Plan, values) -> Outcome:
         """Keep the plan in force when a failed update's full solve cannot start in time.
@@ -359,7 +366,7 @@ class PlanDecisions:
                 return Outcome("replan", "DEBUG", "replan", (
                     f"estimate {est.sequence}'s plan misses estimate {newest.sequence}'s ball "
                     f"by {miss * 1e3:.1f} mm; re-planning from it"), values)
-        outcome = self.in_force.put(est, target, sol, start_ns, source, mode, values)
+        outcome = self._put(est, target, sol, start_ns, source, mode, attempts, values)
         if outcome.status != "no_stop" or mode == "update":
             return outcome  # an update has no time for it: the next estimate's may stop
         bounded = self._bounded_catch(sol, mode)
@@ -374,7 +381,17 @@ class PlanDecisions:
         if late_ms > 0:
             return self._late(est, mode, late_ms, attempts, values)
         plan_values(est, bounded, start_ns, source, mode, attempts, values)
-        return self.in_force.put(est, target, bounded, start_ns, source, mode, values)
+        return self._put(est, target, bounded, start_ns, source, mode, attempts, values)
+
+    def _put(self, est, target, sol: Solution, start_ns: int, source: str, mode: str,
+             attempts: int, values: dict) -> Outcome:
+        """Put ``sol`` in force unless its stop and checks end after its start (then late)."""
+        outcome = self.in_force.put(est, target, sol, start_ns, source, mode, values,
+                                    deadline_ns=start_ns)
+        if outcome.kind == "replan" and outcome.status == "late":
+            return self._late(est, mode, (self.clock_ns() - start_ns) * 1e-6, attempts,
+                              values)
+        return outcome
 
     def _bounded_catch(self, sol: Solution, mode: str) -> Solution | None:
         """Return ``sol`` planned again with its catch's joint rates bounded, or None.
