@@ -912,3 +912,28 @@ def test_the_clearance_guard_abandons_a_plan_the_arm_has_left_and_brakes_it(plan
     during[0::2] += GUARD_LOST_RAD + 0.1
     lost = sup.on_joint_state(measured(during, plan.start_ns + int(0.1 * 1e9)))
     assert lost is not None and "(lost)" in lost.message
+
+
+def test_a_plan_the_guard_could_not_brake_clear_of_a_sphere_is_unstoppable(planner):
+    """Braking from any node of the approach must end clear: else the plan is not sent."""
+    from types import SimpleNamespace
+
+    from dcnlp_planner.core.problem import arm_clearances_along
+    from dcnlp_planner.supervisor.guard import BRAKE_TIME_S, unstoppable
+    model = planner.model
+    q0 = np.array([0.0, 0.3, 0.5])
+    rates = np.array([0.0, 0.0, 8.0])  # the elbow at 8 rad/s: 0.4 rad of braking
+    braked = q0 + rates * BRAKE_TIME_S
+    # A sphere 30 mm from where braking from q0 ends, 0.1 m beyond the tip's braked place.
+    sphere = _sphere_near_tip(model, braked, model.end_effector(q0), 0.03)
+    t = np.array([0.0, 0.1])
+    slow = SimpleNamespace(t_s=t, q=np.stack([q0, q0]), qd=np.stack([rates, rates]) * 0.5)
+    assert unstoppable(model, slow, (sphere,), "links") is None
+    assert unstoppable(model, slow, (), "links") is None
+    # Twice as fast: braking ends past the sphere's near side.
+    fast = SimpleNamespace(t_s=t, q=np.stack([q0, q0]), qd=np.stack([rates, rates]) * 2.0)
+    found = unstoppable(model, fast, (sphere,), "links")
+    assert found is not None and found[0] == 0.0 and found[1] < 0.0 and found[2] == 0
+    way = q0 + np.linspace(0.0, 1.0, 5)[:, None] * rates * 2.0 * BRAKE_TIME_S
+    assert found[1] == pytest.approx(float(arm_clearances_along(
+        model, way, (sphere,), "links").min()), abs=1e-12)

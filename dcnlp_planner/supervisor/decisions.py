@@ -48,6 +48,7 @@ from dcnlp_planner.errors import DcnlpError, UnreachableTargetError
 from dcnlp_planner.supervisor.budget import LatencyBudget
 from dcnlp_planner.supervisor.data import (BallEstimate, Outcome, Plan, PROVISIONAL_MAX_MISS_M,
                                            request_for, SupervisorSettings)
+from dcnlp_planner.supervisor.guard import unstoppable
 from dcnlp_planner.supervisor.head_start import HeadStarts
 from dcnlp_planner.supervisor.inforce import plan_values, PlanInForce
 from dcnlp_planner.supervisor.track import TargetTracker
@@ -385,7 +386,21 @@ class PlanDecisions:
 
     def _put(self, est, target, sol: Solution, start_ns: int, source: str, mode: str,
              attempts: int, values: dict) -> Outcome:
-        """Put ``sol`` in force unless its stop and checks end after its start (then late)."""
+        """Put ``sol`` in force unless its stop and checks end after its start (then late).
+
+        Not one the clearance guard could not brake clear of a sphere (:func:`.unstoppable`).
+        """
+        spheres = sol.request.obstacles
+        fast = unstoppable(self.planner.model, sol, spheres, self.planner.config.collision)
+        if fast is not None:
+            t_s, clear_m, k = fast
+            self._count("refused")
+            values["status"] = "unstoppable"
+            return Outcome("refuse", "ERROR", "unstoppable", (
+                f"release {est.sequence}: its plan passes obstacle {k} too fast to stop clear "
+                f"of it: braked {t_s:.3f} s after its start, the arm would end "
+                f"{-clear_m * 1e3:.0f} mm inside; nothing sent (a later estimate is planned "
+                "again)"), values)
         outcome = self.in_force.put(est, target, sol, start_ns, source, mode, values,
                                     deadline_ns=start_ns)
         if outcome.kind == "replan" and outcome.status == "late":

@@ -30,7 +30,9 @@ guard compares the arm with the plan. It trips when
   ``clearance_m`` (at least :data:`GUARD_MIN_MARGIN_M`) of a sphere now or where the arm
   would be at rest after braking (the measured angles plus the rates times
   :data:`BRAKE_TIME_S`), or
-* while the plan's commands are sent, the arm is more than :data:`GUARD_LOST_RAD` off it.
+* while the plan's commands are sent, the arm is more than :data:`GUARD_LOST_RAD` off it, or
+* braking from where it is would take a link into a sphere (checked along the braking's way,
+  :data:`BRAKE_WAY`), on the plan or not.
 
 Tripped, the plan is abandoned (its ball is planned no more, ERROR ``guarded``), its stream
 stops, and the arm brakes: computed torque that takes each joint rate down with time
@@ -68,8 +70,34 @@ BRAKE_TIME_S = 0.05
 #: The least margin (m) the guard keeps, whatever ``clearance_m``: an arm off its plan is
 #: braked before it touches a sphere even by a planner that keeps none.
 GUARD_MIN_MARGIN_M = 0.02
+#: The fractions of the braking's way (to ``q + qd * BRAKE_TIME_S``) checked for clearance.
+BRAKE_WAY = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: Joint rates (rad/s, every joint) below which the braking arm is at rest and held.
 BRAKE_REST_RAD_S = 0.05
+
+
+def unstoppable(model: ArmModel, sol, spheres, collision: str) -> tuple[float, float, int] | None:
+    """Where the guard could not brake ``sol``'s approach clear of ``spheres``, or None.
+
+    For each of its nodes, the braking's way from there (:data:`BRAKE_WAY`); returns the
+    first node's time (s after the plan's start), how far inside a sphere that braking ends
+    (its clearance, m, negative) and which sphere. A plan the guard could not stop clear
+    at every instant has no room for any error near a sphere: in the DDS cell one (J =
+    25,713, the elbow at 44 rad/s) passed the sphere, the arm drifted 0.03 rad off it, and
+    braked from 0.5 m away it still went 86 mm in.
+    """
+    if not spheres:
+        return None
+    q, qd = np.asarray(sol.q, dtype=float), np.asarray(sol.qd, dtype=float)
+    fractions = np.asarray(BRAKE_WAY)
+    way = (q[:, None, :] + fractions[None, :, None] * (qd * BRAKE_TIME_S)[:, None, :])
+    clear = arm_clearances_along(model, way.reshape(-1, 3), spheres, collision)
+    per_node = clear.reshape(len(q), len(fractions), -1).min(axis=1)
+    inside = np.flatnonzero(per_node.min(axis=1) < 0.0)
+    if inside.size == 0:
+        return None
+    k = int(inside[0])
+    return float(sol.t_s[k]), float(per_node[k].min()), int(np.argmin(per_node[k]))
 
 
 class ClearanceGuard:
@@ -109,15 +137,22 @@ class ClearanceGuard:
         else:
             planned = np.asarray(plan.schedule.end_q, dtype=float)[None, :]
         off = float(np.min(np.max(np.abs(q[None, :] - planned), axis=1)))
-        clear = arm_clearances_along(self.model, np.stack([q, q + qd * BRAKE_TIME_S]),
-                                     spheres, config.collision)
+        # Along the braking's way: it takes the arm along q + qd * BRAKE_TIME_S * f.
+        way = q[None, :] + np.asarray(BRAKE_WAY)[:, None] * (qd * BRAKE_TIME_S)[None, :]
+        clear = arm_clearances_along(self.model, way, spheres, config.collision)
         now, ahead = float(clear[0].min()), float(clear.min())
         margin = max(config.clearance_m, GUARD_MIN_MARGIN_M)
         floor = 0.5 * config.clearance_m  # no plan sent passes closer
         # Lost: its torques, sent open loop, drive an arm that is elsewhere (only while
         # they are sent: between throws a cell homes the arm far from the last plan's end).
         lost = streaming and off > GUARD_LOST_RAD
-        if not (lost or now < floor or (off > GUARD_DEVIATION_RAD and ahead < margin)):
+        # Braking from here would end inside a sphere: on its plan or not, an arm this fast
+        # this near has no room left for any error (the DDS cell: an arm 0.05 rad off a
+        # plan it followed at 9 m/s past the sphere was tripped 30 ms before it, and braked
+        # 53 mm into it).
+        doomed = ahead < 0.0
+        if not (lost or doomed or now < floor
+                or (off > GUARD_DEVIATION_RAD and ahead < margin)):
             return None
         k = int(np.argmin(clear.min(axis=0)))
         with self._lock:
