@@ -875,6 +875,7 @@ def test_the_clearance_guard_abandons_a_plan_the_arm_has_left_and_brakes_it(plan
     assert tripped is not None and tripped.kind == "refuse" and tripped.status == "guarded"
     assert tripped.level == "ERROR" and "abandoned" in tripped.message
     assert tripped.values["min_clearance_m"] == pytest.approx(0.015, abs=1e-6)
+    assert tripped.values["target"] == plan.target  # the ball whose plan it was
     assert sup.stats["guarded"] == 1
     # Once tripped it does not trip again, and it brakes: qdd = -qd / BRAKE_TIME_S.
     assert sup.on_joint_state(measured(off, t_ns + 2_000_000)) is None

@@ -160,6 +160,8 @@ class ClearanceGuard:
             self.counts["guarded"] += 1
         sphere = spheres[k]
         values = {"status": "guarded", "request_id": plan.estimate.sequence,
+                  "target": plan.target, "target_id": plan.estimate.target_id,
+                  "estimate_stamp_ns": plan.estimate.stamp_ns,
                   "min_clearance_m": now, "braked_clearance_m": ahead,
                   "off_plan_rad": off, "obstacle": k}
         return Outcome("refuse", "ERROR", "guarded", (
