@@ -82,8 +82,8 @@ class _Published:
         self.sent: dict[int, float] = {}
 
     def publish(self, msg) -> None:
-        stamp = msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
-        self.sent[stamp] = time.monotonic()
+        from msg_adapters.conversions import time_to_ns
+        self.sent[time_to_ns(msg.header.stamp)] = time.monotonic()
         self._publisher.publish(msg)
 
     def __getattr__(self, name):
@@ -182,7 +182,8 @@ def _first_commands(per_throw, trajs, cell) -> list[float]:
     falls between the throw's release and the next one's; returned for the catchable
     throws that got one.
     """
-    stamps = sorted(t.header.stamp.sec * 10 ** 9 + t.header.stamp.nanosec for _, t in trajs)
+    from msg_adapters.conversions import time_to_ns
+    stamps = sorted(time_to_ns(t.header.stamp) for _, t in trajs)
     releases = sorted(r["release_s"] for r in per_throw)
     out = []
     for r in per_throw:
@@ -198,12 +199,13 @@ def _first_commands(per_throw, trajs, cell) -> list[float]:
 
 def _update_rates(per_throw, trajs, cell) -> list[float]:
     """Trajectories per second over each throw's flight (release to its catch or end)."""
+    from msg_adapters.conversions import time_to_ns
     t0_ns = cell.t0_ns
+    stamps = [time_to_ns(t.header.stamp) for _, t in trajs]
     out = []
     for r in per_throw:
         begin = t0_ns + r["release_s"] * 1e9
         end = begin + (r["catch_s"] if r["catch_s"] is not None else r["closest_s"]) * 1e9
-        stamps = [(t.header.stamp.sec * 10 ** 9 + t.header.stamp.nanosec) for _, t in trajs]
         n = sum(1 for s in stamps if begin <= s <= end)
         span = (end - begin) * 1e-9
         if n > 1 and span > 0:
@@ -233,6 +235,7 @@ def _plot(folder: str, summary, trajs, paths, cell) -> None:
     import matplotlib.pyplot as plt
 
     from dcnlp_planner.core.model import ArmModel
+    from msg_adapters.conversions import time_to_ns
     os.makedirs(folder, exist_ok=True)
     pick = next((r for r in summary["per_throw"] if r["catchable"]), None)
     if pick is None or not paths:
@@ -253,8 +256,7 @@ def _plot(folder: str, summary, trajs, paths, cell) -> None:
     ax2.axhline(summary["catch_radius_m"], color="k", ls=":", label="catch radius")
     plans = 0
     for _, traj in trajs:
-        start = traj.header.stamp.sec * 10 ** 9 + traj.header.stamp.nanosec
-        rel = (start - release_ns) * 1e-9
+        rel = (time_to_ns(traj.header.stamp) - release_ns) * 1e-9
         if not 0 <= rel <= t[-1]:
             continue
         plans += 1
