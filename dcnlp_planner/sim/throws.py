@@ -42,8 +42,9 @@ import math
 import numpy as np
 
 from dcnlp_planner.core.model import ArmModel
-from dcnlp_planner.core.problem import (DEFAULT_CLEARANCE_M, InterceptRequest, PlannerConfig,
-                                        posture_is_clear, TargetRelease)
+from dcnlp_planner.core.problem import (arm_clearances_along, DEFAULT_CLEARANCE_M,
+                                        InterceptRequest, PlannerConfig, posture_is_clear,
+                                        Sphere, TargetRelease)
 from dcnlp_planner.core.stop import LINK_RADIUS_M, TENNIS_BALL_RADIUS_M
 from dcnlp_planner.errors import ConfigurationError
 
@@ -81,17 +82,11 @@ def strikes_resting_arm(release: TargetRelease, model: ArmModel, gravity_m_s2: f
     """Whether the ball touches a link of the arm at rest at ``home_q`` within ``until_s``.
 
     Touching: its centre within :data:`TENNIS_BALL_RADIUS_M` + :data:`LINK_RADIUS_M` of a
-    link's axis, sampled every 5 ms.
+    link's axis, sampled every 5 ms (the ball's places as spheres the arm's links clear).
     """
     points = release.position_at(np.arange(0.0, until_s, 0.005), gravity_m_s2)
-    chain = np.vstack([np.zeros(3), model.points(np.asarray(home_q, dtype=float))])
-    reach = TENNIS_BALL_RADIUS_M + LINK_RADIUS_M
-    for a, b in zip(chain[:-1], chain[1:]):
-        d = b - a
-        s = np.clip((points - a) @ d / float(d @ d), 0.0, 1.0)
-        if np.any(np.linalg.norm(a + s[:, None] * d - points, axis=1) < reach):
-            return True
-    return False
+    balls = [Sphere(tuple(p), TENNIS_BALL_RADIUS_M + LINK_RADIUS_M) for p in points]
+    return bool(arm_clearances_along(model, [home_q], balls, "links").min() < 0.0)
 
 
 def is_catchable(release: TargetRelease, model: ArmModel, gravity_m_s2: float = 9.81,
