@@ -111,17 +111,17 @@ def cold_guess(nlp: InterceptNlp, request: InterceptRequest, tf_bounds: tuple[fl
 
     def cubic(s):
         """Cubic Hermite from (q0, qd0) to (qf, qdf): angle, rate and acceleration."""
-        whole = np.atleast_1d(s)[:, None]
-        # Over the first ``span`` of t_f; at rest (qdf = 0 then) after it.
-        s, t = np.minimum(whole / span, 1.0), tf * span
-        q = ((2 * s ** 3 - 3 * s ** 2 + 1) * q0 + (s ** 3 - 2 * s ** 2 + s) * t * qd0
-             + (-2 * s ** 3 + 3 * s ** 2) * qf + (s ** 3 - s ** 2) * t * qdf)
-        qd = ((6 * s ** 2 - 6 * s) * q0 + (3 * s ** 2 - 4 * s + 1) * t * qd0
-              + (-6 * s ** 2 + 6 * s) * qf + (3 * s ** 2 - 2 * s) * t * qdf) / t
-        qdd = ((12 * s - 6) * q0 + (6 * s - 4) * t * qd0 + (-12 * s + 6) * qf
-               + (6 * s - 2) * t * qdf) / t ** 2
-        qdd = np.where(whole > span, 0.0, qdd)
-        s = whole
+        s = np.atleast_1d(s)[:, None]
+        # Over the first ``span`` of t_f (u its share of it, t its length); at rest (qdf
+        # is 0 then) after it.
+        u, t = np.minimum(s / span, 1.0), tf * span
+        q = ((2 * u ** 3 - 3 * u ** 2 + 1) * q0 + (u ** 3 - 2 * u ** 2 + u) * t * qd0
+             + (-2 * u ** 3 + 3 * u ** 2) * qf + (u ** 3 - u ** 2) * t * qdf)
+        qd = ((6 * u ** 2 - 6 * u) * q0 + (3 * u ** 2 - 4 * u + 1) * t * qd0
+              + (-6 * u ** 2 + 6 * u) * qf + (3 * u ** 2 - 2 * u) * t * qdf) / t
+        qdd = ((12 * u - 6) * q0 + (6 * u - 4) * t * qd0 + (-12 * u + 6) * qf
+               + (6 * u - 2) * t * qdf) / t ** 2
+        qdd = np.where(s > span, 0.0, qdd)
         w = math.pi / tf
         q = q + bump * np.sin(math.pi * s)
         qd = qd + bump * w * np.cos(math.pi * s)
@@ -171,17 +171,13 @@ def clearest_guess(nlp: InterceptNlp, request: InterceptRequest,
         return _clearest_stop(nlp, request, tf_bounds, clearance_m, default)
     if not (postures and request.obstacles):
         return default
-
-    def clearance(guess: WarmStart) -> float:
-        return _guess_clearance(nlp, request, guess)
-
-    best, best_clear = default, clearance(default)
+    best, best_clear = default, _guess_clearance(nlp, request, default)
     if best_clear >= clearance_m:
         return default
     for far in (False, True):
         for elbow in (1, -1):
             guess = cold_guess(nlp, request, tf_bounds, elbow=elbow, far_branch=far)
-            c = clearance(guess)
+            c = _guess_clearance(nlp, request, guess)
             if c > best_clear:
                 best, best_clear = guess, c
     return best
