@@ -194,6 +194,10 @@ class CatchSupervisor:
             newest = self.track.newest
             if newest is not None and (newest.sequence != self._planned or self._retry):
                 return True
+        return self._stop_due()
+
+    def _stop_due(self) -> bool:
+        """Whether the stop in force is planned again now (not while the guard brakes it)."""
         return self.stopping.due() and not self.guard.braking(self.plan_in_force)
 
     def latency_budget_s(self, kind: str) -> float:
@@ -222,8 +226,7 @@ class CatchSupervisor:
         if outcome is None:
             # The stop after a catch, planned again from the measured state: it accounts
             # for no estimate.
-            due = self.stopping.due() and not self.guard.braking(self.plan_in_force)
-            return self.stopping.update(self.planner.config) if due else None
+            return self.stopping.update(self.planner.config) if self._stop_due() else None
         if outcome.again:
             with self._lock:
                 self._retry = self._retry or self.track.newest is est

@@ -50,7 +50,7 @@ from dcnlp_planner.core.execution import states_at
 from dcnlp_planner.core.model import ArmModel
 from dcnlp_planner.core.problem import arm_clearances_along, PlannerConfig
 from dcnlp_planner.supervisor.data import JointMeasurement, Outcome, Plan, SupervisorSettings
-from dcnlp_planner.supervisor.inforce import HOLD_REACH_RAD
+from dcnlp_planner.supervisor.inforce import hold_command, HOLD_REACH_RAD
 
 #: How far (rad, any joint) the measured arm may be from its plan before the guard asks
 #: whether it is heading into a sphere: the cell's tracking of a plan stays within a few
@@ -76,6 +76,19 @@ BRAKE_WAY = (0.0, 0.25, 0.5, 0.75, 1.0)
 BRAKE_REST_RAD_S = 0.05
 
 
+def braking_clearances(model: ArmModel, q_rows, qd_rows, spheres, collision: str) -> np.ndarray:
+    """Return the clearances (m, N x len(BRAKE_WAY) x spheres) along each state's braking.
+
+    The guard's braking takes the arm from ``q`` along ``q + qd * BRAKE_TIME_S * f`` for f
+    from 0 to 1: :data:`BRAKE_WAY` samples that way for each of the N states (rows).
+    """
+    q, qd = np.atleast_2d(q_rows).astype(float), np.atleast_2d(qd_rows).astype(float)
+    fractions = np.asarray(BRAKE_WAY)
+    way = q[:, None, :] + fractions[None, :, None] * (qd * BRAKE_TIME_S)[:, None, :]
+    clear = arm_clearances_along(model, way.reshape(-1, 3), spheres, collision)
+    return clear.reshape(len(q), len(fractions), -1)
+
+
 def unstoppable(model: ArmModel, sol, spheres, collision: str) -> tuple[float, float, int] | None:
     """Where the guard could not brake ``sol``'s approach clear of ``spheres``, or None.
 
@@ -88,11 +101,7 @@ def unstoppable(model: ArmModel, sol, spheres, collision: str) -> tuple[float, f
     """
     if not spheres:
         return None
-    q, qd = np.asarray(sol.q, dtype=float), np.asarray(sol.qd, dtype=float)
-    fractions = np.asarray(BRAKE_WAY)
-    way = (q[:, None, :] + fractions[None, :, None] * (qd * BRAKE_TIME_S)[:, None, :])
-    clear = arm_clearances_along(model, way.reshape(-1, 3), spheres, collision)
-    per_node = clear.reshape(len(q), len(fractions), -1).min(axis=1)
+    per_node = braking_clearances(model, sol.q, sol.qd, spheres, collision).min(axis=1)
     inside = np.flatnonzero(per_node.min(axis=1) < 0.0)
     if inside.size == 0:
         return None
@@ -137,9 +146,7 @@ class ClearanceGuard:
         else:
             planned = np.asarray(plan.schedule.end_q, dtype=float)[None, :]
         off = float(np.min(np.max(np.abs(q[None, :] - planned), axis=1)))
-        # Along the braking's way: it takes the arm along q + qd * BRAKE_TIME_S * f.
-        way = q[None, :] + np.asarray(BRAKE_WAY)[:, None] * (qd * BRAKE_TIME_S)[None, :]
-        clear = arm_clearances_along(self.model, way, spheres, config.collision)
+        clear = braking_clearances(self.model, q, qd, spheres, config.collision)[0]
         now, ahead = float(clear[0].min()), float(clear.min())
         margin = max(config.clearance_m, GUARD_MIN_MARGIN_M)
         floor = 0.5 * config.clearance_m  # no plan sent passes closer
@@ -189,12 +196,9 @@ class ClearanceGuard:
                         and float(np.max(np.abs(q - anchor[0]))) > HOLD_REACH_RAD)):
                 anchor = self._anchor = (q.copy(),
                                          self.model.evaluate("gravity", q, gravity)[0][:, 0])
-        if anchor is None:
-            (tau,) = self.model.evaluate("inverse_dynamics", q, qd, -qd / BRAKE_TIME_S,
-                                         gravity)
-            tau = np.asarray(tau, dtype=float)[:, 0]
-        else:
-            cfg = self.settings
-            tau = anchor[1] + cfg.hold_kp * (anchor[0] - q) - cfg.hold_kd * qd
         limit = self._limits().torque_limit_nm
+        if anchor is not None:
+            return hold_command(self.settings, anchor, q, qd, limit)
+        (tau,) = self.model.evaluate("inverse_dynamics", q, qd, -qd / BRAKE_TIME_S, gravity)
+        tau = np.asarray(tau, dtype=float)[:, 0]
         return tau if limit is None else np.clip(tau, -limit, limit)

@@ -54,6 +54,18 @@ END_EFFECTOR_AGE_S = 0.02
 RECENT_JOINTS_S = 0.3
 
 
+def hold_command(settings: SupervisorSettings, anchor: tuple[np.ndarray, np.ndarray], q, qd,
+                 limit_nm: float | None) -> np.ndarray:
+    """Return the feedback hold's torque (N m) at ``anchor`` (posture rad, its hold N m).
+
+    The hold plus a joint-space PD (``hold_kp``, ``hold_kd``) toward the posture, within
+    the torque limit. The clearance guard holds a braked arm so too.
+    """
+    target, hold = anchor
+    tau = hold + settings.hold_kp * (target - q) - settings.hold_kd * qd
+    return tau if limit_nm is None else np.clip(tau, -limit_nm, limit_nm)
+
+
 class PlanInForce:
     """The plan in force, the torque stream it is part of, and the measured joint state.
 
@@ -132,9 +144,7 @@ class PlanInForce:
             gravity = plan.solution.request.gravity_m_s2
             target, hold = q.copy(), self.model.evaluate("gravity", q, gravity)[0][:, 0]
             self._anchor = (plan, target, hold)
-        tau = hold + cfg.hold_kp * (target - q) - cfg.hold_kd * qd
-        limit = self._limits().torque_limit_nm
-        return tau if limit is None else np.clip(tau, -limit, limit)
+        return hold_command(cfg, (target, hold), q, qd, self._limits().torque_limit_nm)
 
     def end_effector_at_locked(self, stamp_ns: int) -> list[np.ndarray]:
         """Where the end effector was at ``stamp_ns`` (m, base frame), as far as is known.

@@ -79,7 +79,7 @@ def warm_up(sup: CatchSupervisor) -> str:
         free.reset()
     for seconds in samples:
         sup.budget.record("full", seconds)
-    note = ""
+    note, stop_failed = "", False
     if again.succeeded:
         dt = 0.05
         spliced = replace(later, release=later.release.advanced(dt),
@@ -123,6 +123,7 @@ def warm_up(sup: CatchSupervisor) -> str:
                      f"{again_stop.status} in {again_stop.solve_time_s * 1e3:.0f} ms)")
         elif why:
             note += f", {why}"
+            stop_failed = True
     if planner.library is not None and sup.settings.head_start:
         # A head start's first run pays one-time costs too (26 ms against 7-8 ms after,
         # measured): more than its 10 ms latency, so the first ball after start-up
@@ -148,7 +149,7 @@ def warm_up(sup: CatchSupervisor) -> str:
                else "")
     problems = [f"its {name} ended {sol.status}" for name, sol in
                 (("cold solve", cold), ("new ball's solve", again)) if not sol.succeeded]
-    if "no clear way to stop" in note:
+    if stop_failed:
         problems.append("the stop after its catch failed")
     sup.warm_up_warning = None if not problems else (
         f"warm-up{spheres}: {', '.join(problems)}. The first balls' budgets start from "
